@@ -1,0 +1,1 @@
+"""Environments of vtsrl: the AgileX Limo on the MOSEAC map."""

@@ -1,0 +1,270 @@
+"""LimoEnv: the AgileX Limo on the MOSEAC map, as a pure-functional brax environment.
+
+The env knows nothing of learning algorithms: `state.reward` is the task reward R_t and
+`state.metrics["duration"]` the step's duration D; SAC, SEAC and MOSEAC shape these in `vtsrl/`.
+
+Conventions a user must know (all documented in the README):
+- Start heading: by default the robot faces the opening of the start pocket (+x) with
+  U(-0.1, 0.1) rad of noise, as a robot placed by hand would be; `start_heading="uniform"` draws it
+  from U(-pi, pi).
+- Auto-reset (the default) happens inside `step`: a finished episode's next state is a fresh start
+  drawn from the key held in the state, and the observation the episode ended on is kept in
+  `state.info["final_obs"]`, so a learner can bootstrap through a time limit. With
+  `auto_reset=False` the env is a plain brax env for `brax.envs.training.wrap`.
+- NaN actions: with `checked=True` the step raises through `jax.experimental.checkify`
+  (wrap the call in `checkify.checkify`); otherwise NaN components are read as 0.
+- Lidar: a ray that hits nothing (only possible outside the map) reports its point at
+  `lidar_max_range`, so no NaN reaches an observation.
+"""
+
+import contextlib
+import dataclasses
+import io
+import math
+from typing import Optional, Union
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+from jax.experimental import checkify
+
+with contextlib.redirect_stdout(io.StringIO()):  # mujoco's optional-warp import prints to stdout
+    from brax.envs.base import Env, State
+
+from envs.limo import geometry, map_data
+from envs.limo.dynamics import HISTORY_LEN, NUM_INPUT_FEATURES, DynamicsModel, make_dynamics
+from envs.limo.geodesic import build_geodesic_field, geodesic_distance
+from envs.limo.kinematics import Pose, ackermann_step
+
+OBS_SIZE = 49
+NUM_RAYS = 20
+POSITION_SCALE = 1.5  # positions, goals and lidar points are divided by this in the observation
+DEFAULT_DYNAMICS = "kinematic"  # the bundled Transformer replaces this once it ships
+
+
+@dataclasses.dataclass(frozen=True)
+class LimoConfig:
+    """Static settings: each fixes a shape or a branch of the compiled step."""
+
+    dynamics: Union[str, DynamicsModel] = DEFAULT_DYNAMICS
+    fixed_duration: Optional[float] = None  # seconds; set for fixed-rate SAC (2 action dims)
+    d_min: float = 0.02
+    d_max: float = 0.5
+    max_steps: int = 500
+    progress: str = "paper"  # "paper": d0 - d ; "delta": d_prev - d
+    distance: str = "euclidean"  # or "geodesic": around the enclosed regions
+    start_heading: str = "facing_opening"  # or "uniform"
+    heading_noise: float = 0.1  # rad, half-width, for "facing_opening"
+    goal_radius: float = 0.2
+    reward_goal: float = 500.0
+    reward_line: float = -30.0
+    reward_boundary: float = -100.0
+    lidar_max_range: float = 4.0
+    auto_reset: bool = True
+    checked: bool = False
+
+    def __post_init__(self):
+        _require(self.progress in ("paper", "delta"), "progress", self.progress, "'paper' or 'delta'")
+        _require(self.distance in ("euclidean", "geodesic"), "distance", self.distance,
+                 "'euclidean' or 'geodesic'")
+        _require(self.start_heading in ("facing_opening", "uniform"), "start_heading", self.start_heading,
+                 "'facing_opening' or 'uniform'")
+        _require(self.d_min > 0, "d_min", self.d_min, "> 0")
+        _require(self.d_max > self.d_min, "d_max", self.d_max, f"> d_min ({self.d_min})")
+        _require(self.fixed_duration is None or self.fixed_duration > 0, "fixed_duration",
+                 self.fixed_duration, "None or > 0 seconds")
+        _require(isinstance(self.max_steps, int) and self.max_steps >= 1, "max_steps", self.max_steps,
+                 "an integer >= 1")
+        _require(self.goal_radius > 0, "goal_radius", self.goal_radius, "> 0")
+        _require(self.heading_noise >= 0, "heading_noise", self.heading_noise, ">= 0")
+        _require(self.lidar_max_range > 0, "lidar_max_range", self.lidar_max_range, "> 0")
+
+
+def _require(ok, field, value, allowed):
+    if not ok:
+        raise ValueError(f"LimoConfig.{field}={value!r} is out of range; allowed: {allowed}")
+
+
+@struct.dataclass
+class LimoState:
+    """Everything the step needs, per environment (the brax State's pipeline_state)."""
+
+    pose: Pose
+    goal: jnp.ndarray  # (2,)
+    goal_index: jnp.ndarray  # int32
+    start_distance: jnp.ndarray  # d0
+    last_distance: jnp.ndarray  # d after the previous step
+    last_duration: jnp.ndarray
+    last_command: jnp.ndarray  # (2,) clipped (V_target, delta) just executed
+    history: jnp.ndarray  # (HISTORY_LEN, 7) dynamics inputs, oldest first
+    history_valid: jnp.ndarray  # (HISTORY_LEN,) bool
+    steps: jnp.ndarray  # int32, steps taken in this episode
+    elapsed: jnp.ndarray  # seconds driven in this episode
+    key: jnp.ndarray  # for the next auto-reset
+
+
+METRIC_NAMES = ("duration", "success", "in_region", "crossed_line", "out_of_map", "episode_time",
+                "episode_steps", "goal_index")
+
+
+class LimoEnv(Env):
+    """`LimoEnv(dynamics="kinematic")`, `LimoEnv(fixed_duration=1/20)`, or `LimoEnv(LimoConfig(...))`."""
+
+    def __init__(self, config: Optional[LimoConfig] = None, **overrides):
+        config = config or LimoConfig()
+        unknown = set(overrides) - {f.name for f in dataclasses.fields(LimoConfig)}
+        if unknown:
+            raise ValueError(f"unknown LimoEnv field(s) {sorted(unknown)}; allowed: "
+                             f"{[f.name for f in dataclasses.fields(LimoConfig)]}")
+        self.config = dataclasses.replace(config, **overrides)
+        self.dynamics = make_dynamics(self.config.dynamics)
+        self._inner = jnp.asarray(map_data.INNER_SEGMENTS)
+        self._outer = jnp.asarray(map_data.OUTER_SEGMENTS)
+        self._lidar_segments = geometry.SegmentSet.from_segments(map_data.ALL_SEGMENTS)
+        self._region_onehot = jnp.asarray(
+            np.eye(map_data.NUM_REGIONS, dtype=np.float32)[map_data.INNER_REGION_OF_EDGE].T)
+        self._outer_onehot = jnp.ones((1, len(map_data.OUTER_SEGMENTS)), jnp.float32)
+        self._goals = jnp.asarray(map_data.GOALS)
+        self._geodesic = build_geodesic_field() if self.config.distance == "geodesic" else None
+
+    # brax Env interface -------------------------------------------------------------------------
+    @property
+    def observation_size(self) -> int:
+        return OBS_SIZE
+
+    @property
+    def action_size(self) -> int:
+        return 2 if self.config.fixed_duration is not None else 3
+
+    @property
+    def backend(self) -> str:
+        return "jax"
+
+    def reset(self, rng: jax.Array) -> State:
+        limo = self._initial_state(rng)
+        obs = self._observe(limo)
+        zero = jnp.zeros((), jnp.float32)
+        metrics = {name: zero for name in METRIC_NAMES}
+        metrics["goal_index"] = limo.goal_index.astype(jnp.float32)
+        info = {"truncation": zero, "terminated": zero, "final_obs": obs}
+        return State(pipeline_state=limo, obs=obs, reward=zero, done=zero, metrics=metrics, info=info)
+
+    def reset_to_goal(self, rng: jax.Array, goal_index) -> State:
+        """A reset with a chosen goal (evaluation tasks, curricula); start noise still from rng."""
+        state = self.reset(rng)
+        limo = state.pipeline_state
+        goal = self._goals[goal_index]
+        d0 = self._distance(goal_index, goal, jnp.stack([limo.pose.x, limo.pose.y]))
+        limo = limo.replace(goal=goal, goal_index=jnp.asarray(goal_index, jnp.int32), start_distance=d0,
+                            last_distance=d0)
+        obs = self._observe(limo)
+        metrics = dict(state.metrics, goal_index=limo.goal_index.astype(jnp.float32))
+        return state.replace(pipeline_state=limo, obs=obs, metrics=metrics, info=dict(state.info, final_obs=obs))
+
+    def step(self, state: State, action: jax.Array) -> State:
+        cfg = self.config
+        limo: LimoState = state.pipeline_state
+        if cfg.checked:
+            checkify.check(~jnp.any(jnp.isnan(action)), "LimoEnv.step: action contains NaN")
+        action = jnp.clip(jnp.nan_to_num(action, nan=0.0), -1.0, 1.0)
+        duration, v_target, delta = self._decode(action)
+
+        row = jnp.stack([limo.pose.x, limo.pose.y, limo.pose.v, limo.pose.theta, duration, v_target, delta])
+        window = jnp.concatenate([limo.history[1:], row[None]], axis=0)
+        valid = jnp.concatenate([limo.history_valid[1:], jnp.ones((1,), bool)])
+        mu_k, power = self.dynamics(window, valid)
+        pose = ackermann_step(limo.pose, duration, v_target, delta, mu_k, power)
+        pose = pose.replace(theta=_wrap_angle(pose.theta))
+
+        p0 = jnp.stack([limo.pose.x, limo.pose.y])
+        p1 = jnp.stack([pose.x, pose.y])
+        out_of_map = jnp.any(geometry.segment_crossings(p0, p1, self._outer)) | ~geometry.inside_polygons(
+            p1, self._outer, self._outer_onehot)[0]
+        crossed_line = jnp.any(geometry.segment_crossings(p0, p1, self._inner))
+        in_region = jnp.any(geometry.inside_polygons(p1, self._inner, self._region_onehot))
+        distance = self._distance(limo.goal_index, limo.goal, p1)
+        reached = jnp.linalg.norm(p1 - limo.goal) <= cfg.goal_radius
+        progress = (limo.start_distance if cfg.progress == "paper" else limo.last_distance) - distance
+        on_line = crossed_line | in_region
+        reward = jnp.where(out_of_map, cfg.reward_boundary,
+                           jnp.where(on_line, cfg.reward_line, jnp.where(reached, cfg.reward_goal, progress)))
+        success = ~out_of_map & ~on_line & reached
+        terminated = out_of_map | success
+        steps = limo.steps + 1
+        truncated = ~terminated & (steps >= cfg.max_steps)
+        done = terminated | truncated
+
+        next_key, reset_key = jax.random.split(limo.key)
+        moved = limo.replace(
+            pose=pose, last_distance=distance, last_duration=duration, last_command=jnp.stack([v_target, delta]),
+            history=window, history_valid=valid, steps=steps, elapsed=limo.elapsed + duration, key=next_key)
+        final_obs = self._observe(moved)
+        f32 = lambda x: x.astype(jnp.float32)
+        metrics = {
+            "duration": duration, "success": f32(success), "in_region": f32(in_region),
+            "crossed_line": f32(crossed_line), "out_of_map": f32(out_of_map), "episode_time": moved.elapsed,
+            "episode_steps": f32(steps), "goal_index": f32(limo.goal_index),
+        }
+        if cfg.auto_reset:
+            fresh = self._initial_state(reset_key)
+            next_limo = jax.tree.map(lambda a, b: jnp.where(done, a, b), fresh, moved)
+            obs = jnp.where(done, self._observe(fresh), final_obs)
+        else:
+            next_limo, obs = moved, final_obs
+        info = dict(state.info, truncation=f32(truncated), terminated=f32(terminated), final_obs=final_obs)
+        return state.replace(pipeline_state=next_limo, obs=obs, reward=reward.astype(jnp.float32),
+                             done=f32(done), metrics=metrics, info=info)
+
+    # pieces ---------------------------------------------------------------------------------------
+    def _decode(self, action):
+        """Clipped action in [-1, 1] -> (duration s, V_target m/s, steering rad)."""
+        cfg = self.config
+        if cfg.fixed_duration is not None:
+            return jnp.asarray(cfg.fixed_duration, jnp.float32), action[0], action[1]
+        duration = cfg.d_min + (action[0] + 1.0) * 0.5 * (cfg.d_max - cfg.d_min)
+        return duration, action[1], action[2]
+
+    def _distance(self, goal_index, goal, point):
+        if self._geodesic is not None:
+            return geodesic_distance(self._geodesic, goal_index, point)
+        return jnp.linalg.norm(point - goal)
+
+    def _initial_state(self, rng) -> LimoState:
+        cfg = self.config
+        # One draw of 4 uniforms (start x, y, heading, goal): auto-reset pays for it on every step.
+        key, draw_key = jax.random.split(rng)
+        u = jax.random.uniform(draw_key, (4,), minval=-1.0, maxval=1.0)
+        start = jnp.asarray(map_data.START) + map_data.START_NOISE * u[:2]
+        half_width = math.pi if cfg.start_heading == "uniform" else cfg.heading_noise
+        heading = half_width * u[2]
+        num_goals = len(map_data.GOALS)
+        goal_index = jnp.minimum(jnp.floor((u[3] + 1.0) * 0.5 * num_goals), num_goals - 1).astype(jnp.int32)
+        goal = self._goals[goal_index]
+        d0 = self._distance(goal_index, goal, start)
+        zero = jnp.zeros((), jnp.float32)
+        return LimoState(
+            pose=Pose(x=start[0], y=start[1], v=zero, theta=heading), goal=goal, goal_index=goal_index,
+            start_distance=d0, last_distance=d0, last_duration=jnp.asarray(self.config.d_min, jnp.float32),
+            last_command=jnp.zeros((2,), jnp.float32),
+            history=jnp.zeros((HISTORY_LEN, NUM_INPUT_FEATURES), jnp.float32),
+            history_valid=jnp.zeros((HISTORY_LEN,), bool), steps=jnp.zeros((), jnp.int32), elapsed=zero, key=key)
+
+    def _observe(self, limo: LimoState) -> jnp.ndarray:
+        cfg = self.config
+        position = jnp.stack([limo.pose.x, limo.pose.y])
+        lidar = geometry.lidar_points(position, limo.pose.theta, NUM_RAYS, self._lidar_segments,
+                                       cfg.lidar_max_range)
+        return jnp.concatenate([
+            position / POSITION_SCALE,
+            limo.goal / POSITION_SCALE,
+            limo.pose.v[None],
+            (_wrap_angle(limo.pose.theta) / math.pi)[None],
+            ((limo.last_duration - cfg.d_min) / (cfg.d_max - cfg.d_min))[None],
+            limo.last_command,
+            lidar.reshape(-1) / POSITION_SCALE,
+        ]).astype(jnp.float32)
+
+
+def _wrap_angle(theta):
+    return jnp.mod(theta + math.pi, 2.0 * math.pi) - math.pi
