@@ -1,17 +1,118 @@
-"""`python -m train <subcommand>`: the command line of vtsrl."""
+"""`python -m train <command>`: the command line of vtsrl.
+
+  train      train MOSEAC, SEAC or SAC (every Config field is a flag; see `train --help`)
+  demo       draw a rollout of a scripted or random policy to a PNG
+  dynamics   generate robot data, fit / fine-tune / import the Transformer dynamics model
+"""
 
 import argparse
+import dataclasses
 import sys
+import typing
+from pathlib import Path
+
+from vtsrl.config import Config
+
+_ALIASES = {"num_envs": ["--envs"], "total_steps": ["--steps"]}
+
+
+def _flag(name: str) -> str:
+    return "--" + name.replace("_", "-")
+
+
+def _parse_optional_float(text: str):
+    return None if text.lower() in ("none", "off", "inf") else float(text)
+
+
+def _parse_sizes(text: str):
+    return tuple(int(t) for t in text.replace(",", " ").split())
+
+
+def add_config_flags(parser: argparse.ArgumentParser) -> None:
+    """One flag per Config field, typed from the field's default, defaulting to 'not given'."""
+    defaults = Config()
+    hints = typing.get_type_hints(Config)
+    for field in dataclasses.fields(Config):
+        default = getattr(defaults, field.name)
+        hint = hints[field.name]
+        if field.name == "hidden_sizes":
+            kind, shown = _parse_sizes, " ".join(map(str, default))
+        elif typing.get_origin(hint) is typing.Union:  # Optional[float]
+            kind, shown = _parse_optional_float, default
+        elif isinstance(default, bool):
+            kind, shown = (lambda t: t.lower() in ("1", "true", "yes")), default
+        else:
+            kind, shown = type(default), default
+        parser.add_argument(_flag(field.name), *_ALIASES.get(field.name, []), dest=field.name, type=kind,
+                            default=None, metavar=field.type if isinstance(field.type, str) else None,
+                            help=f"(default: {shown})")
+
+
+def config_from_args(args: argparse.Namespace) -> Config:
+    given = {f.name: getattr(args, f.name) for f in dataclasses.fields(Config) if getattr(args, f.name) is not None}
+    return Config(**given)
+
+
+def _train(args) -> int:
+    from vtsrl.trainer import train
+
+    try:
+        config = config_from_args(args)
+    except ValueError as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+    if args.resume and not args.run_dir:
+        print("error: --resume needs --run-dir (the run folder to continue)", file=sys.stderr)
+        return 2
+    max_seconds = args.minutes * 60 if args.minutes else None
+    result = train(config, run_dir=args.run_dir, resume=args.resume, max_seconds=max_seconds)
+    ev = result.evaluation or {}
+    print(f"run folder: {result.run_dir}")
+    if ev:
+        per_goal = ", ".join(f"{g}: {v['success']:.2f}" for g, v in ev["per_goal"].items())
+        print(f"evaluation on {ev['tasks']} tasks: success {ev['success_rate']:.2%}, energy {ev['energy_mean']:.2f} "
+              f"actions/task, time {ev['time_mean']:.3f} s/task, return {ev['return_mean']:.1f}")
+        print(f"per-goal success: {per_goal}")
+    print(f"wall-clock: {result.wall_seconds:.0f} s")
+    return 130 if result.interrupted else 0
+
+
+def _demo(args) -> int:
+    from train.demo import run_demo
+
+    path = run_demo(args.out, args.seed, policy=args.policy, steps=args.steps)
+    print(f"wrote {path}")
+    return 0
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m train", description=__doc__)
+    parser = argparse.ArgumentParser(prog="python -m train", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest="command", required=True)
+
     train = sub.add_parser("train", help="train MOSEAC, SEAC or SAC")
-    train.add_argument("--algo", default="moseac")
-    args, _ = parser.parse_known_args(argv)
-    if args.command == "train":
-        print("vtsrl: the learner is not built yet (issue 4); `make train` does not train anything.",
-              file=sys.stderr)
-        return 2
-    return 0
+    add_config_flags(train)
+    train.add_argument("--run-dir", type=Path, default=None, help="run folder (default: runs/<algo>-<time>)")
+    train.add_argument("--resume", action="store_true", help="continue the run in --run-dir from its checkpoint")
+    train.add_argument("--minutes", type=float, default=None, help="stop after this much wall-clock (checkpointed)")
+    train.set_defaults(handler=_train)
+
+    demo = sub.add_parser("demo", help="draw a rollout of a scripted or random policy to a PNG")
+    demo.add_argument("--out", default="runs/demo.png")
+    demo.add_argument("--seed", type=int, default=0)
+    demo.add_argument("--policy", choices=("scripted", "random"), default="scripted")
+    demo.add_argument("--steps", type=int, default=500)
+    demo.set_defaults(handler=_demo)
+
+    dynamics = sub.add_parser("dynamics", help="robot data, Transformer fitting, fine-tuning, torch import",
+                              add_help=False)
+    dynamics.set_defaults(handler=None)
+
+    args, rest = parser.parse_known_args(argv)
+    if args.command == "dynamics":
+        from train.dynamics import main as dynamics_main
+
+        return dynamics_main(rest)
+    if rest:
+        parser.error(f"unrecognized arguments: {' '.join(rest)}")
+    return args.handler(args)

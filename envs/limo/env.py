@@ -57,6 +57,7 @@ class LimoConfig:
     start_heading: str = "facing_opening"  # or "uniform"
     heading_noise: float = 0.1  # rad, half-width, for "facing_opening"
     goal_radius: float = 0.2
+    goals: Optional[tuple] = None  # ((x, y), ...) to replace the map's 8 goals (easy variants, tests)
     reward_goal: float = 500.0
     reward_line: float = -30.0
     reward_boundary: float = -100.0
@@ -77,6 +78,8 @@ class LimoConfig:
         _require(isinstance(self.max_steps, int) and self.max_steps >= 1, "max_steps", self.max_steps,
                  "an integer >= 1")
         _require(self.goal_radius > 0, "goal_radius", self.goal_radius, "> 0")
+        _require(self.goals is None or (len(self.goals) >= 1 and all(len(g) == 2 for g in self.goals)),
+                 "goals", self.goals, "None or a non-empty sequence of (x, y) pairs")
         _require(self.heading_noise >= 0, "heading_noise", self.heading_noise, ">= 0")
         _require(self.lidar_max_range > 0, "lidar_max_range", self.lidar_max_range, "> 0")
 
@@ -125,8 +128,9 @@ class LimoEnv(Env):
         self._region_onehot = jnp.asarray(
             np.eye(map_data.NUM_REGIONS, dtype=np.float32)[map_data.INNER_REGION_OF_EDGE].T)
         self._outer_onehot = jnp.ones((1, len(map_data.OUTER_SEGMENTS)), jnp.float32)
-        self._goals = jnp.asarray(map_data.GOALS)
-        self._geodesic = build_geodesic_field() if self.config.distance == "geodesic" else None
+        goals = map_data.GOALS if self.config.goals is None else np.asarray(self.config.goals, np.float32)
+        self._goals = jnp.asarray(goals)
+        self._geodesic = build_geodesic_field(goals) if self.config.distance == "geodesic" else None
 
     # brax Env interface -------------------------------------------------------------------------
     @property
@@ -136,6 +140,14 @@ class LimoEnv(Env):
     @property
     def action_size(self) -> int:
         return 2 if self.config.fixed_duration is not None else 3
+
+    @property
+    def num_goals(self) -> int:
+        return int(self._goals.shape[0])
+
+    @property
+    def goals(self) -> np.ndarray:
+        return np.asarray(self._goals)
 
     @property
     def backend(self) -> str:
@@ -238,7 +250,7 @@ class LimoEnv(Env):
         start = jnp.asarray(map_data.START) + map_data.START_NOISE * u[:2]
         half_width = math.pi if cfg.start_heading == "uniform" else cfg.heading_noise
         heading = half_width * u[2]
-        num_goals = len(map_data.GOALS)
+        num_goals = self._goals.shape[0]
         goal_index = jnp.minimum(jnp.floor((u[3] + 1.0) * 0.5 * num_goals), num_goals - 1).astype(jnp.int32)
         goal = self._goals[goal_index]
         d0 = self._distance(goal_index, goal, start)

@@ -1,0 +1,167 @@
+"""Run configuration: static `Config` (shapes and branches) and traced `HParams` (sweepable scalars).
+
+`Config` is what the user writes and what a checkpoint records. Fields listed in `SWEEPABLE` become
+`HParams` arrays passed into the compiled functions, so a sweep vmaps over them without recompiling.
+"""
+
+import dataclasses
+import hashlib
+import json
+import math
+from typing import Optional
+
+import jax.numpy as jnp
+from flax import struct
+
+ALGORITHMS = ("moseac", "seac", "sac")
+
+
+@dataclasses.dataclass(frozen=True)
+class Config:
+    # what to train
+    algo: str = "moseac"
+    hz: float = 20.0  # control rate of fixed-rate SAC; ignored by seac and moseac
+    seed: int = 0
+    total_steps: int = 300_000  # env steps over all parallel envs
+    # environment (see envs.limo.LimoConfig)
+    dynamics: str = "default"  # "default" (the bundled model), "kinematic", "transformer", "mlp" or a path
+    d_min: float = 0.02
+    d_max: float = 0.5
+    max_episode_steps: int = 500
+    progress: str = "paper"
+    distance: str = "euclidean"
+    start_heading: str = "facing_opening"
+    # data collection and learning
+    num_envs: int = 16
+    updates_per_iteration: int = 4  # G gradient updates after each step of all envs
+    batch_size: int = 256
+    buffer_capacity: int = 100_000
+    random_steps: int = 2_500  # uniform random actions before learning (5 x 500 in the original)
+    hidden_sizes: tuple = (256, 256, 256)
+    gamma: float = 0.95
+    tau: float = 0.005  # Polyak factor of the target critics
+    actor_lr: float = 3e-4
+    critic_lr: float = 3e-4
+    alpha_lr: float = 3e-4
+    init_alpha: float = 0.12  # entropy temperature; target entropy is -dim(A)
+    # SEAC reward weights
+    alpha_task: float = 3.0
+    seac_alpha_eps: float = 0.1
+    alpha_tau: float = 0.11
+    # MOSEAC scheduler
+    psi: float = 1e-4
+    alpha_max: Optional[float] = 3.0  # None disables the cap ("MOSEAC without alpha_max")
+    k_update: int = 50  # finished episodes (over all envs) between trend checks
+    init_alpha_m: float = 1.0
+    # host loop
+    chunk_iterations: int = 250  # iterations per compiled chunk; the host sees only chunk ends
+    eval_every_chunks: int = 4
+    eval_tasks: int = 100
+    eval_seed: int = 12345
+    checkpoint_every_chunks: int = 4
+
+    def __post_init__(self):
+        object.__setattr__(self, "hidden_sizes", tuple(int(h) for h in self.hidden_sizes))
+        validate(self)
+
+    # derived
+    @property
+    def fixed_duration(self) -> Optional[float]:
+        return 1.0 / self.hz if self.algo == "sac" else None
+
+    @property
+    def action_size(self) -> int:
+        return 2 if self.algo == "sac" else 3
+
+    def to_dict(self) -> dict:
+        d = dataclasses.asdict(self)
+        d["hidden_sizes"] = list(self.hidden_sizes)
+        return d
+
+    def static_hash(self) -> str:
+        """Hash of what fixes the compiled program and the carry's shapes (not run length or logging)."""
+        ignored = {"total_steps", "eval_every_chunks", "checkpoint_every_chunks"}
+        payload = {k: v for k, v in self.to_dict().items() if k not in ignored}
+        return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def _fail(field, value, allowed):
+    raise ValueError(f"config field {field!r} = {value!r} is out of range; allowed: {allowed}")
+
+
+def validate(c: Config) -> None:
+    if c.algo not in ALGORITHMS:
+        _fail("algo", c.algo, " | ".join(ALGORITHMS))
+    checks = [
+        ("hz", c.hz > 0, "> 0 (Hz)"),
+        ("total_steps", c.total_steps >= 1, ">= 1"),
+        ("d_min", c.d_min > 0, "> 0 seconds"),
+        ("d_max", c.d_max > c.d_min, f"> d_min = {c.d_min}"),
+        ("max_episode_steps", c.max_episode_steps >= 1, ">= 1"),
+        ("progress", c.progress in ("paper", "delta"), "paper | delta"),
+        ("distance", c.distance in ("euclidean", "geodesic"), "euclidean | geodesic"),
+        ("start_heading", c.start_heading in ("facing_opening", "uniform"), "facing_opening | uniform"),
+        ("num_envs", c.num_envs >= 1, ">= 1"),
+        ("updates_per_iteration", c.updates_per_iteration >= 1, ">= 1"),
+        ("batch_size", c.batch_size >= 1, ">= 1"),
+        ("buffer_capacity", c.buffer_capacity >= c.num_envs, f">= num_envs = {c.num_envs}"),
+        ("random_steps", c.random_steps >= 0, ">= 0"),
+        ("hidden_sizes", len(c.hidden_sizes) >= 1 and min(c.hidden_sizes) >= 1, "one or more sizes >= 1"),
+        ("gamma", 0.0 <= c.gamma < 1.0, "[0, 1)"),
+        ("tau", 0.0 < c.tau <= 1.0, "(0, 1]"),
+        ("actor_lr", c.actor_lr > 0, "> 0"),
+        ("critic_lr", c.critic_lr > 0, "> 0"),
+        ("alpha_lr", c.alpha_lr >= 0, ">= 0"),
+        ("init_alpha", c.init_alpha > 0, "> 0"),
+        ("alpha_task", c.alpha_task >= 0, ">= 0"),
+        ("seac_alpha_eps", c.seac_alpha_eps >= 0, ">= 0"),
+        ("alpha_tau", c.alpha_tau >= 0, ">= 0"),
+        ("psi", c.psi >= 0, ">= 0"),
+        ("alpha_max", c.alpha_max is None or c.alpha_max >= c.init_alpha_m, f"None or >= init_alpha_m = {c.init_alpha_m}"),
+        ("k_update", c.k_update >= 2, ">= 2 (a slope needs two episodes)"),
+        ("init_alpha_m", c.init_alpha_m > 0, "> 0"),
+        ("chunk_iterations", c.chunk_iterations >= 1, ">= 1"),
+        ("eval_every_chunks", c.eval_every_chunks >= 1, ">= 1"),
+        ("eval_tasks", c.eval_tasks >= 1, ">= 1"),
+        ("checkpoint_every_chunks", c.checkpoint_every_chunks >= 1, ">= 1"),
+    ]
+    for field, ok, allowed in checks:
+        if not ok:
+            _fail(field, getattr(c, field), allowed)
+
+
+def config_from_dict(values: dict) -> Config:
+    known = {f.name for f in dataclasses.fields(Config)}
+    unknown = sorted(set(values) - known)
+    if unknown:
+        raise ValueError(f"unknown config field(s) {unknown}; known fields: {sorted(known)}")
+    return Config(**values)
+
+
+# Scalars that the compiled program takes as traced inputs: a sweep may vary these.
+SWEEPABLE = ("psi", "alpha_max", "gamma", "tau", "actor_lr", "critic_lr", "alpha_lr", "init_alpha",
+             "alpha_task", "seac_alpha_eps", "alpha_tau", "init_alpha_m")
+
+
+@struct.dataclass
+class HParams:
+    psi: jnp.ndarray
+    alpha_max: jnp.ndarray  # +inf when the cap is disabled
+    gamma: jnp.ndarray
+    tau: jnp.ndarray
+    actor_lr: jnp.ndarray
+    critic_lr: jnp.ndarray
+    alpha_lr: jnp.ndarray
+    init_alpha: jnp.ndarray
+    alpha_task: jnp.ndarray
+    seac_alpha_eps: jnp.ndarray
+    alpha_tau: jnp.ndarray
+    init_alpha_m: jnp.ndarray
+
+    @classmethod
+    def from_config(cls, c: Config, **overrides) -> "HParams":
+        values = {name: getattr(c, name) for name in SWEEPABLE}
+        values.update(overrides)
+        if values["alpha_max"] is None:
+            values["alpha_max"] = math.inf
+        return cls(**{k: jnp.asarray(v, jnp.float32) for k, v in values.items()})

@@ -1,0 +1,164 @@
+"""The jitted training program: `make_learner(config)` -> init and run_chunk, pure functions.
+
+One iteration steps every parallel env once, writes the transitions to the replay ring buffer,
+runs G gradient updates and advances MOSEAC's scheduler; `run_chunk` scans iterations, so the
+host sees only chunk boundaries. All state is one `TrainState` carry; `HParams` and the key are
+inputs, so `jax.vmap` over them gives a sweep in one compiled program.
+"""
+
+import math
+from typing import Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from envs.limo import LimoEnv
+from vtsrl.algorithms import env_config, shaped_reward
+from vtsrl.config import Config, HParams
+from vtsrl.networks import sample_action
+from vtsrl.replay import ReplayBuffer, Transition, add_batch, buffer_capacity, init_replay, sample
+from vtsrl.sac import SAC, SACState, init_sac, make_sac, update
+from vtsrl.scheduler import SchedulerState, init_scheduler, update_scheduler
+
+
+@struct.dataclass
+class EpisodeTracker:
+    """Per-env running sums of the current training episode, for logging."""
+
+    task_return: jnp.ndarray  # (num_envs,)
+    steps: jnp.ndarray  # (num_envs,)
+
+
+@struct.dataclass
+class TrainState:
+    sac: SACState
+    replay: ReplayBuffer
+    scheduler: SchedulerState
+    env_state: object  # brax State, batched over envs
+    episodes: EpisodeTracker
+    key: jnp.ndarray
+    iteration: jnp.ndarray  # int32: iterations done (one step of every env each)
+    updates: jnp.ndarray  # int32: gradient updates done
+
+
+CHUNK_METRICS = ("episodes", "successes", "episode_task_return", "episode_steps", "episode_time",
+                 "out_of_map", "line_steps", "task_reward", "shaped_reward", "duration")
+UPDATE_METRICS = ("critic_loss", "actor_loss", "alpha_loss", "q_mean", "entropy", "alpha")
+
+
+class Learner(NamedTuple):
+    config: Config
+    env: LimoEnv
+    sac: SAC
+    init: Callable  # (key, hp) -> TrainState
+    run_chunk: Callable  # (state, hp, learn: static bool) -> (state, chunk metrics); not jitted
+    warmup_iterations: int  # iterations of uniform random actions before learning
+    total_iterations: int  # warmup + whole chunks covering config.total_steps
+
+
+def make_learner(config: Config, env: LimoEnv | None = None) -> Learner:
+    env = env or LimoEnv(env_config(config))
+    if env.action_size != config.action_size:
+        raise ValueError(f"env takes {env.action_size} action dims, algo {config.algo!r} needs {config.action_size}")
+    sac = make_sac(config)
+    n = config.num_envs
+    capacity = buffer_capacity(config.buffer_capacity, n)
+    obs_size, action_size = env.observation_size, env.action_size
+    step_envs = jax.vmap(env.step)
+
+    def init(key, hp: HParams) -> TrainState:
+        k_sac, k_env, k_run = jax.random.split(key, 3)
+        env_state = jax.vmap(env.reset)(jax.random.split(k_env, n))
+        example = Transition(
+            obs=jnp.zeros((obs_size,)), action=jnp.zeros((action_size,)), reward=jnp.zeros(()),
+            task_reward=jnp.zeros(()), duration=jnp.zeros(()), next_obs=jnp.zeros((obs_size,)),
+            terminal=jnp.zeros(()))
+        zero_i = jnp.zeros((), jnp.int32)
+        return TrainState(
+            sac=init_sac(sac, k_sac, obs_size, action_size, hp), replay=init_replay(example, capacity),
+            scheduler=init_scheduler(n, config.k_update, hp.init_alpha_m), env_state=env_state,
+            episodes=EpisodeTracker(task_return=jnp.zeros((n,)), steps=jnp.zeros((n,))),
+            key=k_run, iteration=zero_i, updates=zero_i)
+
+    def iteration(state: TrainState, hp: HParams, learn: bool):
+        key, k_act, k_upd = jax.random.split(state.key, 3)
+        obs = state.env_state.obs
+        if learn:
+            mean, log_std = sac.actor.apply(state.sac.actor_params, obs)
+            action, _ = sample_action(k_act, mean, log_std)
+        else:
+            action = jax.random.uniform(k_act, (n, action_size), minval=-1.0, maxval=1.0)
+        env_state = step_envs(state.env_state, action)
+        task_reward, duration = env_state.reward, env_state.metrics["duration"]
+        reward = shaped_reward(config, task_reward, duration, state.scheduler, hp)
+        replay = add_batch(state.replay, Transition(
+            obs=obs, action=action, reward=reward, task_reward=task_reward, duration=duration,
+            next_obs=env_state.info["final_obs"], terminal=env_state.info["terminated"]))
+
+        sac_state, update_metrics = state.sac, {name: jnp.zeros(()) for name in UPDATE_METRICS}
+        if learn:
+            def one_update(s, k):
+                batch = sample(replay, jax.random.fold_in(k, 0), config.batch_size)
+                return update(sac, s, batch, jax.random.fold_in(k, 1), hp)
+
+            sac_state, per_update = jax.lax.scan(
+                one_update, state.sac, jax.random.split(k_upd, config.updates_per_iteration))
+            update_metrics = jax.tree.map(jnp.mean, per_update)
+
+        done = env_state.done > 0
+        scheduler = state.scheduler
+        if config.algo == "moseac":
+            scheduler = update_scheduler(scheduler, reward, done, config.k_update, hp.psi, hp.alpha_max)
+
+        task_return = state.episodes.task_return + task_reward
+        steps = state.episodes.steps + 1.0
+        m = env_state.metrics
+        f = done.astype(jnp.float32)
+        chunk_metrics = {
+            "episodes": jnp.sum(f), "successes": jnp.sum(m["success"]),
+            "episode_task_return": jnp.sum(f * task_return), "episode_steps": jnp.sum(f * steps),
+            "episode_time": jnp.sum(f * m["episode_time"]), "out_of_map": jnp.sum(m["out_of_map"]),
+            "line_steps": jnp.sum(jnp.maximum(m["in_region"], m["crossed_line"])),
+            "task_reward": jnp.sum(task_reward), "shaped_reward": jnp.sum(reward), "duration": jnp.sum(duration),
+            **update_metrics}
+        new_state = TrainState(
+            sac=sac_state, replay=replay, scheduler=scheduler, env_state=env_state,
+            episodes=EpisodeTracker(task_return=jnp.where(done, 0.0, task_return), steps=jnp.where(done, 0.0, steps)),
+            key=key, iteration=state.iteration + 1,
+            updates=state.updates + (config.updates_per_iteration if learn else 0))
+        return new_state, chunk_metrics
+
+    def run_chunk(state: TrainState, hp: HParams, learn: bool = True, iterations: int | None = None):
+        """Scan `iterations` (default chunk_iterations) iterations; metrics summed (losses averaged)."""
+        length = iterations or config.chunk_iterations
+        state, per_iteration = jax.lax.scan(lambda s, _: iteration(s, hp, learn), state, None, length=length)
+        sums = {k: jnp.sum(v) for k, v in per_iteration.items() if k not in UPDATE_METRICS}
+        means = {k: jnp.mean(per_iteration[k]) for k in UPDATE_METRICS}
+        return state, {**sums, **means, "iterations": jnp.asarray(length, jnp.float32)}
+
+    warmup = max(math.ceil(config.random_steps / n), math.ceil(config.batch_size / n))
+    # Rounded up to whole chunks, so every chunk runs the one compiled program.
+    chunks = math.ceil(max(0, math.ceil(config.total_steps / n) - warmup) / config.chunk_iterations)
+    total = warmup + chunks * config.chunk_iterations
+    return Learner(config=config, env=env, sac=sac, init=init, run_chunk=run_chunk,
+                   warmup_iterations=warmup, total_iterations=total)
+
+
+def summarize_chunk(metrics: dict, num_envs: int) -> dict:
+    """Host-side means of one chunk's summed metrics (numbers a person reads in logs)."""
+    m = {k: float(v) for k, v in metrics.items()}
+    episodes = max(m["episodes"], 1.0)
+    env_steps = m["iterations"] * num_envs
+    out = {
+        "episodes": m["episodes"],
+        "train_success": m["successes"] / episodes if m["episodes"] else float("nan"),
+        "train_return": m["episode_task_return"] / episodes if m["episodes"] else float("nan"),
+        "train_episode_steps": m["episode_steps"] / episodes if m["episodes"] else float("nan"),
+        "mean_duration": m["duration"] / env_steps,
+        "mean_task_reward": m["task_reward"] / env_steps,
+        "mean_shaped_reward": m["shaped_reward"] / env_steps,
+        "line_step_fraction": m["line_steps"] / env_steps,
+    }
+    out.update({k: m[k] for k in UPDATE_METRICS})
+    return out

@@ -1,0 +1,176 @@
+"""The host loop of one training run: compiled chunks, progress, logs, evaluation, checkpoints.
+
+A run folder `runs/<algo>-<time>/` holds config.json, metrics.jsonl, TensorBoard events, eval.json
+(the last evaluation), checkpoints/ (the whole carry) and policy.npz (the actor's parameters, for
+export without JAX). Ctrl-C saves the last completed chunk and exits cleanly; `resume=True`
+continues from the latest checkpoint exactly.
+"""
+
+import dataclasses
+import json
+import math
+import time
+from functools import partial
+from pathlib import Path
+from typing import Optional
+
+import jax
+import numpy as np
+
+from vtsrl import __version__, checkpoint
+from vtsrl.config import Config, HParams
+from vtsrl.evaluation import make_evaluator, summarize_evaluation
+from vtsrl.learner import Learner, make_learner, summarize_chunk
+
+
+@dataclasses.dataclass
+class RunResult:
+    run_dir: Path
+    state: object
+    evaluation: Optional[dict]
+    interrupted: bool
+    wall_seconds: float
+
+
+def default_run_dir(config: Config, root="runs") -> Path:
+    return Path(root) / f"{config.algo}-{time.strftime('%Y%m%d-%H%M%S')}"
+
+
+def flatten_params(params, prefix="") -> dict:
+    flat = {}
+    for name, value in params.items():
+        key = f"{prefix}/{name}" if prefix else name
+        if isinstance(value, dict) or hasattr(value, "items"):
+            flat.update(flatten_params(value, key))
+        else:
+            flat[key] = np.asarray(value)
+    return flat
+
+
+def save_policy(path: Path, learner: Learner, actor_params) -> None:
+    """The actor as plain arrays plus what a runtime needs to decode its output."""
+    c = learner.config
+    meta = {"algo": c.algo, "hidden_sizes": list(c.hidden_sizes), "action_size": c.action_size,
+            "obs_size": learner.env.observation_size, "d_min": c.d_min, "d_max": c.d_max,
+            "fixed_duration": c.fixed_duration, "static_hash": c.static_hash(), "version": __version__}
+    tmp = path.with_name(path.name + ".tmp.npz")
+    np.savez(tmp, __meta__=np.asarray(json.dumps(meta)), **flatten_params(actor_params))
+    tmp.replace(path)
+
+
+class _Logger:
+    def __init__(self, run_dir: Path, tensorboard: bool):
+        self.jsonl = run_dir / "metrics.jsonl"
+        self.writer = None
+        if tensorboard:
+            from tensorboardX import SummaryWriter
+
+            self.writer = SummaryWriter(str(run_dir / "tb"))
+
+    def truncate_after(self, iteration: int) -> None:
+        """Drop rows written after the checkpoint being resumed (they will be recomputed)."""
+        if not self.jsonl.exists():
+            return
+        rows = [line for line in self.jsonl.read_text().splitlines()
+                if line.strip() and json.loads(line).get("iteration", 0) <= iteration]
+        tmp = self.jsonl.with_name(self.jsonl.name + ".tmp")
+        tmp.write_text("".join(r + "\n" for r in rows))
+        tmp.replace(self.jsonl)
+
+    def log(self, row: dict) -> None:
+        with open(self.jsonl, "a") as f:
+            f.write(json.dumps(row) + "\n")
+        if self.writer is not None:
+            for k, v in row.items():
+                if isinstance(v, (int, float)) and math.isfinite(v) and k not in ("iteration", "env_steps"):
+                    self.writer.add_scalar(k, v, row["env_steps"])
+            self.writer.flush()
+
+    def close(self):
+        if self.writer is not None:
+            self.writer.close()
+
+
+def train(config: Config, run_dir: Optional[Path] = None, resume: bool = False, progress: bool = True,
+          tensorboard: bool = True, max_seconds: Optional[float] = None) -> RunResult:
+    """Train to config.total_steps (or until max_seconds of wall-clock), evaluating and checkpointing."""
+    started = time.perf_counter()
+    run_dir = Path(run_dir) if run_dir else default_run_dir(config)
+    ckpt_dir = run_dir / "checkpoints"
+    if resume and checkpoint.latest_step(ckpt_dir) is None:
+        raise FileNotFoundError(f"--resume: no checkpoint in {ckpt_dir}")
+    if resume:
+        checkpoint.check_compatible(ckpt_dir, config)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    checkpoint.write_json_atomic(run_dir / "config.json", {"config": config.to_dict(), "version": __version__})
+
+    learner = make_learner(config)
+    hp = HParams.from_config(config)
+    n = config.num_envs
+    init = jax.jit(learner.init)
+    warmup = jax.jit(partial(learner.run_chunk, learn=False, iterations=learner.warmup_iterations))
+    chunk = jax.jit(partial(learner.run_chunk, learn=True))
+    evaluate = jax.jit(make_evaluator(learner.env, learner.sac.actor, config.eval_seed, config.eval_tasks))
+    logger = _Logger(run_dir, tensorboard)
+
+    state = init(jax.random.PRNGKey(config.seed), hp)
+    if resume:
+        state, _ = checkpoint.restore(ckpt_dir, state, config)
+        logger.truncate_after(int(state.iteration))
+    else:
+        state, _ = warmup(state, hp)
+
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=learner.total_iterations * n, initial=int(state.iteration) * n, unit="step",
+                   dynamic_ncols=True, desc=config.algo)
+    evaluation, interrupted, chunks_done = None, False, 0
+    try:
+        while int(state.iteration) < learner.total_iterations:
+            if max_seconds is not None and time.perf_counter() - started > max_seconds:
+                break
+            t0 = time.perf_counter()
+            new_state, metrics = chunk(state, hp)
+            jax.block_until_ready(new_state)
+            state, chunks_done = new_state, chunks_done + 1
+            seconds = time.perf_counter() - t0
+            row = {"iteration": int(state.iteration), "env_steps": int(state.iteration) * n,
+                   "updates": int(state.updates), "wall_seconds": time.perf_counter() - started,
+                   "env_steps_per_second": float(metrics["iterations"]) * n / seconds,
+                   "alpha_m": float(state.scheduler.alpha_m), "alpha_eps": float(state.scheduler.alpha_eps),
+                   **summarize_chunk(metrics, n)}
+            last = int(state.iteration) >= learner.total_iterations
+            if chunks_done % config.eval_every_chunks == 0 or last:
+                evaluation = summarize_evaluation(evaluate(state.sac.actor_params), learner.env.goals)
+                row.update({"eval_success": evaluation["success_rate"],
+                            "eval_min_goal_success": evaluation["min_goal_success"],
+                            "eval_return": evaluation["return_mean"], "eval_energy": evaluation["energy_mean"],
+                            "eval_time": evaluation["time_mean"]})
+                checkpoint.write_json_atomic(run_dir / "eval.json", {**evaluation, "env_steps": row["env_steps"]})
+            logger.log(row)
+            if chunks_done % config.checkpoint_every_chunks == 0:
+                checkpoint.save(ckpt_dir, int(state.iteration), state, config)
+            if bar is not None:
+                bar.update(int(metrics["iterations"]) * n)
+                bar.set_postfix({
+                    "steps/s": f"{row['env_steps_per_second']:.0f}",
+                    "success": f"{row.get('eval_success', row['train_success']):.2f}",
+                    "return": f"{row['train_return']:.1f}", "alpha_m": f"{row['alpha_m']:.4f}",
+                    "alpha_eps": f"{row['alpha_eps']:.4f}"}, refresh=False)
+    except KeyboardInterrupt:
+        interrupted = True
+        print(f"\ninterrupted: saving the last completed chunk (iteration {int(state.iteration)}) to {ckpt_dir}")
+    finally:
+        if bar is not None:
+            bar.close()
+        logger.close()
+
+    checkpoint.save(ckpt_dir, int(state.iteration), state, config)
+    save_policy(run_dir / "policy.npz", learner, state.sac.actor_params)
+    if not interrupted and evaluation is None:
+        evaluation = summarize_evaluation(evaluate(state.sac.actor_params), learner.env.goals)
+        checkpoint.write_json_atomic(run_dir / "eval.json", {**evaluation, "env_steps": int(state.iteration) * n})
+    return RunResult(run_dir=run_dir, state=state, evaluation=evaluation, interrupted=interrupted,
+                     wall_seconds=time.perf_counter() - started)
