@@ -9,11 +9,17 @@ ALGO ?= moseac
 ARGS ?=
 TRAIN_FLAGS := $(if $(HZ),--hz $(HZ)) $(if $(STEPS),--steps $(STEPS)) $(if $(ENVS),--num-envs $(ENVS)) $(if $(SEED),--seed $(SEED))
 
-.PHONY: help venv test test-fast train bench demo dynamics clean
+PSI ?= 1e-5 3e-5 1e-4 3e-4 1e-3
+SEEDS ?= 3
+
+.PHONY: help venv test train sweep export bench demo dynamics clean
 
 help:
 	@echo "make train ALGO=moseac|seac|sac [HZ=20] [STEPS=N] [ENVS=N] [SEED=N] [ARGS='--field value ...']"
 	@echo "make test      run the test suite"
+	@echo "make sweep PSI=\"1e-5 1e-4\" SEEDS=3   one vmapped program over psi values and seeds"
+	@echo "make export RUN=runs/<run>           policy.onnx beside the run, verified"
+	@echo "make dynamics  generate robot data and train the Transformer dynamics model"
 	@echo "make bench     run the benchmarks (report in benchmarks/results/)"
 	@echo "make demo      draw a rollout of a scripted policy to runs/demo.png"
 
@@ -31,6 +37,16 @@ test: $(STAMP)
 
 train: $(STAMP)
 	$(PY) -m train train --algo $(ALGO) $(TRAIN_FLAGS) $(ARGS)
+
+sweep: $(STAMP)
+	$(PY) -m train sweep --field psi --values $(PSI) --seeds $(SEEDS) --algo $(ALGO) $(TRAIN_FLAGS) $(ARGS)
+
+export: $(STAMP)
+	@test -n "$(RUN)" || (echo "usage: make export RUN=runs/<run>" >&2; exit 2)
+	$(PY) -m train export --run $(RUN) $(ARGS)
+
+dynamics: $(STAMP)
+	$(PY) -m train dynamics $(or $(ARGS),bundle)
 
 bench: $(STAMP)
 	$(PY) -m benchmarks $(ARGS)

@@ -120,7 +120,7 @@ def test_log_one_minus_tanh_sq_is_stable():
 def _transitions(start, rows):
     v = jnp.arange(start, start + rows, dtype=jnp.float32)
     return Transition(obs=v[:, None], action=v[:, None], reward=v, task_reward=v, duration=v, next_obs=v[:, None],
-                      terminal=v)
+                      terminal=v, out_of_map=v, on_line=v)
 
 
 def test_replay_wraps_around_in_place():
@@ -148,7 +148,7 @@ def test_truncation_bootstraps_and_termination_does_not():
     state = learner.init(jax.random.PRNGKey(0), hp)
     batch = Transition(obs=jnp.zeros((2, 49)), action=jnp.zeros((2, 2)), reward=jnp.ones((2,)),
                        task_reward=jnp.ones((2,)), duration=jnp.ones((2,)), next_obs=jnp.ones((2, 49)),
-                       terminal=jnp.asarray([0.0, 1.0]))
+                       terminal=jnp.asarray([0.0, 1.0]), out_of_map=jnp.zeros((2,)), on_line=jnp.zeros((2,)))
     # With critics that output the target exactly, the loss is zero; compare targets directly.
     key = jax.random.PRNGKey(3)
     mean, log_std = learner.sac.actor.apply(state.sac.actor_params, batch.next_obs)
@@ -270,3 +270,37 @@ def test_learns_an_easy_variant():
         successes.append(summarize_evaluation(evaluate(state.sac.actor_params), env.goals)["success_rate"])
     assert untrained < 0.5
     assert max(successes[-3:]) >= 0.9, successes
+
+
+def test_relabeled_task_reward_with_the_true_goal_reproduces_the_env_reward():
+    env = LimoEnv(dynamics="kinematic", progress="delta", distance="geodesic")
+    keys = jax.random.split(jax.random.PRNGKey(5), 256)
+    state = jax.vmap(env.reset)(keys)
+    step = jax.jit(jax.vmap(env.step))
+    relabel = jax.jit(jax.vmap(env.relabeled_task_reward))
+    checked = 0
+    for k in jax.random.split(jax.random.PRNGKey(6), 20):
+        action = jax.random.uniform(k, (256, 3), minval=-1, maxval=1)
+        nxt = step(state, action)
+        p0 = state.pipeline_state.pose
+        p1 = nxt.info["final_obs"][:, 0:2] * 1.5
+        m = nxt.metrics
+        reward, success = relabel(jnp.stack([p0.x, p0.y], -1), p1, state.pipeline_state.goal_index,
+                                  m["out_of_map"] > 0, jnp.maximum(m["in_region"], m["crossed_line"]) > 0)
+        np.testing.assert_allclose(np.asarray(reward), np.asarray(nxt.reward), atol=1e-4)
+        np.testing.assert_array_equal(np.asarray(success), np.asarray(m["success"]) > 0)
+        checked += 256
+        state = nxt
+    assert checked == 20 * 256
+
+
+def test_relabeling_learner_trains_with_finite_losses():
+    config = Config(algo="moseac", progress="delta", relabel_fraction=0.5, total_steps=8 * 48, **TINY)
+    learner = make_learner(config)
+    hp = HParams.from_config(config)
+    state = learner.init(jax.random.PRNGKey(0), hp)
+    state, _ = jax.jit(partial(learner.run_chunk, learn=False, iterations=learner.warmup_iterations))(state, hp)
+    state, metrics = jax.jit(partial(learner.run_chunk, learn=True))(state, hp)
+    assert np.isfinite(float(metrics["critic_loss"]))
+    with pytest.raises(ValueError, match="relabel_fraction"):
+        Config(algo="moseac", progress="paper", relabel_fraction=0.5)

@@ -3,6 +3,8 @@
   train      train MOSEAC, SEAC or SAC (every Config field is a flag; see `train --help`)
   demo       draw a rollout of a scripted or random policy to a PNG
   dynamics   generate robot data, fit / fine-tune / import the Transformer dynamics model
+  sweep      many (psi, seed) runs as one compiled, vmapped program
+  export     the trained policy to ONNX, verified against JAX
 """
 
 import argparse
@@ -104,15 +106,19 @@ def main(argv=None) -> int:
     demo.add_argument("--steps", type=int, default=500)
     demo.set_defaults(handler=_demo)
 
-    dynamics = sub.add_parser("dynamics", help="robot data, Transformer fitting, fine-tuning, torch import",
-                              add_help=False)
-    dynamics.set_defaults(handler=None)
+    # Subcommands with their own parsers: everything after the name goes to their main(argv).
+    delegated = {"dynamics": ("train.dynamics", "robot data, Transformer fitting, fine-tuning, torch import"),
+                 "sweep": ("train.sweep", "train many (value, seed) pairs as one compiled, vmapped program"),
+                 "export": ("train.export", "export a run's policy to ONNX and verify it")}
+    for name, (_, help_text) in delegated.items():
+        sub.add_parser(name, help=help_text, add_help=False)
 
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv and argv[0] in delegated:
+        import importlib
+
+        return importlib.import_module(delegated[argv[0]][0]).main(argv[1:])
     args, rest = parser.parse_known_args(argv)
-    if args.command == "dynamics":
-        from train.dynamics import main as dynamics_main
-
-        return dynamics_main(rest)
     if rest:
         parser.error(f"unrecognized arguments: {' '.join(rest)}")
     return args.handler(args)

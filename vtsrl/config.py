@@ -31,6 +31,7 @@ class Config:
     progress: str = "paper"
     distance: str = "euclidean"
     start_heading: str = "facing_opening"
+    random_start_fraction: float = 0.0  # exploring starts in training (evaluation keeps the paper's start)
     # data collection and learning
     num_envs: int = 16
     updates_per_iteration: int = 4  # G gradient updates after each step of all envs
@@ -44,6 +45,7 @@ class Config:
     critic_lr: float = 3e-4
     alpha_lr: float = 3e-4
     init_alpha: float = 0.12  # entropy temperature; target entropy is -dim(A)
+    relabel_fraction: float = 0.0  # share of each batch relabeled with another goal (needs progress=delta)
     # SEAC reward weights
     alpha_task: float = 3.0
     seac_alpha_eps: float = 0.1
@@ -101,6 +103,7 @@ def validate(c: Config) -> None:
         ("progress", c.progress in ("paper", "delta"), "paper | delta"),
         ("distance", c.distance in ("euclidean", "geodesic"), "euclidean | geodesic"),
         ("start_heading", c.start_heading in ("facing_opening", "uniform"), "facing_opening | uniform"),
+        ("random_start_fraction", 0.0 <= c.random_start_fraction <= 1.0, "[0, 1]"),
         ("num_envs", c.num_envs >= 1, ">= 1"),
         ("updates_per_iteration", c.updates_per_iteration >= 1, ">= 1"),
         ("batch_size", c.batch_size >= 1, ">= 1"),
@@ -113,6 +116,8 @@ def validate(c: Config) -> None:
         ("critic_lr", c.critic_lr > 0, "> 0"),
         ("alpha_lr", c.alpha_lr >= 0, ">= 0"),
         ("init_alpha", c.init_alpha > 0, "> 0"),
+        ("relabel_fraction", 0.0 <= c.relabel_fraction <= 1.0 and (c.relabel_fraction == 0 or c.progress == "delta"),
+         "[0, 1], and 0 unless progress = delta"),
         ("alpha_task", c.alpha_task >= 0, ">= 0"),
         ("seac_alpha_eps", c.seac_alpha_eps >= 0, ">= 0"),
         ("alpha_tau", c.alpha_tau >= 0, ">= 0"),

@@ -29,7 +29,8 @@ def task_set(eval_seed: int, num_tasks: int, num_goals: int = NUM_GOALS):
 
 def make_evaluator(env: LimoEnv, actor: Actor, eval_seed: int, num_tasks: int) -> Callable:
     """-> evaluate(actor_params) -> dict of per-task arrays (success, steps, time, return, goal)."""
-    eval_env = LimoEnv(dataclasses.replace(env.config, auto_reset=False)) if env.config.auto_reset else env
+    # evaluation tasks start where the paper starts, whatever curriculum training used
+    eval_env = LimoEnv(dataclasses.replace(env.config, auto_reset=False, random_start_fraction=0.0))
     keys, goals = task_set(eval_seed, num_tasks, env.num_goals)
     max_steps = env.config.max_steps
 

@@ -14,6 +14,7 @@ import jax.numpy as jnp
 from flax import struct
 
 from envs.limo import LimoEnv
+from envs.limo.env import POSITION_SCALE
 from vtsrl.algorithms import env_config, shaped_reward
 from vtsrl.config import Config, HParams
 from vtsrl.networks import sample_action
@@ -73,13 +74,32 @@ def make_learner(config: Config, env: LimoEnv | None = None) -> Learner:
         example = Transition(
             obs=jnp.zeros((obs_size,)), action=jnp.zeros((action_size,)), reward=jnp.zeros(()),
             task_reward=jnp.zeros(()), duration=jnp.zeros(()), next_obs=jnp.zeros((obs_size,)),
-            terminal=jnp.zeros(()))
+            terminal=jnp.zeros(()), out_of_map=jnp.zeros(()), on_line=jnp.zeros(()))
         zero_i = jnp.zeros((), jnp.int32)
         return TrainState(
             sac=init_sac(sac, k_sac, obs_size, action_size, hp), replay=init_replay(example, capacity),
             scheduler=init_scheduler(n, config.k_update, hp.init_alpha_m), env_state=env_state,
             episodes=EpisodeTracker(task_return=jnp.zeros((n,)), steps=jnp.zeros((n,))),
             key=k_run, iteration=zero_i, updates=zero_i)
+
+    def relabel_goals(batch: Transition, key, scheduler, hp: HParams) -> Transition:
+        """Give a share of the batch another of the env's goals, with the task reward recomputed
+        exactly for it (it depends on positions and goal only) and the algorithm's shaping applied."""
+        k_pick, k_goal = jax.random.split(key)
+        pick = jax.random.uniform(k_pick, (config.batch_size,)) < config.relabel_fraction
+        goal_index = jax.random.randint(k_goal, (config.batch_size,), 0, env.num_goals)
+        p0 = batch.obs[:, 0:2] * POSITION_SCALE
+        p1 = batch.next_obs[:, 0:2] * POSITION_SCALE
+        task_reward, success = jax.vmap(env.relabeled_task_reward)(
+            p0, p1, goal_index, batch.out_of_map > 0, batch.on_line > 0)
+        reward = shaped_reward(config, task_reward, batch.duration, scheduler, hp)
+        goal_obs = jnp.asarray(env.goals)[goal_index] / POSITION_SCALE
+        swap = lambda new, old: jnp.where(pick[:, None], new, old)
+        return batch.replace(
+            obs=batch.obs.at[:, 2:4].set(swap(goal_obs, batch.obs[:, 2:4])),
+            next_obs=batch.next_obs.at[:, 2:4].set(swap(goal_obs, batch.next_obs[:, 2:4])),
+            reward=jnp.where(pick, reward, batch.reward), task_reward=jnp.where(pick, task_reward, batch.task_reward),
+            terminal=jnp.where(pick, jnp.maximum(batch.out_of_map, success.astype(jnp.float32)), batch.terminal))
 
     def iteration(state: TrainState, hp: HParams, learn: bool):
         key, k_act, k_upd = jax.random.split(state.key, 3)
@@ -94,12 +114,16 @@ def make_learner(config: Config, env: LimoEnv | None = None) -> Learner:
         reward = shaped_reward(config, task_reward, duration, state.scheduler, hp)
         replay = add_batch(state.replay, Transition(
             obs=obs, action=action, reward=reward, task_reward=task_reward, duration=duration,
-            next_obs=env_state.info["final_obs"], terminal=env_state.info["terminated"]))
+            next_obs=env_state.info["final_obs"], terminal=env_state.info["terminated"],
+            out_of_map=env_state.metrics["out_of_map"],
+            on_line=jnp.maximum(env_state.metrics["in_region"], env_state.metrics["crossed_line"])))
 
         sac_state, update_metrics = state.sac, {name: jnp.zeros(()) for name in UPDATE_METRICS}
         if learn:
             def one_update(s, k):
                 batch = sample(replay, jax.random.fold_in(k, 0), config.batch_size)
+                if config.relabel_fraction > 0:
+                    batch = relabel_goals(batch, jax.random.fold_in(k, 2), state.scheduler, hp)
                 return update(sac, s, batch, jax.random.fold_in(k, 1), hp)
 
             sac_state, per_update = jax.lax.scan(

@@ -19,6 +19,8 @@ class Transition:
     duration: jnp.ndarray
     next_obs: jnp.ndarray  # the observation the step ended on (before any auto-reset)
     terminal: jnp.ndarray  # 1.0 for a true termination; time limits are not terminal
+    out_of_map: jnp.ndarray  # goal-independent outcome flags, kept so a goal can be relabeled
+    on_line: jnp.ndarray
 
 
 @struct.dataclass

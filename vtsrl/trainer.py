@@ -58,6 +58,13 @@ def save_policy(path: Path, learner: Learner, actor_params) -> None:
     tmp.replace(path)
 
 
+def evaluation_row(evaluation: dict) -> dict:
+    """The numbers of a summarized evaluation that a metrics row carries (shared with sweeps)."""
+    return {"eval_success": evaluation["success_rate"], "eval_min_goal_success": evaluation["min_goal_success"],
+            "eval_return": evaluation["return_mean"], "eval_energy": evaluation["energy_mean"],
+            "eval_time": evaluation["time_mean"]}
+
+
 class _Logger:
     def __init__(self, run_dir: Path, tensorboard: bool):
         self.jsonl = run_dir / "metrics.jsonl"
@@ -144,10 +151,7 @@ def train(config: Config, run_dir: Optional[Path] = None, resume: bool = False, 
             last = int(state.iteration) >= learner.total_iterations
             if chunks_done % config.eval_every_chunks == 0 or last:
                 evaluation = summarize_evaluation(evaluate(state.sac.actor_params), learner.env.goals)
-                row.update({"eval_success": evaluation["success_rate"],
-                            "eval_min_goal_success": evaluation["min_goal_success"],
-                            "eval_return": evaluation["return_mean"], "eval_energy": evaluation["energy_mean"],
-                            "eval_time": evaluation["time_mean"]})
+                row.update(evaluation_row(evaluation))
                 checkpoint.write_json_atomic(run_dir / "eval.json", {**evaluation, "env_steps": row["env_steps"]})
             logger.log(row)
             if chunks_done % config.checkpoint_every_chunks == 0:

@@ -34,7 +34,7 @@ with contextlib.redirect_stdout(io.StringIO()):  # mujoco's optional-warp import
 
 from envs.limo import geometry, map_data
 from envs.limo.dynamics import HISTORY_LEN, NUM_INPUT_FEATURES, DynamicsModel, make_dynamics
-from envs.limo.geodesic import build_geodesic_field, geodesic_distance
+from envs.limo.geodesic import build_geodesic_field, free_start_points, geodesic_distance
 from envs.limo.kinematics import Pose, ackermann_step
 
 OBS_SIZE = 49
@@ -58,6 +58,9 @@ class LimoConfig:
     heading_noise: float = 0.1  # rad, half-width, for "facing_opening"
     goal_radius: float = 0.2
     goals: Optional[tuple] = None  # ((x, y), ...) to replace the map's 8 goals (easy variants, tests)
+    # Share of resets that start anywhere in free space with any heading ("exploring starts", a
+    # training curriculum); the rest, and every evaluation task, start at the paper's start.
+    random_start_fraction: float = 0.0
     reward_goal: float = 500.0
     reward_line: float = -30.0
     reward_boundary: float = -100.0
@@ -80,6 +83,8 @@ class LimoConfig:
         _require(self.goal_radius > 0, "goal_radius", self.goal_radius, "> 0")
         _require(self.goals is None or (len(self.goals) >= 1 and all(len(g) == 2 for g in self.goals)),
                  "goals", self.goals, "None or a non-empty sequence of (x, y) pairs")
+        _require(0.0 <= self.random_start_fraction <= 1.0, "random_start_fraction", self.random_start_fraction,
+                 "[0, 1]")
         _require(self.heading_noise >= 0, "heading_noise", self.heading_noise, ">= 0")
         _require(self.lidar_max_range > 0, "lidar_max_range", self.lidar_max_range, "> 0")
 
@@ -131,6 +136,7 @@ class LimoEnv(Env):
         goals = map_data.GOALS if self.config.goals is None else np.asarray(self.config.goals, np.float32)
         self._goals = jnp.asarray(goals)
         self._geodesic = build_geodesic_field(goals) if self.config.distance == "geodesic" else None
+        self._free_starts = jnp.asarray(free_start_points(goals)) if self.config.random_start_fraction > 0 else None
 
     # brax Env interface -------------------------------------------------------------------------
     @property
@@ -199,9 +205,7 @@ class LimoEnv(Env):
         reached = jnp.linalg.norm(p1 - limo.goal) <= cfg.goal_radius
         progress = (limo.start_distance if cfg.progress == "paper" else limo.last_distance) - distance
         on_line = crossed_line | in_region
-        reward = jnp.where(out_of_map, cfg.reward_boundary,
-                           jnp.where(on_line, cfg.reward_line, jnp.where(reached, cfg.reward_goal, progress)))
-        success = ~out_of_map & ~on_line & reached
+        reward, success = self._task_reward(out_of_map, on_line, reached, progress)
         terminated = out_of_map | success
         steps = limo.steps + 1
         truncated = ~terminated & (steps >= cfg.max_steps)
@@ -228,7 +232,25 @@ class LimoEnv(Env):
         return state.replace(pipeline_state=next_limo, obs=obs, reward=reward.astype(jnp.float32),
                              done=f32(done), metrics=metrics, info=info)
 
+    def relabeled_task_reward(self, p0, p1, goal_index, out_of_map, on_line):
+        """(R_t, success) of the move p0 -> p1 had the goal been goal_index: the task reward is a
+        function of positions and goal, so stored transitions can be relabeled with other goals.
+        Needs progress="delta" (the paper's d0 - d would also need the episode's start)."""
+        if self.config.progress != "delta":
+            raise ValueError("goal relabeling needs LimoConfig.progress='delta' (got 'paper')")
+        goal = self._goals[goal_index]
+        progress = self._distance(goal_index, goal, p0) - self._distance(goal_index, goal, p1)
+        reached = jnp.linalg.norm(p1 - goal) <= self.config.goal_radius
+        return self._task_reward(out_of_map, on_line, reached, progress)
+
     # pieces ---------------------------------------------------------------------------------------
+    def _task_reward(self, out_of_map, on_line, reached, progress):
+        """The paper's order: boundary, then lines (no termination), then goal, else progress."""
+        cfg = self.config
+        reward = jnp.where(out_of_map, cfg.reward_boundary,
+                           jnp.where(on_line, cfg.reward_line, jnp.where(reached, cfg.reward_goal, progress)))
+        return reward, ~out_of_map & ~on_line & reached
+
     def _decode(self, action):
         """Clipped action in [-1, 1] -> (duration s, V_target m/s, steering rad)."""
         cfg = self.config
@@ -244,12 +266,20 @@ class LimoEnv(Env):
 
     def _initial_state(self, rng) -> LimoState:
         cfg = self.config
-        # One draw of 4 uniforms (start x, y, heading, goal): auto-reset pays for it on every step.
+        # One draw of uniforms (start x, y, heading, goal, exploring start): auto-reset pays for it
+        # on every step.
         key, draw_key = jax.random.split(rng)
-        u = jax.random.uniform(draw_key, (4,), minval=-1.0, maxval=1.0)
+        u = jax.random.uniform(draw_key, (6,), minval=-1.0, maxval=1.0)
         start = jnp.asarray(map_data.START) + map_data.START_NOISE * u[:2]
         half_width = math.pi if cfg.start_heading == "uniform" else cfg.heading_noise
         heading = half_width * u[2]
+        if cfg.random_start_fraction > 0:
+            # exploring starts: anywhere in free space, any heading (training only; see LimoConfig)
+            explore = (u[4] + 1.0) * 0.5 < cfg.random_start_fraction
+            count = self._free_starts.shape[0]
+            pick = jnp.minimum(jnp.floor((u[5] + 1.0) * 0.5 * count), count - 1).astype(jnp.int32)
+            start = jnp.where(explore, self._free_starts[pick] + map_data.START_NOISE * u[:2], start)
+            heading = jnp.where(explore, math.pi * u[2], heading)
         num_goals = self._goals.shape[0]
         goal_index = jnp.minimum(jnp.floor((u[3] + 1.0) * 0.5 * num_goals), num_goals - 1).astype(jnp.int32)
         goal = self._goals[goal_index]

@@ -1,16 +1,19 @@
 """Geodesic distance to each goal around the enclosed regions, inside the boundary.
 
-Built once per env on a grid with Dijkstra over 8-connected free cells (scipy), then read in JAX by
-bilinear interpolation. Cells inside a region or outside the boundary get the distance of their
-nearest free cell plus the straight distance to it, so the field is finite and continuous enough to
-give a gradient back toward free space.
+Built once per env on a grid, then read in JAX by bilinear interpolation. A shortest path around
+polygonal regions bends only at their corners, so each free cell's value is exact: Dijkstra (scipy)
+over the corners and the goal, joined where they see each other, then for each cell the best of the
+goal seen directly and "straight to a visible corner + that corner's distance". (Dijkstra over
+8-connected cells, used before, overestimated straight free paths by up to 8 % and bent the
+gradient toward the 8 grid directions.) Cells inside a region or outside the boundary get the
+distance of their nearest free cell plus the straight distance to it, so the field is finite and
+continuous enough to give a gradient back toward free space.
 """
 
 import numpy as np
 import jax.numpy as jnp
 from flax import struct
 from scipy import ndimage
-from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra
 
 from envs.limo import map_data
@@ -45,35 +48,66 @@ class GeodesicField:
     spacing: float = struct.field(pytree_node=False)
 
 
+_INSET = 1e-6  # m: far above float64 rounding on a 3 m map, far below anything physical
+
+
+def _inset_edges(polygon):
+    """(n, 4) edges of `polygon` moved inward by _INSET. A segment between points outside the
+    polygon that touches one of them passes through the interior; one that only runs along an edge
+    or through a corner (a shortest path hugging a region) touches none."""
+    v = np.asarray(polygon, np.float64)
+    edge = np.roll(v, -1, axis=0) - v
+    twice_area = np.sum(v[:, 0] * np.roll(v[:, 1], -1) - np.roll(v[:, 0], -1) * v[:, 1])
+    inward = np.sign(twice_area) * np.stack([-edge[:, 1], edge[:, 0]], 1) / np.linalg.norm(edge, axis=1)[:, None]
+    n_in, n_out = np.roll(inward, 1, axis=0), inward  # normals of the edges into and out of each vertex
+    moved = v + _INSET * (n_in + n_out) / (1.0 + np.sum(n_in * n_out, axis=1, keepdims=True))
+    return np.concatenate([moved, np.roll(moved, -1, axis=0)], axis=1)
+
+
+def _sees(starts, end, edges):
+    """(N,) bool: does the segment from each of starts (N, 2) to end (2,) touch none of edges (E, 4)?"""
+    r = np.asarray(end, np.float64)[None, :] - starts  # (N, 2)
+    a, e = edges[None, :, :2], edges[None, :, 2:] - edges[None, :, :2]  # (1, E, 2)
+    w = a - starts[:, None, :]  # (N, E, 2)
+    denom = r[:, None, 0] * e[..., 1] - r[:, None, 1] * e[..., 0]
+    parallel = np.abs(denom) < 1e-15  # a collinear overlap must also touch a neighbouring edge
+    safe = np.where(parallel, 1.0, denom)
+    t = (w[..., 0] * e[..., 1] - w[..., 1] * e[..., 0]) / safe
+    u = (w[..., 0] * r[:, None, 1] - w[..., 1] * r[:, None, 0]) / safe
+    return ~np.any(~parallel & (t >= 0) & (t <= 1) & (u >= 0) & (u <= 1), axis=1)
+
+
 def build_geodesic_field(goals=map_data.GOALS, cells: int = 141) -> GeodesicField:
     coords = np.linspace(GRID_MIN, GRID_MAX, cells)
     spacing = float(coords[1] - coords[0])
     ys, xs = np.meshgrid(coords, coords, indexing="ij")
     free = free_mask(xs, ys)
-    index = -np.ones(free.shape, np.int64)
-    index[free] = np.arange(free.sum())
+    points = np.stack([xs[free], ys[free]], axis=1)
 
-    rows, cols, weights = [], [], []
-    for dr, dc in ((0, 1), (1, 0), (1, 1), (1, -1)):
-        a = index[max(0, -dr): cells - max(0, dr), max(0, -dc): cells - max(0, dc)]
-        b = index[max(0, dr): cells - max(0, -dr) or None, max(0, dc): cells - max(0, -dc) or None]
-        both = (a >= 0) & (b >= 0)
-        rows.append(a[both]), cols.append(b[both])
-        weights.append(np.full(both.sum(), spacing * np.hypot(dr, dc)))
-    n = int(free.sum())
-    graph = coo_matrix((np.concatenate(weights), (np.concatenate(rows), np.concatenate(cols))), shape=(n, n))
+    corners = np.concatenate([np.asarray(p, np.float64) for p in map_data.REGION_POLYGONS])
+    inset = [_inset_edges(p) for p in map_data.REGION_POLYGONS]
+    walls = np.concatenate(inset)
+    corner_gap = np.linalg.norm(corners[:, None] - corners[None], axis=2)
+    corner_graph = np.where(np.stack([_sees(corners, c, walls) for c in corners], 1), corner_gap, 0.0)
+    point_sees_corner = np.stack([_sees(points, c, walls) for c in corners], 1)  # (N, C)
+    point_to_corner = np.linalg.norm(points[:, None] - corners[None], axis=2)
 
     # Nearest free cell of every cell, for filling the non-free ones.
     separation, (near_r, near_c) = ndimage.distance_transform_edt(~free, return_indices=True)
     fields = []
-    for gx, gy in np.asarray(goals, dtype=np.float64):
-        # The goal may sit within a cell of the boundary: start from its nearest free cell.
-        gr, gc = int(round((gy - GRID_MIN) / spacing)), int(round((gx - GRID_MIN) / spacing))
-        gr, gc = near_r[gr, gc], near_c[gr, gc]
-        source_offset = np.hypot(coords[gc] - gx, coords[gr] - gy)
-        d_free = dijkstra(graph, directed=False, indices=index[gr, gc]) + source_offset
+    for goal in np.asarray(goals, dtype=np.float64):
+        # A goal inside a region sees out of it: leave that region's walls out of the goal's sight lines.
+        goal_walls = np.concatenate([w for p, w in zip(map_data.REGION_POLYGONS, inset)
+                                     if not _points_in_polygon(goal[0], goal[1], p)] or [np.zeros((0, 4))])
+        graph = np.zeros((len(corners) + 1,) * 2)
+        graph[:-1, :-1] = corner_graph
+        graph[:-1, -1] = graph[-1, :-1] = np.where(_sees(corners, goal, goal_walls),
+                                                   np.linalg.norm(corners - goal, axis=1), 0.0)
+        corner_distance = dijkstra(graph, directed=False, indices=len(corners))[:-1]
+        via_corner = np.where(point_sees_corner, point_to_corner + corner_distance[None], np.inf).min(axis=1)
+        direct = np.where(_sees(points, goal, goal_walls), np.linalg.norm(points - goal, axis=1), np.inf)
         field = np.full(free.shape, np.inf)
-        field[free] = d_free
+        field[free] = np.minimum(direct, via_corner)
         field = field[near_r, near_c] + separation * spacing
         fields.append(field)
     return GeodesicField(distances=jnp.asarray(np.stack(fields), jnp.float32), origin=GRID_MIN, spacing=spacing)
@@ -90,3 +124,19 @@ def geodesic_distance(field: GeodesicField, goal_index, point):
     top = grid[r0, c0] * (1 - tx) + grid[r0, c0 + 1] * tx
     bottom = grid[r0 + 1, c0] * (1 - tx) + grid[r0 + 1, c0 + 1] * tx
     return top * (1 - ty) + bottom * ty
+
+
+def free_start_points(goals, spacing: float = 0.05, line_margin: float = 0.12, goal_margin: float = 0.35):
+    """Grid points in free space at least line_margin from every line and goal_margin from every
+    goal: the exploring-starts distribution (a start inside a goal circle would end at once)."""
+    coords = np.arange(GRID_MIN, GRID_MAX + 1e-9, spacing)
+    ys, xs = np.meshgrid(coords, coords, indexing="ij")
+    points = np.stack([xs.ravel(), ys.ravel()], axis=1)
+    keep = free_mask(points[:, 0], points[:, 1])
+    for x0, y0, x1, y1 in map_data.ALL_SEGMENTS.astype(np.float64):
+        d = np.array([x1 - x0, y1 - y0])
+        t = np.clip(((points - [x0, y0]) @ d) / (d @ d), 0.0, 1.0)
+        keep &= np.linalg.norm(points - ([x0, y0] + t[:, None] * d), axis=1) >= line_margin
+    for g in np.asarray(goals, np.float64):
+        keep &= np.linalg.norm(points - g, axis=1) >= goal_margin
+    return points[keep].astype(np.float32)
