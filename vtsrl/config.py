@@ -45,6 +45,7 @@ class Config:
     critic_lr: float = 3e-4
     alpha_lr: float = 3e-4
     init_alpha: float = 0.12  # entropy temperature; target entropy is -dim(A)
+    reward_scale: float = 1.0  # the learner optimises reward_scale * R (brax's reward_scaling)
     relabel_fraction: float = 0.0  # share of each batch relabeled with another goal (needs progress=delta)
     # SEAC reward weights
     alpha_task: float = 3.0
@@ -116,6 +117,7 @@ def validate(c: Config) -> None:
         ("critic_lr", c.critic_lr > 0, "> 0"),
         ("alpha_lr", c.alpha_lr >= 0, ">= 0"),
         ("init_alpha", c.init_alpha > 0, "> 0"),
+        ("reward_scale", c.reward_scale > 0, "> 0"),
         ("relabel_fraction", 0.0 <= c.relabel_fraction <= 1.0 and (c.relabel_fraction == 0 or c.progress == "delta"),
          "[0, 1], and 0 unless progress = delta"),
         ("alpha_task", c.alpha_task >= 0, ">= 0"),
@@ -144,7 +146,7 @@ def config_from_dict(values: dict) -> Config:
 
 
 # Scalars that the compiled program takes as traced inputs: a sweep may vary these.
-SWEEPABLE = ("psi", "alpha_max", "gamma", "tau", "actor_lr", "critic_lr", "alpha_lr", "init_alpha",
+SWEEPABLE = ("psi", "alpha_max", "gamma", "tau", "actor_lr", "critic_lr", "alpha_lr", "init_alpha", "reward_scale",
              "alpha_task", "seac_alpha_eps", "alpha_tau", "init_alpha_m")
 
 
@@ -158,6 +160,7 @@ class HParams:
     critic_lr: jnp.ndarray
     alpha_lr: jnp.ndarray
     init_alpha: jnp.ndarray
+    reward_scale: jnp.ndarray
     alpha_task: jnp.ndarray
     seac_alpha_eps: jnp.ndarray
     alpha_tau: jnp.ndarray

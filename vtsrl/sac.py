@@ -67,13 +67,14 @@ def init_sac(sac: SAC, key, obs_size: int, action_size: int, hp: HParams) -> SAC
         alpha_opt=_with_lr(sac.alpha_optimizer.init(log_alpha), hp.alpha_lr))
 
 
-def critic_loss(critic_params, sac: SAC, state: SACState, batch: Transition, key, gamma):
+def critic_loss(critic_params, sac: SAC, state: SACState, batch: Transition, key, gamma, reward_scale=1.0):
     mean, log_std = sac.actor.apply(state.actor_params, batch.next_obs)
     next_action, next_log_prob = sample_action(key, mean, log_std)
     next_q = jnp.min(sac.critic.apply(state.target_critic_params, batch.next_obs, next_action), axis=-1)
     alpha = jnp.exp(state.log_alpha)
     # terminal is 0 for time limits, so truncated episodes bootstrap
-    target = batch.reward + gamma * (1.0 - batch.terminal) * (next_q - alpha * next_log_prob)
+    # reward_scale multiplies the algorithm's reward here only: the scheduler and logs see R itself
+    target = reward_scale * batch.reward + gamma * (1.0 - batch.terminal) * (next_q - alpha * next_log_prob)
     q = sac.critic.apply(critic_params, batch.obs, batch.action)
     error = q - jax.lax.stop_gradient(target)[:, None]
     return 0.5 * jnp.mean(jnp.sum(error**2, axis=-1)), jnp.mean(q)
@@ -93,7 +94,7 @@ def alpha_loss(log_alpha, log_prob, target_entropy):
 def update(sac: SAC, state: SACState, batch: Transition, key, hp: HParams):
     k_critic, k_actor = jax.random.split(key)
     (c_loss, q_mean), c_grads = jax.value_and_grad(critic_loss, has_aux=True)(
-        state.critic_params, sac, state, batch, k_critic, hp.gamma)
+        state.critic_params, sac, state, batch, k_critic, hp.gamma, hp.reward_scale)
     c_updates, critic_opt = sac.critic_optimizer.update(c_grads, state.critic_opt)
     critic_params = optax.apply_updates(state.critic_params, c_updates)
 

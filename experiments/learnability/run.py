@@ -1,0 +1,108 @@
+"""Learnability study (issue 5): train named candidate configs for a wall-clock budget over seeds,
+recording success on the fixed 100-task evaluation against wall-clock and env steps.
+
+    python -m experiments.learnability.run --candidates paper delta_geodesic full --seeds 0 1 2 --minutes 8
+    python -m experiments.learnability.run --report      # table.md and curves.png from results/
+
+Every run writes runs/learnability/<candidate>-s<seed>/ (a normal run folder); the report reads
+their metrics.jsonl. Runs are sequential unless --parallel, and the table says which.
+"""
+
+import argparse
+import json
+import math
+from pathlib import Path
+
+HERE = Path(__file__).parent
+RUNS = Path("runs/learnability")
+
+BASE = dict(dynamics="kinematic", total_steps=50_000_000, eval_every_chunks=2)
+# Each candidate changes a few fields of Config; "paper" is the literal reward of the paper.
+CANDIDATES = {
+    "paper": {},
+    "delta_geodesic": dict(progress="delta", distance="geodesic"),
+    "delta_geodesic_g99": dict(progress="delta", distance="geodesic", gamma=0.99),
+    "relabel": dict(progress="delta", distance="geodesic", gamma=0.99, relabel_fraction=0.5),
+    "explore": dict(progress="delta", distance="geodesic", gamma=0.99, random_start_fraction=0.5),
+    "full": dict(progress="delta", distance="geodesic", gamma=0.99, relabel_fraction=0.5,
+                 random_start_fraction=0.5),
+    "full_small": dict(progress="delta", distance="geodesic", gamma=0.99, relabel_fraction=0.5,
+                       random_start_fraction=0.5, hidden_sizes=(256, 256)),
+}
+
+
+def run_candidate(name: str, seed: int, minutes: float, algo: str, overrides: dict) -> Path:
+    from vtsrl.config import Config
+    from vtsrl.trainer import train
+
+    config = Config(algo=algo, seed=seed, **{**BASE, **CANDIDATES[name], **overrides})
+    run_dir = RUNS / f"{algo}-{name}-s{seed}"
+    train(config, run_dir=run_dir, progress=False, tensorboard=False, max_seconds=minutes * 60)
+    return run_dir
+
+
+def load_curves(run_dir: Path):
+    rows = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines() if line.strip()]
+    return [r for r in rows if "eval_success" in r]
+
+
+def report(out_dir: Path = HERE / "results") -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    groups: dict[str, list] = {}
+    for run_dir in sorted(RUNS.glob("*-s*")):
+        if (run_dir / "metrics.jsonl").exists():
+            groups.setdefault(run_dir.name.rsplit("-s", 1)[0], []).append((run_dir, load_curves(run_dir)))
+    lines = ["| candidate | seeds | minutes | env steps | updates | final success (per seed) | best success | "
+             "min per-goal success (final) |", "|---|---|---|---|---|---|---|---|"]
+    fig, ax = plt.subplots(figsize=(8, 5))
+    for name, runs in groups.items():
+        finals = [c[-1] for _, c in runs if c]
+        if not finals:
+            continue
+        per_seed = ", ".join(f"{f['eval_success']:.2f}" for f in finals)
+        best = max(max(r["eval_success"] for r in c) for _, c in runs if c)
+        lines.append(f"| {name} | {len(finals)} | {sum(f['wall_seconds'] for f in finals) / len(finals) / 60:.1f} | "
+                     f"{sum(f['env_steps'] for f in finals) / len(finals):,.0f} | "
+                     f"{sum(f['updates'] for f in finals) / len(finals):,.0f} | {per_seed} | {best:.2f} | "
+                     f"{', '.join(f'{f['eval_min_goal_success']:.2f}' for f in finals)} |")
+        for i, (_, c) in enumerate(runs):
+            ax.plot([r["wall_seconds"] / 60 for r in c], [r["eval_success"] for r in c],
+                    color=f"C{list(groups).index(name) % 10}", alpha=0.8, label=name if i == 0 else None)
+    ax.set_xlabel("wall-clock (min)")
+    ax.set_ylabel("success on the 100 evaluation tasks")
+    ax.set_ylim(-0.02, 1.02)
+    ax.grid(alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(out_dir / "curves.png", dpi=120)
+    (out_dir / "table.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--candidates", nargs="*", default=[], choices=sorted(CANDIDATES))
+    parser.add_argument("--seeds", nargs="*", type=int, default=[0])
+    parser.add_argument("--minutes", type=float, default=8.0)
+    parser.add_argument("--algo", default="moseac")
+    parser.add_argument("--num-envs", type=int, default=None)
+    parser.add_argument("--updates-per-iteration", type=int, default=None)
+    parser.add_argument("--report", action="store_true")
+    args = parser.parse_args(argv)
+    overrides = {k: v for k, v in (("num_envs", args.num_envs), ("updates_per_iteration", args.updates_per_iteration))
+                 if v is not None}
+    for name in args.candidates:
+        for seed in args.seeds:
+            print(f"{name} seed {seed}: {run_candidate(name, seed, args.minutes, args.algo, overrides)}", flush=True)
+    if args.report or not args.candidates:
+        report()
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

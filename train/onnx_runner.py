@@ -1,0 +1,148 @@
+"""`python -m train.onnx_runner --run runs/<run>`: the exported policy.onnx driving LimoEnv, closed loop.
+
+onnxruntime computes each action on the host, as on the robot; the env step stays jitted and the
+tasks are batched, so one onnxruntime call serves every task at a step. The tasks are the run's
+evaluation tasks (config.json's eval_seed and eval_tasks, normally 100) and the episode rules are
+those of vtsrl.evaluation.make_evaluator, so success, energy and time are directly comparable with
+the JAX evaluation of the same policy, which the runner also computes and compares against.
+"""
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from train.export import ONNX_FILE, ExportError, _session, load_run
+from vtsrl.policy import encode_action, unflatten
+
+TIME_TOLERANCE_S = 1e-4  # float32 sums of up to 500 durations, in two different orders of rounding
+
+
+def _run_config(run_dir: Path):
+    from vtsrl.config import config_from_dict
+
+    path = run_dir / "config.json"
+    if not path.exists():
+        raise ExportError(f"run folder {run_dir} is incomplete: no config.json (the env and tasks come from it)")
+    return config_from_dict(json.loads(path.read_text())["config"])
+
+
+def _eval_env(config):
+    from envs.limo import LimoEnv
+    from vtsrl.algorithms import env_config
+
+    return LimoEnv(env_config(config, auto_reset=False))
+
+
+def run_onnx(run_dir, onnx_path=None, num_tasks=None, eval_seed=None) -> dict:
+    """-> per-task arrays (success, steps, time, return, goal_index) of the ONNX policy."""
+    import jax
+    import jax.numpy as jnp
+
+    from vtsrl.evaluation import task_set
+
+    run_dir = Path(run_dir)
+    onnx_path = Path(onnx_path) if onnx_path else run_dir / ONNX_FILE
+    if not onnx_path.exists():
+        raise ExportError(f"{onnx_path} does not exist: export it first (python -m train.export --run {run_dir})")
+    _, meta = load_run(run_dir)
+    config = _run_config(run_dir)
+    num_tasks = num_tasks or config.eval_tasks
+    eval_seed = config.eval_seed if eval_seed is None else eval_seed
+    env = _eval_env(config)
+    keys, goals = task_set(eval_seed, num_tasks, env.num_goals)
+    session = _session(str(onnx_path))
+
+    @jax.jit
+    def step(carry, action):
+        # make_evaluator's loop body, with the action coming from outside the trace
+        state, ended, steps, time, ret, success = carry
+        nxt = jax.vmap(env.step)(state, action)
+        live = ~ended
+        steps = steps + live
+        time = time + jnp.where(live, nxt.metrics["duration"], 0.0)
+        ret = ret + jnp.where(live, nxt.reward, 0.0)
+        success = jnp.where(live, nxt.metrics["success"], success)
+        state = jax.tree.map(lambda a, b: jnp.where(live.reshape(live.shape + (1,) * (a.ndim - 1)), a, b), nxt, state)
+        return state, ended | (nxt.done > 0), steps, time, ret, success
+
+    zeros = jnp.zeros((num_tasks,))
+    carry = (jax.jit(jax.vmap(env.reset_to_goal))(keys, goals), jnp.zeros((num_tasks,), bool), zeros, zeros,
+             zeros, zeros)
+    for _ in range(env.config.max_steps):
+        if bool(jnp.all(carry[1])):
+            break
+        (robot,) = session.run(["action"], {"obs": np.asarray(carry[0].obs, np.float32)})
+        # back to the env's [-1, 1] action: LimoEnv decodes it to the same robot units again
+        carry = step(carry, jnp.asarray(encode_action(robot, meta)))
+    _, _, steps, time, ret, success = carry
+    return {"success": np.asarray(success), "steps": np.asarray(steps), "time": np.asarray(time),
+            "return": np.asarray(ret), "goal_index": np.asarray(goals)}
+
+
+def run_jax(run_dir, num_tasks=None, eval_seed=None) -> dict:
+    """-> per-task arrays of the JAX evaluation (make_evaluator) of the run's policy.npz."""
+    import jax
+
+    from vtsrl.evaluation import make_evaluator
+    from vtsrl.networks import Actor
+
+    run_dir = Path(run_dir)
+    flat, meta = load_run(run_dir)
+    config = _run_config(run_dir)
+    env = _eval_env(config)
+    evaluate = make_evaluator(env, Actor(tuple(meta["hidden_sizes"]), int(meta["action_size"])),
+                              config.eval_seed if eval_seed is None else eval_seed, num_tasks or config.eval_tasks)
+    return {k: np.asarray(v) for k, v in jax.jit(evaluate)(unflatten(flat)).items()}
+
+
+def compare(onnx_tasks: dict, jax_tasks: dict) -> list:
+    """Per-task differences that matter (success, step count, time beyond float rounding); [] if none."""
+    problems = []
+    for i in range(len(jax_tasks["success"])):
+        o, j = {k: v[i] for k, v in onnx_tasks.items()}, {k: v[i] for k, v in jax_tasks.items()}
+        if (o["success"] > 0.5) != (j["success"] > 0.5) or o["steps"] != j["steps"] or \
+                not abs(o["time"] - j["time"]) <= TIME_TOLERANCE_S:
+            problems.append(f"task {i} (goal {int(j['goal_index'])}): onnx success {o['success']:.0f}, "
+                            f"{o['steps']:.0f} steps, {o['time']:.4f} s; jax {j['success']:.0f}, "
+                            f"{j['steps']:.0f} steps, {j['time']:.4f} s")
+    return problems
+
+
+def main(argv=None) -> int:
+    from vtsrl.evaluation import summarize_evaluation
+
+    parser = argparse.ArgumentParser(prog="python -m train.onnx_runner", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--run", type=Path, required=True, help="run folder, runs/<algo>-<time>")
+    parser.add_argument("--onnx", type=Path, default=None, help=f"exported policy (default: RUN/{ONNX_FILE})")
+    parser.add_argument("--tasks", type=int, default=None, help="evaluation tasks (default: the run's eval_tasks)")
+    parser.add_argument("--no-compare", action="store_true", help="skip the JAX evaluation and the comparison")
+    args = parser.parse_args(argv)
+    try:
+        onnx_tasks = run_onnx(args.run, args.onnx, args.tasks)
+        jax_tasks = None if args.no_compare else run_jax(args.run, args.tasks)
+        goals = _eval_env(_run_config(Path(args.run))).goals
+    except ExportError as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+    rows = [("onnx", summarize_evaluation(onnx_tasks, goals))]
+    if jax_tasks is not None:
+        rows.append(("jax", summarize_evaluation(jax_tasks, goals)))
+    for name, s in rows:
+        print(f"{name:>4}: {s['tasks']} tasks, success {s['success_rate']:.2%}, energy {s['energy_mean']:.2f} "
+              f"actions/task, time {s['time_mean']:.3f} s/task (over solved tasks, or all when none is)")
+    if jax_tasks is None:
+        return 0
+    problems = compare(onnx_tasks, jax_tasks)
+    if problems:
+        print(f"MISMATCH on {len(problems)} task(s):\n  " + "\n  ".join(problems[:20]), file=sys.stderr)
+        return 1
+    print("onnx and jax agree on every task (success, steps, time)")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
