@@ -23,7 +23,8 @@ def env_config(config: Config, **overrides) -> LimoConfig:
     values = dict(
         dynamics=DEFAULT_DYNAMICS if config.dynamics == "default" else config.dynamics,
         fixed_duration=config.fixed_duration, d_min=config.d_min, d_max=config.d_max,
-        max_steps=config.max_episode_steps, progress=config.progress, distance=config.distance,
+        max_steps=config.max_episode_steps, progress=config.progress, progress_scale=config.progress_scale,
+        distance=config.distance,
         start_heading=config.start_heading, random_start_fraction=config.random_start_fraction)
     values.update(overrides)
     return LimoConfig(**values)

@@ -29,6 +29,7 @@ class Config:
     d_max: float = 0.5
     max_episode_steps: int = 500
     progress: str = "paper"
+    progress_scale: float = 1.0  # reward per meter of progress (the paper's: 1)
     distance: str = "euclidean"
     start_heading: str = "facing_opening"
     random_start_fraction: float = 0.0  # exploring starts in training (evaluation keeps the paper's start)
@@ -104,6 +105,7 @@ def validate(c: Config) -> None:
         ("progress", c.progress in ("paper", "delta"), "paper | delta"),
         ("distance", c.distance in ("euclidean", "geodesic"), "euclidean | geodesic"),
         ("start_heading", c.start_heading in ("facing_opening", "uniform"), "facing_opening | uniform"),
+        ("progress_scale", c.progress_scale > 0, "> 0"),
         ("random_start_fraction", 0.0 <= c.random_start_fraction <= 1.0, "[0, 1]"),
         ("num_envs", c.num_envs >= 1, ">= 1"),
         ("updates_per_iteration", c.updates_per_iteration >= 1, ">= 1"),

@@ -53,6 +53,7 @@ class LimoConfig:
     d_max: float = 0.5
     max_steps: int = 500
     progress: str = "paper"  # "paper": d0 - d ; "delta": d_prev - d
+    progress_scale: float = 1.0  # meters of progress -> reward; the paper's is 1
     distance: str = "euclidean"  # or "geodesic": around the enclosed regions
     start_heading: str = "facing_opening"  # or "uniform"
     heading_noise: float = 0.1  # rad, half-width, for "facing_opening"
@@ -80,6 +81,7 @@ class LimoConfig:
                  self.fixed_duration, "None or > 0 seconds")
         _require(isinstance(self.max_steps, int) and self.max_steps >= 1, "max_steps", self.max_steps,
                  "an integer >= 1")
+        _require(self.progress_scale > 0, "progress_scale", self.progress_scale, "> 0")
         _require(self.goal_radius > 0, "goal_radius", self.goal_radius, "> 0")
         _require(self.goals is None or (len(self.goals) >= 1 and all(len(g) == 2 for g in self.goals)),
                  "goals", self.goals, "None or a non-empty sequence of (x, y) pairs")
@@ -211,10 +213,12 @@ class LimoEnv(Env):
         truncated = ~terminated & (steps >= cfg.max_steps)
         done = terminated | truncated
 
-        next_key, reset_key = jax.random.split(limo.key)
+        # The fresh start's draw and the next key come from one threefry call; the moved state
+        # takes that next key too (the draws of later steps come from its own subkeys).
+        fresh = self._initial_state(limo.key)
         moved = limo.replace(
             pose=pose, last_distance=distance, last_duration=duration, last_command=jnp.stack([v_target, delta]),
-            history=window, history_valid=valid, steps=steps, elapsed=limo.elapsed + duration, key=next_key)
+            history=window, history_valid=valid, steps=steps, elapsed=limo.elapsed + duration, key=fresh.key)
         final_obs = self._observe(moved)
         f32 = lambda x: x.astype(jnp.float32)
         metrics = {
@@ -223,9 +227,9 @@ class LimoEnv(Env):
             "episode_steps": f32(steps), "goal_index": f32(limo.goal_index),
         }
         if cfg.auto_reset:
-            fresh = self._initial_state(reset_key)
             next_limo = jax.tree.map(lambda a, b: jnp.where(done, a, b), fresh, moved)
-            obs = jnp.where(done, self._observe(fresh), final_obs)
+            # Only the envs that reset cast the fresh start's rays (1.6x faster at 4,096 envs).
+            obs = jnp.where(done, self._observe(fresh, lidar_where=done), final_obs)
         else:
             next_limo, obs = moved, final_obs
         info = dict(state.info, truncation=f32(truncated), terminated=f32(terminated), final_obs=final_obs)
@@ -248,7 +252,8 @@ class LimoEnv(Env):
         """The paper's order: boundary, then lines (no termination), then goal, else progress."""
         cfg = self.config
         reward = jnp.where(out_of_map, cfg.reward_boundary,
-                           jnp.where(on_line, cfg.reward_line, jnp.where(reached, cfg.reward_goal, progress)))
+                           jnp.where(on_line, cfg.reward_line,
+                                     jnp.where(reached, cfg.reward_goal, cfg.progress_scale * progress)))
         return reward, ~out_of_map & ~on_line & reached
 
     def _decode(self, action):
@@ -267,9 +272,8 @@ class LimoEnv(Env):
     def _initial_state(self, rng) -> LimoState:
         cfg = self.config
         # One draw of uniforms (start x, y, heading, goal, exploring start): auto-reset pays for it
-        # on every step.
-        key, draw_key = jax.random.split(rng)
-        u = jax.random.uniform(draw_key, (6,), minval=-1.0, maxval=1.0)
+        # on every step, so the new key and the draw come from one threefry call.
+        key, u = _split_uniform(rng, 6)
         start = jnp.asarray(map_data.START) + map_data.START_NOISE * u[:2]
         half_width = math.pi if cfg.start_heading == "uniform" else cfg.heading_noise
         heading = half_width * u[2]
@@ -292,11 +296,17 @@ class LimoEnv(Env):
             history=jnp.zeros((HISTORY_LEN, NUM_INPUT_FEATURES), jnp.float32),
             history_valid=jnp.zeros((HISTORY_LEN,), bool), steps=jnp.zeros((), jnp.int32), elapsed=zero, key=key)
 
-    def _observe(self, limo: LimoState) -> jnp.ndarray:
+    def _observe(self, limo: LimoState, lidar_where=None) -> jnp.ndarray:
+        """The observation; with `lidar_where` (a bool), its lidar part only where that is set
+        (zeros elsewhere), which under vmap casts rays for those envs alone."""
         cfg = self.config
         position = jnp.stack([limo.pose.x, limo.pose.y])
-        lidar = geometry.lidar_points(position, limo.pose.theta, NUM_RAYS, self._lidar_segments,
-                                       cfg.lidar_max_range)
+        if lidar_where is None:
+            lidar = geometry.lidar_points(position, limo.pose.theta, NUM_RAYS, self._lidar_segments,
+                                           cfg.lidar_max_range)
+        else:
+            lidar = geometry.lidar_points_where(lidar_where, position, limo.pose.theta, NUM_RAYS,
+                                                 self._lidar_segments, cfg.lidar_max_range)
         return jnp.concatenate([
             position / POSITION_SCALE,
             limo.goal / POSITION_SCALE,
@@ -306,6 +316,16 @@ class LimoEnv(Env):
             limo.last_command,
             lidar.reshape(-1) / POSITION_SCALE,
         ]).astype(jnp.float32)
+
+
+def _split_uniform(key, n):
+    """(a new key, n uniforms in [-1, 1)) from one threefry call: split's extra keys are random
+    words, turned into floats as jax.random.uniform does (23 mantissa bits)."""
+    words_per_key = jax.random.key_data(key).shape[-1]
+    keys = jax.random.split(key, 1 + -(-n // words_per_key))
+    words = jax.random.key_data(keys[1:]).reshape(-1)[:n]
+    unit = jax.lax.bitcast_convert_type((words >> 9) | np.uint32(0x3F800000), jnp.float32) - 1.0
+    return keys[0], 2.0 * unit - 1.0
 
 
 def _wrap_angle(theta):
