@@ -6,6 +6,7 @@ plus a boolean mask of which rows are real. Right after a reset only the last ro
 others are zero (the mask says so); the model must not read meaning into zero rows.
 """
 
+import os
 from typing import Callable, Protocol
 
 import jax.numpy as jnp
@@ -39,10 +40,16 @@ class KinematicDynamics:
 # Named models beyond "kinematic" register a loader here (the Transformer, the MLP surrogate),
 # so the env can be built from a string without importing every model.
 _REGISTRY: dict[str, Callable[[], DynamicsModel]] = {"kinematic": KinematicDynamics}
+# Reads a checkpoint path into a model; registered by envs.limo.dynamics_models.
+_PATH_LOADER: list[Callable[[str], DynamicsModel]] = []
 
 
 def register_dynamics(name: str, loader: Callable[[], DynamicsModel]) -> None:
     _REGISTRY[name] = loader
+
+
+def register_path_loader(loader: Callable[[str], DynamicsModel]) -> None:
+    _PATH_LOADER[:] = [loader]
 
 
 def available_dynamics() -> tuple[str, ...]:
@@ -51,11 +58,15 @@ def available_dynamics() -> tuple[str, ...]:
 
 def make_dynamics(spec) -> DynamicsModel:
     """A name from the registry, a path to a checkpoint (handled by registered loaders), or a model."""
+    if isinstance(spec, os.PathLike):
+        spec = os.fspath(spec)
     if not isinstance(spec, str):
         return spec
     if spec in _REGISTRY:
         return _REGISTRY[spec]()
+    if _PATH_LOADER and os.path.exists(spec):
+        return _PATH_LOADER[0](spec)
     raise ValueError(
         f"dynamics={spec!r} is not known; allowed values: {', '.join(available_dynamics())}, "
-        "or a DynamicsModel instance"
+        "a path to a dynamics checkpoint, or a DynamicsModel instance"
     )

@@ -40,7 +40,7 @@ from envs.limo.kinematics import Pose, ackermann_step
 OBS_SIZE = 49
 NUM_RAYS = 20
 POSITION_SCALE = 1.5  # positions, goals and lidar points are divided by this in the observation
-DEFAULT_DYNAMICS = "kinematic"  # the bundled Transformer replaces this once it ships
+DEFAULT_DYNAMICS = "transformer"  # the bundled model, envs/limo/assets/transformer.msgpack
 
 
 @dataclasses.dataclass(frozen=True)

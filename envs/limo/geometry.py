@@ -4,9 +4,13 @@ Every function broadcasts over segments (and rays) with array ops only, so `vmap
 environments turns each into one fused rays x segments computation.
 """
 
+import functools
+
 import jax.numpy as jnp
 import numpy as np
 from flax import struct
+
+from envs.limo import masked
 
 _PARALLEL_EPS = 1e-9
 
@@ -15,11 +19,9 @@ def _cross(ax, ay, bx, by):
     return ax * by - ay * bx
 
 
-def ray_distances(origin, directions, segments, max_range):
-    """Distance along each ray to the nearest segment, or max_range where none is hit.
+def _pair_hits(origin, directions, segments, max_range):
+    """(S, R) distance along each ray to each segment, max_range where it misses.
 
-    origin (2,), directions (R, 2) unit vectors, segments (S, 4) as (x0, y0, x1, y1).
-    Returns (R,) distances in [0, max_range]; never NaN (parallel rays count as misses).
     Pairs are laid out (S, R), rays on the minor axis, so the min over segments vectorizes
     across rays (1.6x faster on CPU than rays-major).
     """
@@ -33,51 +35,125 @@ def ray_distances(origin, directions, segments, max_range):
     t = _cross(wx, wy, ex, ey) * inv  # distance along the ray (unit directions)
     u = _cross(wx, wy, dx, dy) * inv  # position along the segment, 0..1
     hit = (~parallel) & (t >= 0.0) & (u >= 0.0) & (u <= 1.0)
-    return jnp.min(jnp.where(hit, t, max_range), axis=0).clip(0.0, max_range)
+    return jnp.where(hit, t, max_range)
+
+
+def ray_distances(origin, directions, segments, max_range):
+    """Distance along each ray to the nearest segment, or max_range where none is hit.
+
+    origin (2,), directions (R, 2) unit vectors, segments (S, 4) as (x0, y0, x1, y1).
+    Returns (R,) distances in [0, max_range]; never NaN (parallel rays count as misses).
+    The general case; `lidar_distances` on a `SegmentSet` is the fast path for maps.
+    """
+    return jnp.min(_pair_hits(origin, directions, segments, max_range), axis=0,
+                   initial=max_range).clip(0.0, max_range)
+
+
+@struct.dataclass
+class LineFamily:
+    """Parallel segments, grouped by the line each lies on.
+
+    A ray meets every line of a family with one multiply by its precomputed 1 / (n . d), instead
+    of a division per ray-segment pair, and collinear segments share that t: the map's 28 segments
+    lie on 20 lines in 4 directions.
+    """
+
+    normal: tuple = struct.field(pytree_node=False)  # unit n (static floats); a line is n . p = offset
+    tangent: tuple = struct.field(pytree_node=False)  # unit e, along the lines
+    offset: jnp.ndarray  # (L, 1)
+    lo: jnp.ndarray  # (K, L, 1) the segments' spans along e; lines with fewer than K segments are
+    hi: jnp.ndarray  # padded with empty spans (lo = inf, hi = -inf)
 
 
 @struct.dataclass
 class SegmentSet:
-    """Segments split by orientation, because a ray meets an axis-aligned segment with one multiply
-    by the ray's precomputed 1/dx or 1/dy instead of a division per ray-segment pair."""
+    """The lidar's view of a segment list: line families, plus the segments that share no
+    direction with another (tested pair by pair)."""
 
-    vertical: jnp.ndarray  # (V, 3): x, y_low, y_high
-    horizontal: jnp.ndarray  # (H, 3): y, x_low, x_high
+    families: tuple  # of LineFamily
     general: jnp.ndarray  # (G, 4): x0, y0, x1, y1
 
     @classmethod
     def from_segments(cls, segments) -> "SegmentSet":
-        seg = np.asarray(segments, np.float32)
-        is_vertical = seg[:, 0] == seg[:, 2]
-        is_horizontal = (seg[:, 1] == seg[:, 3]) & ~is_vertical
-        v, h = seg[is_vertical], seg[is_horizontal]
-        vertical = np.stack([v[:, 0], np.minimum(v[:, 1], v[:, 3]), np.maximum(v[:, 1], v[:, 3])], axis=1)
-        horizontal = np.stack([h[:, 1], np.minimum(h[:, 0], h[:, 2]), np.maximum(h[:, 0], h[:, 2])], axis=1)
-        general = seg[~is_vertical & ~is_horizontal]
-        return cls(jnp.asarray(vertical.reshape(-1, 3)), jnp.asarray(horizontal.reshape(-1, 3)),
-                   jnp.asarray(general.reshape(-1, 4)))
+        seg = np.asarray(segments, np.float32).reshape(-1, 4).astype(np.float64)
+        d = seg[:, 2:4] - seg[:, 0:2]
+        length = np.linalg.norm(d, axis=1)
+        unit = d / np.where(length > 0, length, 1.0)[:, None]
+        unit[(unit[:, 0] < 0) | ((unit[:, 0] == 0) & (unit[:, 1] < 0))] *= -1.0  # one sign per direction
+        # Directions within 1e-6 share a family (the map's are exact; float32 endpoints make
+        # others differ by ~1e-8, and 1e-6 rad moves a 3 m segment's end by 3e-6 m); a
+        # zero-length segment has none and goes to the general pairs, where it never hits.
+        groups: list = []
+        for i in range(len(seg)):
+            if length[i] == 0:
+                groups.append([i])
+                continue
+            group = next((g for g in groups if length[g[0]] > 0 and np.abs(unit[g[0]] - unit[i]).max() < 1e-6), None)
+            if group is None:
+                groups.append([i])
+            else:
+                group.append(i)
+        families, general = [], []
+        for members in groups:
+            if len(members) < 2:
+                general.extend(members)
+                continue
+            families.append(_line_family(seg[members], unit[members[0]]))
+        return cls(tuple(families), jnp.asarray(seg[sorted(general)].reshape(-1, 4), jnp.float32))
 
 
-def _axis_aligned_hits(origin_along, origin_across, inv_along, d_across, lines, max_range):
-    """Nearest t per ray against segments at along-coordinate lines[:, 0], spanning lines[:, 1:3]
-    in the across-coordinate. inv_along (1, R) is 1/d_along, 0 where the ray runs parallel."""
-    t = (lines[:, 0:1] - origin_along) * inv_along  # (n, R): rays on the minor axis, as above
-    across = origin_across + t * d_across
-    hit = (inv_along != 0.0) & (t >= 0.0) & (across >= lines[:, 1:2]) & (across <= lines[:, 2:3])
-    return jnp.min(jnp.where(hit, t, max_range), axis=0, initial=max_range)
+def _line_family(seg, tangent) -> LineFamily:
+    normal = np.array([-tangent[1], tangent[0]])
+    offsets = np.float32(seg[:, 0:2] @ normal)
+    a, b = seg[:, 0:2] @ tangent, seg[:, 2:4] @ tangent
+    lines: dict = {}
+    for offset, lo, hi in zip(offsets, np.minimum(a, b), np.maximum(a, b)):
+        lines.setdefault(float(offset), []).append((lo, hi))
+    width = max(len(spans) for spans in lines.values())
+    lo = np.full((width, len(lines), 1), np.inf, np.float32)
+    hi = np.full((width, len(lines), 1), -np.inf, np.float32)
+    for j, spans in enumerate(lines.values()):
+        for k, (low, high) in enumerate(spans):
+            lo[k, j, 0], hi[k, j, 0] = low, high
+    static = lambda v: tuple(float(np.float32(c)) for c in v)  # noqa: E731
+    return LineFamily(static(normal), static(tangent), jnp.asarray(list(lines), jnp.float32).reshape(-1, 1),
+                      jnp.asarray(lo), jnp.asarray(hi))
+
+
+def _project(x, y, unit):
+    """unit . (x, y) with the static unit vector's zero and +-1 components folded away, so an
+    axis-aligned family costs what the old per-axis code did."""
+    terms = []
+    for c, v in zip(unit, (x, y)):
+        if c != 0.0:
+            terms.append(v if c == 1.0 else -v if c == -1.0 else c * v)
+    return terms[0] + terms[1] if len(terms) == 2 else terms[0]
+
+
+def _family_hits(origin, dx, dy, family: LineFamily, max_range):
+    """(L, R) distance along each ray to each line's nearest span, max_range where it misses."""
+    along = _project(dx, dy, family.normal)  # (R,)
+    # A ray parallel to the lines divides by NaN, so every comparison below fails: a miss.
+    inv = 1.0 / jnp.where(jnp.abs(along) < _PARALLEL_EPS, jnp.nan, along)
+    t = (family.offset - _project(origin[0], origin[1], family.normal)) * inv  # (L, R)
+    across = _project(origin[0], origin[1], family.tangent) + t * _project(dx, dy, family.tangent)
+    inside = None  # over the K span slots of a line (at most 3 on the map), not over segments
+    for lo, hi in zip(family.lo, family.hi):
+        slot = (across >= lo) & (across <= hi)
+        inside = slot if inside is None else inside | slot
+    return jnp.where((t >= 0.0) & inside, t, max_range)
 
 
 def lidar_distances(origin, directions, segment_set: SegmentSet, max_range):
     """(R,) distance to the nearest hit of each unit-direction ray, max_range where none is hit."""
-    dx, dy = directions[None, :, 0], directions[None, :, 1]  # (1, R)
-    inv_dx = jnp.where(jnp.abs(dx) < _PARALLEL_EPS, 0.0, 1.0 / jnp.where(dx == 0.0, 1.0, dx))
-    inv_dy = jnp.where(jnp.abs(dy) < _PARALLEL_EPS, 0.0, 1.0 / jnp.where(dy == 0.0, 1.0, dy))
-    t_vertical = _axis_aligned_hits(origin[0], origin[1], inv_dx, dy, segment_set.vertical, max_range)
-    t_horizontal = _axis_aligned_hits(origin[1], origin[0], inv_dy, dx, segment_set.horizontal, max_range)
-    t = jnp.minimum(t_vertical, t_horizontal)
+    dx, dy = directions[:, 0], directions[:, 1]
+    hits = [_family_hits(origin, dx, dy, family, max_range) for family in segment_set.families]
     if segment_set.general.shape[0]:
-        t = jnp.minimum(t, ray_distances(origin, directions, segment_set.general, max_range))
-    return jnp.clip(t, 0.0, max_range)
+        hits.append(_pair_hits(origin, directions, segment_set.general, max_range))
+    if not hits:
+        return jnp.full(dx.shape, max_range, dx.dtype)
+    # One min over every line at once: XLA CPU reduces the concatenation in a single pass.
+    return jnp.clip(jnp.min(jnp.concatenate(hits, axis=0), axis=0), 0.0, max_range)
 
 
 def ray_directions(heading, num_rays):
@@ -86,8 +162,21 @@ def ray_directions(heading, num_rays):
     One cos/sin of the heading rotates precomputed ray angles (cheaper than num_rays of each)."""
     base = np.arange(num_rays) * (2.0 * np.pi / num_rays)
     cos_b, sin_b = jnp.asarray(np.cos(base), jnp.float32), jnp.asarray(np.sin(base), jnp.float32)
-    c, s = jnp.cos(heading), jnp.sin(heading)
+    c, s = _materialized(jnp.cos(heading), jnp.sin(heading))
     return jnp.stack([c * cos_b - s * sin_b, s * cos_b + c * sin_b], axis=1)
+
+
+_SELECT = np.eye(2, 8, dtype=np.float32)
+
+
+def _materialized(c, s):
+    """(c, s), unchanged, through a reduce. XLA CPU fuses elementwise producers into every
+    consumer, so without it the heading's cos and sin (and the wrap and kinematics before them)
+    were recomputed for each of the (lines x rays) elements of the lidar kernels; a reduce's
+    output is computed once per env (1.14x on a 4,096-env step). The padded width 8 keeps XLA
+    from rewriting the reduce into adds, which it would fuse again."""
+    cs = jnp.sum(jnp.stack([c, s])[:, None] * _SELECT, axis=1)  # the only non-zero term is itself
+    return cs[0], cs[1]
 
 
 def lidar_points(origin, heading, num_rays, segment_set: SegmentSet, max_range):
@@ -95,6 +184,18 @@ def lidar_points(origin, heading, num_rays, segment_set: SegmentSet, max_range):
     directions = ray_directions(heading, num_rays)
     distances = lidar_distances(origin, directions, segment_set, max_range)
     return origin[None, :] + distances[:, None] * directions
+
+
+def lidar_points_where(mask, origin, heading, num_rays, segment_set: SegmentSet, max_range):
+    """`lidar_points` where `mask` is set, zeros elsewhere; under `jax.vmap` only the masked envs
+    cast rays (envs/limo/masked.py). Auto-reset uses it for the fresh starts' observations."""
+    return _lidar_points_where(num_rays, float(max_range))(mask, origin, heading, segment_set)
+
+
+@functools.lru_cache(maxsize=None)
+def _lidar_points_where(num_rays, max_range):
+    return masked.compute_where(lambda origin, heading, segment_set: lidar_points(
+        origin, heading, num_rays, segment_set, max_range))
 
 
 def segment_crossings(p0, p1, segments):

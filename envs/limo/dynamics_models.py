@@ -1,0 +1,95 @@
+"""Registers the learned dynamics models ("transformer", "mlp", checkpoint paths) and reads/writes their files.
+
+Kept light on purpose: `import envs.limo` imports this module, so flax, orbax and the model code are
+imported only when a model is actually loaded, and never torch.
+
+A model file holds the flax variables {"params": ..., "norm": {"mean", "std", "out_scale"}}; which
+model it is (Transformer or MLP, and the MLP's widths) is read from the parameter tree itself.
+Two containers:
+- `*.msgpack`: one file (flax.serialization), optionally stored as float16 to keep the bundled
+  models small; loaded as float32. This is what `assets/` ships.
+- any other path: an orbax checkpoint directory, as `dynamics_fit` writes for the best epoch.
+"""
+
+import os
+from pathlib import Path
+
+from envs.limo.dynamics import register_dynamics, register_path_loader
+
+ASSETS = Path(__file__).resolve().parent / "assets"
+BUNDLED_TRANSFORMER = ASSETS / "transformer.msgpack"
+BUNDLED_MLP = ASSETS / "mlp.msgpack"
+
+
+def save_variables(path, variables, float16: bool = False) -> None:
+    import numpy as np
+    import jax
+
+    path = Path(path)
+    host = jax.tree.map(lambda a: np.asarray(a, np.float16 if float16 else np.float32), variables)
+    if path.suffix == ".msgpack":
+        from flax import serialization
+
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(path.name + ".tmp")
+        tmp.write_bytes(serialization.msgpack_serialize(host))
+        os.replace(tmp, path)  # a reader never sees half a file
+    else:
+        import orbax.checkpoint as ocp
+
+        checkpointer = ocp.StandardCheckpointer()
+        checkpointer.save(path.absolute(), host, force=True)
+        checkpointer.wait_until_finished()
+
+
+def load_variables(path) -> dict:
+    import numpy as np
+    import jax
+
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"dynamics checkpoint {str(path)!r} does not exist")
+    if path.suffix == ".msgpack":
+        from flax import serialization
+
+        tree = serialization.msgpack_restore(path.read_bytes())
+    else:
+        import orbax.checkpoint as ocp
+
+        tree = ocp.StandardCheckpointer().restore(path.absolute())
+    if not (isinstance(tree, dict) and {"params", "norm"} <= set(tree)):
+        raise ValueError(f"{str(path)!r} is not a dynamics model file: expected keys 'params' and 'norm', "
+                         f"found {sorted(tree) if isinstance(tree, dict) else type(tree).__name__}")
+    return jax.tree.map(lambda a: jax.numpy.asarray(np.asarray(a, np.float32)), tree)
+
+
+def model_from_variables(variables, chunk_size=None):
+    """The DynamicsModel for a variables tree: Transformer if it has encoder layers, else the MLP."""
+    params = variables["params"]
+    if "layer_0" in params:
+        from envs.limo.transformer import DEFAULT_CHUNK, TransformerDynamics
+
+        return TransformerDynamics(variables, chunk_size=chunk_size or DEFAULT_CHUNK)
+    if "hidden_0" in params:
+        from envs.limo.mlp_dynamics import MLPDynamics
+
+        return MLPDynamics(variables)
+    raise ValueError(f"unknown dynamics parameter tree with top-level keys {sorted(params)}")
+
+
+def load_model(path, chunk_size=None):
+    return model_from_variables(load_variables(path), chunk_size)
+
+
+def _bundled(path):
+    def loader():
+        if not path.exists():
+            raise FileNotFoundError(f"the bundled dynamics model {path} is missing; build it with "
+                                    "`python -m train dynamics bundle` (see experiments/dynamics/README.md)")
+        return load_model(path)
+    return loader
+
+
+register_dynamics("transformer", _bundled(BUNDLED_TRANSFORMER))
+register_dynamics("mlp", _bundled(BUNDLED_MLP))
+register_path_loader(load_model)

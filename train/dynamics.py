@@ -1,0 +1,294 @@
+"""`python -m train dynamics <command>`: data, fitting, fine-tuning, torch import and evaluation of
+the learned dynamics models. The recipe behind the bundled models and the results table is in
+experiments/dynamics/README.md.
+
+Commands:
+  generate      write a CSV of the ground-truth robot simulator (default or shifted robot)
+  fit           train a Transformer from scratch on a CSV (70/15/15 split), best epoch with orbax
+  fine-tune     progressive unfreezing of a trained Transformer on another CSV
+  distill       train the MLP surrogate to match a Transformer's outputs
+  import-torch  convert a state_dict of the authors' SimpleTransformer to our checkpoint
+  evaluate      held-out position RMSE (mm) of a model and of the nominal model on a CSV
+  bundle        the recipe of the shipped models: data, fit, float16 export, distillation
+  shift-study   the fine-tuning comparison on the shifted robot: (a) none, (b) fine-tuned, (c) scratch
+"""
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from envs.limo import dynamics_data, dynamics_fit, robot_sim
+from envs.limo.dynamics_models import BUNDLED_MLP, BUNDLED_TRANSFORMER, load_variables, save_variables
+
+RESULTS = Path("experiments/dynamics/results.json")
+ROBOTS = {"default": robot_sim.DEFAULT_ROBOT, "shifted": robot_sim.SHIFTED_ROBOT}
+
+
+# Pieces ------------------------------------------------------------------------------------------
+
+def generate_data(rows: int, seed: int, robot: str = "default", out=None, fmt: str = "ours"):
+    data = robot_sim.generate(rows, seed, ROBOTS[robot])
+    if out is not None:
+        Path(out).parent.mkdir(parents=True, exist_ok=True)
+        dynamics_data.write_csv(out, data, fmt)
+    return data
+
+
+def splits(data):
+    return dynamics_data.split(dynamics_data.make_windows(data))
+
+
+def _data(path_or_data):
+    if isinstance(path_or_data, dynamics_data.DynamicsData):
+        return path_or_data
+    return dynamics_data.read_csv(path_or_data)
+
+
+def apply_for(variables):
+    if "layer_0" in variables["params"]:
+        return dynamics_fit.TRANSFORMER_APPLY
+    from envs.limo import mlp_dynamics
+
+    return mlp_dynamics.MLP_APPLY
+
+
+def rmse_of(variables, windows) -> float:
+    return dynamics_fit.rmse_mm(dynamics_fit.evaluate(apply_for(variables), variables, windows))
+
+
+def nominal_rmse(windows) -> float:
+    return dynamics_fit.rmse_mm(dynamics_fit.evaluate(dynamics_fit.nominal_apply, None, windows))
+
+
+def fit_transformer(data, out_dir, max_epochs: int = 200, seed: int = 0, cfg=None, desc="fit",
+                    max_minutes=None):
+    """From scratch on `data` (a CSV path or DynamicsData): returns (FitResult, test windows)."""
+    train, val, test = splits(_data(data))
+    cfg = cfg or dynamics_fit.FitConfig(max_epochs=max_epochs,
+                                        max_seconds=None if max_minutes is None else 60.0 * max_minutes)
+    key_init, key_fit = jax.random.split(jax.random.key(seed))
+    variables = dynamics_fit.init_transformer(key_init, dynamics_fit.input_stats(train))
+    result = dynamics_fit.fit(dynamics_fit.TRANSFORMER_APPLY, variables, train, val, key_fit, cfg,
+                              checkpoint_dir=out_dir, desc=desc)
+    return result, test
+
+
+def fine_tune_transformer(init, data, out_dir, max_epochs_per_stage: int = 200, seed: int = 0):
+    train, val, test = splits(_data(data))
+    variables = load_variables(init) if not isinstance(init, dict) else init
+    cfg = dynamics_fit.FitConfig(max_epochs=max_epochs_per_stage)
+    result, stages = dynamics_fit.fine_tune(dynamics_fit.TRANSFORMER_APPLY, variables, train, val,
+                                            jax.random.key(seed), cfg, checkpoint_dir=out_dir)
+    return result, stages, test
+
+
+def distill_mlp(teacher, data, out, max_epochs: int = 200, seed: int = 0):
+    from envs.limo import mlp_dynamics
+
+    train, val, test = splits(_data(data))
+    teacher_vars = load_variables(teacher) if not isinstance(teacher, dict) else teacher
+    result = mlp_dynamics.distill(teacher_vars, train, val, jax.random.key(seed),
+                                  dynamics_fit.FitConfig(max_epochs=max_epochs, batch_size=256))
+    if out is not None:
+        save_variables(out, result.variables)
+    return result, test
+
+
+def import_torch(state_dict_path, out):
+    import torch
+
+    from envs.limo.torch_import import convert_state_dict
+
+    state = torch.load(state_dict_path, map_location="cpu", weights_only=True)
+    variables = convert_state_dict(state)
+    save_variables(out, variables)
+    return variables
+
+
+def record(section: str, payload: dict, path: Path = RESULTS) -> None:
+    """Merge one command's results into the results JSON (so each number keeps its command)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    results = json.loads(path.read_text()) if path.exists() else {}
+    results[section] = payload
+    path.write_text(json.dumps(results, indent=2, sort_keys=True) + "\n")
+
+
+# Recipes -----------------------------------------------------------------------------------------
+
+def bundle(rows: int, max_epochs: int, seed: int, workdir: Path, skip_mlp: bool = False,
+           max_minutes=None) -> dict:
+    t0 = time.time()
+    data = generate_data(rows, seed, "default", workdir / "default.csv")
+    result, test = fit_transformer(data, workdir / "transformer_best", max_epochs, seed, desc="bundle",
+                                   max_minutes=max_minutes)
+    fit_s = time.time() - t0
+    save_variables(BUNDLED_TRANSFORMER, result.variables, float16=True)
+    shipped = load_variables(BUNDLED_TRANSFORMER)
+    out = {
+        "rows": rows, "seed": seed, "max_epochs": max_epochs, "max_minutes": max_minutes,
+        "epochs_run": result.epochs,
+        "wall_s_generate_and_fit": round(fit_s, 1), "test_windows": len(test),
+        "nominal_rmse_mm": nominal_rmse(test),
+        "transformer_float32_rmse_mm": rmse_of(result.variables, test),
+        "transformer_bundled_float16_rmse_mm": rmse_of(shipped, test),
+        "history_rmse_mm": [[round(float(np.sqrt(2 * a) * 1e3), 3), round(float(np.sqrt(2 * b) * 1e3), 3)]
+                            for a, b in result.history],
+        "asset_bytes": BUNDLED_TRANSFORMER.stat().st_size,
+    }
+    record("bundle", out)
+    if not skip_mlp:
+        out["mlp"] = distill_recipe(data, seed)
+    return out
+
+
+def distill_recipe(data, seed: int, max_epochs: int = 200) -> dict:
+    t0 = time.time()
+    teacher = load_variables(BUNDLED_TRANSFORMER)
+    result, test = distill_mlp(teacher, data, None, max_epochs, seed)
+    save_variables(BUNDLED_MLP, result.variables, float16=True)
+    shipped = load_variables(BUNDLED_MLP)
+    out = {"epochs_run": result.epochs, "wall_s": round(time.time() - t0, 1),
+           "mlp_bundled_float16_rmse_mm": rmse_of(shipped, test),
+           "transformer_bundled_float16_rmse_mm": rmse_of(teacher, test),
+           "nominal_rmse_mm": nominal_rmse(test), "asset_bytes": BUNDLED_MLP.stat().st_size}
+    record("distill", out)
+    return out
+
+
+def shift_study(base, small_rows: int, test_rows: int, max_epochs_per_stage: int, scratch_epochs: int,
+                seed: int, workdir: Path) -> dict:
+    """(a) the base model, (b) it fine-tuned, (c) a model from scratch on the same small shifted set,
+    all on a separate held-out shifted set."""
+    small = generate_data(small_rows, seed + 1, "shifted", workdir / "shifted_small.csv")
+    held_out = dynamics_data.make_windows(generate_data(test_rows, seed + 2, "shifted",
+                                                        workdir / "shifted_test.csv"))
+    base_vars = load_variables(base)
+    out = {"small_rows": small_rows, "test_rows": test_rows, "base": str(base),
+           "nominal_rmse_mm": nominal_rmse(held_out), "a_no_fine_tune_rmse_mm": rmse_of(base_vars, held_out)}
+    t0 = time.time()
+    tuned, stages, _ = fine_tune_transformer(base_vars, small, workdir / "shifted_fine_tuned",
+                                             max_epochs_per_stage, seed)
+    out["b_fine_tuned_rmse_mm"] = rmse_of(tuned.variables, held_out)
+    out["b_stages"] = [{"trainable": list(g), "best_val_rmse_mm": float(np.sqrt(2 * loss) * 1e3), "epochs": e}
+                       for g, loss, e in stages]
+    out["b_wall_s"] = round(time.time() - t0, 1)
+    t0 = time.time()
+    scratch, _ = fit_transformer(small, workdir / "shifted_scratch", scratch_epochs, seed, desc="scratch")
+    out["c_scratch_rmse_mm"] = rmse_of(scratch.variables, held_out)
+    out["c_epochs_run"] = scratch.epochs
+    out["c_wall_s"] = round(time.time() - t0, 1)
+    record("shift_study", out)
+    return out
+
+
+# Command line ------------------------------------------------------------------------------------
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m train dynamics", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("generate", help="simulated robot data to CSV")
+    p.add_argument("--rows", type=int, default=50_000)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--robot", choices=sorted(ROBOTS), default="default")
+    p.add_argument("--format", choices=("ours", "original"), default="ours")
+    p.add_argument("--out", required=True)
+
+    p = sub.add_parser("fit", help="train a Transformer from scratch")
+    p.add_argument("--data", required=True)
+    p.add_argument("--out", required=True, help="orbax checkpoint directory (best validation epoch)")
+    p.add_argument("--max-epochs", type=int, default=200)
+    p.add_argument("--seed", type=int, default=0)
+
+    p = sub.add_parser("fine-tune", help="progressive unfreezing on new data")
+    p.add_argument("--init", required=True, help="checkpoint to start from (orbax dir or .msgpack)")
+    p.add_argument("--data", required=True)
+    p.add_argument("--out", required=True)
+    p.add_argument("--max-epochs-per-stage", type=int, default=200)
+    p.add_argument("--seed", type=int, default=0)
+
+    p = sub.add_parser("distill", help="train the MLP surrogate on a Transformer's outputs")
+    p.add_argument("--teacher", required=True)
+    p.add_argument("--data", required=True)
+    p.add_argument("--out", required=True)
+    p.add_argument("--max-epochs", type=int, default=200)
+    p.add_argument("--seed", type=int, default=0)
+
+    p = sub.add_parser("import-torch", help="state_dict of the authors' SimpleTransformer -> checkpoint")
+    p.add_argument("state_dict")
+    p.add_argument("--out", required=True, help="orbax directory, or a .msgpack file")
+
+    p = sub.add_parser("evaluate", help="position RMSE (mm) on a CSV")
+    p.add_argument("--model", required=True, help="checkpoint path or 'transformer' / 'mlp' (bundled)")
+    p.add_argument("--data", required=True)
+    p.add_argument("--split", choices=("all", "test"), default="test")
+
+    p = sub.add_parser("bundle", help="build the shipped models (see experiments/dynamics/README.md)")
+    p.add_argument("--rows", type=int, default=50_000)
+    p.add_argument("--max-epochs", type=int, default=15)
+    p.add_argument("--max-minutes", type=float, default=20.0,
+                   help="wall-clock budget of the fit: no epoch starts after it")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--workdir", default="runs/dynamics")
+    p.add_argument("--skip-mlp", action="store_true")
+
+    p = sub.add_parser("distill-bundled", help="distill the shipped MLP from the shipped Transformer")
+    p.add_argument("--rows", type=int, default=50_000)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--max-epochs", type=int, default=200)
+
+    p = sub.add_parser("shift-study", help="fine-tuning comparison on the shifted robot")
+    p.add_argument("--base", default=str(BUNDLED_TRANSFORMER))
+    p.add_argument("--small-rows", type=int, default=4_000)
+    p.add_argument("--test-rows", type=int, default=10_000)
+    p.add_argument("--max-epochs-per-stage", type=int, default=20)
+    p.add_argument("--scratch-epochs", type=int, default=100)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--workdir", default="runs/dynamics")
+
+    args = parser.parse_args(argv)
+    if args.command == "generate":
+        data = generate_data(args.rows, args.seed, args.robot, args.out, args.format)
+        print(f"wrote {len(data)} rows to {args.out}")
+    elif args.command == "fit":
+        result, test = fit_transformer(args.data, args.out, args.max_epochs, args.seed)
+        print(json.dumps({"epochs": result.epochs, "test_rmse_mm": rmse_of(result.variables, test),
+                          "nominal_rmse_mm": nominal_rmse(test), "checkpoint": args.out}))
+    elif args.command == "fine-tune":
+        result, stages, test = fine_tune_transformer(args.init, args.data, args.out, args.max_epochs_per_stage,
+                                                     args.seed)
+        print(json.dumps({"epochs": result.epochs, "test_rmse_mm": rmse_of(result.variables, test),
+                          "checkpoint": args.out}))
+    elif args.command == "distill":
+        result, test = distill_mlp(args.teacher, args.data, args.out, args.max_epochs, args.seed)
+        print(json.dumps({"epochs": result.epochs, "test_rmse_mm": rmse_of(result.variables, test)}))
+    elif args.command == "import-torch":
+        import_torch(args.state_dict, args.out)
+        print(f"wrote {args.out}")
+    elif args.command == "evaluate":
+        spec = {"transformer": BUNDLED_TRANSFORMER, "mlp": BUNDLED_MLP}.get(args.model, args.model)
+        data = dynamics_data.read_csv(args.data)
+        windows = splits(data)[2] if args.split == "test" else dynamics_data.make_windows(data)
+        print(json.dumps({"model_rmse_mm": rmse_of(load_variables(spec), windows),
+                          "nominal_rmse_mm": nominal_rmse(windows), "windows": len(windows)}))
+    elif args.command == "bundle":
+        print(json.dumps(bundle(args.rows, args.max_epochs, args.seed, Path(args.workdir), args.skip_mlp,
+                                args.max_minutes),
+                         indent=2))
+    elif args.command == "distill-bundled":
+        data = generate_data(args.rows, args.seed, "default")
+        print(json.dumps(distill_recipe(data, args.seed, args.max_epochs), indent=2))
+    elif args.command == "shift-study":
+        print(json.dumps(shift_study(args.base, args.small_rows, args.test_rows, args.max_epochs_per_stage,
+                                     args.scratch_epochs, args.seed, Path(args.workdir)), indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
