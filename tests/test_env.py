@@ -25,7 +25,7 @@ KEY = jax.random.PRNGKey(0)
 def tools(**config):
     """An env and its jitted reset, step and `place` (a reset with a chosen goal, then the pose and
     distances overwritten), compiled once per config for the whole module."""
-    env = LimoEnv(**config)
+    env = LimoEnv(**{"dynamics": "kinematic", **config})  # the NumPy reference is kinematic
 
     def place(key, goal_index, pose, d0, d_prev):
         state = env.reset_to_goal(key, goal_index)
@@ -406,7 +406,7 @@ def test_nan_actions_raise_when_checked_and_read_as_zero_otherwise():
 def test_works_under_brax_training_wrap():
     from brax import envs as brax_envs
 
-    env = brax_envs.training.wrap(LimoEnv(auto_reset=False), episode_length=500)
+    env = brax_envs.training.wrap(LimoEnv(dynamics="kinematic", auto_reset=False), episode_length=500)
     state = jax.jit(env.reset)(jax.random.split(KEY, 4))
     step = jax.jit(env.step)
     actions = jnp.tile(jnp.asarray(action(0.1, 0.3, 0.1)), (4, 1))
