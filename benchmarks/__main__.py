@@ -50,6 +50,19 @@ else:
 
     register("dynamics", _dynamics)
 
+try:
+    from benchmarks.bench_sweep import bench_sweep
+except ImportError as error:
+    SKIPPED["sweep"] = f"benchmarks/bench_sweep.py not importable: {error}"
+else:
+    def _sweep(quick):
+        # the small-network setting always: the default networks' K runs take many minutes on 2 cores
+        result = bench_sweep(quick=True)
+        return {f"K={result['k']} sweep vs K sequential runs": {
+            k: v for k, v in result.items() if isinstance(v, (int, float, str))}}
+
+    register("sweep", _sweep)
+
 
 def dynamics_rows(result: dict) -> dict:
     """bench_dynamics' nested dict (see its docstring) as rows; unknown shapes are flattened."""
