@@ -50,6 +50,10 @@ else:
 
     register("dynamics", _dynamics)
 
+from benchmarks.bench_learner import bench_learner  # noqa: E402  (beside the others, in report order)
+
+register("learner", bench_learner)
+
 try:
     from benchmarks.bench_sweep import bench_sweep
 except ImportError as error:
