@@ -10,7 +10,6 @@ their metrics.jsonl. Runs are sequential unless --parallel, and the table says w
 
 import argparse
 import json
-import math
 from pathlib import Path
 
 HERE = Path(__file__).parent
@@ -65,11 +64,12 @@ def report(out_dir: Path = HERE / "results") -> None:
         if not finals:
             continue
         per_seed = ", ".join(f"{f['eval_success']:.2f}" for f in finals)
+        min_goal = ", ".join(f"{f['eval_min_goal_success']:.2f}" for f in finals)
         best = max(max(r["eval_success"] for r in c) for _, c in runs if c)
         lines.append(f"| {name} | {len(finals)} | {sum(f['wall_seconds'] for f in finals) / len(finals) / 60:.1f} | "
                      f"{sum(f['env_steps'] for f in finals) / len(finals):,.0f} | "
                      f"{sum(f['updates'] for f in finals) / len(finals):,.0f} | {per_seed} | {best:.2f} | "
-                     f"{', '.join(f'{f['eval_min_goal_success']:.2f}' for f in finals)} |")
+                     f"{min_goal} |")
         for i, (_, c) in enumerate(runs):
             ax.plot([r["wall_seconds"] / 60 for r in c], [r["eval_success"] for r in c],
                     color=f"C{list(groups).index(name) % 10}", alpha=0.8, label=name if i == 0 else None)
