@@ -14,7 +14,7 @@ from scipy import stats
 
 from envs.limo import LimoEnv
 from vtsrl import checkpoint
-from vtsrl.algorithms import env_config, shaped_reward
+from vtsrl.algorithms import env_config, learner_reward, shaped_reward
 from vtsrl.config import Config, HParams, config_from_dict
 from vtsrl.evaluation import make_evaluator, summarize_evaluation, task_set
 from vtsrl.learner import make_learner
@@ -195,6 +195,22 @@ def test_rewards_of_each_algorithm():
 
 
 @pytest.mark.parametrize("algo", ["moseac", "seac", "sac"])
+def test_progress_shaping_pays_per_meter_whatever_the_step_length(algo):
+    """One 0.4 m step and four 0.1 m steps collect the same shaping; the algorithm's own reward is
+    unchanged beside it (MOSEAC's D_min/D and alpha_eps still act on R_t alone)."""
+    config = Config(algo=algo, progress="none", progress_shaping=50.0)
+    hp = HParams.from_config(config)
+    s = init_scheduler(1, 2, 1.0)
+    def shaping(progress, duration):
+        total = learner_reward(config, jnp.asarray(0.0), jnp.asarray(progress), jnp.asarray(duration), s, hp)
+        return float(total - shaped_reward(config, jnp.asarray(0.0), jnp.asarray(duration), s, hp))
+    assert shaping(0.4, 0.4) == pytest.approx(4 * shaping(0.1, 0.1), rel=1e-6)
+    assert shaping(0.4, 0.4) == pytest.approx(50.0 * 0.4, rel=1e-6)
+    with pytest.raises(ValueError, match="progress_shaping"):
+        Config(algo=algo, progress_shaping=-1.0)
+
+
+@pytest.mark.parametrize("algo", ["moseac", "seac", "sac"])
 def test_short_end_to_end_run_has_finite_metrics(algo, tmp_path):
     config = Config(algo=algo, total_steps=8 * 60, **TINY)
     result = train(config, run_dir=tmp_path / algo, progress=False, tensorboard=False)
@@ -285,9 +301,10 @@ def test_relabeled_task_reward_with_the_true_goal_reproduces_the_env_reward():
         p0 = state.pipeline_state.pose
         p1 = nxt.info["final_obs"][:, 0:2] * 1.5
         m = nxt.metrics
-        reward, success = relabel(jnp.stack([p0.x, p0.y], -1), p1, state.pipeline_state.goal_index,
-                                  m["out_of_map"] > 0, jnp.maximum(m["in_region"], m["crossed_line"]) > 0)
+        reward, success, progress = relabel(jnp.stack([p0.x, p0.y], -1), p1, state.pipeline_state.goal_index,
+                                            m["out_of_map"] > 0, jnp.maximum(m["in_region"], m["crossed_line"]) > 0)
         np.testing.assert_allclose(np.asarray(reward), np.asarray(nxt.reward), atol=1e-4)
+        np.testing.assert_allclose(np.asarray(progress), np.asarray(m["progress"]), atol=1e-5)
         np.testing.assert_array_equal(np.asarray(success), np.asarray(m["success"]) > 0)
         checked += 256
         state = nxt

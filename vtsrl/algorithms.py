@@ -16,6 +16,13 @@ def shaped_reward(config: Config, task_reward, duration, scheduler: SchedulerSta
     return scheduler.alpha_m * task_reward * (config.d_min / duration) - scheduler.alpha_eps
 
 
+def learner_reward(config: Config, task_reward, progress, duration, scheduler: SchedulerState, hp: HParams):
+    """What the learner optimises: the algorithm's reward plus progress_shaping * (d_prev - d).
+    The shaping sits outside the duration factor, so driving a meter pays the same in one long step
+    or many short ones, and MOSEAC's D_min/D and alpha_eps keep their meaning on R_t."""
+    return shaped_reward(config, task_reward, duration, scheduler, hp) + hp.progress_shaping * progress
+
+
 def env_config(config: Config, **overrides) -> LimoConfig:
     """The LimoConfig an algorithm trains on: fixed-rate SAC gets 2 action dims at 1/hz seconds."""
     from envs.limo.env import DEFAULT_DYNAMICS

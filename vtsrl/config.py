@@ -29,7 +29,10 @@ class Config:
     d_max: float = 0.5
     max_episode_steps: int = 500
     progress: str = "paper"
-    progress_scale: float = 1.0  # reward per meter of progress (the paper's: 1)
+    progress_scale: float = 1.0  # reward per meter of progress inside R_t (the paper's: 1)
+    # Reward per meter of d_prev - d added to the algorithm's reward, outside MOSEAC's D_min/D and
+    # SEAC's alpha_task: it pays per meter driven toward the goal whatever the step's length.
+    progress_shaping: float = 0.0
     distance: str = "euclidean"
     start_heading: str = "facing_opening"
     random_start_fraction: float = 0.0  # exploring starts in training (evaluation keeps the paper's start)
@@ -102,7 +105,8 @@ def validate(c: Config) -> None:
         ("d_min", c.d_min > 0, "> 0 seconds"),
         ("d_max", c.d_max > c.d_min, f"> d_min = {c.d_min}"),
         ("max_episode_steps", c.max_episode_steps >= 1, ">= 1"),
-        ("progress", c.progress in ("paper", "delta"), "paper | delta"),
+        ("progress", c.progress in ("paper", "delta", "none"), "paper | delta | none"),
+        ("progress_shaping", c.progress_shaping >= 0, ">= 0"),
         ("distance", c.distance in ("euclidean", "geodesic"), "euclidean | geodesic"),
         ("start_heading", c.start_heading in ("facing_opening", "uniform"), "facing_opening | uniform"),
         ("progress_scale", c.progress_scale > 0, "> 0"),
@@ -120,8 +124,8 @@ def validate(c: Config) -> None:
         ("alpha_lr", c.alpha_lr >= 0, ">= 0"),
         ("init_alpha", c.init_alpha > 0, "> 0"),
         ("reward_scale", c.reward_scale > 0, "> 0"),
-        ("relabel_fraction", 0.0 <= c.relabel_fraction <= 1.0 and (c.relabel_fraction == 0 or c.progress == "delta"),
-         "[0, 1], and 0 unless progress = delta"),
+        ("relabel_fraction", 0.0 <= c.relabel_fraction <= 1.0 and (c.relabel_fraction == 0 or c.progress != "paper"),
+         "[0, 1], and 0 when progress = paper"),
         ("alpha_task", c.alpha_task >= 0, ">= 0"),
         ("seac_alpha_eps", c.seac_alpha_eps >= 0, ">= 0"),
         ("alpha_tau", c.alpha_tau >= 0, ">= 0"),
@@ -149,7 +153,7 @@ def config_from_dict(values: dict) -> Config:
 
 # Scalars that the compiled program takes as traced inputs: a sweep may vary these.
 SWEEPABLE = ("psi", "alpha_max", "gamma", "tau", "actor_lr", "critic_lr", "alpha_lr", "init_alpha", "reward_scale",
-             "alpha_task", "seac_alpha_eps", "alpha_tau", "init_alpha_m")
+             "alpha_task", "seac_alpha_eps", "alpha_tau", "init_alpha_m", "progress_shaping")
 
 
 @struct.dataclass
@@ -167,6 +171,7 @@ class HParams:
     seac_alpha_eps: jnp.ndarray
     alpha_tau: jnp.ndarray
     init_alpha_m: jnp.ndarray
+    progress_shaping: jnp.ndarray
 
     @classmethod
     def from_config(cls, c: Config, **overrides) -> "HParams":

@@ -15,7 +15,7 @@ from flax import struct
 
 from envs.limo import LimoEnv
 from envs.limo.env import POSITION_SCALE
-from vtsrl.algorithms import env_config, shaped_reward
+from vtsrl.algorithms import env_config, learner_reward
 from vtsrl.config import Config, HParams
 from vtsrl.networks import sample_action
 from vtsrl.replay import ReplayBuffer, Transition, add_batch, buffer_capacity, init_replay, sample
@@ -90,9 +90,9 @@ def make_learner(config: Config, env: LimoEnv | None = None) -> Learner:
         goal_index = jax.random.randint(k_goal, (config.batch_size,), 0, env.num_goals)
         p0 = batch.obs[:, 0:2] * POSITION_SCALE
         p1 = batch.next_obs[:, 0:2] * POSITION_SCALE
-        task_reward, success = jax.vmap(env.relabeled_task_reward)(
+        task_reward, success, progress = jax.vmap(env.relabeled_task_reward)(
             p0, p1, goal_index, batch.out_of_map > 0, batch.on_line > 0)
-        reward = shaped_reward(config, task_reward, batch.duration, scheduler, hp)
+        reward = learner_reward(config, task_reward, progress, batch.duration, scheduler, hp)
         goal_obs = jnp.asarray(env.goals)[goal_index] / POSITION_SCALE
         swap = lambda new, old: jnp.where(pick[:, None], new, old)
         return batch.replace(
@@ -111,7 +111,7 @@ def make_learner(config: Config, env: LimoEnv | None = None) -> Learner:
             action = jax.random.uniform(k_act, (n, action_size), minval=-1.0, maxval=1.0)
         env_state = step_envs(state.env_state, action)
         task_reward, duration = env_state.reward, env_state.metrics["duration"]
-        reward = shaped_reward(config, task_reward, duration, state.scheduler, hp)
+        reward = learner_reward(config, task_reward, env_state.metrics["progress"], duration, state.scheduler, hp)
         replay = add_batch(state.replay, Transition(
             obs=obs, action=action, reward=reward, task_reward=task_reward, duration=duration,
             next_obs=env_state.info["final_obs"], terminal=env_state.info["terminated"],

@@ -52,7 +52,7 @@ class LimoConfig:
     d_min: float = 0.02
     d_max: float = 0.5
     max_steps: int = 500
-    progress: str = "paper"  # "paper": d0 - d ; "delta": d_prev - d
+    progress: str = "paper"  # in R_t: "paper": d0 - d ; "delta": d_prev - d ; "none": no progress term
     progress_scale: float = 1.0  # meters of progress -> reward; the paper's is 1
     distance: str = "euclidean"  # or "geodesic": around the enclosed regions
     start_heading: str = "facing_opening"  # or "uniform"
@@ -70,7 +70,8 @@ class LimoConfig:
     checked: bool = False
 
     def __post_init__(self):
-        _require(self.progress in ("paper", "delta"), "progress", self.progress, "'paper' or 'delta'")
+        _require(self.progress in ("paper", "delta", "none"), "progress", self.progress,
+                 "'paper', 'delta' or 'none'")
         _require(self.distance in ("euclidean", "geodesic"), "distance", self.distance,
                  "'euclidean' or 'geodesic'")
         _require(self.start_heading in ("facing_opening", "uniform"), "start_heading", self.start_heading,
@@ -114,8 +115,9 @@ class LimoState:
     key: jnp.ndarray  # for the next auto-reset
 
 
+# "progress" is d_prev - d in meters (per `distance`) whatever R_t contains: a learner may shape with it.
 METRIC_NAMES = ("duration", "success", "in_region", "crossed_line", "out_of_map", "episode_time",
-                "episode_steps", "goal_index")
+                "episode_steps", "goal_index", "progress")
 
 
 class LimoEnv(Env):
@@ -205,7 +207,8 @@ class LimoEnv(Env):
         in_region = jnp.any(geometry.inside_polygons(p1, self._inner, self._region_onehot))
         distance = self._distance(limo.goal_index, limo.goal, p1)
         reached = jnp.linalg.norm(p1 - limo.goal) <= cfg.goal_radius
-        progress = (limo.start_distance if cfg.progress == "paper" else limo.last_distance) - distance
+        delta_progress = limo.last_distance - distance
+        progress = limo.start_distance - distance if cfg.progress == "paper" else delta_progress
         on_line = crossed_line | in_region
         reward, success = self._task_reward(out_of_map, on_line, reached, progress)
         terminated = out_of_map | success
@@ -224,7 +227,7 @@ class LimoEnv(Env):
         metrics = {
             "duration": duration, "success": f32(success), "in_region": f32(in_region),
             "crossed_line": f32(crossed_line), "out_of_map": f32(out_of_map), "episode_time": moved.elapsed,
-            "episode_steps": f32(steps), "goal_index": f32(limo.goal_index),
+            "episode_steps": f32(steps), "goal_index": f32(limo.goal_index), "progress": delta_progress,
         }
         if cfg.auto_reset:
             next_limo = jax.tree.map(lambda a, b: jnp.where(done, a, b), fresh, moved)
@@ -237,15 +240,16 @@ class LimoEnv(Env):
                              done=f32(done), metrics=metrics, info=info)
 
     def relabeled_task_reward(self, p0, p1, goal_index, out_of_map, on_line):
-        """(R_t, success) of the move p0 -> p1 had the goal been goal_index: the task reward is a
-        function of positions and goal, so stored transitions can be relabeled with other goals.
-        Needs progress="delta" (the paper's d0 - d would also need the episode's start)."""
-        if self.config.progress != "delta":
-            raise ValueError("goal relabeling needs LimoConfig.progress='delta' (got 'paper')")
+        """(R_t, success, progress in m) of the move p0 -> p1 had the goal been goal_index: the task
+        reward is a function of positions and goal, so stored transitions can be relabeled with other
+        goals. Not for progress="paper" (its d0 - d would also need the episode's start)."""
+        if self.config.progress == "paper":
+            raise ValueError("goal relabeling needs LimoConfig.progress='delta' or 'none' (got 'paper')")
         goal = self._goals[goal_index]
         progress = self._distance(goal_index, goal, p0) - self._distance(goal_index, goal, p1)
         reached = jnp.linalg.norm(p1 - goal) <= self.config.goal_radius
-        return self._task_reward(out_of_map, on_line, reached, progress)
+        reward, success = self._task_reward(out_of_map, on_line, reached, progress)
+        return reward, success, progress
 
     # pieces ---------------------------------------------------------------------------------------
     def _task_reward(self, out_of_map, on_line, reached, progress):
@@ -253,7 +257,8 @@ class LimoEnv(Env):
         cfg = self.config
         reward = jnp.where(out_of_map, cfg.reward_boundary,
                            jnp.where(on_line, cfg.reward_line,
-                                     jnp.where(reached, cfg.reward_goal, cfg.progress_scale * progress)))
+                                     jnp.where(reached, cfg.reward_goal,
+                                               0.0 if cfg.progress == "none" else cfg.progress_scale * progress)))
         return reward, ~out_of_map & ~on_line & reached
 
     def _decode(self, action):

@@ -15,8 +15,11 @@ from pathlib import Path
 HERE = Path(__file__).parent
 RUNS = Path("runs/learnability")
 
-BASE = dict(dynamics="kinematic", total_steps=50_000_000, eval_every_chunks=2)
-# Each candidate changes a few fields of Config; "paper" is the literal reward of the paper.
+BASE = dict(total_steps=50_000_000, eval_every_chunks=2)  # the bundled Transformer dynamics, as `make train`
+_SHAPED = dict(progress="none", distance="geodesic", progress_shaping=50.0, gamma=0.99)
+# Each candidate changes a few fields of Config; "paper" is the literal reward of the paper (the
+# default before issue 5). "shaped*" pay geodesic progress outside the duration factor
+# (Config.progress_shaping), so MOSEAC's D_min/D and alpha_eps act on the paper's R_t alone.
 CANDIDATES = {
     "paper": {},
     "delta_geodesic": dict(progress="delta", distance="geodesic"),
@@ -25,8 +28,10 @@ CANDIDATES = {
     "explore": dict(progress="delta", distance="geodesic", gamma=0.99, random_start_fraction=0.5),
     "full": dict(progress="delta", distance="geodesic", gamma=0.99, relabel_fraction=0.5,
                  random_start_fraction=0.5),
-    "full_small": dict(progress="delta", distance="geodesic", gamma=0.99, relabel_fraction=0.5,
-                       random_start_fraction=0.5, hidden_sizes=(256, 256)),
+    "shaped": dict(_SHAPED),
+    "shaped_relabel": dict(_SHAPED, relabel_fraction=0.5, random_start_fraction=0.3),
+    "shaped_relabel_256x2": dict(_SHAPED, relabel_fraction=0.5, random_start_fraction=0.3, hidden_sizes=(256, 256)),
+    "shaped_relabel_128x2": dict(_SHAPED, relabel_fraction=0.5, random_start_fraction=0.3, hidden_sizes=(128, 128)),
 }
 
 
