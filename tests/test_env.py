@@ -170,6 +170,17 @@ def test_crossing_inner_lines_costs_30_and_goes_on():
     assert state.metrics["crossed_line"] == 1 and state.metrics["in_region"] == 0
 
 
+def test_line_crossing_terminate_ends_the_episode_on_a_line_only():
+    t = tools(line_crossing="terminate")
+    crossed = as_np(t.step(placed(t, 5, -0.3, -0.4, theta=math.pi / 2), action(0.45, 1.0, 0.0)))
+    assert crossed.reward == -30 and crossed.done == 1 and crossed.info["terminated"] == 1
+    assert crossed.metrics["success"] == 0
+    free = as_np(t.step(placed(t, 5, -0.3, -0.5, theta=0.0), action(0.1, 0.5, 0.0)))  # along the pocket
+    assert free.done == 0 and free.metrics["crossed_line"] == 0
+    with pytest.raises(ValueError, match="line_crossing"):
+        LimoEnv(dynamics="kinematic", line_crossing="stop")
+
+
 def test_every_step_inside_a_region_costs_30():
     t = tools()
     state = placed(t, 2, -0.8, -0.5)  # the back of the C
@@ -360,6 +371,43 @@ def test_geodesic_distance_is_finite_at_least_euclidean_and_exact_when_in_sight(
                                                    np.float32(-1), np.float32(-1)))
     assert start.pipeline_state.start_distance > np.linalg.norm(ref.START - ref.GOALS[6]) + 0.3
     assert np.isfinite(start.pipeline_state.start_distance)
+
+
+def test_geodesic_clearance_keeps_paths_off_the_lines():
+    """With clearance c, a goal seen along a lane at least c + 0.03 m from every inner line is at
+    its straight-line distance; one whose sight line passes within c - 0.03 m of a line (but not
+    through a region) is farther; no value falls below the clearance-free geodesic."""
+    c = 0.12
+    plain, cleared = tools(distance="geodesic", progress="delta"), tools(
+        distance="geodesic", progress="delta", geodesic_clearance=c)
+    rng = np.random.default_rng(3)
+    points = rng.uniform(-1.4, 1.4, (4000, 2))
+    points = np.array([p for p in points if ref.inside_map(p) and not ref.in_any_region(p)
+                       and ref.distance_to_segments(p, ref.INNER_SEGMENTS) > c + 0.03])
+    n = len(points)
+    goal_index = np.arange(n) % 8
+    goals = ref.GOALS[goal_index]
+
+    def field(t):
+        poses = np.concatenate([points, np.zeros((n, 2))], 1).astype(np.float32)
+        states = t.vplace(jax.random.split(KEY, n), goal_index.astype(np.int32), poses,
+                          np.full(n, -1, np.float32), np.zeros(n, np.float32))
+        return -as_np(t.vstep(states, np.tile(action(0.1, 0.0, 0.0), (n, 1)))).reward
+
+    d_plain, d_clear = field(plain), field(cleared)
+    euclid = np.linalg.norm(points - goals, axis=1)
+    far = euclid > ref.GOAL_RADIUS + 1e-3
+    lane = np.array([min(ref.segment_segment_distance(p, g, s) for s in ref.INNER_SEGMENTS)
+                     for p, g in zip(points, goals)])
+    sight = np.array([ref.line_of_sight(p, g) for p, g in zip(points, goals)])
+    wide = far & (lane > c + 0.03)
+    narrow = far & sight & (lane < c - 0.03)
+    assert wide.sum() > 100 and narrow.sum() > 20
+    np.testing.assert_allclose(d_clear[wide], euclid[wide], atol=2e-3)
+    assert np.all(d_clear[narrow] > euclid[narrow] + 1e-3)
+    assert np.all(d_clear[far] >= d_plain[far] - 2e-3)
+    with pytest.raises(ValueError, match="geodesic_clearance"):
+        LimoEnv(dynamics="kinematic", geodesic_clearance=0.3)
 
 
 # --- actions --------------------------------------------------------------------------------

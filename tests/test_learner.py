@@ -202,12 +202,33 @@ def test_progress_shaping_pays_per_meter_whatever_the_step_length(algo):
     hp = HParams.from_config(config)
     s = init_scheduler(1, 2, 1.0)
     def shaping(progress, duration):
-        total = learner_reward(config, jnp.asarray(0.0), jnp.asarray(progress), jnp.asarray(duration), s, hp)
+        total = learner_reward(config, jnp.asarray(0.0), jnp.asarray(progress), jnp.asarray(0.0),
+                               jnp.asarray(duration), s, hp)
         return float(total - shaped_reward(config, jnp.asarray(0.0), jnp.asarray(duration), s, hp))
     assert shaping(0.4, 0.4) == pytest.approx(4 * shaping(0.1, 0.1), rel=1e-6)
     assert shaping(0.4, 0.4) == pytest.approx(50.0 * 0.4, rel=1e-6)
     with pytest.raises(ValueError, match="progress_shaping"):
         Config(algo=algo, progress_shaping=-1.0)
+
+
+@pytest.mark.parametrize("algo", ["moseac", "seac"])
+def test_flat_charges_cost_the_same_for_any_step_length(algo):
+    """charges="flat": a -30 line charge costs 30 on top of the algorithm's reward of the rest of
+    R_t, for a 0.02 s and a 0.5 s step alike; "scaled" (the paper) leaves it inside R_t."""
+    s = init_scheduler(1, 2, 1.0)
+    flat, scaled = Config(algo=algo, charges="flat"), Config(algo=algo)
+    for duration in (0.02, 0.5):
+        d = jnp.asarray(duration)
+        got = learner_reward(flat, jnp.asarray(-30.0), jnp.asarray(0.0), jnp.asarray(-30.0), d, s,
+                             HParams.from_config(flat))
+        expected = float(shaped_reward(flat, jnp.asarray(0.0), d, s, HParams.from_config(flat))) - 30.0
+        assert float(got) == pytest.approx(expected, rel=1e-6)
+        paper = learner_reward(scaled, jnp.asarray(-30.0), jnp.asarray(0.0), jnp.asarray(-30.0), d, s,
+                               HParams.from_config(scaled))
+        assert float(paper) == pytest.approx(float(shaped_reward(scaled, jnp.asarray(-30.0), d, s,
+                                                                  HParams.from_config(scaled))), rel=1e-6)
+    with pytest.raises(ValueError, match="charges"):
+        Config(algo=algo, charges="none")
 
 
 @pytest.mark.parametrize("algo", ["moseac", "seac", "sac"])
@@ -301,11 +322,11 @@ def test_relabeled_task_reward_with_the_true_goal_reproduces_the_env_reward():
         p0 = state.pipeline_state.pose
         p1 = nxt.info["final_obs"][:, 0:2] * 1.5
         m = nxt.metrics
-        reward, success, progress = relabel(jnp.stack([p0.x, p0.y], -1), p1, state.pipeline_state.goal_index,
+        reward, terminated, progress = relabel(jnp.stack([p0.x, p0.y], -1), p1, state.pipeline_state.goal_index,
                                             m["out_of_map"] > 0, jnp.maximum(m["in_region"], m["crossed_line"]) > 0)
         np.testing.assert_allclose(np.asarray(reward), np.asarray(nxt.reward), atol=1e-4)
         np.testing.assert_allclose(np.asarray(progress), np.asarray(m["progress"]), atol=1e-5)
-        np.testing.assert_array_equal(np.asarray(success), np.asarray(m["success"]) > 0)
+        np.testing.assert_array_equal(np.asarray(terminated), np.asarray(nxt.info["terminated"]) > 0)
         checked += 256
         state = nxt
     assert checked == 20 * 256

@@ -67,7 +67,8 @@ def _train(args) -> int:
         print("error: --resume needs --run-dir (the run folder to continue)", file=sys.stderr)
         return 2
     max_seconds = args.minutes * 60 if args.minutes else None
-    result = train(config, run_dir=args.run_dir, resume=args.resume, max_seconds=max_seconds)
+    result = train(config, run_dir=args.run_dir, resume=args.resume, max_seconds=max_seconds,
+                   target_success=args.target_success)
     ev = result.evaluation or {}
     print(f"run folder: {result.run_dir}")
     if ev:
@@ -97,6 +98,8 @@ def main(argv=None) -> int:
     train.add_argument("--run-dir", type=Path, default=None, help="run folder (default: runs/<algo>-<time>)")
     train.add_argument("--resume", action="store_true", help="continue the run in --run-dir from its checkpoint")
     train.add_argument("--minutes", type=float, default=None, help="stop after this much wall-clock (checkpointed)")
+    train.add_argument("--target-success", type=float, default=None,
+                       help="stop once an evaluation reaches this success rate with every goal >= 0.75")
     train.set_defaults(handler=_train)
 
     demo = sub.add_parser("demo", help="draw a rollout of a scripted or random policy to a PNG")

@@ -16,11 +16,19 @@ def shaped_reward(config: Config, task_reward, duration, scheduler: SchedulerSta
     return scheduler.alpha_m * task_reward * (config.d_min / duration) - scheduler.alpha_eps
 
 
-def learner_reward(config: Config, task_reward, progress, duration, scheduler: SchedulerState, hp: HParams):
-    """What the learner optimises: the algorithm's reward plus progress_shaping * (d_prev - d).
-    The shaping sits outside the duration factor, so driving a meter pays the same in one long step
-    or many short ones, and MOSEAC's D_min/D and alpha_eps keep their meaning on R_t."""
-    return shaped_reward(config, task_reward, duration, scheduler, hp) + hp.progress_shaping * progress
+def learner_reward(config: Config, task_reward, progress, charge, duration, scheduler: SchedulerState,
+                   hp: HParams):
+    """What the learner optimises: the algorithm's reward of R_t plus progress_shaping * (d_prev - d)
+    and, with charges="flat", the line/boundary charge taken out of R_t and paid as it is.
+
+    Both sit outside the duration factor: a meter driven pays the same in one long step or many
+    short ones, and a long step across a line costs as much as a short one (under the paper's
+    D_min/D a 0.5 s step pays 1/25 of the -30). MOSEAC's alpha_m, D_min/D and alpha_eps still act
+    on the rest of R_t (the goal's +500) and on every step."""
+    extra = hp.progress_shaping * progress
+    if config.charges == "flat":
+        task_reward, extra = task_reward - charge, extra + charge
+    return shaped_reward(config, task_reward, duration, scheduler, hp) + extra
 
 
 def env_config(config: Config, **overrides) -> LimoConfig:
@@ -31,7 +39,8 @@ def env_config(config: Config, **overrides) -> LimoConfig:
         dynamics=DEFAULT_DYNAMICS if config.dynamics == "default" else config.dynamics,
         fixed_duration=config.fixed_duration, d_min=config.d_min, d_max=config.d_max,
         max_steps=config.max_episode_steps, progress=config.progress, progress_scale=config.progress_scale,
-        distance=config.distance,
-        start_heading=config.start_heading, random_start_fraction=config.random_start_fraction)
+        distance=config.distance, geodesic_clearance=config.geodesic_clearance,
+        start_heading=config.start_heading, line_crossing=config.line_crossing,
+        random_start_fraction=config.random_start_fraction)
     values.update(overrides)
     return LimoConfig(**values)

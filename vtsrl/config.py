@@ -28,21 +28,26 @@ class Config:
     d_min: float = 0.02
     d_max: float = 0.5
     max_episode_steps: int = 500
-    progress: str = "paper"
+    progress: str = "none"  # R_t's own progress term: "paper" (d0 - d), "delta" or "none" (issue 5)
     progress_scale: float = 1.0  # reward per meter of progress inside R_t (the paper's: 1)
     # Reward per meter of d_prev - d added to the algorithm's reward, outside MOSEAC's D_min/D and
     # SEAC's alpha_task: it pays per meter driven toward the goal whatever the step's length.
-    progress_shaping: float = 0.0
-    distance: str = "euclidean"
+    progress_shaping: float = 50.0
+    # "scaled": the line and boundary charges stay in R_t (MOSEAC scales them by D_min/D, SEAC by
+    # alpha_task), as in the paper; "flat": they are paid as they are, whatever the step's length.
+    charges: str = "scaled"
+    distance: str = "geodesic"
+    geodesic_clearance: float = 0.12  # m kept from the lines by the geodesic distance's paths
     start_heading: str = "facing_opening"
-    random_start_fraction: float = 0.0  # exploring starts in training (evaluation keeps the paper's start)
+    line_crossing: str = "continue"  # or "terminate" (see envs.limo.LimoConfig)
+    random_start_fraction: float = 0.3  # exploring starts in training (evaluation keeps the paper's start)
     # data collection and learning
     num_envs: int = 16
     updates_per_iteration: int = 4  # G gradient updates after each step of all envs
     batch_size: int = 256
     buffer_capacity: int = 100_000
     random_steps: int = 2_500  # uniform random actions before learning (5 x 500 in the original)
-    hidden_sizes: tuple = (256, 256, 256)
+    hidden_sizes: tuple = (256, 256)
     gamma: float = 0.95
     tau: float = 0.005  # Polyak factor of the target critics
     actor_lr: float = 3e-4
@@ -50,7 +55,7 @@ class Config:
     alpha_lr: float = 3e-4
     init_alpha: float = 0.12  # entropy temperature; target entropy is -dim(A)
     reward_scale: float = 1.0  # the learner optimises reward_scale * R (brax's reward_scaling)
-    relabel_fraction: float = 0.0  # share of each batch relabeled with another goal (needs progress=delta)
+    relabel_fraction: float = 0.5  # share of each batch relabeled with another goal (needs progress=delta)
     # SEAC reward weights
     alpha_task: float = 3.0
     seac_alpha_eps: float = 0.1
@@ -107,7 +112,9 @@ def validate(c: Config) -> None:
         ("max_episode_steps", c.max_episode_steps >= 1, ">= 1"),
         ("progress", c.progress in ("paper", "delta", "none"), "paper | delta | none"),
         ("progress_shaping", c.progress_shaping >= 0, ">= 0"),
+        ("charges", c.charges in ("scaled", "flat"), "scaled | flat"),
         ("distance", c.distance in ("euclidean", "geodesic"), "euclidean | geodesic"),
+        ("line_crossing", c.line_crossing in ("continue", "terminate"), "continue | terminate"),
         ("start_heading", c.start_heading in ("facing_opening", "uniform"), "facing_opening | uniform"),
         ("progress_scale", c.progress_scale > 0, "> 0"),
         ("random_start_fraction", 0.0 <= c.random_start_fraction <= 1.0, "[0, 1]"),

@@ -90,16 +90,17 @@ def make_learner(config: Config, env: LimoEnv | None = None) -> Learner:
         goal_index = jax.random.randint(k_goal, (config.batch_size,), 0, env.num_goals)
         p0 = batch.obs[:, 0:2] * POSITION_SCALE
         p1 = batch.next_obs[:, 0:2] * POSITION_SCALE
-        task_reward, success, progress = jax.vmap(env.relabeled_task_reward)(
+        task_reward, terminated, progress = jax.vmap(env.relabeled_task_reward)(
             p0, p1, goal_index, batch.out_of_map > 0, batch.on_line > 0)
-        reward = learner_reward(config, task_reward, progress, batch.duration, scheduler, hp)
+        charge = env.charge(batch.out_of_map > 0, batch.on_line > 0)
+        reward = learner_reward(config, task_reward, progress, charge, batch.duration, scheduler, hp)
         goal_obs = jnp.asarray(env.goals)[goal_index] / POSITION_SCALE
         swap = lambda new, old: jnp.where(pick[:, None], new, old)
         return batch.replace(
             obs=batch.obs.at[:, 2:4].set(swap(goal_obs, batch.obs[:, 2:4])),
             next_obs=batch.next_obs.at[:, 2:4].set(swap(goal_obs, batch.next_obs[:, 2:4])),
             reward=jnp.where(pick, reward, batch.reward), task_reward=jnp.where(pick, task_reward, batch.task_reward),
-            terminal=jnp.where(pick, jnp.maximum(batch.out_of_map, success.astype(jnp.float32)), batch.terminal))
+            terminal=jnp.where(pick, terminated.astype(jnp.float32), batch.terminal))
 
     def iteration(state: TrainState, hp: HParams, learn: bool):
         key, k_act, k_upd = jax.random.split(state.key, 3)
@@ -111,7 +112,8 @@ def make_learner(config: Config, env: LimoEnv | None = None) -> Learner:
             action = jax.random.uniform(k_act, (n, action_size), minval=-1.0, maxval=1.0)
         env_state = step_envs(state.env_state, action)
         task_reward, duration = env_state.reward, env_state.metrics["duration"]
-        reward = learner_reward(config, task_reward, env_state.metrics["progress"], duration, state.scheduler, hp)
+        reward = learner_reward(config, task_reward, env_state.metrics["progress"], env_state.metrics["charge"],
+                                duration, state.scheduler, hp)
         replay = add_batch(state.replay, Transition(
             obs=obs, action=action, reward=reward, task_reward=task_reward, duration=duration,
             next_obs=env_state.info["final_obs"], terminal=env_state.info["terminated"],

@@ -99,8 +99,11 @@ class _Logger:
 
 
 def train(config: Config, run_dir: Optional[Path] = None, resume: bool = False, progress: bool = True,
-          tensorboard: bool = True, max_seconds: Optional[float] = None) -> RunResult:
-    """Train to config.total_steps (or until max_seconds of wall-clock), evaluating and checkpointing."""
+          tensorboard: bool = True, max_seconds: Optional[float] = None,
+          target_success: Optional[float] = None, target_min_goal: float = 0.75) -> RunResult:
+    """Train to config.total_steps (or until max_seconds of wall-clock, or until an evaluation reaches
+    target_success with every goal >= target_min_goal), evaluating and checkpointing. The best
+    evaluated policy so far is kept as policy_best.npz beside the final policy.npz."""
     started = time.perf_counter()
     run_dir = Path(run_dir) if run_dir else default_run_dir(config)
     ckpt_dir = run_dir / "checkpoints"
@@ -133,7 +136,7 @@ def train(config: Config, run_dir: Optional[Path] = None, resume: bool = False, 
 
         bar = tqdm(total=learner.total_iterations * n, initial=int(state.iteration) * n, unit="step",
                    dynamic_ncols=True, desc=config.algo)
-    evaluation, interrupted, chunks_done = None, False, 0
+    evaluation, interrupted, chunks_done, best = None, False, 0, None
     try:
         while int(state.iteration) < learner.total_iterations:
             if max_seconds is not None and time.perf_counter() - started > max_seconds:
@@ -153,6 +156,13 @@ def train(config: Config, run_dir: Optional[Path] = None, resume: bool = False, 
                 evaluation = summarize_evaluation(evaluate(state.sac.actor_params), learner.env.goals)
                 row.update(evaluation_row(evaluation))
                 checkpoint.write_json_atomic(run_dir / "eval.json", {**evaluation, "env_steps": row["env_steps"]})
+                score = (evaluation["success_rate"], evaluation["min_goal_success"])
+                if best is None or score > best:
+                    best = score
+                    save_policy(run_dir / "policy_best.npz", learner, state.sac.actor_params)
+                    checkpoint.write_json_atomic(run_dir / "eval_best.json",
+                                                 {**evaluation, "env_steps": row["env_steps"],
+                                                  "wall_seconds": row["wall_seconds"]})
             logger.log(row)
             if chunks_done % config.checkpoint_every_chunks == 0:
                 checkpoint.save(ckpt_dir, int(state.iteration), state, config)
@@ -163,6 +173,9 @@ def train(config: Config, run_dir: Optional[Path] = None, resume: bool = False, 
                     "success": f"{row.get('eval_success', row['train_success']):.2f}",
                     "return": f"{row['train_return']:.1f}", "alpha_m": f"{row['alpha_m']:.4f}",
                     "alpha_eps": f"{row['alpha_eps']:.4f}"}, refresh=False)
+            if (target_success is not None and "eval_success" in row and row["eval_success"] >= target_success
+                    and row["eval_min_goal_success"] >= target_min_goal):
+                break
     except KeyboardInterrupt:
         interrupted = True
         print(f"\ninterrupted: saving the last completed chunk (iteration {int(state.iteration)}) to {ckpt_dir}")

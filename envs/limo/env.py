@@ -55,9 +55,13 @@ class LimoConfig:
     progress: str = "paper"  # in R_t: "paper": d0 - d ; "delta": d_prev - d ; "none": no progress term
     progress_scale: float = 1.0  # meters of progress -> reward; the paper's is 1
     distance: str = "euclidean"  # or "geodesic": around the enclosed regions
+    geodesic_clearance: float = 0.0  # m: geodesic paths keep this far from the lines (see geodesic.py)
     start_heading: str = "facing_opening"  # or "uniform"
     heading_noise: float = 0.1  # rad, half-width, for "facing_opening"
     goal_radius: float = 0.2
+    # "continue": the paper's order (a line charge, the episode goes on); "terminate": crossing into
+    # a region also ends the episode, as leaving the map does, so a success never cuts through one.
+    line_crossing: str = "continue"
     goals: Optional[tuple] = None  # ((x, y), ...) to replace the map's 8 goals (easy variants, tests)
     # Share of resets that start anywhere in free space with any heading ("exploring starts", a
     # training curriculum); the rest, and every evaluation task, start at the paper's start.
@@ -74,6 +78,8 @@ class LimoConfig:
                  "'paper', 'delta' or 'none'")
         _require(self.distance in ("euclidean", "geodesic"), "distance", self.distance,
                  "'euclidean' or 'geodesic'")
+        _require(self.line_crossing in ("continue", "terminate"), "line_crossing", self.line_crossing,
+                 "'continue' or 'terminate'")
         _require(self.start_heading in ("facing_opening", "uniform"), "start_heading", self.start_heading,
                  "'facing_opening' or 'uniform'")
         _require(self.d_min > 0, "d_min", self.d_min, "> 0")
@@ -90,6 +96,9 @@ class LimoConfig:
                  "[0, 1]")
         _require(self.heading_noise >= 0, "heading_noise", self.heading_noise, ">= 0")
         _require(self.lidar_max_range > 0, "lidar_max_range", self.lidar_max_range, "> 0")
+        # The narrowest corridor is 0.4 m and every goal and the start lie >= 0.2 m from a line.
+        _require(0.0 <= self.geodesic_clearance < 0.18, "geodesic_clearance", self.geodesic_clearance,
+                 "[0, 0.18) m")
 
 
 def _require(ok, field, value, allowed):
@@ -115,9 +124,10 @@ class LimoState:
     key: jnp.ndarray  # for the next auto-reset
 
 
-# "progress" is d_prev - d in meters (per `distance`) whatever R_t contains: a learner may shape with it.
+# "progress" is d_prev - d in meters (per `distance`) whatever R_t contains, and "charge" the line or
+# boundary part of R_t (0 on other steps): a learner may shape with the one and re-weight the other.
 METRIC_NAMES = ("duration", "success", "in_region", "crossed_line", "out_of_map", "episode_time",
-                "episode_steps", "goal_index", "progress")
+                "episode_steps", "goal_index", "progress", "charge")
 
 
 class LimoEnv(Env):
@@ -139,7 +149,8 @@ class LimoEnv(Env):
         self._outer_onehot = jnp.ones((1, len(map_data.OUTER_SEGMENTS)), jnp.float32)
         goals = map_data.GOALS if self.config.goals is None else np.asarray(self.config.goals, np.float32)
         self._goals = jnp.asarray(goals)
-        self._geodesic = build_geodesic_field(goals) if self.config.distance == "geodesic" else None
+        self._geodesic = (build_geodesic_field(goals, clearance=self.config.geodesic_clearance)
+                          if self.config.distance == "geodesic" else None)
         self._free_starts = jnp.asarray(free_start_points(goals)) if self.config.random_start_fraction > 0 else None
 
     # brax Env interface -------------------------------------------------------------------------
@@ -210,8 +221,7 @@ class LimoEnv(Env):
         delta_progress = limo.last_distance - distance
         progress = limo.start_distance - distance if cfg.progress == "paper" else delta_progress
         on_line = crossed_line | in_region
-        reward, success = self._task_reward(out_of_map, on_line, reached, progress)
-        terminated = out_of_map | success
+        reward, success, terminated = self._task_reward(out_of_map, on_line, reached, progress)
         steps = limo.steps + 1
         truncated = ~terminated & (steps >= cfg.max_steps)
         done = terminated | truncated
@@ -228,6 +238,7 @@ class LimoEnv(Env):
             "duration": duration, "success": f32(success), "in_region": f32(in_region),
             "crossed_line": f32(crossed_line), "out_of_map": f32(out_of_map), "episode_time": moved.elapsed,
             "episode_steps": f32(steps), "goal_index": f32(limo.goal_index), "progress": delta_progress,
+            "charge": self.charge(out_of_map, on_line),
         }
         if cfg.auto_reset:
             next_limo = jax.tree.map(lambda a, b: jnp.where(done, a, b), fresh, moved)
@@ -239,8 +250,13 @@ class LimoEnv(Env):
         return state.replace(pipeline_state=next_limo, obs=obs, reward=reward.astype(jnp.float32),
                              done=f32(done), metrics=metrics, info=info)
 
+    def charge(self, out_of_map, on_line):
+        """The goal-independent part of R_t: the boundary or line charge of a step, else 0."""
+        cfg = self.config
+        return jnp.where(out_of_map, cfg.reward_boundary, jnp.where(on_line, cfg.reward_line, 0.0)).astype(jnp.float32)
+
     def relabeled_task_reward(self, p0, p1, goal_index, out_of_map, on_line):
-        """(R_t, success, progress in m) of the move p0 -> p1 had the goal been goal_index: the task
+        """(R_t, terminated, progress in m) of the move p0 -> p1 had the goal been goal_index: the task
         reward is a function of positions and goal, so stored transitions can be relabeled with other
         goals. Not for progress="paper" (its d0 - d would also need the episode's start)."""
         if self.config.progress == "paper":
@@ -248,18 +264,21 @@ class LimoEnv(Env):
         goal = self._goals[goal_index]
         progress = self._distance(goal_index, goal, p0) - self._distance(goal_index, goal, p1)
         reached = jnp.linalg.norm(p1 - goal) <= self.config.goal_radius
-        reward, success = self._task_reward(out_of_map, on_line, reached, progress)
-        return reward, success, progress
+        reward, _, terminated = self._task_reward(out_of_map, on_line, reached, progress)
+        return reward, terminated, progress
 
     # pieces ---------------------------------------------------------------------------------------
     def _task_reward(self, out_of_map, on_line, reached, progress):
-        """The paper's order: boundary, then lines (no termination), then goal, else progress."""
+        """(R_t, success, terminated) in the paper's order: boundary, then lines (ending the episode
+        only with line_crossing="terminate"), then goal, else progress."""
         cfg = self.config
         reward = jnp.where(out_of_map, cfg.reward_boundary,
                            jnp.where(on_line, cfg.reward_line,
                                      jnp.where(reached, cfg.reward_goal,
                                                0.0 if cfg.progress == "none" else cfg.progress_scale * progress)))
-        return reward, ~out_of_map & ~on_line & reached
+        success = ~out_of_map & ~on_line & reached
+        terminated = out_of_map | success | (on_line if cfg.line_crossing == "terminate" else False)
+        return reward, success, terminated
 
     def _decode(self, action):
         """Clipped action in [-1, 1] -> (duration s, V_target m/s, steering rad)."""

@@ -34,9 +34,9 @@ def _points_in_polygon(xs, ys, polygon):
     return inside
 
 
-def free_mask(xs, ys):
+def free_mask(xs, ys, regions=map_data.REGION_POLYGONS):
     free = _points_in_polygon(xs, ys, map_data.OUTER_POLYGON)
-    for polygon in map_data.REGION_POLYGONS:
+    for polygon in regions:
         free &= ~_points_in_polygon(xs, ys, polygon)
     return free
 
@@ -51,16 +51,22 @@ class GeodesicField:
 _INSET = 1e-6  # m: far above float64 rounding on a 3 m map, far below anything physical
 
 
+def offset_polygon(polygon, inward: float) -> np.ndarray:
+    """Every edge moved `inward` along its normal (negative: outward, a grown region), corners
+    mitred; exact for the map's right-angled regions while the offset stays below their features."""
+    v = np.asarray(polygon, np.float64)
+    edge = np.roll(v, -1, axis=0) - v
+    twice_area = np.sum(v[:, 0] * np.roll(v[:, 1], -1) - np.roll(v[:, 0], -1) * v[:, 1])
+    normal = np.sign(twice_area) * np.stack([-edge[:, 1], edge[:, 0]], 1) / np.linalg.norm(edge, axis=1)[:, None]
+    n_in, n_out = np.roll(normal, 1, axis=0), normal  # normals of the edges into and out of each vertex
+    return v + inward * (n_in + n_out) / (1.0 + np.sum(n_in * n_out, axis=1, keepdims=True))
+
+
 def _inset_edges(polygon):
     """(n, 4) edges of `polygon` moved inward by _INSET. A segment between points outside the
     polygon that touches one of them passes through the interior; one that only runs along an edge
     or through a corner (a shortest path hugging a region) touches none."""
-    v = np.asarray(polygon, np.float64)
-    edge = np.roll(v, -1, axis=0) - v
-    twice_area = np.sum(v[:, 0] * np.roll(v[:, 1], -1) - np.roll(v[:, 0], -1) * v[:, 1])
-    inward = np.sign(twice_area) * np.stack([-edge[:, 1], edge[:, 0]], 1) / np.linalg.norm(edge, axis=1)[:, None]
-    n_in, n_out = np.roll(inward, 1, axis=0), inward  # normals of the edges into and out of each vertex
-    moved = v + _INSET * (n_in + n_out) / (1.0 + np.sum(n_in * n_out, axis=1, keepdims=True))
+    moved = offset_polygon(polygon, _INSET)
     return np.concatenate([moved, np.roll(moved, -1, axis=0)], axis=1)
 
 
@@ -77,15 +83,19 @@ def _sees(starts, end, edges):
     return ~np.any(~parallel & (t >= 0) & (t <= 1) & (u >= 0) & (u <= 1), axis=1)
 
 
-def build_geodesic_field(goals=map_data.GOALS, cells: int = 141) -> GeodesicField:
+def build_geodesic_field(goals=map_data.GOALS, cells: int = 141, clearance: float = 0.0) -> GeodesicField:
+    """clearance > 0 grows every region by that margin first: the shortest paths then keep that far
+    from the lines instead of grazing their corners, and the field rises toward a line inside the
+    margin (filled like the regions, see the module docstring)."""
     coords = np.linspace(GRID_MIN, GRID_MAX, cells)
     spacing = float(coords[1] - coords[0])
     ys, xs = np.meshgrid(coords, coords, indexing="ij")
-    free = free_mask(xs, ys)
+    regions = [offset_polygon(p, -clearance) for p in map_data.REGION_POLYGONS]
+    free = free_mask(xs, ys, regions)
     points = np.stack([xs[free], ys[free]], axis=1)
 
-    corners = np.concatenate([np.asarray(p, np.float64) for p in map_data.REGION_POLYGONS])
-    inset = [_inset_edges(p) for p in map_data.REGION_POLYGONS]
+    corners = np.concatenate(regions)
+    inset = [_inset_edges(p) for p in regions]
     walls = np.concatenate(inset)
     corner_gap = np.linalg.norm(corners[:, None] - corners[None], axis=2)
     corner_graph = np.where(np.stack([_sees(corners, c, walls) for c in corners], 1), corner_gap, 0.0)
@@ -97,7 +107,7 @@ def build_geodesic_field(goals=map_data.GOALS, cells: int = 141) -> GeodesicFiel
     fields = []
     for goal in np.asarray(goals, dtype=np.float64):
         # A goal inside a region sees out of it: leave that region's walls out of the goal's sight lines.
-        goal_walls = np.concatenate([w for p, w in zip(map_data.REGION_POLYGONS, inset)
+        goal_walls = np.concatenate([w for p, w in zip(regions, inset)
                                      if not _points_in_polygon(goal[0], goal[1], p)] or [np.zeros((0, 4))])
         graph = np.zeros((len(corners) + 1,) * 2)
         graph[:-1, :-1] = corner_graph

@@ -32,16 +32,30 @@ CANDIDATES = {
     "shaped_relabel": dict(_SHAPED, relabel_fraction=0.5, random_start_fraction=0.3),
     "shaped_relabel_256x2": dict(_SHAPED, relabel_fraction=0.5, random_start_fraction=0.3, hidden_sizes=(256, 256)),
     "shaped_relabel_128x2": dict(_SHAPED, relabel_fraction=0.5, random_start_fraction=0.3, hidden_sizes=(128, 128)),
+    # the geodesic's paths keep 0.12 m from the lines, so the shaping no longer pulls onto them
+    "clear": dict(_SHAPED, geodesic_clearance=0.12, relabel_fraction=0.5, random_start_fraction=0.3,
+                  hidden_sizes=(256, 256)),
+    "clear_g95": dict(_SHAPED, geodesic_clearance=0.12, relabel_fraction=0.5, random_start_fraction=0.3,
+                      hidden_sizes=(256, 256), gamma=0.95),
+    # crossing into a region ends the episode (the map's lines become walls), as a robot should treat them
+    "lanes": dict(_SHAPED, geodesic_clearance=0.12, relabel_fraction=0.5, random_start_fraction=0.3,
+                  hidden_sizes=(256, 256), gamma=0.95, line_crossing="terminate"),
+    # the line and boundary charges paid flat, outside the duration factor (a long step across a
+    # line costs the full -30)
+    "flat": dict(_SHAPED, geodesic_clearance=0.12, relabel_fraction=0.5, random_start_fraction=0.3,
+                 hidden_sizes=(256, 256), gamma=0.95, charges="flat"),
 }
 
 
-def run_candidate(name: str, seed: int, minutes: float, algo: str, overrides: dict) -> Path:
+def run_candidate(name: str, seed: int, minutes: float, algo: str, overrides: dict,
+                  target_success=None, tag: str = "") -> Path:
     from vtsrl.config import Config
     from vtsrl.trainer import train
 
     config = Config(algo=algo, seed=seed, **{**BASE, **CANDIDATES[name], **overrides})
-    run_dir = RUNS / f"{algo}-{name}-s{seed}"
-    train(config, run_dir=run_dir, progress=False, tensorboard=False, max_seconds=minutes * 60)
+    run_dir = RUNS / f"{algo}-{name}{tag}-s{seed}"
+    train(config, run_dir=run_dir, progress=False, tensorboard=False, max_seconds=minutes * 60,
+          target_success=target_success)
     return run_dir
 
 
@@ -97,13 +111,18 @@ def main(argv=None) -> int:
     parser.add_argument("--algo", default="moseac")
     parser.add_argument("--num-envs", type=int, default=None)
     parser.add_argument("--updates-per-iteration", type=int, default=None)
+    parser.add_argument("--target-success", type=float, default=None,
+                        help="stop a run once it reaches this success with every goal >= 0.75 (time-to-success)")
     parser.add_argument("--report", action="store_true")
     args = parser.parse_args(argv)
     overrides = {k: v for k, v in (("num_envs", args.num_envs), ("updates_per_iteration", args.updates_per_iteration))
                  if v is not None}
     for name in args.candidates:
         for seed in args.seeds:
-            print(f"{name} seed {seed}: {run_candidate(name, seed, args.minutes, args.algo, overrides)}", flush=True)
+            tag = "".join(f"-{ {'num_envs': 'envs', 'updates_per_iteration': 'G'}[k]}{v}"
+                          for k, v in overrides.items())  # e.g. -envs32-G4
+            path = run_candidate(name, seed, args.minutes, args.algo, overrides, args.target_success, tag)
+            print(f"{name} seed {seed}: {path}", flush=True)
     if args.report or not args.candidates:
         report()
     return 0
