@@ -12,7 +12,7 @@ TRAIN_FLAGS := $(if $(HZ),--hz $(HZ)) $(if $(STEPS),--steps $(STEPS)) $(if $(ENV
 PSI ?= 1e-5 3e-5 1e-4 3e-4 1e-3
 SEEDS ?= 3
 
-.PHONY: help venv test train sweep export bench demo dynamics clean
+.PHONY: help venv test train sweep export bench bench-gpu demo dynamics clean
 
 help:
 	@echo "make train ALGO=moseac|seac|sac [HZ=20] [STEPS=N] [ENVS=N] [SEED=N] [ARGS='--field value ...']"
@@ -21,6 +21,7 @@ help:
 	@echo "make export RUN=runs/<run>           policy.onnx beside the run, verified"
 	@echo "make dynamics  generate robot data and train the Transformer dynamics model"
 	@echo "make bench     run the benchmarks (report in benchmarks/results/)"
+	@echo "make bench-gpu on a GPU: short benchmarks + MOSEAC at 1,024 envs (<= 3 min), < 5 min in all; else says no GPU"
 	@echo "make demo      draw a rollout of a scripted policy to runs/demo.png"
 
 $(STAMP): pyproject.toml
@@ -50,6 +51,9 @@ dynamics: $(STAMP)
 
 bench: $(STAMP)
 	$(PY) -m benchmarks $(ARGS)
+
+bench-gpu: $(STAMP)
+	$(PY) -m benchmarks.gpu $(ARGS)
 
 demo: $(STAMP)
 	$(PY) -m train demo $(ARGS)

@@ -67,6 +67,13 @@ else:
 
     register("sweep", _sweep)
 
+try:
+    from benchmarks.bench_brax_peer import bench_brax_peer
+except ImportError as error:
+    SKIPPED["peer"] = f"benchmarks/bench_brax_peer.py not importable: {error}"
+else:
+    register("peer", bench_brax_peer)  # brax's own SAC beside ours, same task and budget
+
 
 def dynamics_rows(result: dict) -> dict:
     """bench_dynamics' nested dict (see its docstring) as rows; unknown shapes are flattened."""

@@ -57,3 +57,22 @@ def test_bench_env_rows_run():
     assert row["num_envs"] == 2 and row["steps_per_s"] > 0 and 0 < row["roofline_fraction"]
     (pair,) = bench_env.pair_row(1, roofline).values()
     assert pair["ns_per_pair"] > 0
+
+
+def test_gpu_check_without_a_gpu_says_so_and_exits_0():
+    """`python -m benchmarks.gpu` (make bench-gpu) on a CPU-only jax: a line saying so, exit 0."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    env = dict(os.environ, JAX_PLATFORMS="cpu", PYTHONPATH=str(root) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    result = subprocess.run([sys.executable, "-m", "benchmarks.gpu"], cwd=root, env=env, capture_output=True,
+                            text=True, timeout=120)
+    assert result.returncode == 0, result.stderr[-2000:]
+    assert "no GPU found" in result.stdout
+
+
+def test_peer_is_registered():
+    assert "peer" in bench_main.REGISTRY or "peer" in bench_main.SKIPPED
