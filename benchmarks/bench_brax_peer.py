@@ -163,7 +163,13 @@ def evaluate_policy(env: LimoEnv, actor, params, config: Config) -> dict:
 # --- the two runs -------------------------------------------------------------------------------
 def peer_config(quick: bool, total_steps=None, **overrides) -> Config:
     steps = total_steps or (QUICK_STEPS if quick else FULL_STEPS)
-    return Config(algo="sac", dynamics="kinematic" if quick else "default", total_steps=steps, **overrides)
+    # brax sees only the env's R_t: vtsrl's default progress shaping moves into R_t (for SAC, R = R_t,
+    # so delta progress x progress_shaping in R_t is the same reward) and relabeling is off for both.
+    default = Config()
+    same_task = dict(progress="delta", progress_scale=default.progress_shaping, progress_shaping=0.0,
+                     relabel_fraction=0.0)
+    return Config(algo="sac", dynamics="kinematic" if quick else "default", total_steps=steps,
+                  **{**same_task, **overrides})
 
 
 def _check_supported(config: Config):

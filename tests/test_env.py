@@ -382,8 +382,11 @@ def test_geodesic_clearance_keeps_paths_off_the_lines():
         distance="geodesic", progress="delta", geodesic_clearance=c)
     rng = np.random.default_rng(3)
     points = rng.uniform(-1.4, 1.4, (4000, 2))
+    # away from the grown regions and, by more than a grid cell, from the boundary (cells outside
+    # it hold filled values; see the plain geodesic test above)
     points = np.array([p for p in points if ref.inside_map(p) and not ref.in_any_region(p)
-                       and ref.distance_to_segments(p, ref.INNER_SEGMENTS) > c + 0.03])
+                       and ref.distance_to_segments(p, ref.INNER_SEGMENTS) > c + 0.03
+                       and ref.distance_to_segments(p) > 0.03])
     n = len(points)
     goal_index = np.arange(n) % 8
     goals = ref.GOALS[goal_index]

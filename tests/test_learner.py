@@ -3,7 +3,12 @@ end-to-end runs of each algorithm, checkpoint resume, and learning on an easy va
 
 import json
 import math
+import signal
+import subprocess
+import sys
+import time
 from functools import partial
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -342,3 +347,27 @@ def test_relabeling_learner_trains_with_finite_losses():
     assert np.isfinite(float(metrics["critic_loss"]))
     with pytest.raises(ValueError, match="relabel_fraction"):
         Config(algo="moseac", progress="paper", relabel_fraction=0.5)
+
+
+@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT])
+def test_a_stop_signal_saves_the_run_like_ctrl_c(tmp_path, signum):
+    """A run started in the background (SIGINT ignored by the shell, as `cmd &` does) and stopped
+    by SIGTERM or SIGINT writes its checkpoint and policy and exits with 130."""
+    run_dir = tmp_path / "run"
+    flags = [f"--{k.replace('_', '-')}={v}" for k, v in TINY.items() if k != "hidden_sizes"]
+    command = [sys.executable, "-m", "train", "train", "--algo", "sac", "--hidden-sizes", "32 32",
+               "--steps", "100000000", "--run-dir", str(run_dir), *flags]
+    process = subprocess.Popen(command, cwd=Path(__file__).parents[1], stdout=subprocess.PIPE,
+                               stderr=subprocess.STDOUT, preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
+    try:
+        deadline = time.monotonic() + 240
+        while not (run_dir / "metrics.jsonl").exists() or not (run_dir / "metrics.jsonl").read_text().strip():
+            assert process.poll() is None and time.monotonic() < deadline, process.stdout.read().decode()[-2000:]
+            time.sleep(0.5)
+        process.send_signal(signum)
+        output = process.communicate(timeout=240)[0].decode()
+    finally:
+        process.kill()
+    assert process.returncode == 130, output[-2000:]
+    assert "interrupted: saving" in output
+    assert (run_dir / "policy.npz").exists() and checkpoint.latest_step(run_dir / "checkpoints") is not None

@@ -32,6 +32,11 @@ def _parse_sizes(text: str):
 
 def add_config_flags(parser: argparse.ArgumentParser) -> None:
     """One flag per Config field, typed from the field's default, defaulting to 'not given'."""
+    from vtsrl.config import PRESETS
+
+    parser.add_argument("--preset", default="default", choices=sorted(PRESETS),
+                        help="field values applied before the flags: 'paper' is the MOSEAC paper's literal reward "
+                             "and 256x3 networks (default: default, the issue-5 learnable config)")
     defaults = Config()
     hints = typing.get_type_hints(Config)
     for field in dataclasses.fields(Config):
@@ -51,8 +56,10 @@ def add_config_flags(parser: argparse.ArgumentParser) -> None:
 
 
 def config_from_args(args: argparse.Namespace) -> Config:
+    from vtsrl.config import preset_config
+
     given = {f.name: getattr(args, f.name) for f in dataclasses.fields(Config) if getattr(args, f.name) is not None}
-    return Config(**given)
+    return preset_config(getattr(args, "preset", "default"), **given)
 
 
 def _train(args) -> int:

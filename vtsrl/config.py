@@ -97,6 +97,21 @@ class Config:
         return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:16]
 
 
+# Named sets of field values applied before the user's own: "paper" is the MOSEAC paper's literal
+# reward and networks (the default before issue 5, kept for the reproduction), "default" is Config().
+PRESETS = {
+    "default": {},
+    "paper": dict(progress="paper", distance="euclidean", geodesic_clearance=0.0, progress_shaping=0.0,
+                  relabel_fraction=0.0, random_start_fraction=0.0, hidden_sizes=(256, 256, 256)),
+}
+
+
+def preset_config(name: str, **fields) -> Config:
+    if name not in PRESETS:
+        raise ValueError(f"unknown preset {name!r}; allowed: {' | '.join(PRESETS)}")
+    return Config(**{**PRESETS[name], **fields})
+
+
 def _fail(field, value, allowed):
     raise ValueError(f"config field {field!r} = {value!r} is out of range; allowed: {allowed}")
 

@@ -6,9 +6,12 @@ export without JAX). Ctrl-C saves the last completed chunk and exits cleanly; `r
 continues from the latest checkpoint exactly.
 """
 
+import contextlib
 import dataclasses
 import json
 import math
+import signal
+import threading
 import time
 from functools import partial
 from pathlib import Path
@@ -98,6 +101,26 @@ class _Logger:
             self.writer.close()
 
 
+@contextlib.contextmanager
+def _stop_signals_interrupt():
+    """SIGTERM (a scheduler's or `kill`'s stop) and SIGINT both end the run the way Ctrl-C does:
+    the last completed chunk is saved. SIGINT needs this too when the run was started in the
+    background, where the shell leaves it ignored. Main thread only (signal's rule)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def interrupt(signum, frame):
+        raise KeyboardInterrupt(signal.Signals(signum).name)
+
+    previous = {sig: signal.signal(sig, interrupt) for sig in (signal.SIGTERM, signal.SIGINT)}
+    try:
+        yield
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+
+
 def train(config: Config, run_dir: Optional[Path] = None, resume: bool = False, progress: bool = True,
           tensorboard: bool = True, max_seconds: Optional[float] = None,
           target_success: Optional[float] = None, target_min_goal: float = 0.75) -> RunResult:
@@ -137,52 +160,53 @@ def train(config: Config, run_dir: Optional[Path] = None, resume: bool = False, 
         bar = tqdm(total=learner.total_iterations * n, initial=int(state.iteration) * n, unit="step",
                    dynamic_ncols=True, desc=config.algo)
     evaluation, interrupted, chunks_done, best = None, False, 0, None
-    try:
-        while int(state.iteration) < learner.total_iterations:
-            if max_seconds is not None and time.perf_counter() - started > max_seconds:
-                break
-            t0 = time.perf_counter()
-            new_state, metrics = chunk(state, hp)
-            jax.block_until_ready(new_state)
-            state, chunks_done = new_state, chunks_done + 1
-            seconds = time.perf_counter() - t0
-            row = {"iteration": int(state.iteration), "env_steps": int(state.iteration) * n,
-                   "updates": int(state.updates), "wall_seconds": time.perf_counter() - started,
-                   "env_steps_per_second": float(metrics["iterations"]) * n / seconds,
-                   "alpha_m": float(state.scheduler.alpha_m), "alpha_eps": float(state.scheduler.alpha_eps),
-                   **summarize_chunk(metrics, n)}
-            last = int(state.iteration) >= learner.total_iterations
-            if chunks_done % config.eval_every_chunks == 0 or last:
-                evaluation = summarize_evaluation(evaluate(state.sac.actor_params), learner.env.goals)
-                row.update(evaluation_row(evaluation))
-                checkpoint.write_json_atomic(run_dir / "eval.json", {**evaluation, "env_steps": row["env_steps"]})
-                score = (evaluation["success_rate"], evaluation["min_goal_success"])
-                if best is None or score > best:
-                    best = score
-                    save_policy(run_dir / "policy_best.npz", learner, state.sac.actor_params)
-                    checkpoint.write_json_atomic(run_dir / "eval_best.json",
-                                                 {**evaluation, "env_steps": row["env_steps"],
-                                                  "wall_seconds": row["wall_seconds"]})
-            logger.log(row)
-            if chunks_done % config.checkpoint_every_chunks == 0:
-                checkpoint.save(ckpt_dir, int(state.iteration), state, config)
+    with _stop_signals_interrupt():  # handlers restored before the final save below
+        try:
+            while int(state.iteration) < learner.total_iterations:
+                if max_seconds is not None and time.perf_counter() - started > max_seconds:
+                    break
+                t0 = time.perf_counter()
+                new_state, metrics = chunk(state, hp)
+                jax.block_until_ready(new_state)
+                state, chunks_done = new_state, chunks_done + 1
+                seconds = time.perf_counter() - t0
+                row = {"iteration": int(state.iteration), "env_steps": int(state.iteration) * n,
+                       "updates": int(state.updates), "wall_seconds": time.perf_counter() - started,
+                       "env_steps_per_second": float(metrics["iterations"]) * n / seconds,
+                       "alpha_m": float(state.scheduler.alpha_m), "alpha_eps": float(state.scheduler.alpha_eps),
+                       **summarize_chunk(metrics, n)}
+                last = int(state.iteration) >= learner.total_iterations
+                if chunks_done % config.eval_every_chunks == 0 or last:
+                    evaluation = summarize_evaluation(evaluate(state.sac.actor_params), learner.env.goals)
+                    row.update(evaluation_row(evaluation))
+                    checkpoint.write_json_atomic(run_dir / "eval.json", {**evaluation, "env_steps": row["env_steps"]})
+                    score = (evaluation["success_rate"], evaluation["min_goal_success"])
+                    if best is None or score > best:
+                        best = score
+                        save_policy(run_dir / "policy_best.npz", learner, state.sac.actor_params)
+                        checkpoint.write_json_atomic(run_dir / "eval_best.json",
+                                                     {**evaluation, "env_steps": row["env_steps"],
+                                                      "wall_seconds": row["wall_seconds"]})
+                logger.log(row)
+                if chunks_done % config.checkpoint_every_chunks == 0:
+                    checkpoint.save(ckpt_dir, int(state.iteration), state, config)
+                if bar is not None:
+                    bar.update(int(metrics["iterations"]) * n)
+                    bar.set_postfix({
+                        "steps/s": f"{row['env_steps_per_second']:.0f}",
+                        "success": f"{row.get('eval_success', row['train_success']):.2f}",
+                        "return": f"{row['train_return']:.1f}", "alpha_m": f"{row['alpha_m']:.4f}",
+                        "alpha_eps": f"{row['alpha_eps']:.4f}"}, refresh=False)
+                if (target_success is not None and "eval_success" in row and row["eval_success"] >= target_success
+                        and row["eval_min_goal_success"] >= target_min_goal):
+                    break
+        except KeyboardInterrupt:
+            interrupted = True
+            print(f"\ninterrupted: saving the last completed chunk (iteration {int(state.iteration)}) to {ckpt_dir}")
+        finally:
             if bar is not None:
-                bar.update(int(metrics["iterations"]) * n)
-                bar.set_postfix({
-                    "steps/s": f"{row['env_steps_per_second']:.0f}",
-                    "success": f"{row.get('eval_success', row['train_success']):.2f}",
-                    "return": f"{row['train_return']:.1f}", "alpha_m": f"{row['alpha_m']:.4f}",
-                    "alpha_eps": f"{row['alpha_eps']:.4f}"}, refresh=False)
-            if (target_success is not None and "eval_success" in row and row["eval_success"] >= target_success
-                    and row["eval_min_goal_success"] >= target_min_goal):
-                break
-    except KeyboardInterrupt:
-        interrupted = True
-        print(f"\ninterrupted: saving the last completed chunk (iteration {int(state.iteration)}) to {ckpt_dir}")
-    finally:
-        if bar is not None:
-            bar.close()
-        logger.close()
+                bar.close()
+            logger.close()
 
     checkpoint.save(ckpt_dir, int(state.iteration), state, config)
     save_policy(run_dir / "policy.npz", learner, state.sac.actor_params)

@@ -12,21 +12,25 @@ import argparse
 import json
 from pathlib import Path
 
+from vtsrl.config import PRESETS
+
 HERE = Path(__file__).parent
 RUNS = Path("runs/learnability")
 
 BASE = dict(total_steps=50_000_000, eval_every_chunks=2)  # the bundled Transformer dynamics, as `make train`
-_SHAPED = dict(progress="none", distance="geodesic", progress_shaping=50.0, gamma=0.99)
-# Each candidate changes a few fields of Config; "paper" is the literal reward of the paper (the
-# default before issue 5). "shaped*" pay geodesic progress outside the duration factor
-# (Config.progress_shaping), so MOSEAC's D_min/D and alpha_eps act on the paper's R_t alone.
+# Every candidate starts from the paper preset (the defaults when these runs were made) and changes a
+# few fields; "paper" is the literal reward of the paper. "shaped*" and later pay geodesic progress
+# outside the duration factor (Config.progress_shaping), so MOSEAC's D_min/D and alpha_eps act on
+# the paper's R_t alone. "clear_g95" is Config()'s default since issue 5.
+_PAPER = PRESETS["paper"]
+_SHAPED = dict(_PAPER, progress="none", distance="geodesic", progress_shaping=50.0, gamma=0.99)
 CANDIDATES = {
-    "paper": {},
-    "delta_geodesic": dict(progress="delta", distance="geodesic"),
-    "delta_geodesic_g99": dict(progress="delta", distance="geodesic", gamma=0.99),
-    "relabel": dict(progress="delta", distance="geodesic", gamma=0.99, relabel_fraction=0.5),
-    "explore": dict(progress="delta", distance="geodesic", gamma=0.99, random_start_fraction=0.5),
-    "full": dict(progress="delta", distance="geodesic", gamma=0.99, relabel_fraction=0.5,
+    "paper": dict(_PAPER),
+    "delta_geodesic": dict(_PAPER, progress="delta", distance="geodesic"),
+    "delta_geodesic_g99": dict(_PAPER, progress="delta", distance="geodesic", gamma=0.99),
+    "relabel": dict(_PAPER, progress="delta", distance="geodesic", gamma=0.99, relabel_fraction=0.5),
+    "explore": dict(_PAPER, progress="delta", distance="geodesic", gamma=0.99, random_start_fraction=0.5),
+    "full": dict(_PAPER, progress="delta", distance="geodesic", gamma=0.99, relabel_fraction=0.5,
                  random_start_fraction=0.5),
     "shaped": dict(_SHAPED),
     "shaped_relabel": dict(_SHAPED, relabel_fraction=0.5, random_start_fraction=0.3),
@@ -64,7 +68,7 @@ def load_curves(run_dir: Path):
     return [r for r in rows if "eval_success" in r]
 
 
-def report(out_dir: Path = HERE / "results") -> None:
+def report(out_dir: Path = HERE / "results", runs: Path = RUNS) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -72,23 +76,25 @@ def report(out_dir: Path = HERE / "results") -> None:
 
     out_dir.mkdir(parents=True, exist_ok=True)
     groups: dict[str, list] = {}
-    for run_dir in sorted(RUNS.glob("*-s*")):
+    for run_dir in sorted(runs.glob("*-s*")):
         if (run_dir / "metrics.jsonl").exists():
             groups.setdefault(run_dir.name.rsplit("-s", 1)[0], []).append((run_dir, load_curves(run_dir)))
-    lines = ["| candidate | seeds | minutes | env steps | updates | final success (per seed) | best success | "
-             "min per-goal success (final) |", "|---|---|---|---|---|---|---|---|"]
+    lines = ["| candidate | seeds | minutes run | env steps | updates | final success (per seed) | "
+             "best success (min into the run) | min per-goal success at best | line-step share (last chunk) |",
+             "|---|---|---|---|---|---|---|---|---|"]
     fig, ax = plt.subplots(figsize=(8, 5))
     for name, runs in groups.items():
         finals = [c[-1] for _, c in runs if c]
         if not finals:
             continue
+        mean = lambda key: sum(f[key] for f in finals) / len(finals)
         per_seed = ", ".join(f"{f['eval_success']:.2f}" for f in finals)
-        min_goal = ", ".join(f"{f['eval_min_goal_success']:.2f}" for f in finals)
-        best = max(max(r["eval_success"] for r in c) for _, c in runs if c)
-        lines.append(f"| {name} | {len(finals)} | {sum(f['wall_seconds'] for f in finals) / len(finals) / 60:.1f} | "
-                     f"{sum(f['env_steps'] for f in finals) / len(finals):,.0f} | "
-                     f"{sum(f['updates'] for f in finals) / len(finals):,.0f} | {per_seed} | {best:.2f} | "
-                     f"{min_goal} |")
+        bests = [max(c, key=lambda r: (r["eval_success"], r["eval_min_goal_success"])) for _, c in runs if c]
+        best = ", ".join(f"{b['eval_success']:.2f} ({b['wall_seconds'] / 60:.1f})" for b in bests)
+        best_goal = ", ".join(f"{b['eval_min_goal_success']:.2f}" for b in bests)
+        line_share = ", ".join(f"{f['line_step_fraction']:.2f}" for f in finals)
+        lines.append(f"| {name} | {len(finals)} | {mean('wall_seconds') / 60:.1f} | {mean('env_steps'):,.0f} | "
+                     f"{mean('updates'):,.0f} | {per_seed} | {best} | {best_goal} | {line_share} |")
         for i, (_, c) in enumerate(runs):
             ax.plot([r["wall_seconds"] / 60 for r in c], [r["eval_success"] for r in c],
                     color=f"C{list(groups).index(name) % 10}", alpha=0.8, label=name if i == 0 else None)
