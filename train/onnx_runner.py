@@ -32,8 +32,9 @@ def _run_config(run_dir: Path):
 def _eval_env(config):
     from envs.limo import LimoEnv
     from vtsrl.algorithms import env_config
+    from vtsrl.evaluation import evaluation_env
 
-    return LimoEnv(env_config(config, auto_reset=False))
+    return evaluation_env(LimoEnv(env_config(config)))
 
 
 def run_onnx(run_dir, onnx_path=None, num_tasks=None, eval_seed=None) -> dict:

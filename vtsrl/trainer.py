@@ -65,7 +65,7 @@ def evaluation_row(evaluation: dict) -> dict:
     """The numbers of a summarized evaluation that a metrics row carries (shared with sweeps)."""
     return {"eval_success": evaluation["success_rate"], "eval_min_goal_success": evaluation["min_goal_success"],
             "eval_return": evaluation["return_mean"], "eval_energy": evaluation["energy_mean"],
-            "eval_time": evaluation["time_mean"]}
+            "eval_time": evaluation["time_mean"], "eval_line_task_share": evaluation.get("line_task_share")}
 
 
 class _Logger:

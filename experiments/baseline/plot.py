@@ -30,12 +30,17 @@ def main(argv=None) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
 
     fig, axes = plt.subplots(2, 2, figsize=(11, 7))
-    lines = ["| run | algo | wall-clock (min) | env steps | updates | success (100 tasks) | min per-goal | "
-             "energy (actions/task, solved) | time (s/task, solved) | return |", "|---|---|---|---|---|---|---|---|---|---|"]
+    lines = ["| run | algo | wall-clock (min) | env steps | updates | first >= 0.90 with every goal >= 0.75 "
+             "(min, env steps) | success (100 tasks, last evaluation) | min per-goal | "
+             "energy (actions/task, solved) | time (s/task, solved) | return |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
     for i, run_dir in enumerate(args.runs):
         rows, config, final = load(run_dir)
-        label = f"{config['algo']}" + (f" {config['hz']:g} Hz" if config["algo"] == "sac" else "")
+        label = (f"{config['algo']}" + (f" {config['hz']:g} Hz" if config["algo"] == "sac" else "")
+                 + f" s{config['seed']}")
         evals = [r for r in rows if "eval_success" in r]
+        hit = next((r for r in evals if r["eval_success"] >= 0.9 and r["eval_min_goal_success"] >= 0.75), None)
+        reached = f"{hit['wall_seconds'] / 60:.1f}, {hit['env_steps']:,}" if hit else "not reached"
         color = f"C{i}"
         axes[0, 0].plot([r["wall_seconds"] / 60 for r in evals], [r["eval_success"] for r in evals], color=color, label=label)
         axes[0, 1].plot([r["env_steps"] for r in evals], [r["eval_success"] for r in evals], color=color, label=label)
@@ -45,14 +50,12 @@ def main(argv=None) -> int:
         solved = final["success_rate"] > 0
         lines.append(
             f"| `{run_dir}` | {label} | {last['wall_seconds'] / 60:.1f} | {last['env_steps']:,} | {last['updates']:,} | "
-            f"{final['success_rate']:.2f} | {final['min_goal_success']:.2f} | "
-            f"{final['energy_mean']:.2f} ± {final['energy_std']:.2f}" if solved else
-            f"| `{run_dir}` | {label} | {last['wall_seconds'] / 60:.1f} | {last['env_steps']:,} | {last['updates']:,} | "
-            f"{final['success_rate']:.2f} | {final['min_goal_success']:.2f} | –")
+            f"{reached} | {final['success_rate']:.2f} | {final['min_goal_success']:.2f} | "
+            + (f"{final['energy_mean']:.2f} ± {final['energy_std']:.2f}" if solved else "–"))
         lines[-1] += (f" | {final['time_mean']:.3f} ± {final['time_std']:.3f} | {final['return_mean']:.1f} |" if solved
                       else f" | – | {final['return_mean']:.1f} |")
         per_goal = ", ".join(f"{g} {v['success']:.2f}" for g, v in final["per_goal"].items())
-        lines.append(f"| | per-goal success: {per_goal} | | | | | | | | |")
+        lines.append(f"| | per-goal success: {per_goal} | | | | | | | | | |")
     for ax, (x, y) in zip(axes.ravel(), [("wall-clock (min)", "eval success"), ("env steps", "eval success"),
                                          ("wall-clock (min)", "training episode return"), ("env steps", "training episode return")]):
         ax.set_xlabel(x)
