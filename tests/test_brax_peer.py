@@ -92,8 +92,8 @@ def test_wrap_for_brax_needs_the_envs_own_reset():
 
 
 def test_brax_sac_runs_and_our_evaluator_scores_its_policy():
-    config = Config(algo="sac", dynamics="kinematic", total_steps=160, num_envs=4, batch_size=16, random_steps=64,
-                    hidden_sizes=(16,), buffer_capacity=1000)
+    config = peer.peer_config(True, total_steps=160, num_envs=4, batch_size=16, random_steps=64,
+                              hidden_sizes=(16,), buffer_capacity=1000)
     result = peer.run_brax_sac(config, segments=1, num_eval_envs=1)
     assert "device_put_replicated" not in vars(jax) or _reference() is None
     assert result["env_steps"] >= config.total_steps and result["prefill_env_steps"] == 64
