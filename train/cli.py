@@ -55,6 +55,19 @@ def config_from_args(args: argparse.Namespace) -> Config:
     return Config(**given)
 
 
+def init_distributed(args) -> bool:
+    """jax.distributed.initialize() before any learner is built, when a multi-host flag was given
+    (--distributed alone: auto-detected cluster, e.g. SLURM, Open MPI, Cloud TPU). True if called."""
+    explicit = {"coordinator_address": args.coordinator, "num_processes": args.num_processes,
+                "process_id": args.process_id}
+    if not (args.distributed or any(v is not None for v in explicit.values())):
+        return False
+    import jax
+
+    jax.distributed.initialize(**{k: v for k, v in explicit.items() if v is not None})
+    return True
+
+
 def _train(args) -> int:
     from vtsrl.trainer import train
 
@@ -65,6 +78,10 @@ def _train(args) -> int:
         return 2
     if args.resume and not args.run_dir:
         print("error: --resume needs --run-dir (the run folder to continue)", file=sys.stderr)
+        return 2
+    if init_distributed(args) and not args.run_dir:
+        print("error: on several hosts give --run-dir, a folder every host sees (the default name has the time "
+              "in it, which differs between hosts)", file=sys.stderr)
         return 2
     max_seconds = args.minutes * 60 if args.minutes else None
     result = train(config, run_dir=args.run_dir, resume=args.resume, max_seconds=max_seconds)
@@ -97,6 +114,13 @@ def main(argv=None) -> int:
     train.add_argument("--run-dir", type=Path, default=None, help="run folder (default: runs/<algo>-<time>)")
     train.add_argument("--resume", action="store_true", help="continue the run in --run-dir from its checkpoint")
     train.add_argument("--minutes", type=float, default=None, help="stop after this much wall-clock (checkpointed)")
+    multihost = train.add_argument_group("several hosts (run the same command on each; see README, Many devices)")
+    multihost.add_argument("--distributed", action="store_true",
+                           help="call jax.distributed.initialize() first (auto-detects SLURM, Open MPI, Cloud TPU)")
+    multihost.add_argument("--coordinator", default=None, metavar="HOST:PORT",
+                           help="address of process 0's coordinator (implies --distributed)")
+    multihost.add_argument("--num-processes", type=int, default=None, help="processes in all (implies --distributed)")
+    multihost.add_argument("--process-id", type=int, default=None, help="this process, 0..N-1 (implies --distributed)")
     train.set_defaults(handler=_train)
 
     demo = sub.add_parser("demo", help="draw a rollout of a scripted or random policy to a PNG")

@@ -38,6 +38,9 @@ class Config:
     random_start_fraction: float = 0.0  # exploring starts in training (evaluation keeps the paper's start)
     # data collection and learning
     num_envs: int = 16
+    # Devices the envs and replay buffer are split over (gradients averaged across them); 0: all
+    # that JAX sees. num_envs and batch_size must divide by the count. 1 is the plain program.
+    devices: int = 0
     updates_per_iteration: int = 4  # G gradient updates after each step of all envs
     batch_size: int = 256
     buffer_capacity: int = 100_000
@@ -87,7 +90,8 @@ class Config:
 
     def static_hash(self) -> str:
         """Hash of what fixes the compiled program and the carry's shapes (not run length or logging)."""
-        ignored = {"total_steps", "eval_every_chunks", "checkpoint_every_chunks"}
+        # devices: the carry's (global) shapes do not depend on it; checkpoints record the count used
+        ignored = {"total_steps", "eval_every_chunks", "checkpoint_every_chunks", "devices"}
         payload = {k: v for k, v in self.to_dict().items() if k not in ignored}
         return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:16]
 
@@ -112,6 +116,9 @@ def validate(c: Config) -> None:
         ("progress_scale", c.progress_scale > 0, "> 0"),
         ("random_start_fraction", 0.0 <= c.random_start_fraction <= 1.0, "[0, 1]"),
         ("num_envs", c.num_envs >= 1, ">= 1"),
+        ("devices", c.devices >= 0, ">= 0 (0: all devices JAX sees)"),
+        ("num_envs", c.devices == 0 or c.num_envs % c.devices == 0, f"a multiple of devices = {c.devices}"),
+        ("batch_size", c.devices == 0 or c.batch_size % c.devices == 0, f"a multiple of devices = {c.devices}"),
         ("updates_per_iteration", c.updates_per_iteration >= 1, ">= 1"),
         ("batch_size", c.batch_size >= 1, ">= 1"),
         ("buffer_capacity", c.buffer_capacity >= c.num_envs, f">= num_envs = {c.num_envs}"),

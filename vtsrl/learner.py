@@ -4,6 +4,13 @@ One iteration steps every parallel env once, writes the transitions to the repla
 runs G gradient updates and advances MOSEAC's scheduler; `run_chunk` scans iterations, so the
 host sees only chunk boundaries. All state is one `TrainState` carry; `HParams` and the key are
 inputs, so `jax.vmap` over them gives a sweep in one compiled program.
+
+Many devices (`Config.devices`): the envs, their episode trackers and the replay buffer are split
+over a one-axis mesh with `shard_map`; each device steps num_envs/n envs, keeps a replay ring of
+capacity/n rows and samples batch_size/n of them, and the gradients are averaged over the devices
+(`lax.pmean` in `sac.update`), so parameters, optimizer states, temperature, the scheduler (fed
+every env's episodes through `all_gather`), key and counters stay identical on every device. On
+one device nothing is wrapped: the program is the plain one.
 """
 
 import math
@@ -11,7 +18,9 @@ from typing import Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from flax import struct
+from jax.sharding import Mesh, PartitionSpec as P
 
 from envs.limo import LimoEnv
 from envs.limo.env import POSITION_SCALE
@@ -56,6 +65,38 @@ class Learner(NamedTuple):
     run_chunk: Callable  # (state, hp, learn: static bool) -> (state, chunk metrics); not jitted
     warmup_iterations: int  # iterations of uniform random actions before learning
     total_iterations: int  # warmup + whole chunks covering config.total_steps
+    devices: int = 1  # devices the envs and replay are split over
+    mesh: Mesh | None = None  # the one-axis mesh (axis DEVICE_AXIS) when devices > 1
+
+
+DEVICE_AXIS = "devices"
+
+
+def resolve_devices(config: Config) -> int:
+    """The number of devices a learner of `config` runs on: config.devices, or all when it is 0.
+
+    With `jax.distributed.initialize()` called first, "all" spans every host's devices."""
+    available = jax.device_count()
+    n = config.devices or available
+    if n > available:
+        raise ValueError(f"config field 'devices' = {config.devices!r} is out of range; allowed: 0 (all) or "
+                         f"1..{available} (the devices JAX sees: {available} {jax.devices()[0].platform})")
+    if jax.process_count() > 1 and n != available:
+        raise ValueError(f"config field 'devices' = {config.devices!r}: on several hosts ({jax.process_count()} "
+                         f"processes) allowed: 0 or {available} (every host's devices)")
+    for field in ("num_envs", "batch_size"):
+        if getattr(config, field) % n:
+            raise ValueError(f"config field {field!r} = {getattr(config, field)!r} does not divide over {n} devices; "
+                             f"allowed: a multiple of {n}, or set devices to a divisor of it (devices = 1: one device)")
+    return n
+
+
+def state_specs() -> TrainState:
+    """shard_map specs (pytree prefixes) of the carry: per-env state and replay rows split over the
+    devices, everything else replicated."""
+    split, same = P(DEVICE_AXIS), P()
+    return TrainState(sac=same, replay=ReplayBuffer(data=split, insert_at=same, size=same), scheduler=same,
+                      env_state=split, episodes=split, key=same, iteration=same, updates=same)
 
 
 def make_learner(config: Config, env: LimoEnv | None = None) -> Learner:
@@ -67,27 +108,55 @@ def make_learner(config: Config, env: LimoEnv | None = None) -> Learner:
     capacity = buffer_capacity(config.buffer_capacity, n)
     obs_size, action_size = env.observation_size, env.action_size
     step_envs = jax.vmap(env.step)
+    devices = resolve_devices(config)
+    # Per device: envs, replay rows and batch rows (all of them on one device). capacity is a
+    # multiple of num_envs, so capacity / devices is a multiple of local_n.
+    axis = DEVICE_AXIS if devices > 1 else None
+    local_n, local_capacity, local_batch = n // devices, capacity // devices, config.batch_size // devices
+
+    # Collectives over the device axis; on one device each is the identity, so the plain program is unchanged.
+    def device_key(key):
+        """A key of this device's own (its envs' noise, its replay draws)."""
+        return key if axis is None else jax.random.fold_in(key, jax.lax.axis_index(axis))
+
+    def local_rows(x):
+        """This device's rows of a (num_envs, ...) array drawn for all envs."""
+        if axis is None:
+            return x
+        return jax.lax.dynamic_slice_in_dim(x, jax.lax.axis_index(axis) * local_n, local_n, 0)
+
+    def all_envs(x):
+        """(local_n, ...) per device -> (num_envs, ...) on every device, in env order."""
+        return x if axis is None else jax.lax.all_gather(x, axis, tiled=True)
+
+    def psum(tree):
+        return tree if axis is None else jax.lax.psum(tree, axis)
+
+    def pmean(tree):
+        return tree if axis is None else jax.lax.pmean(tree, axis)
 
     def init(key, hp: HParams) -> TrainState:
         k_sac, k_env, k_run = jax.random.split(key, 3)
-        env_state = jax.vmap(env.reset)(jax.random.split(k_env, n))
+        # every device draws all envs' starts and keeps its own: the same envs whatever the device count
+        env_state = jax.vmap(env.reset)(local_rows(jax.random.split(k_env, n)))
         example = Transition(
             obs=jnp.zeros((obs_size,)), action=jnp.zeros((action_size,)), reward=jnp.zeros(()),
             task_reward=jnp.zeros(()), duration=jnp.zeros(()), next_obs=jnp.zeros((obs_size,)),
             terminal=jnp.zeros(()), out_of_map=jnp.zeros(()), on_line=jnp.zeros(()))
         zero_i = jnp.zeros((), jnp.int32)
         return TrainState(
-            sac=init_sac(sac, k_sac, obs_size, action_size, hp), replay=init_replay(example, capacity),
+            sac=init_sac(sac, k_sac, obs_size, action_size, hp), replay=init_replay(example, local_capacity),
+            # the scheduler is replicated, over all envs: it sees every episode as on one device
             scheduler=init_scheduler(n, config.k_update, hp.init_alpha_m), env_state=env_state,
-            episodes=EpisodeTracker(task_return=jnp.zeros((n,)), steps=jnp.zeros((n,))),
+            episodes=EpisodeTracker(task_return=jnp.zeros((local_n,)), steps=jnp.zeros((local_n,))),
             key=k_run, iteration=zero_i, updates=zero_i)
 
     def relabel_goals(batch: Transition, key, scheduler, hp: HParams) -> Transition:
         """Give a share of the batch another of the env's goals, with the task reward recomputed
         exactly for it (it depends on positions and goal only) and the algorithm's shaping applied."""
         k_pick, k_goal = jax.random.split(key)
-        pick = jax.random.uniform(k_pick, (config.batch_size,)) < config.relabel_fraction
-        goal_index = jax.random.randint(k_goal, (config.batch_size,), 0, env.num_goals)
+        pick = jax.random.uniform(k_pick, (local_batch,)) < config.relabel_fraction
+        goal_index = jax.random.randint(k_goal, (local_batch,), 0, env.num_goals)
         p0 = batch.obs[:, 0:2] * POSITION_SCALE
         p1 = batch.next_obs[:, 0:2] * POSITION_SCALE
         task_reward, success, progress = jax.vmap(env.relabeled_task_reward)(
@@ -106,9 +175,9 @@ def make_learner(config: Config, env: LimoEnv | None = None) -> Learner:
         obs = state.env_state.obs
         if learn:
             mean, log_std = sac.actor.apply(state.sac.actor_params, obs)
-            action, _ = sample_action(k_act, mean, log_std)
-        else:
-            action = jax.random.uniform(k_act, (n, action_size), minval=-1.0, maxval=1.0)
+            action, _ = sample_action(device_key(k_act), mean, log_std)
+        else:  # drawn for all envs, so warmup is the same whatever the device count
+            action = local_rows(jax.random.uniform(k_act, (n, action_size), minval=-1.0, maxval=1.0))
         env_state = step_envs(state.env_state, action)
         task_reward, duration = env_state.reward, env_state.metrics["duration"]
         reward = learner_reward(config, task_reward, env_state.metrics["progress"], duration, state.scheduler, hp)
@@ -121,10 +190,10 @@ def make_learner(config: Config, env: LimoEnv | None = None) -> Learner:
         sac_state, update_metrics = state.sac, {name: jnp.zeros(()) for name in UPDATE_METRICS}
         if learn:
             def one_update(s, k):
-                batch = sample(replay, jax.random.fold_in(k, 0), config.batch_size)
+                batch = sample(replay, device_key(jax.random.fold_in(k, 0)), local_batch)
                 if config.relabel_fraction > 0:
-                    batch = relabel_goals(batch, jax.random.fold_in(k, 2), state.scheduler, hp)
-                return update(sac, s, batch, jax.random.fold_in(k, 1), hp)
+                    batch = relabel_goals(batch, device_key(jax.random.fold_in(k, 2)), state.scheduler, hp)
+                return update(sac, s, batch, device_key(jax.random.fold_in(k, 1)), hp, axis_name=axis)
 
             sac_state, per_update = jax.lax.scan(
                 one_update, state.sac, jax.random.split(k_upd, config.updates_per_iteration))
@@ -133,7 +202,8 @@ def make_learner(config: Config, env: LimoEnv | None = None) -> Learner:
         done = env_state.done > 0
         scheduler = state.scheduler
         if config.algo == "moseac":
-            scheduler = update_scheduler(scheduler, reward, done, config.k_update, hp.psi, hp.alpha_max)
+            scheduler = update_scheduler(scheduler, all_envs(reward), all_envs(done), config.k_update, hp.psi,
+                                         hp.alpha_max)
 
         task_return = state.episodes.task_return + task_reward
         steps = state.episodes.steps + 1.0
@@ -157,16 +227,30 @@ def make_learner(config: Config, env: LimoEnv | None = None) -> Learner:
         """Scan `iterations` (default chunk_iterations) iterations; metrics summed (losses averaged)."""
         length = iterations or config.chunk_iterations
         state, per_iteration = jax.lax.scan(lambda s, _: iteration(s, hp, learn), state, None, length=length)
-        sums = {k: jnp.sum(v) for k, v in per_iteration.items() if k not in UPDATE_METRICS}
-        means = {k: jnp.mean(per_iteration[k]) for k in UPDATE_METRICS}
+        sums = psum({k: jnp.sum(v) for k, v in per_iteration.items() if k not in UPDATE_METRICS})
+        means = pmean({k: jnp.mean(per_iteration[k]) for k in UPDATE_METRICS})
         return state, {**sums, **means, "iterations": jnp.asarray(length, jnp.float32)}
+
+    mesh = None
+    if devices > 1:
+        mesh = Mesh(np.asarray(jax.devices()[:devices]), (DEVICE_AXIS,))
+        specs = state_specs()
+        # check_vma=False: no implicit psum of gradients (the update averages them itself); the
+        # replicated outputs are identical by construction, which tests/test_multidevice.py checks.
+        init = jax.shard_map(init, mesh=mesh, in_specs=(P(), P()), out_specs=specs, check_vma=False)
+        local_chunk = run_chunk
+
+        def run_chunk(state: TrainState, hp: HParams, learn: bool = True, iterations: int | None = None):
+            body = lambda s, h: local_chunk(s, h, learn, iterations)
+            return jax.shard_map(body, mesh=mesh, in_specs=(specs, P()), out_specs=(specs, P()),
+                                 check_vma=False)(state, hp)
 
     warmup = max(math.ceil(config.random_steps / n), math.ceil(config.batch_size / n))
     # Rounded up to whole chunks, so every chunk runs the one compiled program.
     chunks = math.ceil(max(0, math.ceil(config.total_steps / n) - warmup) / config.chunk_iterations)
     total = warmup + chunks * config.chunk_iterations
     return Learner(config=config, env=env, sac=sac, init=init, run_chunk=run_chunk,
-                   warmup_iterations=warmup, total_iterations=total)
+                   warmup_iterations=warmup, total_iterations=total, devices=devices, mesh=mesh)
 
 
 def summarize_chunk(metrics: dict, num_envs: int) -> dict:

@@ -91,19 +91,30 @@ def alpha_loss(log_alpha, log_prob, target_entropy):
     return jnp.mean(jnp.exp(log_alpha) * jax.lax.stop_gradient(-log_prob - target_entropy))
 
 
-def update(sac: SAC, state: SACState, batch: Transition, key, hp: HParams):
+def _mean_over(grads, axis_name):
+    """Gradients averaged over the devices of `axis_name` (each saw its own share of the batch)."""
+    return grads if axis_name is None else jax.lax.pmean(grads, axis_name)
+
+
+def update(sac: SAC, state: SACState, batch: Transition, key, hp: HParams, axis_name=None):
+    """One update. Under shard_map, axis_name names the device axis: each device brings its own
+    batch rows, the three gradients are averaged over it, and the new state is the same on every
+    device. The returned metrics are this device's (the learner averages them)."""
     k_critic, k_actor = jax.random.split(key)
     (c_loss, q_mean), c_grads = jax.value_and_grad(critic_loss, has_aux=True)(
         state.critic_params, sac, state, batch, k_critic, hp.gamma, hp.reward_scale)
+    c_grads = _mean_over(c_grads, axis_name)
     c_updates, critic_opt = sac.critic_optimizer.update(c_grads, state.critic_opt)
     critic_params = optax.apply_updates(state.critic_params, c_updates)
 
     (a_loss, log_prob), a_grads = jax.value_and_grad(actor_loss, has_aux=True)(
         state.actor_params, sac, critic_params, state.log_alpha, batch, k_actor)
+    a_grads = _mean_over(a_grads, axis_name)
     a_updates, actor_opt = sac.actor_optimizer.update(a_grads, state.actor_opt)
     actor_params = optax.apply_updates(state.actor_params, a_updates)
 
     t_loss, t_grad = jax.value_and_grad(alpha_loss)(state.log_alpha, log_prob, sac.target_entropy)
+    t_grad = _mean_over(t_grad, axis_name)
     t_update, alpha_opt = sac.alpha_optimizer.update(t_grad, state.alpha_opt)
     log_alpha = optax.apply_updates(state.log_alpha, t_update)
 

@@ -231,7 +231,7 @@ def run_sweep(config: Config, sweep: Sweep, run_dir: Optional[Path] = None, resu
     if resume:
         if checkpoint.latest_step(ckpt_dir) is None:
             raise FileNotFoundError(f"resume: no checkpoint in {ckpt_dir}")
-        checkpoint.check_compatible(ckpt_dir, config)
+        checkpoint.check_compatible(ckpt_dir, config, progs.learner.devices)
         # the recorded grouping, not a new plan: the checkpoint holds a carry of that group size
         group_size = _check_same_sweep(run_dir, sweep)["group_size"]
         groups, budget, measured = -(-len(configs) // group_size), None, "as recorded"
@@ -290,10 +290,13 @@ def run_sweep(config: Config, sweep: Sweep, run_dir: Optional[Path] = None, resu
             keys = jnp.stack([jax.random.PRNGKey(configs[r].seed) for r in padded])
             state = progs.init(keys, hps)
             if group == first_group and restore_step is not None:
-                state, _ = checkpoint.restore(ckpt_dir, state, config, step=restore_step)
-                # orbax returns arrays committed to a device, and jit keys its cache on that: through
-                # the host once, they come back uncommitted like init's, so the programs are reused
-                state = jax.tree.map(jnp.asarray, jax.device_get(state))
+                state, _ = checkpoint.restore(ckpt_dir, state, config, step=restore_step,
+                                              devices=progs.learner.devices)
+                if progs.learner.devices == 1:
+                    # orbax returns arrays committed to a device, and jit keys its cache on that: through
+                    # the host once, they come back uncommitted like init's, so the programs are reused
+                    # (split over devices, they keep init's sharding as restored)
+                    state = jax.tree.map(jnp.asarray, jax.device_get(state))
             else:
                 state, _ = progs.warmup(state, hps)
             held = (group, state)
@@ -320,14 +323,14 @@ def run_sweep(config: Config, sweep: Sweep, run_dir: Optional[Path] = None, resu
                 with open(metrics_path, "a") as f:
                     f.write("".join(json.dumps(r) + "\n" for r in rows))
                 if chunk_number % config.checkpoint_every_chunks == 0:
-                    checkpoint.save(ckpt_dir, step_of(group, iteration), state, config)
+                    checkpoint.save(ckpt_dir, step_of(group, iteration), state, config, progs.learner.devices)
                 if bar is not None:
                     bar.update(config.chunk_iterations * n * len(members))
                     postfix = {"group": f"{group + 1}/{groups}"}
                     if per_task is not None:
                         postfix["eval_success"] = f"{np.mean([r['eval_success'] for r in rows]):.2f}"
                     bar.set_postfix(postfix, refresh=False)
-            checkpoint.save(ckpt_dir, step_of(group, int(state.iteration[0])), state, config)
+            checkpoint.save(ckpt_dir, step_of(group, int(state.iteration[0])), state, config, progs.learner.devices)
             states.append(state)
             if stopped:
                 break
@@ -339,7 +342,7 @@ def run_sweep(config: Config, sweep: Sweep, run_dir: Optional[Path] = None, resu
         if held is not None:
             group, state = held
             print(f"\ninterrupted: saving the last completed chunk of group {group + 1} to {ckpt_dir}")
-            checkpoint.save(ckpt_dir, step_of(group, int(state.iteration[0])), state, config)
+            checkpoint.save(ckpt_dir, step_of(group, int(state.iteration[0])), state, config, progs.learner.devices)
     finally:
         if bar is not None:
             bar.close()

@@ -3,7 +3,9 @@
 A run folder `runs/<algo>-<time>/` holds config.json, metrics.jsonl, TensorBoard events, eval.json
 (the last evaluation), checkpoints/ (the whole carry) and policy.npz (the actor's parameters, for
 export without JAX). Ctrl-C saves the last completed chunk and exits cleanly; `resume=True`
-continues from the latest checkpoint exactly.
+continues from the latest checkpoint exactly. On several hosts (`jax.distributed.initialize()`
+first, the same call on each) every process trains and saves its checkpoint shards; only process 0
+writes the logs, evaluation and policy.
 """
 
 import dataclasses
@@ -66,17 +68,18 @@ def evaluation_row(evaluation: dict) -> dict:
 
 
 class _Logger:
-    def __init__(self, run_dir: Path, tensorboard: bool):
+    def __init__(self, run_dir: Path, tensorboard: bool, enabled: bool = True):
         self.jsonl = run_dir / "metrics.jsonl"
+        self.enabled = enabled  # False on hosts other than process 0
         self.writer = None
-        if tensorboard:
+        if tensorboard and enabled:
             from tensorboardX import SummaryWriter
 
             self.writer = SummaryWriter(str(run_dir / "tb"))
 
     def truncate_after(self, iteration: int) -> None:
         """Drop rows written after the checkpoint being resumed (they will be recomputed)."""
-        if not self.jsonl.exists():
+        if not self.enabled or not self.jsonl.exists():
             return
         rows = [line for line in self.jsonl.read_text().splitlines()
                 if line.strip() and json.loads(line).get("iteration", 0) <= iteration]
@@ -85,6 +88,8 @@ class _Logger:
         tmp.replace(self.jsonl)
 
     def log(self, row: dict) -> None:
+        if not self.enabled:
+            return
         with open(self.jsonl, "a") as f:
             f.write(json.dumps(row) + "\n")
         if self.writer is not None:
@@ -106,29 +111,31 @@ def train(config: Config, run_dir: Optional[Path] = None, resume: bool = False, 
     ckpt_dir = run_dir / "checkpoints"
     if resume and checkpoint.latest_step(ckpt_dir) is None:
         raise FileNotFoundError(f"--resume: no checkpoint in {ckpt_dir}")
-    if resume:
-        checkpoint.check_compatible(ckpt_dir, config)
-    run_dir.mkdir(parents=True, exist_ok=True)
-    checkpoint.write_json_atomic(run_dir / "config.json", {"config": config.to_dict(), "version": __version__})
-
     learner = make_learner(config)
+    if resume:
+        checkpoint.check_compatible(ckpt_dir, config, learner.devices)
+    lead = jax.process_index() == 0  # the one process that writes files other than checkpoint shards
+    run_dir.mkdir(parents=True, exist_ok=True)
+    if lead:
+        checkpoint.write_json_atomic(run_dir / "config.json", {"config": config.to_dict(), "version": __version__})
+
     hp = HParams.from_config(config)
     n = config.num_envs
     init = jax.jit(learner.init)
     warmup = jax.jit(partial(learner.run_chunk, learn=False, iterations=learner.warmup_iterations))
     chunk = jax.jit(partial(learner.run_chunk, learn=True))
     evaluate = jax.jit(make_evaluator(learner.env, learner.sac.actor, config.eval_seed, config.eval_tasks))
-    logger = _Logger(run_dir, tensorboard)
+    logger = _Logger(run_dir, tensorboard, enabled=lead)
 
     state = init(jax.random.PRNGKey(config.seed), hp)
     if resume:
-        state, _ = checkpoint.restore(ckpt_dir, state, config)
+        state, _ = checkpoint.restore(ckpt_dir, state, config, devices=learner.devices)
         logger.truncate_after(int(state.iteration))
     else:
         state, _ = warmup(state, hp)
 
     bar = None
-    if progress:
+    if progress and lead:
         from tqdm import tqdm
 
         bar = tqdm(total=learner.total_iterations * n, initial=int(state.iteration) * n, unit="step",
@@ -152,10 +159,11 @@ def train(config: Config, run_dir: Optional[Path] = None, resume: bool = False, 
             if chunks_done % config.eval_every_chunks == 0 or last:
                 evaluation = summarize_evaluation(evaluate(state.sac.actor_params), learner.env.goals)
                 row.update(evaluation_row(evaluation))
-                checkpoint.write_json_atomic(run_dir / "eval.json", {**evaluation, "env_steps": row["env_steps"]})
+                if lead:
+                    checkpoint.write_json_atomic(run_dir / "eval.json", {**evaluation, "env_steps": row["env_steps"]})
             logger.log(row)
             if chunks_done % config.checkpoint_every_chunks == 0:
-                checkpoint.save(ckpt_dir, int(state.iteration), state, config)
+                checkpoint.save(ckpt_dir, int(state.iteration), state, config, learner.devices)
             if bar is not None:
                 bar.update(int(metrics["iterations"]) * n)
                 bar.set_postfix({
@@ -171,10 +179,12 @@ def train(config: Config, run_dir: Optional[Path] = None, resume: bool = False, 
             bar.close()
         logger.close()
 
-    checkpoint.save(ckpt_dir, int(state.iteration), state, config)
-    save_policy(run_dir / "policy.npz", learner, state.sac.actor_params)
+    checkpoint.save(ckpt_dir, int(state.iteration), state, config, learner.devices)
+    if lead:
+        save_policy(run_dir / "policy.npz", learner, state.sac.actor_params)
     if not interrupted and evaluation is None:
         evaluation = summarize_evaluation(evaluate(state.sac.actor_params), learner.env.goals)
-        checkpoint.write_json_atomic(run_dir / "eval.json", {**evaluation, "env_steps": int(state.iteration) * n})
+        if lead:
+            checkpoint.write_json_atomic(run_dir / "eval.json", {**evaluation, "env_steps": int(state.iteration) * n})
     return RunResult(run_dir=run_dir, state=state, evaluation=evaluation, interrupted=interrupted,
                      wall_seconds=time.perf_counter() - started)

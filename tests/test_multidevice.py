@@ -1,0 +1,197 @@
+"""Many devices: the learner split over 2 virtual host devices.
+
+JAX fixes the device count when it starts, so the 2-device run is a subprocess (this file run as a
+script) started with XLA_FLAGS=--xla_force_host_platform_device_count=2. It trains through the
+trainer with devices = 0 (all, here 2) and, beside it, devices = 1; this process (one device)
+trains the plain program meanwhile. The checks: parameters and the other replicated state the same
+on both devices, finite metrics, every env's steps in the replay, the warmup identical to one
+device's, the sharded checkpoint restored exactly, and devices = 1 bit-identical to the plain run.
+"""
+
+import dataclasses
+import json
+import math
+import os
+import subprocess
+import sys
+from functools import partial
+from pathlib import Path
+
+import jax
+import numpy as np
+import pytest
+
+from vtsrl import checkpoint
+from vtsrl.config import Config, HParams
+from vtsrl.learner import make_learner, resolve_devices
+
+ROOT = Path(__file__).resolve().parents[1]
+NUM_DEVICES = 2
+# warmup 8 iterations (random_steps / num_envs) + 2 chunks of 5
+CONFIG = dict(algo="moseac", dynamics="kinematic", num_envs=4, updates_per_iteration=1, hidden_sizes=(32, 32),
+              batch_size=32, buffer_capacity=256, random_steps=32, chunk_iterations=5, max_episode_steps=20,
+              k_update=4, eval_tasks=4, eval_every_chunks=10, checkpoint_every_chunks=10, total_steps=4 * 18)
+WARMUP, ITERATIONS = 8, 18
+
+
+def _direct_run(config: Config):
+    """init, warmup and the chunks, jitted as the trainer does, without the host loop."""
+    learner = make_learner(config)
+    hp = HParams.from_config(config)
+    state = jax.jit(learner.init)(jax.random.PRNGKey(config.seed), hp)
+    state, _ = jax.jit(partial(learner.run_chunk, learn=False, iterations=learner.warmup_iterations))(state, hp)
+    chunk = jax.jit(partial(learner.run_chunk, learn=True))
+    while int(state.iteration) < learner.total_iterations:
+        state, _ = chunk(state, hp)
+    return state
+
+
+def _shards_identical(tree) -> bool:
+    """Every leaf holds one copy per device, all equal bit for bit."""
+    for leaf in jax.tree.leaves(tree):
+        shards = [np.asarray(s.data) for s in leaf.addressable_shards]
+        if len(shards) != NUM_DEVICES or not all(np.array_equal(shards[0], s) for s in shards[1:]):
+            return False
+    return True
+
+
+def child(out: Path) -> None:
+    """Runs in the 2-device process; writes report.json and one_device.npz for the parent's asserts."""
+    from vtsrl.trainer import train
+
+    assert jax.device_count() == NUM_DEVICES, jax.devices()
+    config = Config(**CONFIG)  # devices = 0: all of them
+    result = train(config, run_dir=out / "run", progress=False, tensorboard=False)
+    state = result.state
+    rows = [json.loads(line) for line in (out / "run" / "metrics.jsonl").read_text().splitlines()]
+    replay = state.replay.data
+    # duration >= d_min > 0 in every written row: the rows filled, shard by shard
+    filled = [int(np.sum(np.asarray(s.data) > 0)) for s in replay.duration.addressable_shards]
+    report = {
+        "devices": len(state.env_state.obs.sharding.device_set),
+        "env_sharding": list(state.env_state.obs.sharding.spec), "replay_sharding": list(replay.obs.sharding.spec),
+        "identical": {name: _shards_identical(tree) for name, tree in (
+            ("actor", state.sac.actor_params), ("critic", state.sac.critic_params),
+            ("target_critic", state.sac.target_critic_params), ("log_alpha", state.sac.log_alpha),
+            ("optimizers", (state.sac.actor_opt, state.sac.critic_opt, state.sac.alpha_opt)),
+            ("scheduler", state.scheduler), ("counters", (state.key, state.iteration, state.updates)))},
+        "iteration": int(state.iteration), "updates": int(state.updates), "filled_rows_per_device": filled,
+        "rows": rows, "eval_tasks": result.evaluation["tasks"],
+    }
+    # the saved carry restores exactly, with its sharding; another device count is refused
+    restored, _ = checkpoint.restore(out / "run" / "checkpoints", state, config, devices=NUM_DEVICES)
+    report["restored_equal"] = all(np.array_equal(np.asarray(a), np.asarray(b))
+                                   for a, b in zip(jax.tree.leaves(state), jax.tree.leaves(restored)))
+    report["restored_sharding"] = all(a.sharding == b.sharding
+                                      for a, b in zip(jax.tree.leaves(state), jax.tree.leaves(restored)))
+    try:
+        checkpoint.check_compatible(out / "run" / "checkpoints", config, devices=1)
+        report["other_count_refused"] = ""
+    except checkpoint.CheckpointMismatch as error:
+        report["other_count_refused"] = str(error)
+
+    one = _direct_run(dataclasses.replace(config, devices=1))
+    np.savez(out / "one_device.npz", *[np.asarray(x) for x in jax.tree.leaves(one)])
+    # the replay of the 2-device run in one device's row order (iteration-major, envs in order)
+    per_device = config.num_envs // NUM_DEVICES
+    np.savez(out / "two_device_replay.npz", **{
+        name: np.concatenate([np.asarray(s.data).reshape((-1, per_device) + s.data.shape[1:])
+                              for s in getattr(replay, name).addressable_shards], axis=1).reshape(
+            (-1,) + getattr(replay, name).shape[1:])
+        for name in ("obs", "action", "reward", "task_reward", "duration", "next_obs", "terminal")})
+    (out / "report.json").write_text(json.dumps(report))
+
+
+def test_two_devices_match_and_devices_1_is_the_plain_program(tmp_path):
+    env = dict(os.environ)
+    # XLA's CPU collectives abort when one device reaches a rendezvous over 40 s (the default)
+    # after another: on a loaded machine a starved device thread can, so the limit is raised.
+    env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "") + f" --xla_force_host_platform_device_count={NUM_DEVICES}"
+                        " --xla_cpu_collective_call_terminate_timeout_seconds=900").strip()
+    env["PYTHONPATH"] = os.pathsep.join([str(ROOT)] + ([env["PYTHONPATH"]] if env.get("PYTHONPATH") else []))
+    proc = subprocess.Popen([sys.executable, __file__, str(tmp_path)], env=env, cwd=ROOT,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        plain = _direct_run(Config(**CONFIG, devices=1))  # in this one-device process, meanwhile
+        stdout, stderr = proc.communicate(timeout=600)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, stderr[-4000:]
+    report = json.loads((tmp_path / "report.json").read_text())
+
+    assert report["devices"] == NUM_DEVICES
+    assert report["env_sharding"] == report["replay_sharding"] == ["devices"]  # split over envs / rows
+    assert all(report["identical"].values()), report["identical"]
+    # every env of both devices stepped every iteration, and each step reached its device's replay
+    assert report["iteration"] == ITERATIONS and report["updates"] == (ITERATIONS - WARMUP) * CONFIG["updates_per_iteration"]
+    assert report["filled_rows_per_device"] == [ITERATIONS * CONFIG["num_envs"] // NUM_DEVICES] * NUM_DEVICES
+    last = report["rows"][-1]
+    assert last["env_steps"] == ITERATIONS * CONFIG["num_envs"] and report["eval_tasks"] == CONFIG["eval_tasks"]
+    for row in report["rows"]:
+        assert all(math.isfinite(row[k]) for k in ("critic_loss", "actor_loss", "alpha_loss", "alpha", "q_mean",
+                                                   "entropy", "mean_task_reward", "alpha_m")), row
+    assert report["restored_equal"] and report["restored_sharding"]
+    assert "split over 2 device(s), this run has 1" in report["other_count_refused"]
+
+    # devices = 1 in the 2-device process is the plain program: bit-identical carry
+    with np.load(tmp_path / "one_device.npz") as one:
+        leaves = jax.tree.leaves(plain)
+        assert len(one.files) == len(leaves)
+        for i, leaf in enumerate(leaves):
+            np.testing.assert_array_equal(one[f"arr_{i}"], np.asarray(leaf))
+    # warmup (uniform actions drawn for all envs) is the same on 2 devices as on one, row for row
+    rows = WARMUP * CONFIG["num_envs"]
+    with np.load(tmp_path / "two_device_replay.npz") as two:
+        for name in two.files:
+            np.testing.assert_array_equal(two[name][:rows], np.asarray(getattr(plain.replay.data, name))[:rows],
+                                          err_msg=name)
+
+
+def test_device_count_is_validated():
+    with pytest.raises(ValueError, match="'devices'"):
+        Config(devices=-1)
+    with pytest.raises(ValueError, match="'num_envs'.*multiple of devices = 4"):
+        Config(num_envs=6, devices=4)
+    with pytest.raises(ValueError, match="'batch_size'.*multiple of devices = 4"):
+        Config(num_envs=8, batch_size=30, devices=4)
+    too_many = jax.device_count() + 1
+    with pytest.raises(ValueError, match=rf"'devices' = {too_many} is out of range"):
+        resolve_devices(Config(num_envs=too_many, batch_size=too_many, devices=too_many))
+    assert resolve_devices(Config(devices=0)) == jax.device_count()
+
+
+def test_devices_leaves_the_static_hash_and_old_manifests_alone(tmp_path):
+    """Checkpoints written before Config.devices existed still resume on one device."""
+    assert Config(devices=2).static_hash() == Config(devices=0).static_hash() == Config().static_hash()
+    config = Config()
+    manifest = {"version": checkpoint.__version__, "static_hash": config.static_hash(), "config": config.to_dict()}
+    (tmp_path / checkpoint.MANIFEST).write_text(json.dumps(manifest))  # no "devices" key: one device
+    checkpoint.check_compatible(tmp_path, config, devices=1)
+    with pytest.raises(checkpoint.CheckpointMismatch, match="resume with devices = 1"):
+        checkpoint.check_compatible(tmp_path, config, devices=2)
+
+
+def test_cli_initializes_jax_distributed_before_training(tmp_path, monkeypatch):
+    """`python -m train train --coordinator ... --num-processes ... --process-id ...` on each host."""
+    from types import SimpleNamespace
+
+    import vtsrl.trainer
+    from train.cli import main
+
+    calls = []
+    monkeypatch.setattr(jax.distributed, "initialize", lambda **kw: calls.append(("initialize", kw)))
+    monkeypatch.setattr(vtsrl.trainer, "train", lambda config, **kw: calls.append(("train", config.devices)) or
+                        SimpleNamespace(evaluation=None, run_dir=kw["run_dir"], wall_seconds=0.0, interrupted=False))
+    argv = ["train", "--coordinator", "host0:1234", "--num-processes", "2", "--process-id", "1"]
+    assert main(argv + ["--run-dir", str(tmp_path)]) == 0
+    assert calls == [("initialize", {"coordinator_address": "host0:1234", "num_processes": 2, "process_id": 1}),
+                     ("train", 0)]
+    assert main(argv) == 2  # no shared --run-dir: refused
+    calls.clear()
+    assert main(["train", "--run-dir", str(tmp_path), "--devices", "1"]) == 0  # one host: not called
+    assert calls == [("train", 1)]
+
+
+if __name__ == "__main__":
+    child(Path(sys.argv[1]))
