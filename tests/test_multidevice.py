@@ -140,12 +140,13 @@ def test_two_devices_match_and_devices_1_is_the_plain_program(tmp_path):
         assert len(one.files) == len(leaves)
         for i, leaf in enumerate(leaves):
             np.testing.assert_array_equal(one[f"arr_{i}"], np.asarray(leaf))
-    # warmup (uniform actions drawn for all envs) is the same on 2 devices as on one, row for row
+    # warmup (uniform actions drawn for all envs) is the same on 2 devices as on one, row for row,
+    # to float32 rounding: the sharded program is compiled differently (fusions, operation order)
     rows = WARMUP * CONFIG["num_envs"]
     with np.load(tmp_path / "two_device_replay.npz") as two:
         for name in two.files:
-            np.testing.assert_array_equal(two[name][:rows], np.asarray(getattr(plain.replay.data, name))[:rows],
-                                          err_msg=name)
+            np.testing.assert_allclose(two[name][:rows], np.asarray(getattr(plain.replay.data, name))[:rows],
+                                       rtol=1e-5, atol=1e-6, err_msg=name)
 
 
 def test_device_count_is_validated():
