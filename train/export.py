@@ -91,14 +91,15 @@ def _need(module: str):
 
 # run folder -------------------------------------------------------------------------------------
 
-def load_run(run_dir) -> tuple[dict, dict]:
-    """-> (flat actor arrays, metadata) of a run folder, after checking it is complete and ours."""
+def load_run(run_dir, policy_file: str = POLICY_FILE) -> tuple[dict, dict]:
+    """-> (flat actor arrays, metadata) of a run folder's policy_file (policy.npz, or the trainer's
+    policy_best.npz), after checking it is complete and ours."""
     run_dir = Path(run_dir)
     if not run_dir.is_dir():
         raise ExportError(f"run folder {run_dir} does not exist (pass --run runs/<algo>-<time>)")
-    path = run_dir / POLICY_FILE
+    path = run_dir / policy_file
     if not path.exists():
-        raise ExportError(f"run folder {run_dir} is incomplete: no {POLICY_FILE}. The trainer writes it when a run "
+        raise ExportError(f"run folder {run_dir} is incomplete: no {policy_file}. The trainer writes it when a run "
                           f"ends or is interrupted; if training is still going, wait for it, and if it was killed, "
                           f"finish it with `python -m train train --resume --run-dir {run_dir}`")
     try:

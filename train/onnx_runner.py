@@ -10,17 +10,18 @@ the JAX evaluation of the same policy, which the runner also computes and compar
 import argparse
 import json
 import sys
+from functools import partial
 from pathlib import Path
 
 import numpy as np
 
 from train.export import ONNX_FILE, ExportError, _session, load_run
-from vtsrl.policy import encode_action, unflatten
+from vtsrl.policy import POLICY_FILE, encode_action, unflatten
 
 TIME_TOLERANCE_S = 1e-4  # float32 sums of up to 500 durations, in two different orders of rounding
 
 
-def _run_config(run_dir: Path):
+def run_config(run_dir: Path):
     from vtsrl.config import config_from_dict
 
     path = run_dir / "config.json"
@@ -29,7 +30,7 @@ def _run_config(run_dir: Path):
     return config_from_dict(json.loads(path.read_text())["config"])
 
 
-def _eval_env(config):
+def run_eval_env(config):
     from envs.limo import LimoEnv
     from vtsrl.algorithms import env_config
     from vtsrl.evaluation import evaluation_env
@@ -38,62 +39,47 @@ def _eval_env(config):
 
 
 def run_onnx(run_dir, onnx_path=None, num_tasks=None, eval_seed=None) -> dict:
-    """-> per-task arrays (success, steps, time, return, goal_index) of the ONNX policy."""
+    """-> per-task arrays (vtsrl.evaluation.task_results) of the ONNX policy, driven step by step
+    through the evaluator's own loop body."""
     import jax
     import jax.numpy as jnp
 
-    from vtsrl.evaluation import task_set
+    from vtsrl.evaluation import advance_tasks, start_tasks, task_results, task_set
 
     run_dir = Path(run_dir)
     onnx_path = Path(onnx_path) if onnx_path else run_dir / ONNX_FILE
     if not onnx_path.exists():
         raise ExportError(f"{onnx_path} does not exist: export it first (python -m train.export --run {run_dir})")
     _, meta = load_run(run_dir)
-    config = _run_config(run_dir)
+    config = run_config(run_dir)
     num_tasks = num_tasks or config.eval_tasks
     eval_seed = config.eval_seed if eval_seed is None else eval_seed
-    env = _eval_env(config)
+    env = run_eval_env(config)
     keys, goals = task_set(eval_seed, num_tasks, env.num_goals)
     session = _session(str(onnx_path))
 
-    @jax.jit
-    def step(carry, action):
-        # make_evaluator's loop body, with the action coming from outside the trace
-        state, ended, steps, time, ret, success = carry
-        nxt = jax.vmap(env.step)(state, action)
-        live = ~ended
-        steps = steps + live
-        time = time + jnp.where(live, nxt.metrics["duration"], 0.0)
-        ret = ret + jnp.where(live, nxt.reward, 0.0)
-        success = jnp.where(live, nxt.metrics["success"], success)
-        state = jax.tree.map(lambda a, b: jnp.where(live.reshape(live.shape + (1,) * (a.ndim - 1)), a, b), nxt, state)
-        return state, ended | (nxt.done > 0), steps, time, ret, success
-
-    zeros = jnp.zeros((num_tasks,))
-    carry = (jax.jit(jax.vmap(env.reset_to_goal))(keys, goals), jnp.zeros((num_tasks,), bool), zeros, zeros,
-             zeros, zeros)
+    start, step = jax.jit(partial(start_tasks, env)), jax.jit(partial(advance_tasks, env))
+    tasks = start(keys, goals)
     for _ in range(env.config.max_steps):
-        if bool(jnp.all(carry[1])):
+        if bool(jnp.all(tasks.ended)):
             break
-        (robot,) = session.run(["action"], {"obs": np.asarray(carry[0].obs, np.float32)})
+        (robot,) = session.run(["action"], {"obs": np.asarray(tasks.state.obs, np.float32)})
         # back to the env's [-1, 1] action: LimoEnv decodes it to the same robot units again
-        carry = step(carry, jnp.asarray(encode_action(robot, meta)))
-    _, _, steps, time, ret, success = carry
-    return {"success": np.asarray(success), "steps": np.asarray(steps), "time": np.asarray(time),
-            "return": np.asarray(ret), "goal_index": np.asarray(goals)}
+        tasks = step(tasks, jnp.asarray(encode_action(robot, meta)))
+    return {k: np.asarray(v) for k, v in task_results(tasks, goals).items()}
 
 
-def run_jax(run_dir, num_tasks=None, eval_seed=None) -> dict:
-    """-> per-task arrays of the JAX evaluation (make_evaluator) of the run's policy.npz."""
+def run_jax(run_dir, num_tasks=None, eval_seed=None, policy_file: str = POLICY_FILE) -> dict:
+    """-> per-task arrays of the JAX evaluation (make_evaluator) of the run's policy_file."""
     import jax
 
     from vtsrl.evaluation import make_evaluator
     from vtsrl.networks import Actor
 
     run_dir = Path(run_dir)
-    flat, meta = load_run(run_dir)
-    config = _run_config(run_dir)
-    env = _eval_env(config)
+    flat, meta = load_run(run_dir, policy_file)
+    config = run_config(run_dir)
+    env = run_eval_env(config)
     evaluate = make_evaluator(env, Actor(tuple(meta["hidden_sizes"]), int(meta["action_size"])),
                               config.eval_seed if eval_seed is None else eval_seed, num_tasks or config.eval_tasks)
     return {k: np.asarray(v) for k, v in jax.jit(evaluate)(unflatten(flat)).items()}
@@ -125,7 +111,7 @@ def main(argv=None) -> int:
     try:
         onnx_tasks = run_onnx(args.run, args.onnx, args.tasks)
         jax_tasks = None if args.no_compare else run_jax(args.run, args.tasks)
-        goals = _eval_env(_run_config(Path(args.run))).goals
+        goals = run_eval_env(run_config(Path(args.run))).goals
     except ExportError as error:
         print(f"error: {error}", file=sys.stderr)
         return 2

@@ -7,7 +7,7 @@ or the step limit; the loop stops as soon as every task has ended.
 """
 
 import dataclasses
-from typing import Callable
+from typing import Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -33,39 +33,63 @@ def evaluation_env(env: LimoEnv) -> LimoEnv:
     return LimoEnv(dataclasses.replace(env.config, auto_reset=False, random_start_fraction=0.0))
 
 
+class Tasks(NamedTuple):
+    """The evaluation tasks in progress: env states (batched) and per-task running figures."""
+
+    state: object
+    ended: jnp.ndarray  # bool
+    steps: jnp.ndarray
+    time: jnp.ndarray
+    ret: jnp.ndarray
+    success: jnp.ndarray
+    line_steps: jnp.ndarray  # steps that crossed a line or ended inside a region
+
+
+def start_tasks(eval_env: LimoEnv, keys, goals) -> Tasks:
+    zeros = jnp.zeros((goals.shape[0],))
+    return Tasks(jax.vmap(eval_env.reset_to_goal)(keys, goals), jnp.zeros(goals.shape, bool), zeros, zeros,
+                 zeros, zeros, zeros)
+
+
+def advance_tasks(eval_env: LimoEnv, tasks: Tasks, action) -> Tasks:
+    """One step of every task; an ended task's state is frozen, so it never moves again. The loop
+    body of the evaluator, and of the ONNX closed-loop runner (whose actions come from outside)."""
+    nxt = jax.vmap(eval_env.step)(tasks.state, action)
+    live = ~tasks.ended
+    on_line = jnp.maximum(nxt.metrics["crossed_line"], nxt.metrics["in_region"])
+    return Tasks(
+        state=jax.tree.map(lambda a, b: jnp.where(_expand(live, a), a, b), nxt, tasks.state),
+        ended=tasks.ended | (nxt.done > 0), steps=tasks.steps + live,
+        time=tasks.time + jnp.where(live, nxt.metrics["duration"], 0.0),
+        ret=tasks.ret + jnp.where(live, nxt.reward, 0.0),
+        success=jnp.where(live, nxt.metrics["success"], tasks.success),
+        line_steps=tasks.line_steps + jnp.where(live, on_line, 0.0))
+
+
+def task_results(tasks: Tasks, goals) -> dict:
+    """Per-task arrays (success, steps, time, return, goal_index, line_steps), as summarize_evaluation reads them."""
+    return {"success": tasks.success, "steps": tasks.steps, "time": tasks.time, "return": tasks.ret,
+            "goal_index": goals, "line_steps": tasks.line_steps}
+
+
 def make_evaluator(env: LimoEnv, actor: Actor, eval_seed: int, num_tasks: int) -> Callable:
-    """-> evaluate(actor_params) -> dict of per-task arrays (success, steps, time, return, goal)."""
+    """-> evaluate(actor_params) -> dict of per-task arrays (task_results)."""
     eval_env = evaluation_env(env)
     keys, goals = task_set(eval_seed, num_tasks, env.num_goals)
     max_steps = env.config.max_steps
 
     def evaluate(actor_params):
-        state = jax.vmap(eval_env.reset_to_goal)(keys, goals)
-        zeros = jnp.zeros((num_tasks,))
-        init = (state, jnp.zeros((num_tasks,), bool), zeros, zeros, zeros, zeros, zeros, jnp.zeros((), jnp.int32))
-
         def running(carry):
-            return jnp.any(~carry[1]) & (carry[7] < max_steps)
+            tasks, t = carry
+            return jnp.any(~tasks.ended) & (t < max_steps)
 
         def body(carry):
-            state, ended, steps, time, ret, success, line_steps, t = carry
-            mean, _ = actor.apply(actor_params, state.obs)
-            nxt = jax.vmap(eval_env.step)(state, deterministic_action(mean))
-            live = ~ended
-            steps = steps + live
-            time = time + jnp.where(live, nxt.metrics["duration"], 0.0)
-            ret = ret + jnp.where(live, nxt.reward, 0.0)
-            success = jnp.where(live, nxt.metrics["success"], success)
-            on_line = jnp.maximum(nxt.metrics["crossed_line"], nxt.metrics["in_region"])
-            line_steps = line_steps + jnp.where(live, on_line, 0.0)
-            # an ended episode's state is frozen, so a finished task never moves again
-            state = jax.tree.map(lambda a, b: jnp.where(_expand(live, a), a, b), nxt, state)
-            ended = ended | (nxt.done > 0)
-            return state, ended, steps, time, ret, success, line_steps, t + 1
+            tasks, t = carry
+            mean, _ = actor.apply(actor_params, tasks.state.obs)
+            return advance_tasks(eval_env, tasks, deterministic_action(mean)), t + 1
 
-        _, _, steps, time, ret, success, line_steps, _ = jax.lax.while_loop(running, body, init)
-        return {"success": success, "steps": steps, "time": time, "return": ret, "goal_index": goals,
-                "line_steps": line_steps}
+        tasks, _ = jax.lax.while_loop(running, body, (start_tasks(eval_env, keys, goals), jnp.zeros((), jnp.int32)))
+        return task_results(tasks, goals)
 
     return evaluate
 
@@ -99,7 +123,6 @@ def summarize_evaluation(per_task: dict, goals=map_data.GOALS) -> dict:
         "steps_all_mean": float(r["steps"].mean()),
         # tasks with a step that crossed a line or ended inside a region (the paper's reward lets a
         # success include them: the line charge does not end the episode)
-        **({"line_task_share": float((r["line_steps"] > 0).mean()),
-            "solved_line_task_share": float((r["line_steps"][success] > 0).mean()) if success.any() else float("nan")}
-           if "line_steps" in r else {}),
+        "line_task_share": float((r["line_steps"] > 0).mean()),
+        "solved_line_task_share": float((r["line_steps"][success] > 0).mean()) if success.any() else float("nan"),
     }

@@ -5,26 +5,14 @@
 """
 
 import argparse
-import json
 from pathlib import Path
 
 
 def reevaluate(run_dir: Path, policy_file: str) -> dict:
-    import jax
+    from train.onnx_runner import run_eval_env, run_config, run_jax
+    from vtsrl.evaluation import summarize_evaluation
 
-    from envs.limo import LimoEnv
-    from vtsrl.algorithms import env_config
-    from vtsrl.config import config_from_dict
-    from vtsrl.evaluation import make_evaluator, summarize_evaluation
-    from vtsrl.networks import Actor
-    from vtsrl.policy import read_policy, unflatten
-
-    config = config_from_dict(json.loads((run_dir / "config.json").read_text())["config"])
-    flat, meta = read_policy(run_dir / policy_file)
-    env = LimoEnv(env_config(config))
-    evaluate = make_evaluator(env, Actor(tuple(meta["hidden_sizes"]), int(meta["action_size"])),
-                              config.eval_seed, config.eval_tasks)
-    return summarize_evaluation(jax.jit(evaluate)(unflatten(flat)), env.goals)
+    return summarize_evaluation(run_jax(run_dir, policy_file=policy_file), run_eval_env(run_config(run_dir)).goals)
 
 
 def main(argv=None) -> int:

@@ -5,7 +5,6 @@ the map with each step's duration as its colour (long actions in the open, short
 """
 
 import argparse
-import json
 from pathlib import Path
 
 
@@ -15,41 +14,39 @@ def rollouts(run_dir: Path, policy_file: str = "policy.npz", seed: int = 0):
     import jax.numpy as jnp
     import numpy as np
 
-    from envs.limo import LimoEnv
-    from vtsrl.algorithms import env_config
-    from vtsrl.config import config_from_dict
-    from vtsrl.evaluation import evaluation_env
+    from train.export import load_run
+    from train.onnx_runner import run_config, run_eval_env
+    from vtsrl.evaluation import advance_tasks, start_tasks
     from vtsrl.networks import Actor, deterministic_action
-    from vtsrl.policy import read_policy, unflatten
+    from vtsrl.policy import unflatten
 
-    config = config_from_dict(json.loads((run_dir / "config.json").read_text())["config"])
-    flat, meta = read_policy(run_dir / policy_file)
+    config = run_config(run_dir)
+    flat, meta = load_run(run_dir, policy_file)
     actor, params = Actor(tuple(meta["hidden_sizes"]), int(meta["action_size"])), unflatten(flat)
-    env = evaluation_env(LimoEnv(env_config(config)))
+    env = run_eval_env(config)
+
+    goals = jnp.arange(env.num_goals, dtype=jnp.int32)
+    keys = jnp.stack([jax.random.PRNGKey(seed + g) for g in range(env.num_goals)])
 
     @jax.jit
-    def drive(key, goal_index):
-        start = env.reset_to_goal(key, goal_index)
+    def drive():
+        def body(tasks, _):
+            action = deterministic_action(actor.apply(params, tasks.state.obs)[0])
+            tasks = advance_tasks(env, tasks, action)
+            pose = tasks.state.pipeline_state.pose
+            return tasks, (pose.x, pose.y, tasks.time, tasks.line_steps)
 
-        def body(carry, _):
-            state, ended = carry
-            nxt = env.step(state, deterministic_action(actor.apply(params, state.obs)[0]))
-            live = ~ended
-            out = (nxt.pipeline_state.pose.x, nxt.pipeline_state.pose.y, nxt.metrics["duration"], live,
-                   nxt.metrics["success"] * live, jnp.maximum(nxt.metrics["crossed_line"], nxt.metrics["in_region"]) * live)
-            state = jax.tree.map(lambda a, b: jnp.where(live, a, b), nxt, state)
-            return (state, ended | (nxt.done > 0)), out
+        start = start_tasks(env, keys, goals)
+        tasks, (x, y, time, line_steps) = jax.lax.scan(body, start, None, length=env.config.max_steps)
+        return start.state.pipeline_state.pose, tasks, x, y, time, line_steps
 
-        _, (x, y, d, live, success, line) = jax.lax.scan(body, (start, jnp.zeros((), bool)), None,
-                                                          length=env.config.max_steps)
-        return start.pipeline_state.pose.x, start.pipeline_state.pose.y, x, y, d, live, success, line
-
+    start, tasks, x, y, time, line_steps = jax.tree.map(np.asarray, drive())
     paths = []
     for g in range(env.num_goals):
-        x0, y0, x, y, d, live, success, line = [np.asarray(v) for v in drive(jax.random.PRNGKey(seed + g), g)]
-        n = int(live.sum())
-        paths.append({"goal": env.goals[g], "xy": np.stack([np.r_[x0, x[:n]], np.r_[y0, y[:n]]], 1),
-                      "durations": d[:n], "success": bool(success.max() > 0), "line_steps": int(line.sum())})
+        n = int(tasks.steps[g])  # a task's figures stop changing once it has ended
+        paths.append({"goal": env.goals[g], "xy": np.stack([np.r_[start.x[g], x[:n, g]], np.r_[start.y[g], y[:n, g]]], 1),
+                      "durations": np.diff(np.r_[0.0, time[:n, g]]), "success": bool(tasks.success[g] > 0),
+                      "line_steps": int(tasks.line_steps[g])})
     return config, paths
 
 
