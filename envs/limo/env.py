@@ -272,10 +272,9 @@ class LimoEnv(Env):
         """(R_t, success, terminated) in the paper's order: boundary, then lines (ending the episode
         only with line_crossing="terminate"), then goal, else progress."""
         cfg = self.config
-        reward = jnp.where(out_of_map, cfg.reward_boundary,
-                           jnp.where(on_line, cfg.reward_line,
-                                     jnp.where(reached, cfg.reward_goal,
-                                               0.0 if cfg.progress == "none" else cfg.progress_scale * progress)))
+        reward = jnp.where(out_of_map | on_line, self.charge(out_of_map, on_line),
+                           jnp.where(reached, cfg.reward_goal,
+                                     0.0 if cfg.progress == "none" else cfg.progress_scale * progress))
         success = ~out_of_map & ~on_line & reached
         terminated = out_of_map | success | (on_line if cfg.line_crossing == "terminate" else False)
         return reward, success, terminated
