@@ -8,7 +8,7 @@ Writes benchmarks/results/report.md (the markdown tables, also printed), report.
 the run's context: machine, load average, commit) and throughput.png (env steps/s against
 num_envs for every row that has `series`, `num_envs` and `steps_per_s`).
 
-To add a benchmark: `register("name", fn)` below, fn(quick: bool) -> {row: {column: scalar}}.
+To add a benchmark: a function fn(quick: bool) -> {row: {column: scalar}} below, named in REGISTRY.
 """
 
 import argparse
@@ -23,56 +23,43 @@ from pathlib import Path
 
 RESULTS = Path(__file__).resolve().parent / "results"
 
-REGISTRY = {}  # name -> fn(quick) -> rows
-SKIPPED = {}  # name -> why it is not registered
-
-
-def register(name, fn):
-    REGISTRY[name] = fn
-
-
 def _env(quick):
     from benchmarks.bench_env import bench_env
 
     return bench_env(quick=quick)
 
 
-register("env", _env)
-
-try:
+def _dynamics(quick):
     from benchmarks.bench_dynamics import bench_dynamics
-except ImportError as error:
-    SKIPPED["dynamics"] = f"benchmarks/bench_dynamics.py not importable: {error}"
-else:
-    def _dynamics(quick):
-        kwargs = dict(env_counts=(256,), chunk_sizes=(None,), min_seconds=0.5) if quick else {}
-        return dynamics_rows(bench_dynamics(**kwargs))
 
-    register("dynamics", _dynamics)
+    kwargs = dict(env_counts=(256,), chunk_sizes=(None,), min_seconds=0.5) if quick else {}
+    return dynamics_rows(bench_dynamics(**kwargs))
 
-from benchmarks.bench_learner import bench_learner  # noqa: E402  (beside the others, in report order)
 
-register("learner", bench_learner)
+def _learner(quick):
+    from benchmarks.bench_learner import bench_learner
 
-try:
+    return bench_learner(quick)
+
+
+def _sweep(quick):
     from benchmarks.bench_sweep import bench_sweep
-except ImportError as error:
-    SKIPPED["sweep"] = f"benchmarks/bench_sweep.py not importable: {error}"
-else:
-    def _sweep(quick):
-        # the small-network setting always: the default networks' K runs take many minutes on 2 cores
-        result = bench_sweep(quick=True)
-        return {f"K={result['k']} sweep vs K sequential runs": {
-            k: v for k, v in result.items() if isinstance(v, (int, float, str))}}
 
-    register("sweep", _sweep)
+    # the small-network setting always: the default networks' K runs take many minutes on 2 cores
+    result = bench_sweep(quick=True)
+    return {f"K={result['k']} sweep vs K sequential runs": {
+        k: v for k, v in result.items() if isinstance(v, (int, float, str))}}
 
-try:
+
+def _peer(quick):  # brax's own SAC beside ours, same task and budget
     from benchmarks.bench_brax_peer import bench_brax_peer
-except ImportError as error:
-    SKIPPED["peer"] = f"benchmarks/bench_brax_peer.py not importable: {error}"
-else:
-    register("peer", bench_brax_peer)  # brax's own SAC beside ours, same task and budget
+
+    return bench_brax_peer(quick)
+
+
+# name -> fn(quick) -> rows, in report order. Each imports its module when run, so a broken one is
+# reported as failed without keeping the others from running.
+REGISTRY = {"env": _env, "dynamics": _dynamics, "learner": _learner, "sweep": _sweep, "peer": _peer}
 
 
 def dynamics_rows(result: dict) -> dict:
@@ -200,15 +187,12 @@ def main(argv=None):
     parser.add_argument("--list", action="store_true", help="name the benchmarks and exit")
     args = parser.parse_args(argv)
     if args.list:
-        print("\n".join([*REGISTRY, *(f"{n} (skipped: {why})" for n, why in SKIPPED.items())]))
+        print("\n".join(REGISTRY))
         return 0
     names = [n for item in args.only for n in item.split(",") if n] or list(REGISTRY)
     unknown = [n for n in names if n not in REGISTRY]
     if unknown:
-        parser.error(f"unknown benchmark(s) {unknown}; known: {list(REGISTRY)}"
-                     + (f"; skipped: {SKIPPED}" if SKIPPED else ""))
-    for name, why in SKIPPED.items():
-        print(f"[benchmarks] skipped {name}: {why}", file=sys.stderr)
+        parser.error(f"unknown benchmark(s) {unknown}; known: {list(REGISTRY)}")
 
     context = _context()
     results, seconds, failed = {}, {}, {}
@@ -222,7 +206,7 @@ def main(argv=None):
             print(f"[benchmarks] {name} failed: {failed[name]}", file=sys.stderr)
         seconds[name] = round(time.perf_counter() - start, 1)
     context.update(load_average_end=[round(x, 2) for x in os.getloadavg()], seconds=seconds, quick=args.quick,
-                   skipped=SKIPPED, failed=failed)
+                   failed=failed)
 
     args.out.mkdir(parents=True, exist_ok=True)
     drew = plot(results, args.out / "throughput.png")
@@ -234,7 +218,7 @@ def main(argv=None):
              "Ratios are to the float32 matmul roofline measured in the same run (beside each figure).", ""]
     for name, rows in results.items():
         lines += [f"## {name} ({seconds[name]} s)", "", markdown_tables(rows), ""]
-    for name, why in {**SKIPPED, **failed}.items():
+    for name, why in failed.items():
         lines += [f"## {name}: not run", "", why, ""]
     if drew:
         lines += ["![throughput](throughput.png)", ""]

@@ -75,4 +75,4 @@ def test_gpu_check_without_a_gpu_says_so_and_exits_0():
 
 
 def test_peer_is_registered():
-    assert "peer" in bench_main.REGISTRY or "peer" in bench_main.SKIPPED
+    assert "peer" in bench_main.REGISTRY

@@ -15,7 +15,6 @@ import pytest
 peer = pytest.importorskip("benchmarks.bench_brax_peer")
 
 from envs.limo import LimoEnv  # noqa: E402
-from vtsrl.config import Config  # noqa: E402
 from vtsrl.networks import deterministic_action  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
