@@ -79,18 +79,6 @@ def test_flop_count_matches_an_independent_count_and_the_issue():
     assert forward_flops(last_query_only=False) == pytest.approx(35.6e6, rel=0.005)
 
 
-@pytest.mark.parametrize("slices", [2, 8])
-def test_sliced_feed_forward_equals_the_plain_one(slices):
-    variables = _random_variables(9)
-    window, valid = _windows(4, 64)
-    mu, p = _apply()(variables, window, valid)
-    mu_s, p_s = jax.jit(DynamicsTransformer(ff_slices=slices).apply)(variables, window, valid)
-    assert jax.tree.structure(DynamicsTransformer(ff_slices=slices).init(
-        jax.random.key(0), window[:1], valid[:1])) == jax.tree.structure(variables)  # same parameters
-    np.testing.assert_allclose(p_s, p, rtol=1e-5, atol=1e-5)
-    np.testing.assert_allclose(mu_s, mu, rtol=1e-5, atol=1e-6)
-
-
 def test_per_env_call_under_vmap_matches_one_batched_forward():
     variables = _random_variables(5)
     window, valid = _windows(2, 300)  # 300 envs in chunks of 128: three chunks, the last one padded

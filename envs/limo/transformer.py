@@ -31,7 +31,6 @@ D_FF = 2048
 NUM_LAYERS = 3
 DROPOUT = 0.1
 DEFAULT_CHUNK = 128  # envs per lax.map step under vmap (fastest at 256-4,096 envs here; benchmarks/bench_dynamics.py)
-DEFAULT_FF_SLICES = 1
 
 
 class SelfAttention(nn.Module):
@@ -69,29 +68,13 @@ class SelfAttention(nn.Module):
         return nn.Dense(d, name="out_proj")(out)
 
 
-class DenseParams(nn.Module):
-    """The kernel and bias of an nn.Dense (same names and initialisers), for a layer applied by hand."""
-
-    features: int
-
-    @nn.compact
-    def __call__(self, in_features: int):
-        kernel = self.param("kernel", nn.initializers.lecun_normal(), (in_features, self.features))
-        return kernel, self.param("bias", nn.initializers.zeros, (self.features,))
-
-
 class EncoderLayer(nn.Module):
-    """torch's TransformerEncoderLayer with norm_first=False (post-LayerNorm), ReLU.
-
-    `ff_slices` > 1 runs the feed-forward block as a sum over that many slices of its 2048 hidden
-    units (same parameters, same result to rounding): each slice's (rows, 2048 / n) activation stays
-    in cache instead of streaming a (rows, 2048) one through memory. Inference only."""
+    """torch's TransformerEncoderLayer with norm_first=False (post-LayerNorm), ReLU."""
 
     d_model: int = D_MODEL
     num_heads: int = NUM_HEADS
     d_ff: int = D_FF
     dropout: float = DROPOUT
-    ff_slices: int = 1
 
     @nn.compact
     def __call__(self, x, valid, *, last_only: bool, train: bool):
@@ -101,14 +84,8 @@ class EncoderLayer(nn.Module):
         residual = x[:, -1:] if last_only else x
         # torch's LayerNorm eps is 1e-5 (flax's default is 1e-6).
         y = nn.LayerNorm(epsilon=1e-5, name="norm1")(residual + drop(attn))
-        w1, b1 = DenseParams(self.d_ff, name="linear1")(self.d_model)
-        w2, b2 = DenseParams(self.d_model, name="linear2")(self.d_ff)
-        slices = 1 if train else self.ff_slices
-        width = self.d_ff // slices
-        ff = b2
-        for i in range(slices):
-            part = slice(i * width, (i + 1) * width)
-            ff = ff + drop(nn.relu(y @ w1[:, part] + b1[part])) @ w2[part]
+        ff = nn.Dense(self.d_ff, name="linear1")(y)
+        ff = nn.Dense(self.d_model, name="linear2")(drop(nn.relu(ff)))
         return nn.LayerNorm(epsilon=1e-5, name="norm2")(y + drop(ff))
 
 
@@ -121,7 +98,6 @@ class DynamicsTransformer(nn.Module):
     num_layers: int = NUM_LAYERS
     dropout: float = DROPOUT
     last_query_only: bool = True  # False: the full computation, kept for the equality test
-    ff_slices: int = 1  # see EncoderLayer (a speed setting; parameters are the same)
 
     @nn.compact
     def __call__(self, window, valid, train: bool = False):
@@ -132,8 +108,8 @@ class DynamicsTransformer(nn.Module):
         x = nn.Dense(self.d_model, name="input_fc")((window - mean) / std)
         for i in range(self.num_layers):
             last_only = self.last_query_only and i == self.num_layers - 1
-            x = EncoderLayer(self.d_model, self.num_heads, self.d_ff, self.dropout, self.ff_slices,
-                             name=f"layer_{i}")(x, valid, last_only=last_only, train=train)
+            x = EncoderLayer(self.d_model, self.num_heads, self.d_ff, self.dropout, name=f"layer_{i}")(
+                x, valid, last_only=last_only, train=train)
         out = nn.Dense(2, name="output_fc")(x[:, -1]) * out_scale
         return nn.relu(out[:, 0]), out[:, 1]
 
@@ -187,10 +163,9 @@ class TransformerDynamics:
     variables: dict
     chunk_size: int = struct.field(pytree_node=False, default=DEFAULT_CHUNK)
     name: str = struct.field(pytree_node=False, default="transformer")
-    ff_slices: int = struct.field(pytree_node=False, default=DEFAULT_FF_SLICES)
 
     def apply_batch(self, variables, window, valid):
-        return DynamicsTransformer(ff_slices=self.ff_slices).apply(variables, window, valid)
+        return DynamicsTransformer().apply(variables, window, valid)
 
     def __call__(self, window, valid):
         return per_env_call(self.apply_batch, self.chunk_size)(self.variables, window, valid)
