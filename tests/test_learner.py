@@ -3,6 +3,7 @@ end-to-end runs of each algorithm, checkpoint resume, and learning on an easy va
 
 import json
 import math
+import os
 import signal
 import subprocess
 import sys
@@ -27,6 +28,7 @@ from vtsrl.networks import log_one_minus_tanh_sq, sample_action, squashed_gaussi
 from vtsrl.replay import Transition, add_batch, init_replay, sample
 from vtsrl.sac import critic_loss
 from vtsrl.scheduler import alpha_eps_of, init_scheduler, least_squares_slope, update_scheduler
+from vtsrl.stopping import stop_on_signals
 from vtsrl.trainer import train
 
 TINY = dict(dynamics="kinematic", num_envs=8, updates_per_iteration=1, hidden_sizes=(32, 32), batch_size=32,
@@ -369,5 +371,38 @@ def test_a_stop_signal_saves_the_run_like_ctrl_c(tmp_path, signum):
     finally:
         process.kill()
     assert process.returncode == 130, output[-2000:]
-    assert "interrupted: saving" in output
+    assert "saving the last completed chunk" in output
     assert (run_dir / "policy.npz").exists() and checkpoint.latest_step(run_dir / "checkpoints") is not None
+
+
+def test_a_stop_signal_during_a_checkpoint_save_lets_the_save_finish(tmp_path, monkeypatch):
+    """The signal that broke CI: SIGTERM landing inside orbax's save. The save in progress must
+    complete, the run stop at the next chunk boundary, and the final checkpoint hold that chunk."""
+    saves, signalled = [], []
+    real_save = checkpoint.save
+
+    def save_while_signalled(directory, step, state, config, devices=1):
+        if not signalled:
+            signalled.append(step)
+            os.kill(os.getpid(), signal.SIGTERM)  # handled at the next bytecode, i.e. inside this save
+        real_save(directory, step, state, config, devices)
+        saves.append(step)
+
+    monkeypatch.setattr(checkpoint, "save", save_while_signalled)
+    config = Config(algo="sac", total_steps=8 * 100_000, **TINY)
+    result = train(config, run_dir=tmp_path / "run", progress=False, tensorboard=False)
+    assert result.interrupted
+    first_chunk = saves[0]
+    assert saves == [first_chunk, first_chunk]  # the interrupted save finished; the final one saved the same chunk
+    assert int(result.state.iteration) == first_chunk == checkpoint.latest_step(tmp_path / "run" / "checkpoints")
+    assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL  # the trainer's handler was removed again
+
+
+def test_a_second_stop_signal_stops_at_once():
+    with stop_on_signals() as stop:
+        os.kill(os.getpid(), signal.SIGINT)
+        assert stop.requested and stop.signal_name == "SIGINT"
+        with pytest.raises(KeyboardInterrupt):
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(1)  # the handler runs between bytecodes; this gives it one
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler

@@ -33,6 +33,7 @@ from vtsrl import __version__, checkpoint
 from vtsrl.config import SWEEPABLE, Config, HParams
 from vtsrl.evaluation import make_evaluator, summarize_evaluation
 from vtsrl.learner import Learner, make_learner, summarize_chunk
+from vtsrl.stopping import stop_on_signals
 from vtsrl.trainer import evaluation_row, save_policy
 
 # Fields that change neither the compiled program nor the carry's shapes (as in Config.static_hash).
@@ -281,71 +282,74 @@ def run_sweep(config: Config, sweep: Sweep, run_dir: Optional[Path] = None, resu
                    dynamic_ncols=True, desc=f"sweep {sweep.field}")
     states, interrupted, stopped = [], False, False
     held = None  # (group, carry) of the last completed chunk or warmup: what an interrupt saves
-    try:
-        for group in range(first_group, groups):
-            members = list(range(group * group_size, min((group + 1) * group_size, len(configs))))
-            # padding repeats the group's last run, so every group has one shape (one compilation)
-            padded = members + [members[-1]] * (group_size - len(members))
-            hps = stack([HParams.from_config(configs[r]) for r in padded])
-            keys = jnp.stack([jax.random.PRNGKey(configs[r].seed) for r in padded])
-            state = progs.init(keys, hps)
-            if group == first_group and restore_step is not None:
-                state, _ = checkpoint.restore(ckpt_dir, state, config, step=restore_step,
-                                              devices=progs.learner.devices)
-                if progs.learner.devices == 1:
-                    # orbax returns arrays committed to a device, and jit keys its cache on that: through
-                    # the host once, they come back uncommitted like init's, so the programs are reused
-                    # (split over devices, they keep init's sharding as restored)
-                    state = jax.tree.map(jnp.asarray, jax.device_get(state))
-            else:
-                state, _ = progs.warmup(state, hps)
-            held = (group, state)
-            if bar is not None:
-                bar.update(int(state.iteration[0]) * n * len(members))
-            per_task = None  # the last chunk's evaluation, if it had one
-            while int(state.iteration[0]) < total:
-                if max_seconds is not None and time.perf_counter() - started > max_seconds:
-                    stopped = True
-                    break
-                t0 = time.perf_counter()
-                new_state, metrics = progs.chunk(state, hps)
-                jax.block_until_ready(new_state)
-                state, seconds = new_state, time.perf_counter() - t0
+    with stop_on_signals() as stop:  # SIGINT/SIGTERM stop at the next chunk boundary
+        try:
+            for group in range(first_group, groups):
+                members = list(range(group * group_size, min((group + 1) * group_size, len(configs))))
+                # padding repeats the group's last run, so every group has one shape (one compilation)
+                padded = members + [members[-1]] * (group_size - len(members))
+                hps = stack([HParams.from_config(configs[r]) for r in padded])
+                keys = jnp.stack([jax.random.PRNGKey(configs[r].seed) for r in padded])
+                state = progs.init(keys, hps)
+                if group == first_group and restore_step is not None:
+                    state, _ = checkpoint.restore(ckpt_dir, state, config, step=restore_step,
+                                                  devices=progs.learner.devices)
+                    if progs.learner.devices == 1:
+                        # orbax returns arrays committed to a device, and jit keys its cache on that: through
+                        # the host once, they come back uncommitted like init's, so the programs are reused
+                        # (split over devices, they keep init's sharding as restored)
+                        state = jax.tree.map(jnp.asarray, jax.device_get(state))
+                else:
+                    state, _ = progs.warmup(state, hps)
                 held = (group, state)
-                iteration = int(state.iteration[0])
-                chunk_number = (iteration - learner.warmup_iterations) // config.chunk_iterations
-                last = iteration >= total
-                per_task = None
-                if chunk_number % config.eval_every_chunks == 0 or last:
-                    per_task = jax.device_get(progs.evaluate(state.sac.actor_params))
-                rows = _chunk_rows(sweep, members, state, jax.device_get(metrics), per_task, learner,
-                                   wall=time.perf_counter() - started, seconds=seconds)
-                with open(metrics_path, "a") as f:
-                    f.write("".join(json.dumps(r) + "\n" for r in rows))
-                if chunk_number % config.checkpoint_every_chunks == 0:
-                    checkpoint.save(ckpt_dir, step_of(group, iteration), state, config, progs.learner.devices)
                 if bar is not None:
-                    bar.update(config.chunk_iterations * n * len(members))
-                    postfix = {"group": f"{group + 1}/{groups}"}
-                    if per_task is not None:
-                        postfix["eval_success"] = f"{np.mean([r['eval_success'] for r in rows]):.2f}"
-                    bar.set_postfix(postfix, refresh=False)
-            checkpoint.save(ckpt_dir, step_of(group, int(state.iteration[0])), state, config, progs.learner.devices)
-            states.append(state)
-            if stopped:
-                break
-            if per_task is None:
-                per_task = jax.device_get(progs.evaluate(state.sac.actor_params))
-            _write_final(run_dir, sweep, members, state, per_task, learner)
-    except KeyboardInterrupt:
-        interrupted = True
-        if held is not None:
-            group, state = held
-            print(f"\ninterrupted: saving the last completed chunk of group {group + 1} to {ckpt_dir}")
-            checkpoint.save(ckpt_dir, step_of(group, int(state.iteration[0])), state, config, progs.learner.devices)
-    finally:
-        if bar is not None:
-            bar.close()
+                    bar.update(int(state.iteration[0]) * n * len(members))
+                per_task = None  # the last chunk's evaluation, if it had one
+                while int(state.iteration[0]) < total:
+                    if max_seconds is not None and time.perf_counter() - started > max_seconds:
+                        stopped = True
+                        break
+                    if stop.requested:  # at a chunk boundary: the except below saves, as for a second signal
+                        raise KeyboardInterrupt(stop.signal_name)
+                    t0 = time.perf_counter()
+                    new_state, metrics = progs.chunk(state, hps)
+                    jax.block_until_ready(new_state)
+                    state, seconds = new_state, time.perf_counter() - t0
+                    held = (group, state)
+                    iteration = int(state.iteration[0])
+                    chunk_number = (iteration - learner.warmup_iterations) // config.chunk_iterations
+                    last = iteration >= total
+                    per_task = None
+                    if chunk_number % config.eval_every_chunks == 0 or last:
+                        per_task = jax.device_get(progs.evaluate(state.sac.actor_params))
+                    rows = _chunk_rows(sweep, members, state, jax.device_get(metrics), per_task, learner,
+                                       wall=time.perf_counter() - started, seconds=seconds)
+                    with open(metrics_path, "a") as f:
+                        f.write("".join(json.dumps(r) + "\n" for r in rows))
+                    if chunk_number % config.checkpoint_every_chunks == 0:
+                        checkpoint.save(ckpt_dir, step_of(group, iteration), state, config, progs.learner.devices)
+                    if bar is not None:
+                        bar.update(config.chunk_iterations * n * len(members))
+                        postfix = {"group": f"{group + 1}/{groups}"}
+                        if per_task is not None:
+                            postfix["eval_success"] = f"{np.mean([r['eval_success'] for r in rows]):.2f}"
+                        bar.set_postfix(postfix, refresh=False)
+                checkpoint.save(ckpt_dir, step_of(group, int(state.iteration[0])), state, config, progs.learner.devices)
+                states.append(state)
+                if stopped:
+                    break
+                if per_task is None:
+                    per_task = jax.device_get(progs.evaluate(state.sac.actor_params))
+                _write_final(run_dir, sweep, members, state, per_task, learner)
+        except KeyboardInterrupt:
+            interrupted = True
+            if held is not None:
+                group, state = held
+                print(f"\ninterrupted: saving the last completed chunk of group {group + 1} to {ckpt_dir}")
+                checkpoint.save(ckpt_dir, step_of(group, int(state.iteration[0])), state, config, progs.learner.devices)
+        finally:
+            if bar is not None:
+                bar.close()
 
     evaluations = table = best = None
     if not (interrupted or stopped):

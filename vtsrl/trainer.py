@@ -2,18 +2,15 @@
 
 A run folder `runs/<algo>-<time>/` holds config.json, metrics.jsonl, TensorBoard events, eval.json
 (the last evaluation), checkpoints/ (the whole carry) and policy.npz (the actor's parameters, for
-export without JAX). Ctrl-C saves the last completed chunk and exits cleanly; `resume=True`
+export without JAX). Ctrl-C or SIGTERM saves the last completed chunk and exits cleanly (vtsrl.stopping); `resume=True`
 continues from the latest checkpoint exactly. On several hosts (`jax.distributed.initialize()`
 first, the same call on each) every process trains and saves its checkpoint shards; only process 0
 writes the logs, evaluation and policy.
 """
 
-import contextlib
 import dataclasses
 import json
 import math
-import signal
-import threading
 import time
 from functools import partial
 from pathlib import Path
@@ -26,6 +23,7 @@ from vtsrl import __version__, checkpoint
 from vtsrl.config import Config, HParams
 from vtsrl.evaluation import make_evaluator, summarize_evaluation
 from vtsrl.learner import Learner, make_learner, summarize_chunk
+from vtsrl.stopping import stop_on_signals
 
 
 @dataclasses.dataclass
@@ -106,26 +104,6 @@ class _Logger:
             self.writer.close()
 
 
-@contextlib.contextmanager
-def _stop_signals_interrupt():
-    """SIGTERM (a scheduler's or `kill`'s stop) and SIGINT both end the run the way Ctrl-C does:
-    the last completed chunk is saved. SIGINT needs this too when the run was started in the
-    background, where the shell leaves it ignored. Main thread only (signal's rule)."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-
-    def interrupt(signum, frame):
-        raise KeyboardInterrupt(signal.Signals(signum).name)
-
-    previous = {sig: signal.signal(sig, interrupt) for sig in (signal.SIGTERM, signal.SIGINT)}
-    try:
-        yield
-    finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
-
-
 def train(config: Config, run_dir: Optional[Path] = None, resume: bool = False, progress: bool = True,
           tensorboard: bool = True, max_seconds: Optional[float] = None,
           target_success: Optional[float] = None, target_min_goal: float = 0.75) -> RunResult:
@@ -167,11 +145,13 @@ def train(config: Config, run_dir: Optional[Path] = None, resume: bool = False, 
         bar = tqdm(total=learner.total_iterations * n, initial=int(state.iteration) * n, unit="step",
                    dynamic_ncols=True, desc=config.algo)
     evaluation, interrupted, chunks_done, best = None, False, 0, None
-    with _stop_signals_interrupt():  # handlers restored before the final save below
+    with stop_on_signals() as stop:  # handlers restored before the final save below
         try:
             while int(state.iteration) < learner.total_iterations:
                 if max_seconds is not None and time.perf_counter() - started > max_seconds:
                     break
+                if stop.requested:  # at a chunk boundary: the except below saves, as for a second signal
+                    raise KeyboardInterrupt(stop.signal_name)
                 t0 = time.perf_counter()
                 new_state, metrics = chunk(state, hp)
                 jax.block_until_ready(new_state)
