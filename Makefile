@@ -12,7 +12,7 @@ TRAIN_FLAGS := $(if $(HZ),--hz $(HZ)) $(if $(STEPS),--steps $(STEPS)) $(if $(ENV
 PSI ?= 1e-5 3e-5 1e-4 3e-4 1e-3
 SEEDS ?= 3
 
-.PHONY: help venv test train sweep export bench bench-gpu demo dynamics clean
+.PHONY: help venv test train sweep export bench bench-gpu demo dynamics paper clean
 
 help:
 	@echo "make train ALGO=moseac|seac|sac [HZ=20] [STEPS=N] [ENVS=N] [SEED=N] [ARGS='--field value ...']"
@@ -22,6 +22,7 @@ help:
 	@echo "make dynamics  generate robot data and train the Transformer dynamics model"
 	@echo "make bench     run the benchmarks (report in benchmarks/results/)"
 	@echo "make bench-gpu on a GPU: short benchmarks + MOSEAC at 1,024 envs (<= 3 min), < 5 min in all; else says no GPU"
+	@echo "make paper [ARGS=--quick]  the paper's comparison: 5 algorithms x 3 seeds, tables and figures in experiments/paper/results/"
 	@echo "make demo      draw a rollout of a scripted policy to runs/demo.png"
 
 $(STAMP): pyproject.toml
@@ -54,6 +55,9 @@ bench: $(STAMP)
 
 bench-gpu: $(STAMP)
 	$(PY) -m benchmarks.gpu $(ARGS)
+
+paper: $(STAMP)
+	$(PY) -m experiments.paper.run $(ARGS)
 
 demo: $(STAMP)
 	$(PY) -m train demo $(ARGS)

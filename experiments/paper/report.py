@@ -1,0 +1,171 @@
+"""Tables and figures of the paper reproduction from finished sweeps (experiments.paper.run):
+the descriptive table and the paired tests of the 100-task evaluation beside the paper's numbers,
+learning curves with seed bands, the MOSEAC vs MOSEAC-without-alpha_max pair, actions per second of
+driving, and the trajectory figure of each algorithm.
+"""
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from experiments.paper import stats
+
+# REFERENCE.md, "Results to compare against": mean ± SD over 100 tasks, Wilcoxon MOSEAC - SEAC
+PAPER = {"moseac": {"energy": (10.13, 4.733), "time": (4.341, 2.038)},
+         "seac": {"energy": (11.66, 4.740), "time": (4.456, 2.044)}}
+PAPER_TESTS = {("seac", "energy"): {"W": 35.0, "z": -7.904, "p": "< .001"},
+               ("seac", "time"): {"W": 502.0, "z": -6.956, "p": "< .001"}}
+MEASURES = (("energy", "steps", "actions per task"), ("time", "time", "seconds per task"))
+
+
+def pooled(runs: list) -> dict:
+    """Per-task arrays of every seed end to end (seed-major). Every seed is evaluated on the same
+    tasks, so two arms pair up as (seed i, task t) with (seed i, task t)."""
+    keys = runs[0][1]["per_task"].keys()
+    return {k: np.concatenate([np.asarray(r[1]["per_task"][k], np.float64) for r in runs]) for k in keys}
+
+
+def _f(x, digits=3):
+    return "-" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{x:.{digits}f}"
+
+
+def _p(p):
+    return "-" if math.isnan(p) else ("< .001" if p < 0.001 else f"{p:.3f}")
+
+
+def tables(arms: dict, labels: dict) -> tuple:
+    """-> (markdown lines, json-able dict) of success, descriptives and paired tests."""
+    data = {"success": {}, "descriptives": {}, "tests": {}}
+    lines = ["## Success on the 100 evaluation tasks", "",
+             "| algorithm | seeds | success per seed | mean | min per-goal success (per seed) |", "|---|---|---|---|---|"]
+    for arm, runs in arms.items():
+        rates = [r[1]["success_rate"] for r in runs]
+        data["success"][arm] = {"per_seed": rates, "seeds": [r[0] for r in runs],
+                                "min_goal": [r[1]["min_goal_success"] for r in runs]}
+        lines.append(f"| {labels[arm]} | {len(runs)} | {', '.join(f'{x:.2f}' for x in rates)} | {np.mean(rates):.3f} | "
+                     f"{', '.join(f'{g:.2f}' for g in data['success'][arm]['min_goal'])} |")
+    lines += ["", "## Descriptives (solved tasks, all seeds pooled; paper: its one model per algorithm)", "",
+              "| | N | Mean | SD | SE | COV | paper mean ± SD |", "|---|---|---|---|---|---|---|"]
+    pools = {arm: pooled(runs) for arm, runs in arms.items()}
+    for measure, key, _ in MEASURES:
+        for arm, tasks in pools.items():
+            d = stats.descriptives(tasks[key][tasks["success"] > 0])
+            data["descriptives"][f"{arm}_{measure}"] = d
+            paper = PAPER.get(arm, {}).get(measure)
+            lines.append(f"| {labels[arm]} {measure} | {d['N']} | {_f(d['mean'])} | {_f(d['SD'])} | {_f(d['SE'])} | "
+                         f"{_f(d['COV'])} | {'-' if paper is None else f'{paper[0]} ± {paper[1]}'} |")
+    if "moseac" in pools:
+        lines += ["", "## MOSEAC against each other algorithm, paired on the tasks both solved", "",
+                  "Shapiro-Wilk on the differences (MOSEAC - other); Wilcoxon signed-rank: W = sum of the ranks of "
+                  "the positive differences, z its normal approximation, p two-sided (scipy).", "",
+                  "| measure | MOSEAC - | pairs | Shapiro W | Shapiro p | Wilcoxon W | z | p | paper W, z, p |",
+                  "|---|---|---|---|---|---|---|---|---|"]
+        for measure, key, _ in MEASURES:
+            for arm, tasks in pools.items():
+                if arm == "moseac":
+                    continue
+                a, b = stats.paired(pools["moseac"], tasks, key)
+                normal, wilcoxon = stats.shapiro_wilk(a, b), stats.wilcoxon_signed_rank(a, b)
+                data["tests"][f"{measure}_moseac_vs_{arm}"] = {"pairs": int(a.size), "shapiro": normal,
+                                                               "wilcoxon": wilcoxon}
+                paper = PAPER_TESTS.get((arm, measure))
+                paper_text = "-" if paper is None else f"{paper['W']:g}, {paper['z']}, {paper['p']}"
+                lines.append(f"| {measure} | {labels[arm]} | {a.size} | {_f(normal['W'])} | {_p(normal['p'])} | "
+                             f"{_f(wilcoxon['W'], 1)} | {_f(wilcoxon['z'])} | {_p(wilcoxon['p'])} | {paper_text} |")
+    lines += ["", "## Compute per robot-second (solved tasks, all seeds pooled)", "",
+              "| algorithm | actions per second of driving | seconds per action |", "|---|---|---|"]
+    data["actions_per_second"] = {}
+    for arm, tasks in pools.items():
+        solved = tasks["success"] > 0
+        driving = tasks["time"][solved].sum()
+        rate = tasks["steps"][solved].sum() / driving if driving > 0 else math.nan
+        data["actions_per_second"][arm] = rate
+        lines.append(f"| {labels[arm]} | {_f(rate, 2)} | {_f(1 / rate if rate else math.nan)} |")
+    return lines, data
+
+
+def curves(rows: list, key: str):
+    """(env_steps, mean, SD) over the seeds of rows of one arm, at the steps every seed logged."""
+    by_seed = {}
+    for r in rows:
+        if key in r and r[key] is not None and not (isinstance(r[key], float) and math.isnan(r[key])):
+            by_seed.setdefault(r["seed"], {})[r["env_steps"]] = r[key]
+    if not by_seed:
+        return np.zeros(0), np.zeros(0), np.zeros(0)
+    steps = sorted(set.intersection(*(set(s) for s in by_seed.values())))
+    values = np.array([[s[t] for t in steps] for s in by_seed.values()], np.float64)
+    return np.asarray(steps), values.mean(0), values.std(0, ddof=1) if len(values) > 1 else np.zeros(len(steps))
+
+
+def arm_rows(folder: Path, field: str, value) -> list:
+    rows = [json.loads(line) for line in (folder / "metrics.jsonl").read_text().splitlines() if line.strip()]
+    return [r for r in rows if r[field] == value]
+
+
+def plot_curves(path: Path, arm_metrics: dict, labels: dict, panels) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(panels), figsize=(5.2 * len(panels), 4.2))
+    for ax, (key, ylabel) in zip(np.atleast_1d(axes), panels):
+        for i, (arm, rows) in enumerate(arm_metrics.items()):
+            x, mean, sd = curves(rows, key)
+            if x.size == 0:
+                continue
+            ax.plot(x, mean, color=f"C{i}", label=labels[arm])
+            ax.fill_between(x, mean - sd, mean + sd, color=f"C{i}", alpha=0.2, lw=0)
+        ax.set_xlabel("env steps")
+        ax.set_ylabel(ylabel)
+        ax.grid(alpha=0.3)
+    np.atleast_1d(axes)[0].legend(fontsize=8)
+    fig.suptitle("mean ± SD over seeds", fontsize=9)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def write_report(out: Path, arms: dict, budget: str, command: str, configs: dict, timing: dict) -> dict:
+    from experiments.learnability.trajectories import draw, rollouts
+    from experiments.paper.run import LABELS, TRAINING
+
+    out.mkdir(parents=True, exist_ok=True)
+    lines, data = tables(arms, LABELS)
+    arm_metrics = {}
+    for name, _, _, field, values in TRAINING:
+        for value, arm in values:
+            if arm in arms:
+                arm_metrics[arm] = arm_rows(arms[arm][0][3], field, value)
+    plot_curves(out / "learning_curves.png", arm_metrics, LABELS,
+                (("train_return", "average task return per episode"), ("train_episode_steps", "energy: actions per episode"),
+                 ("eval_success", "success on the 100 evaluation tasks")))
+    pair = {a: m for a, m in arm_metrics.items() if a.startswith("moseac")}
+    if pair:
+        plot_curves(out / "moseac_alpha_max.png", pair, LABELS,
+                    (("train_return", "average task return per episode"), ("alpha_m", "alpha_m"),
+                     ("train_episode_steps", "energy: actions per episode")))
+    figures = []
+    for arm, runs in arms.items():
+        seed, evaluation, policy, folder = max(runs, key=lambda r: (r[1]["success_rate"], -r[0]))
+        config, paths = rollouts(folder, policy)
+        solved = sum(p["success"] for p in paths)
+        draw(config, paths, out / f"trajectories-{arm}.png",
+             f"{LABELS[arm]} (seed {seed}, its best): {solved}/8 goals, {sum(len(p['durations']) for p in paths)} actions")
+        figures.append(f"trajectories-{arm}.png")
+    header = [f"# Paper reproduction, {budget} budget", "",
+              f"Command: `{command}` ({configs[next(iter(configs))]['total_steps']:,} env steps per run, seeds "
+              f"{', '.join(str(s) for s in configs[next(iter(configs))]['seeds'])}); configs in `configs.json`.",
+              "Training wall-clock per sweep (s): " + ", ".join(f"{k} {v:.0f}" for k, v in timing.items()), ""]
+    body = header + lines + ["", "## Figures", "", "![learning curves](learning_curves.png)", "",
+                             "![MOSEAC and MOSEAC without alpha_max](moseac_alpha_max.png)", ""]
+    body += [f"![{f}]({f})" for f in figures]
+    (out / "report.md").write_text("\n".join(body) + "\n")
+    (out / "configs.json").write_text(json.dumps(configs, indent=1, default=str))
+    (out / "results.json").write_text(json.dumps({"budget": budget, "command": command, "timing": timing, **data},
+                                                 indent=1, default=float))
+    print("\n".join(lines))
+    return data

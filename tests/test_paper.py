@@ -1,0 +1,94 @@
+"""The paper reproduction's statistics against independent computations, and its pipeline on a
+tiny budget: one vmapped sweep holds MOSEAC and MOSEAC without alpha_max, told apart by value."""
+
+import math
+
+import numpy as np
+import pytest
+from scipy import stats as scipy_stats
+
+from experiments.paper import report, run, stats
+
+
+def test_descriptives_match_numpy_and_scipy():
+    x = np.random.default_rng(0).gamma(3.0, 2.0, size=57)
+    d = stats.descriptives(x)
+    assert d["N"] == 57
+    assert d["mean"] == pytest.approx(np.mean(x))
+    assert d["SD"] == pytest.approx(np.std(x, ddof=1))
+    assert d["SE"] == pytest.approx(scipy_stats.sem(x))
+    assert d["COV"] == pytest.approx(scipy_stats.variation(x, ddof=1))
+    assert math.isnan(stats.descriptives([])["mean"])
+
+
+def _brute_force_w_plus(d):
+    """Sum of the ranks (1-based, ties averaged) of |d| over the positive d, by counting."""
+    d = d[d != 0]
+    a = np.abs(d)
+    ranks = np.array([np.sum(a < v) + (np.sum(a == v) + 1) / 2 for v in a])
+    return ranks[d > 0].sum()
+
+
+@pytest.mark.parametrize("ties", [False, True])
+def test_wilcoxon_w_z_and_p_agree_with_independent_forms(ties):
+    rng = np.random.default_rng(1)
+    a = rng.normal(10, 4, size=80)
+    b = a + rng.normal(0.8, 2.0, size=80)
+    if ties:  # integer energies, like actions per task: many equal |differences| and some zeros
+        a, b = np.round(a), np.round(b)
+    result = stats.wilcoxon_signed_rank(a, b)
+    d = a - b
+    assert result["n"] == int(np.sum(d != 0))
+    assert result["W"] == pytest.approx(_brute_force_w_plus(d))
+    # scipy's one-sided statistic is the positive rank sum too
+    assert result["W"] == pytest.approx(scipy_stats.wilcoxon(a, b, alternative="greater").statistic)
+    # a is smaller: the positive ranks are few, z is negative and its two-sided p is scipy's
+    assert result["z"] < -2
+    assert 2 * scipy_stats.norm.sf(abs(result["z"])) == pytest.approx(result["p"], rel=1e-6)
+
+
+def test_shapiro_wilk_is_on_the_differences_and_paired_keeps_tasks_both_solved():
+    rng = np.random.default_rng(2)
+    a, b = rng.normal(size=40), rng.normal(size=40)
+    assert stats.shapiro_wilk(a, b)["W"] == pytest.approx(scipy_stats.shapiro(a - b).statistic)
+    first = {"success": np.array([1, 1, 0, 1]), "steps": np.array([5.0, 6.0, 7.0, 8.0])}
+    second = {"success": np.array([1, 0, 1, 1]), "steps": np.array([9.0, 9.0, 9.0, 3.0])}
+    x, y = stats.paired(first, second, "steps")
+    np.testing.assert_array_equal(x, [5.0, 8.0])
+    np.testing.assert_array_equal(y, [9.0, 3.0])
+
+
+def _fake_run(seed, success, steps, time, rate):
+    return (seed, {"success_rate": rate, "min_goal_success": 0.5,
+                   "per_task": {"success": success, "steps": steps, "time": time}}, "policies/x.npz", None)
+
+
+def test_tables_pool_seeds_and_pair_by_seed_and_task():
+    rng = np.random.default_rng(3)
+    arms = {}
+    for arm, shift in (("moseac", 0.0), ("seac", 2.0)):
+        arms[arm] = [_fake_run(s, np.ones(10), rng.integers(5, 15, 10) + shift, rng.uniform(2, 6, 10), 1.0)
+                     for s in (0, 1)]
+    lines, data = report.tables(arms, run.LABELS)
+    pooled_moseac = np.concatenate([r[1]["per_task"]["steps"] for r in arms["moseac"]])
+    pooled_seac = np.concatenate([r[1]["per_task"]["steps"] for r in arms["seac"]])
+    assert data["descriptives"]["moseac_energy"]["N"] == 20
+    assert data["descriptives"]["moseac_energy"]["mean"] == pytest.approx(pooled_moseac.mean())
+    test = data["tests"]["energy_moseac_vs_seac"]["wilcoxon"]
+    assert test["W"] == pytest.approx(_brute_force_w_plus(pooled_moseac - pooled_seac))
+    times = np.concatenate([r[1]["per_task"]["time"] for r in arms["moseac"]])
+    assert data["actions_per_second"]["moseac"] == pytest.approx(pooled_moseac.sum() / times.sum())
+    assert any("35, -7.904" in line for line in lines)  # the paper's figures stand beside ours
+
+
+def test_tiny_moseac_sweep_gives_both_arms(tmp_path):
+    tiny = dict(dynamics="kinematic", num_envs=8, updates_per_iteration=1, hidden_sizes=(32, 32), batch_size=32,
+                random_steps=64, chunk_iterations=20, eval_tasks=16, eval_every_chunks=1, checkpoint_every_chunks=1,
+                k_update=4, max_episode_steps=60, total_steps=8 * 60)
+    run.train_all("quick", tmp_path, only=["moseac"], extra=tiny, progress=False)
+    arms = run.arm_runs(tmp_path)
+    assert sorted(arms) == ["moseac", "moseac_no_alpha_max"]
+    assert [r[0] for r in arms["moseac"]] == list(run.SEEDS)
+    assert all(len(r[1]["per_task"]["success"]) == 16 for r in arms["moseac_no_alpha_max"])
+    # a second call finds the sweep finished and trains nothing
+    assert run.train_all("quick", tmp_path, only=["moseac"], extra=tiny, progress=False) == {}
