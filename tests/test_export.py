@@ -62,7 +62,7 @@ def test_round_trip_of_a_trained_run(run, exported):
     assert [u["unit"] for u in json.loads(props["action_units"])] == ["s", "m/s", "rad"]
     assert json.loads(props["observation_layout"])[-1]["slice"] == [9, 49]
 
-    session = export._session(str(path))
+    session = export.robot_session(str(path))
     obs = export.rollout_observations(*export.load_run(run), count=64, seed=5)
     for batch in (1, 7, 64):
         (action,) = session.run(["action"], {"obs": obs[:batch]})

@@ -32,7 +32,7 @@ OPSET = 18
 TOLERANCE = 1e-5
 INSTALL_HINT = "pip install -e '.[export]'"
 
-# The 49 floats the policy reads, as LimoEnv._observe builds them (tests hold the two together).
+# The 49 floats the policy reads, as LimoEnv.observe builds them (tests hold the two together).
 # Map frame: metres, origin at the centre of the 3 x 3 m map. Positions are divided by 1.5.
 OBS_LAYOUT = (
     {"slice": [0, 2], "name": "position", "meaning": "robot x, y in the map frame (m) / 1.5"},
@@ -238,7 +238,9 @@ def _rollout_program(hidden_sizes, action_size, fixed_duration, d_min, d_max, st
     return collect
 
 
-def _session(source):
+def robot_session(source):
+    """An onnxruntime session as the robot runs it: one thread (the ONNX runner and the compute
+    measurement of experiments/paper use it too)."""
     ort = _need("onnxruntime")
     options = ort.SessionOptions()
     # one thread: the robot's CPU budget, and a latency that does not depend on the other users here
@@ -267,7 +269,7 @@ def verify(onnx_path, flat: dict, meta: dict, num_obs: int = 1024, tolerance: fl
 
     obs = rollout_observations(flat, meta, num_obs, seed)
     want = np.asarray(reference_action(flat, meta)(obs))
-    session = _session(onnx_path)
+    session = robot_session(onnx_path)
     (got,) = session.run(["action"], {"obs": obs})
     if got.shape != want.shape or got.dtype != np.float32:
         raise VerificationError(f"onnx output is {got.dtype}{got.shape}, the JAX policy gives float32{want.shape}")
@@ -287,7 +289,7 @@ def verify(onnx_path, flat: dict, meta: dict, num_obs: int = 1024, tolerance: fl
 
 def latency(onnx_path, obs_size: int = 49, calls: int = 1000) -> float:
     """Median seconds of one onnxruntime call at batch 1 (after a warm-up)."""
-    session = _session(str(onnx_path))
+    session = robot_session(str(onnx_path))
     x = np.zeros((1, obs_size), np.float32)
     for _ in range(20):
         session.run(["action"], {"obs": x})

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from train.export import ONNX_FILE, ExportError, _session, load_run
+from train.export import ONNX_FILE, ExportError, robot_session, load_run
 from vtsrl.policy import POLICY_FILE, encode_action, unflatten
 
 TIME_TOLERANCE_S = 1e-4  # float32 sums of up to 500 durations, in two different orders of rounding
@@ -56,7 +56,7 @@ def run_onnx(run_dir, onnx_path=None, num_tasks=None, eval_seed=None) -> dict:
     eval_seed = config.eval_seed if eval_seed is None else eval_seed
     env = run_eval_env(config)
     keys, goals = task_set(eval_seed, num_tasks, env.num_goals)
-    session = _session(str(onnx_path))
+    session = robot_session(str(onnx_path))
 
     start, step = jax.jit(partial(start_tasks, env)), jax.jit(partial(advance_tasks, env))
     tasks = start(keys, goals)

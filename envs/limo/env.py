@@ -176,7 +176,7 @@ class LimoEnv(Env):
 
     def reset(self, rng: jax.Array) -> State:
         limo = self._initial_state(rng)
-        obs = self._observe(limo)
+        obs = self.observe(limo)
         zero = jnp.zeros((), jnp.float32)
         metrics = {name: zero for name in METRIC_NAMES}
         metrics["goal_index"] = limo.goal_index.astype(jnp.float32)
@@ -191,7 +191,7 @@ class LimoEnv(Env):
         d0 = self._distance(goal_index, goal, jnp.stack([limo.pose.x, limo.pose.y]))
         limo = limo.replace(goal=goal, goal_index=jnp.asarray(goal_index, jnp.int32), start_distance=d0,
                             last_distance=d0)
-        obs = self._observe(limo)
+        obs = self.observe(limo)
         metrics = dict(state.metrics, goal_index=limo.goal_index.astype(jnp.float32))
         return state.replace(pipeline_state=limo, obs=obs, metrics=metrics, info=dict(state.info, final_obs=obs))
 
@@ -212,16 +212,13 @@ class LimoEnv(Env):
 
         p0 = jnp.stack([limo.pose.x, limo.pose.y])
         p1 = jnp.stack([pose.x, pose.y])
-        out_of_map = jnp.any(geometry.segment_crossings(p0, p1, self._outer)) | ~geometry.inside_polygons(
-            p1, self._outer, self._outer_onehot)[0]
-        crossed_line = jnp.any(geometry.segment_crossings(p0, p1, self._inner))
-        in_region = jnp.any(geometry.inside_polygons(p1, self._inner, self._region_onehot))
+        out_of_map, crossed_line, in_region = self.move_events(p0, p1)
         distance = self._distance(limo.goal_index, limo.goal, p1)
         reached = jnp.linalg.norm(p1 - limo.goal) <= cfg.goal_radius
         delta_progress = limo.last_distance - distance
         progress = limo.start_distance - distance if cfg.progress == "paper" else delta_progress
         on_line = crossed_line | in_region
-        reward, success, terminated = self._task_reward(out_of_map, on_line, reached, progress)
+        reward, success, terminated = self.task_reward(out_of_map, on_line, reached, progress)
         steps = limo.steps + 1
         truncated = ~terminated & (steps >= cfg.max_steps)
         done = terminated | truncated
@@ -232,7 +229,7 @@ class LimoEnv(Env):
         moved = limo.replace(
             pose=pose, last_distance=distance, last_duration=duration, last_command=jnp.stack([v_target, delta]),
             history=window, history_valid=valid, steps=steps, elapsed=limo.elapsed + duration, key=fresh.key)
-        final_obs = self._observe(moved)
+        final_obs = self.observe(moved)
         f32 = lambda x: x.astype(jnp.float32)
         metrics = {
             "duration": duration, "success": f32(success), "in_region": f32(in_region),
@@ -243,12 +240,22 @@ class LimoEnv(Env):
         if cfg.auto_reset:
             next_limo = jax.tree.map(lambda a, b: jnp.where(done, a, b), fresh, moved)
             # Only the envs that reset cast the fresh start's rays (1.6x faster at 4,096 envs).
-            obs = jnp.where(done, self._observe(fresh, lidar_where=done), final_obs)
+            obs = jnp.where(done, self.observe(fresh, lidar_where=done), final_obs)
         else:
             next_limo, obs = moved, final_obs
         info = dict(state.info, truncation=f32(truncated), terminated=f32(terminated), final_obs=final_obs)
         return state.replace(pipeline_state=next_limo, obs=obs, reward=reward.astype(jnp.float32),
                              done=f32(done), metrics=metrics, info=info)
+
+    def move_events(self, p0, p1):
+        """(out_of_map, crossed_line, in_region) of a move p0 -> p1 on the map: what R_t charges.
+        Public so that a loop driving another simulator (experiments.paper.fidelity) judges its
+        moves by the env's own rules."""
+        out_of_map = jnp.any(geometry.segment_crossings(p0, p1, self._outer)) | ~geometry.inside_polygons(
+            p1, self._outer, self._outer_onehot)[0]
+        crossed_line = jnp.any(geometry.segment_crossings(p0, p1, self._inner))
+        in_region = jnp.any(geometry.inside_polygons(p1, self._inner, self._region_onehot))
+        return out_of_map, crossed_line, in_region
 
     def charge(self, out_of_map, on_line):
         """The goal-independent part of R_t: the boundary or line charge of a step, else 0."""
@@ -264,11 +271,10 @@ class LimoEnv(Env):
         goal = self._goals[goal_index]
         progress = self._distance(goal_index, goal, p0) - self._distance(goal_index, goal, p1)
         reached = jnp.linalg.norm(p1 - goal) <= self.config.goal_radius
-        reward, _, terminated = self._task_reward(out_of_map, on_line, reached, progress)
+        reward, _, terminated = self.task_reward(out_of_map, on_line, reached, progress)
         return reward, terminated, progress
 
-    # pieces ---------------------------------------------------------------------------------------
-    def _task_reward(self, out_of_map, on_line, reached, progress):
+    def task_reward(self, out_of_map, on_line, reached, progress):
         """(R_t, success, terminated) in the paper's order: boundary, then lines (ending the episode
         only with line_crossing="terminate"), then goal, else progress."""
         cfg = self.config
@@ -279,6 +285,7 @@ class LimoEnv(Env):
         terminated = out_of_map | success | (on_line if cfg.line_crossing == "terminate" else False)
         return reward, success, terminated
 
+    # pieces ---------------------------------------------------------------------------------------
     def _decode(self, action):
         """Clipped action in [-1, 1] -> (duration s, V_target m/s, steering rad)."""
         cfg = self.config
@@ -319,7 +326,7 @@ class LimoEnv(Env):
             history=jnp.zeros((HISTORY_LEN, NUM_INPUT_FEATURES), jnp.float32),
             history_valid=jnp.zeros((HISTORY_LEN,), bool), steps=jnp.zeros((), jnp.int32), elapsed=zero, key=key)
 
-    def _observe(self, limo: LimoState, lidar_where=None) -> jnp.ndarray:
+    def observe(self, limo: LimoState, lidar_where=None) -> jnp.ndarray:
         """The observation; with `lidar_where` (a bool), its lidar part only where that is set
         (zeros elsewhere), which under vmap casts rays for those envs alone."""
         cfg = self.config

@@ -101,10 +101,10 @@ def measure(infer, observations, durations, windows: list, clock=time.process_ti
 
 def onnx_infer(onnx_path):
     from train.export import (
-        _session,  # the robot's session: one intra-op and one inter-op thread
+        robot_session,  # the robot's session: one intra-op and one inter-op thread
     )
 
-    session = _session(str(onnx_path))
+    session = robot_session(str(onnx_path))
     return lambda obs: session.run(["action"], {"obs": obs})
 
 

@@ -10,8 +10,8 @@ Both worlds drive the run's deterministic policy closed loop on the same tasks (
 evaluation task set: same start pose, same goal):
 - sim: LimoEnv's own step, through the evaluator's loop body (vtsrl.evaluation.advance_tasks);
 - robot: `robot_step` moves the robot; the policy sees the pose as the tracker reports it (true pose
-  plus the robot's tracking noise), turned into an observation by the env's own `_observe`. An
-  episode ends by the env's own rules (`_task_reward`): leaving the map, reaching the goal, or the
+  plus the robot's tracking noise), turned into an observation by the env's own `observe`. An
+  episode ends by the env's own rules (`move_events`, `task_reward`): leaving the map, reaching the goal, or the
   step limit.
 
 Definitions (the paper specifies none of them beyond the metric names):
@@ -211,28 +211,23 @@ def drive_env(env, meta, act, keys, goals) -> list:
 @functools.lru_cache(maxsize=8)
 def _robot_world(env):
     """Jitted pieces of the env that the robot loop reuses: the observation of a pose, and the end-of-
-    step events by the env's own rules. Private methods and attributes of LimoEnv: envs/ has no
-    public function that builds an observation from a pose (see the issue-8 report)."""
+    step events by the env's own rules (LimoEnv.observe, move_events, task_reward)."""
     import jax
     import jax.numpy as jnp
 
-    from envs.limo import geometry
     from envs.limo.kinematics import Pose
 
     def observe(limo, x, y, v, theta, last_duration, last_command):
         f32 = lambda a: jnp.asarray(a, jnp.float32)
         limo = limo.replace(pose=Pose(x=f32(x), y=f32(y), v=f32(v), theta=f32(theta)),
                             last_duration=f32(last_duration), last_command=f32(last_command))
-        return env._observe(limo)
+        return env.observe(limo)
 
     def events(p0, p1, goal):
-        # the same predicates as LimoEnv.step, then its own _task_reward for success and termination
-        out_of_map = jnp.any(geometry.segment_crossings(p0, p1, env._outer)) | ~geometry.inside_polygons(
-            p1, env._outer, env._outer_onehot)[0]
-        on_line = jnp.any(geometry.segment_crossings(p0, p1, env._inner)) | jnp.any(
-            geometry.inside_polygons(p1, env._inner, env._region_onehot))
+        # the env's own move predicates and R_t rules decide success and termination
+        out_of_map, crossed_line, in_region = env.move_events(p0, p1)
         reached = jnp.linalg.norm(p1 - goal) <= env.config.goal_radius
-        _, success, terminated = env._task_reward(out_of_map, on_line, reached, jnp.zeros(()))
+        _, success, terminated = env.task_reward(out_of_map, crossed_line | in_region, reached, jnp.zeros(()))
         return success, terminated
 
     return jax.jit(jax.vmap(observe)), jax.jit(jax.vmap(events))
