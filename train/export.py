@@ -304,11 +304,12 @@ def latency(onnx_path, obs_size: int = 49, calls: int = 1000) -> float:
 # pipeline ---------------------------------------------------------------------------------------
 
 def export_run(run_dir, output=None, verify_only: bool = False, num_obs: int = 1024,
-               tolerance: float = TOLERANCE, latency_calls: int = 1000, seed: int = 0, log=print) -> dict:
+               tolerance: float = TOLERANCE, latency_calls: int = 1000, seed: int = 0, log=print,
+               policy_file: str = POLICY_FILE) -> dict:
     """Convert, verify, then rename into place; -> report. Raises ExportError (VerificationError)."""
     run_dir = Path(run_dir)
     output = Path(output) if output else run_dir / ONNX_FILE
-    flat, meta = load_run(run_dir)
+    flat, meta = load_run(run_dir, policy_file)
     _need("onnx")
     _need("onnxruntime")
     if verify_only:

@@ -129,7 +129,7 @@ def decisions(episodes: list) -> dict:
             "durations": np.concatenate([np.diff(e["time"]) for e in used])}
 
 
-def exported_onnx(run_dir, onnx_path, workdir) -> Path:
+def exported_onnx(run_dir, onnx_path, workdir, policy_file: str = "policy.npz") -> Path:
     """The given ONNX file, else RUN/policy.onnx, else a fresh verified export into workdir (run folders
     stay untouched)."""
     from train.export import ONNX_FILE, export_run
@@ -138,21 +138,21 @@ def exported_onnx(run_dir, onnx_path, workdir) -> Path:
         if not Path(onnx_path).exists():
             raise FileNotFoundError(f"--onnx {onnx_path} does not exist")
         return Path(onnx_path)
-    if (Path(run_dir) / ONNX_FILE).exists():
+    if policy_file == "policy.npz" and (Path(run_dir) / ONNX_FILE).exists():
         return Path(run_dir) / ONNX_FILE
     out = Path(workdir) / ONNX_FILE
-    export_run(run_dir, out, latency_calls=0, log=lambda *_: None)
+    export_run(run_dir, out, latency_calls=0, log=lambda *_: None, policy_file=policy_file)
     return out
 
 
 def run_compute(run_dir, sac_hz=(10.0, 60.0), window_s: float = 60.0, num_windows: int = 30, onnx_path=None,
-                num_tasks=None, warmup_calls: int = 200) -> dict:
+                num_tasks=None, warmup_calls: int = 200, policy_file: str = "policy.npz") -> dict:
     run_dir = Path(run_dir)
-    drive = recorded_drive(run_dir, num_tasks=num_tasks)
+    drive = recorded_drive(run_dir, policy_file, num_tasks=num_tasks)
     meta = drive["meta"]
     rate = actions_per_second(drive["steps"], drive["time_s"], drive["success"])
     with tempfile.TemporaryDirectory() as workdir:
-        onnx_file = exported_onnx(run_dir, onnx_path, workdir)
+        onnx_file = exported_onnx(run_dir, onnx_path, workdir, policy_file)
         infer = onnx_infer(onnx_file)
         obs = drive["obs"]
         for i in range(warmup_calls):
@@ -203,13 +203,15 @@ def main(argv=None) -> int:
     parser.add_argument("--tasks", type=int, default=None, help="evaluation tasks (default: the run's eval_tasks)")
     parser.add_argument("--onnx", type=Path, default=None,
                         help="exported policy (default: RUN/policy.onnx, else a temporary export)")
+    parser.add_argument("--policy", default="policy.npz", help="policy file in the run folder")
     parser.add_argument("--out", type=Path, default=None, help="write the report as JSON here")
     args = parser.parse_args(argv)
     if any(hz <= 0 for hz in args.sac_hz):
         parser.error("--sac-hz rates must be > 0")
     if args.window_s <= 0 or args.windows < 2:
         parser.error("--window-s must be > 0 and --windows >= 2 (an SD needs two)")
-    report = run_compute(args.run, tuple(args.sac_hz), args.window_s, args.windows, args.onnx, args.tasks)
+    report = run_compute(args.run, tuple(args.sac_hz), args.window_s, args.windows, args.onnx, args.tasks,
+                         policy_file=args.policy)
     print(markdown(report))
     if args.out:
         args.out.parent.mkdir(parents=True, exist_ok=True)

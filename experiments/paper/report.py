@@ -156,11 +156,23 @@ def write_report(out: Path, arms: dict, budget: str, command: str, configs: dict
         draw(config, paths, out / f"trajectories-{arm}.png",
              f"{LABELS[arm]} (seed {seed}, its best): {solved}/8 goals, {sum(len(p['durations']) for p in paths)} actions")
         figures.append(f"trajectories-{arm}.png")
+    robot = []
+    if "moseac" in arms:  # the paper's sim-to-real and onboard-compute figures, for MOSEAC's best seed
+        from experiments.paper import compute, fidelity
+
+        seed, _, policy, folder = max(arms["moseac"], key=lambda r: (r[1]["success_rate"], -r[0]))
+        fidelity_report = fidelity.run_fidelity(folder, policy_file=policy)
+        compute_report = compute.run_compute(folder, policy_file=policy)
+        (out / "fidelity.json").write_text(json.dumps(fidelity_report, indent=1, default=float))
+        (out / "compute.json").write_text(json.dumps(compute_report, indent=1, default=float))
+        robot = ["", f"## Sim-to-sim fidelity (MOSEAC seed {seed}: the env against the ground-truth robot simulator)",
+                 "", fidelity.markdown(fidelity_report), "",
+                 f"## CPU per second of driving (MOSEAC seed {seed}'s ONNX policy)", "", compute.markdown(compute_report)]
     header = [f"# Paper reproduction, {budget} budget", "",
               f"Command: `{command}` ({configs[next(iter(configs))]['total_steps']:,} env steps per run, seeds "
               f"{', '.join(str(s) for s in configs[next(iter(configs))]['seeds'])}); configs in `configs.json`.",
               "Training wall-clock per sweep (s): " + ", ".join(f"{k} {v:.0f}" for k, v in timing.items()), ""]
-    body = header + lines + ["", "## Figures", "", "![learning curves](learning_curves.png)", "",
+    body = header + lines + robot + ["", "## Figures", "", "![learning curves](learning_curves.png)", "",
                              "![MOSEAC and MOSEAC without alpha_max](moseac_alpha_max.png)", ""]
     body += [f"![{f}]({f})" for f in figures]
     (out / "report.md").write_text("\n".join(body) + "\n")
