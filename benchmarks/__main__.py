@@ -57,9 +57,16 @@ def _peer(quick):  # brax's own SAC beside ours, same task and budget
     return bench_brax_peer(quick)
 
 
+def _scaling(quick):  # memory and time vs num_envs, replay size, sweep width; also writes results/scaling.md
+    from benchmarks.bench_scaling import bench_scaling
+
+    return bench_scaling(quick)["rows"]
+
+
 # name -> fn(quick) -> rows, in report order. Each imports its module when run, so a broken one is
 # reported as failed without keeping the others from running.
-REGISTRY = {"env": _env, "dynamics": _dynamics, "learner": _learner, "sweep": _sweep, "peer": _peer}
+REGISTRY = {"env": _env, "dynamics": _dynamics, "learner": _learner, "sweep": _sweep, "peer": _peer,
+            "scaling": _scaling}
 
 
 def dynamics_rows(result: dict) -> dict:
