@@ -20,7 +20,7 @@ the field being varied:
 
 A child whose RSS passes `cap_bytes` (12 GiB) is killed and reported as such. Speeds sit beside the
 float32 matmul rate measured in the same run (benchmarks/roofline.py), before and after.
-Writes benchmarks/results/scaling.md and scaling.json (or --out DIR).
+Writes benchmarks/results/scaling.md and scaling.json (--quick: scaling-quick.*; or --out DIR).
 """
 
 import argparse
@@ -441,7 +441,7 @@ def _fmt(x, digits=3):
 
 def write(result: dict, out: Path) -> None:
     out.mkdir(parents=True, exist_ok=True)
-    fname = "scaling"  # --quick too (its title says so), as report.md does
+    fname = "scaling-quick" if result["quick"] else "scaling"  # a quick check never replaces the measured figures
     fits, lines = result["fits"], []
     lines += [f"# Scaling: memory and time vs num_envs, replay size and sweep width{' (--quick)' if result['quick'] else ''}",
               "", "`python -m benchmarks --only scaling` (benchmarks/bench_scaling.py). Default `Config()` (MOSEAC, "
@@ -528,7 +528,7 @@ def main(argv=None):
         _child_main(*args.child)
         return 0
     result = bench_scaling(quick=args.quick, out=args.out)
-    print((args.out / "scaling.md").read_text())
+    print((args.out / ("scaling-quick.md" if args.quick else "scaling.md")).read_text())
     return 0
 
 

@@ -48,10 +48,10 @@ def test_quick_end_to_end(tmp_path):
     result = subprocess.run([sys.executable, "-m", "benchmarks.bench_scaling", "--quick", "--out", str(tmp_path)],
                             cwd=ROOT, env=env, capture_output=True, text=True, timeout=600)
     assert result.returncode == 0, result.stderr[-3000:]
-    text = (tmp_path / "scaling.md").read_text()
+    text = (tmp_path / "scaling-quick.md").read_text()
     for heading in ("## (a) num_envs", "## (b) replay size", "## (c) sweep width K", "Largest num_envs that fits 24 GiB"):
         assert heading in text
-    data = json.loads((tmp_path / "scaling.json").read_text())
+    data = json.loads((tmp_path / "scaling-quick.json").read_text())
     env_rows = sorted(data["env"], key=lambda r: r["num_envs"])
     assert len(env_rows) >= 2 and all(r["status"] == "ok" for r in env_rows)
     assert all(f"| {r['num_envs']:,} | ok |" in text for r in env_rows)
