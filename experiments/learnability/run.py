@@ -68,7 +68,16 @@ def load_curves(run_dir: Path):
     return [r for r in rows if "eval_success" in r]
 
 
-def report(out_dir: Path = HERE / "results", runs: Path = RUNS) -> None:
+def at_minutes(curve: list, minutes: float):
+    """The last evaluation row at or before `minutes` of wall-clock (None if there is none)."""
+    rows = [r for r in curve if r["wall_seconds"] <= minutes * 60]
+    return rows[-1] if rows else None
+
+
+def report(out_dir: Path = HERE / "results", runs: Path = RUNS, horizon: float = 8.0, early: float = 5.0) -> None:
+    """table.md and curves.png over every run folder under `runs` (symlinks included), each curve
+    cut at `horizon` minutes so candidates compare on one budget; `early` adds success at that
+    minute (every run reaches it)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -78,10 +87,14 @@ def report(out_dir: Path = HERE / "results", runs: Path = RUNS) -> None:
     groups: dict[str, list] = {}
     for run_dir in sorted(runs.glob("*-s*")):
         if (run_dir / "metrics.jsonl").exists():
-            groups.setdefault(run_dir.name.rsplit("-s", 1)[0], []).append((run_dir, load_curves(run_dir)))
-    lines = ["| candidate | seeds | minutes run | env steps | updates | final success (per seed) | "
-             "best success (min into the run) | min per-goal success at best | line-step share (last chunk) |",
-             "|---|---|---|---|---|---|---|---|---|"]
+            curve = [r for r in load_curves(run_dir) if r["wall_seconds"] <= horizon * 60]
+            groups.setdefault(run_dir.name.rsplit("-s", 1)[0], []).append((run_dir, curve))
+    lines = [f"Curves cut at {horizon:g} min of wall-clock (or the run's end, if shorter); one run per core, "
+             "two at a time. Per seed in seed order.", "",
+             f"| candidate | seeds | minutes run | env steps | updates | success at {early:g} min | "
+             f"final success (<= {horizon:g} min) | best success (min into the run) | min per-goal success at best | "
+             "line-step share (last chunk) |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
     fig, ax = plt.subplots(figsize=(8, 5))
     for name, runs in groups.items():
         finals = [c[-1] for _, c in runs if c]
@@ -89,12 +102,14 @@ def report(out_dir: Path = HERE / "results", runs: Path = RUNS) -> None:
             continue
         mean = lambda key: sum(f[key] for f in finals) / len(finals)
         per_seed = ", ".join(f"{f['eval_success']:.2f}" for f in finals)
+        early_rows = [at_minutes(c, early) for _, c in runs if c]
+        at_early = ", ".join("-" if r is None else f"{r['eval_success']:.2f}" for r in early_rows)
         bests = [max(c, key=lambda r: (r["eval_success"], r["eval_min_goal_success"])) for _, c in runs if c]
         best = ", ".join(f"{b['eval_success']:.2f} ({b['wall_seconds'] / 60:.1f})" for b in bests)
         best_goal = ", ".join(f"{b['eval_min_goal_success']:.2f}" for b in bests)
         line_share = ", ".join(f"{f['line_step_fraction']:.2f}" for f in finals)
         lines.append(f"| {name} | {len(finals)} | {mean('wall_seconds') / 60:.1f} | {mean('env_steps'):,.0f} | "
-                     f"{mean('updates'):,.0f} | {per_seed} | {best} | {best_goal} | {line_share} |")
+                     f"{mean('updates'):,.0f} | {at_early} | {per_seed} | {best} | {best_goal} | {line_share} |")
         for i, (_, c) in enumerate(runs):
             ax.plot([r["wall_seconds"] / 60 for r in c], [r["eval_success"] for r in c],
                     color=f"C{list(groups).index(name) % 10}", alpha=0.8, label=name if i == 0 else None)
@@ -120,6 +135,7 @@ def main(argv=None) -> int:
     parser.add_argument("--target-success", type=float, default=None,
                         help="stop a run once it reaches this success with every goal >= 0.75 (time-to-success)")
     parser.add_argument("--report", action="store_true")
+    parser.add_argument("--horizon", type=float, default=8.0, help="cut every curve at this many minutes (report)")
     args = parser.parse_args(argv)
     overrides = {k: v for k, v in (("num_envs", args.num_envs), ("updates_per_iteration", args.updates_per_iteration))
                  if v is not None}
@@ -130,7 +146,7 @@ def main(argv=None) -> int:
             path = run_candidate(name, seed, args.minutes, args.algo, overrides, args.target_success, tag)
             print(f"{name} seed {seed}: {path}", flush=True)
     if args.report or not args.candidates:
-        report()
+        report(horizon=args.horizon)
     return 0
 
 
