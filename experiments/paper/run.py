@@ -8,7 +8,7 @@ figures from their final evaluations on the same 100 tasks.
 
 Every algorithm trains as one vmapped sweep over its seeds (one compiled program); MOSEAC and
 MOSEAC without alpha_max are one sweep over alpha_max = (3, none), since alpha_max is a traced
-hyperparameter. The sweeps land in runs/paper/<budget>/<name>/ and resume where they stopped;
+hyperparameter, and the same pair again at psi = 1e-2 (alpha_m rises 100x faster per check). The sweeps land in runs/paper/<budget>/<name>/ and resume where they stopped;
 tables, figures and the exact commands and configs go to experiments/paper/results/<budget>/.
 """
 
@@ -23,14 +23,22 @@ HERE = Path(__file__).parent
 # (sweep folder, algo, config overrides, swept field, its values -> arm names)
 TRAINING = (
     ("moseac", "moseac", {}, "alpha_max", ((3.0, "moseac"), (None, "moseac_no_alpha_max"))),
+    # With the paper's psi = 1e-4 and a trend check every k_update episodes, alpha_m needs 20,000
+    # declining checks to reach alpha_max = 3, so the cap never binds at these budgets (the authors'
+    # code checked on every env step: REFERENCE.md, known faults). psi = 1e-2 needs 200; the quick
+    # budget has about 7 declining checks (alpha_m 1.07), so there the pair shows the rise only.
+    ("moseac_psi1e-2", "moseac", {"psi": 1e-2}, "alpha_max",
+     ((3.0, "moseac_psi1e-2"), (None, "moseac_psi1e-2_no_alpha_max"))),
     ("seac", "seac", {}, "psi", ((1e-4, "seac"),)),  # SEAC ignores psi: a one-value sweep over seeds
     ("sac_20hz", "sac", {"hz": 20.0}, "psi", ((1e-4, "sac_20hz"),)),
     ("sac_60hz", "sac", {"hz": 60.0}, "psi", ((1e-4, "sac_60hz"),)),
 )
-LABELS = {"moseac": "MOSEAC", "moseac_no_alpha_max": "MOSEAC without alpha_max", "seac": "SEAC",
+LABELS = {"moseac": "MOSEAC", "moseac_no_alpha_max": "MOSEAC without alpha_max",
+          "moseac_psi1e-2": "MOSEAC psi 1e-2", "moseac_psi1e-2_no_alpha_max": "MOSEAC psi 1e-2 without alpha_max",
+          "seac": "SEAC",
           "sac_20hz": "SAC 20 Hz", "sac_60hz": "SAC 60 Hz"}
 # Equal env steps for every arm. The quick budget fits 15 runs in under an hour on the 2-core CPU.
-BUDGETS = {"quick": 60_000, "full": 400_000}
+BUDGETS = {"quick": 50_000, "full": 400_000}
 SEEDS = (0, 1, 2)
 
 
