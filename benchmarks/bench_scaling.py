@@ -380,43 +380,38 @@ def _mib(n):
     return n / 2**20
 
 
+def _measured_row(r: dict, fields, ratio_name: str, rate) -> dict:
+    """A report row: status and peak memory always; when the child ran, `fields(r)`, its roofline
+    and `rate(r)` per GFLOP/s of that roofline, as `ratio_name`."""
+    row = {"status": r["status"], "peak_rss_mib": _mib(r["peak_rss_bytes"])}
+    if r["status"] == "ok":
+        row.update(fields(r), roofline_gflops=r["roofline_gflops"], **{ratio_name: rate(r) / r["roofline_gflops"]})
+    return row
+
+
 def report_rows(result: dict, roofline: float) -> dict:
     """{row: {column: scalar}} for benchmarks/__main__.py's tables."""
     rows = {"matmul roofline (scaling run)": {"gflops_start": result["roofline_gflops_start"],
                                               "gflops_end": result["roofline_gflops_end"]}}
+    env_rate = lambda r: r["env_steps_per_s"]
     for r in result["env"]:
-        row = {"status": r["status"], "peak_rss_mib": _mib(r["peak_rss_bytes"])}
-        if r["status"] == "ok":
-            row.update(env_state_mib=_mib(r["env_state_bytes"]), s_per_env_step=r["s_per_env_step"],
-                       env_steps_per_s=r["env_steps_per_s"],
-                       roofline_gflops=r["roofline_gflops"],
-                       steps_per_s_per_roofline_gflops=r["env_steps_per_s"] / r["roofline_gflops"])
-        rows[f"env step, {r['num_envs']} envs"] = row
+        rows[f"env step, {r['num_envs']} envs"] = _measured_row(r, lambda r: dict(
+            env_state_mib=_mib(r["env_state_bytes"]), s_per_env_step=r["s_per_env_step"],
+            env_steps_per_s=r["env_steps_per_s"]), "steps_per_s_per_roofline_gflops", env_rate)
     for r in result["learner"]:
-        row = {"status": r["status"], "peak_rss_mib": _mib(r["peak_rss_bytes"])}
-        if r["status"] == "ok":
-            row.update(carry_mib=_mib(r["carry_bytes"]), replay_rows=r["buffer_capacity"],
-                       s_per_iteration=r["s_per_iteration"], env_steps_per_s=r["env_steps_per_s"],
-                       roofline_gflops=r["roofline_gflops"],
-                       steps_per_s_per_roofline_gflops=r["env_steps_per_s"] / r["roofline_gflops"])
-        rows[f"learner, {r['num_envs']} envs"] = row
+        rows[f"learner, {r['num_envs']} envs"] = _measured_row(r, lambda r: dict(
+            carry_mib=_mib(r["carry_bytes"]), replay_rows=r["buffer_capacity"],
+            s_per_iteration=r["s_per_iteration"], env_steps_per_s=r["env_steps_per_s"]),
+            "steps_per_s_per_roofline_gflops", env_rate)
     for r in result["replay"]:
-        row = {"status": r["status"], "peak_rss_mib": _mib(r["peak_rss_bytes"])}
-        if r["status"] == "ok":
-            row.update(carry_mib=_mib(r["carry_bytes"]), replay_mib=_mib(r["replay_bytes"]),
-                       s_per_update=r["s_per_update"],
-                       roofline_gflops=r["roofline_gflops"],
-                       updates_per_s_per_roofline_gflops=1 / r["s_per_update"] / r["roofline_gflops"])
-        rows[f"replay {r['buffer_capacity']:,} rows"] = row
+        rows[f"replay {r['buffer_capacity']:,} rows"] = _measured_row(r, lambda r: dict(
+            carry_mib=_mib(r["carry_bytes"]), replay_mib=_mib(r["replay_bytes"]), s_per_update=r["s_per_update"]),
+            "updates_per_s_per_roofline_gflops", lambda r: 1 / r["s_per_update"])
     for r in result["sweep"]:
-        row = {"status": r["status"], "peak_rss_mib": _mib(r["peak_rss_bytes"])}
-        if r["status"] == "ok":
-            row.update(carry_mib=_mib(r["carry_bytes"]), s_per_chunk=r["s_per_chunk"],
-                       s_per_run_iteration=r["s_per_run_iteration"],
-                       env_steps_per_s=r["env_steps_per_s"],
-                       roofline_gflops=r["roofline_gflops"],
-                       steps_per_s_per_roofline_gflops=r["env_steps_per_s"] / r["roofline_gflops"])
-        rows[f"sweep K={r['k']}"] = row
+        rows[f"sweep K={r['k']}"] = _measured_row(r, lambda r: dict(
+            carry_mib=_mib(r["carry_bytes"]), s_per_chunk=r["s_per_chunk"],
+            s_per_run_iteration=r["s_per_run_iteration"], env_steps_per_s=r["env_steps_per_s"]),
+            "steps_per_s_per_roofline_gflops", env_rate)
     for name, fit in result["fits"].items():
         rows[f"fit: peak RSS vs {name}"] = {k: v for k, v in fit.items() if not isinstance(v, list)}
     if result["check"]:
@@ -527,7 +522,7 @@ def main(argv=None):
     if args.child:
         _child_main(*args.child)
         return 0
-    result = bench_scaling(quick=args.quick, out=args.out)
+    bench_scaling(quick=args.quick, out=args.out)
     print((args.out / ("scaling-quick.md" if args.quick else "scaling.md")).read_text())
     return 0
 

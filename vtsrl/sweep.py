@@ -194,7 +194,8 @@ def default_sweep_dir(root="runs") -> Path:
     return Path(root) / f"sweep-{time.strftime('%Y%m%d-%H%M%S')}"
 
 
-def _read_rows(path: Path) -> list:
+def read_rows(path: Path) -> list:
+    """The rows of a metrics.jsonl (a run's or a sweep's); [] if there is none yet."""
     if not path.exists():
         return []
     return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
@@ -269,7 +270,7 @@ def run_sweep(config: Config, sweep: Sweep, run_dir: Optional[Path] = None, resu
 
     if resume:
         # rows after the checkpoint will be written again
-        _write_rows(metrics_path, [r for r in _read_rows(metrics_path) if r["run"] // group_size < first_group
+        _write_rows(metrics_path, [r for r in read_rows(metrics_path) if r["run"] // group_size < first_group
                                    or (r["run"] // group_size == first_group and r["iteration"] <= at)])
     elif metrics_path.exists():
         metrics_path.unlink()
@@ -356,7 +357,7 @@ def run_sweep(config: Config, sweep: Sweep, run_dir: Optional[Path] = None, resu
         evaluations = [json.loads((run_dir / "evals" / f"run-{r:03d}.json").read_text()) for r in range(len(configs))]
         table = summary_table(sweep, evaluations)
         best = best_value(sweep, table)
-        write_report(run_dir, sweep, config, table, best, _read_rows(metrics_path))
+        write_report(run_dir, sweep, config, table, best, read_rows(metrics_path))
     return SweepResult(run_dir=run_dir, sweep=sweep, states=states, evaluations=evaluations, table=table, best=best,
                        memory=memory, interrupted=interrupted, wall_seconds=time.perf_counter() - started)
 

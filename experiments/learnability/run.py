@@ -9,7 +9,6 @@ their metrics.jsonl. Runs are sequential unless --parallel, and the table says w
 """
 
 import argparse
-import json
 from pathlib import Path
 
 from vtsrl.config import PRESETS
@@ -64,8 +63,9 @@ def run_candidate(name: str, seed: int, minutes: float, algo: str, overrides: di
 
 
 def load_curves(run_dir: Path):
-    rows = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines() if line.strip()]
-    return [r for r in rows if "eval_success" in r]
+    from vtsrl.sweep import read_rows
+
+    return [r for r in read_rows(run_dir / "metrics.jsonl") if "eval_success" in r]
 
 
 def at_minutes(curve: list, minutes: float):

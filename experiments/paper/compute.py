@@ -25,7 +25,6 @@ observation pipeline, ROS and the rest of the node on a much slower CPU, so only
 """
 
 import argparse
-import json
 import platform
 import tempfile
 import time
@@ -193,6 +192,8 @@ def markdown(report: dict) -> str:
 
 
 def main(argv=None) -> int:
+    from experiments.paper.fidelity import show_and_save
+
     parser = argparse.ArgumentParser(prog="python -m experiments.paper.compute", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("run", type=Path, help="run folder (config.json, policy.npz)")
@@ -212,11 +213,7 @@ def main(argv=None) -> int:
         parser.error("--window-s must be > 0 and --windows >= 2 (an SD needs two)")
     report = run_compute(args.run, tuple(args.sac_hz), args.window_s, args.windows, args.onnx, args.tasks,
                          policy_file=args.policy)
-    print(markdown(report))
-    if args.out:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(json.dumps(report, indent=2) + "\n")
-        print(f"wrote {args.out}")
+    show_and_save(markdown(report), report, args.out)
     return 0
 
 

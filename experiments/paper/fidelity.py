@@ -35,7 +35,6 @@ Definitions (the paper specifies none of them beyond the metric names):
 
 import argparse
 import functools
-import json
 import math
 from pathlib import Path
 
@@ -352,6 +351,17 @@ def markdown(report: dict) -> str:
     return "\n".join(lines)
 
 
+def show_and_save(text: str, report: dict, out) -> None:
+    """How the paper CLIs end: the table on stdout, the report as JSON at `out` if given (atomically)."""
+    from vtsrl.checkpoint import write_json_atomic
+
+    print(text)
+    if out:
+        Path(out).parent.mkdir(parents=True, exist_ok=True)
+        write_json_atomic(out, report)
+        print(f"wrote {out}")
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="python -m experiments.paper.fidelity", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -364,11 +374,7 @@ def main(argv=None) -> int:
     if args.tasks is not None and args.tasks < 1:
         parser.error("--tasks must be >= 1")
     report = run_fidelity(args.run, args.tasks, args.policy, args.seed)
-    print(markdown(report))
-    if args.out:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(json.dumps(report, indent=2) + "\n")
-        print(f"wrote {args.out}")
+    show_and_save(markdown(report), report, args.out)
     return 0
 
 

@@ -4,13 +4,14 @@ learning curves with seed bands, the MOSEAC vs MOSEAC-without-alpha_max pair, ac
 driving, and the trajectory figure of each algorithm.
 """
 
-import json
 import math
 from pathlib import Path
 
 import numpy as np
 
 from experiments.paper import stats
+from vtsrl.checkpoint import write_json_atomic
+from vtsrl.sweep import read_rows
 
 # REFERENCE.md, "Results to compare against": mean ± SD over 100 tasks, Wilcoxon MOSEAC - SEAC
 PAPER = {"moseac": {"energy": (10.13, 4.733), "time": (4.341, 2.038)},
@@ -99,9 +100,9 @@ def curves(rows: list, key: str):
     return np.asarray(steps), values.mean(0), values.std(0, ddof=1) if len(values) > 1 else np.zeros(len(steps))
 
 
-def arm_rows(folder: Path, field: str, value) -> list:
-    rows = [json.loads(line) for line in (folder / "metrics.jsonl").read_text().splitlines() if line.strip()]
-    return [r for r in rows if r[field] == value]
+def best_seed(runs: list):
+    """The (seed, evaluation, policy file, folder) of an arm's most successful seed (lowest seed on ties)."""
+    return max(runs, key=lambda r: (r[1]["success_rate"], -r[0]))
 
 
 def plot_curves(path: Path, arm_metrics: dict, labels: dict, panels) -> None:
@@ -137,9 +138,10 @@ def write_report(out: Path, arms: dict, budget: str, command: str, configs: dict
     lines, data = tables(arms, LABELS)
     arm_metrics = {}
     for name, _, _, field, values in TRAINING:
-        for value, arm in values:
-            if arm in arms:
-                arm_metrics[arm] = arm_rows(arms[arm][0][3], field, value)
+        present = [(value, arm) for value, arm in values if arm in arms]
+        if present:  # one metrics.jsonl per sweep, split by the swept value
+            rows = read_rows(arms[present[0][1]][0][3] / "metrics.jsonl")
+            arm_metrics.update({arm: [r for r in rows if r[field] == value] for value, arm in present})
     plot_curves(out / "learning_curves.png", arm_metrics, LABELS,
                 (("train_return", "average task return per episode"), ("train_episode_steps", "energy: actions per episode"),
                  ("eval_success", "success on the 100 evaluation tasks")))
@@ -150,7 +152,7 @@ def write_report(out: Path, arms: dict, budget: str, command: str, configs: dict
                      ("train_episode_steps", "energy: actions per episode")))
     figures = []
     for arm, runs in arms.items():
-        seed, evaluation, policy, folder = max(runs, key=lambda r: (r[1]["success_rate"], -r[0]))
+        seed, evaluation, policy, folder = best_seed(runs)
         config, paths = rollouts(folder, policy)
         solved = sum(p["success"] for p in paths)
         draw(config, paths, out / f"trajectories-{arm}.png",
@@ -160,11 +162,11 @@ def write_report(out: Path, arms: dict, budget: str, command: str, configs: dict
     if "moseac" in arms:  # the paper's sim-to-real and onboard-compute figures, for MOSEAC's best seed
         from experiments.paper import compute, fidelity
 
-        seed, _, policy, folder = max(arms["moseac"], key=lambda r: (r[1]["success_rate"], -r[0]))
+        seed, _, policy, folder = best_seed(arms["moseac"])
         fidelity_report = fidelity.run_fidelity(folder, policy_file=policy)
         compute_report = compute.run_compute(folder, policy_file=policy)
-        (out / "fidelity.json").write_text(json.dumps(fidelity_report, indent=1, default=float))
-        (out / "compute.json").write_text(json.dumps(compute_report, indent=1, default=float))
+        write_json_atomic(out / "fidelity.json", fidelity_report)
+        write_json_atomic(out / "compute.json", compute_report)
         robot = ["", f"## Sim-to-sim fidelity (MOSEAC seed {seed}: the env against the ground-truth robot simulator)",
                  "", fidelity.markdown(fidelity_report), "",
                  f"## CPU per second of driving (MOSEAC seed {seed}'s ONNX policy)", "", compute.markdown(compute_report)]
@@ -176,8 +178,7 @@ def write_report(out: Path, arms: dict, budget: str, command: str, configs: dict
                              "![MOSEAC and MOSEAC without alpha_max](moseac_alpha_max.png)", ""]
     body += [f"![{f}]({f})" for f in figures]
     (out / "report.md").write_text("\n".join(body) + "\n")
-    (out / "configs.json").write_text(json.dumps(configs, indent=1, default=str))
-    (out / "results.json").write_text(json.dumps({"budget": budget, "command": command, "timing": timing, **data},
-                                                 indent=1, default=float))
+    write_json_atomic(out / "configs.json", configs)
+    write_json_atomic(out / "results.json", {"budget": budget, "command": command, "timing": timing, **data})
     print("\n".join(lines))
     return data

@@ -53,8 +53,16 @@ def command_line(budget: str) -> str:
     return f"python -m experiments.paper.run{' --quick' if budget == 'quick' else ''}"
 
 
+def read_timing(runs_root: Path) -> dict:
+    """{sweep name: training seconds over every call}, from runs_root/timing.json."""
+    path = runs_root / "timing.json"
+    return json.loads(path.read_text()) if path.exists() else {}
+
+
 def train_all(budget: str, runs_root: Path, only=None, max_minutes=None, extra=None, progress=True) -> dict:
-    """Run (or resume, or skip when finished) every training sweep; -> {name: seconds this call}."""
+    """Run (or resume, or skip when finished) every training sweep; -> {name: seconds this call}.
+    Each sweep's seconds are added to runs_root/timing.json as soon as it stops, interrupted or not."""
+    from vtsrl.checkpoint import write_json_atomic
     from vtsrl.sweep import Sweep, run_sweep
 
     seconds = {}
@@ -76,6 +84,8 @@ def train_all(budget: str, runs_root: Path, only=None, max_minutes=None, extra=N
         t0 = time.perf_counter()
         result = run_sweep(config, sweep, run_dir=folder, resume=resume, max_seconds=left, progress=progress)
         seconds[name] = time.perf_counter() - t0
+        timing = read_timing(runs_root)
+        write_json_atomic(runs_root / "timing.json", {**timing, name: timing.get(name, 0.0) + seconds[name]})
         if result.interrupted:
             raise KeyboardInterrupt
         if result.best is None:  # stopped by max_minutes
@@ -107,25 +117,20 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     budget = "quick" if args.quick else "full"
     runs_root, out = args.runs / budget, HERE / "results" / budget
-    timing_path = runs_root / "timing.json"
     if not args.analyze:
         runs_root.mkdir(parents=True, exist_ok=True)
         try:
-            seconds = train_all(budget, runs_root, args.only, args.minutes)
+            train_all(budget, runs_root, args.only, args.minutes)
         except KeyboardInterrupt:
             print(f"interrupted: continue with `{command_line(budget)}`", file=sys.stderr)
             return 130
-        timing = json.loads(timing_path.read_text()) if timing_path.exists() else {}
-        for name, s in seconds.items():
-            timing[name] = timing.get(name, 0.0) + s
-        timing_path.write_text(json.dumps(timing, indent=1))
     from experiments.paper.report import write_report
 
     arms = arm_runs(runs_root)
     if not arms:
         print(f"no finished sweeps under {runs_root}", file=sys.stderr)
         return 1
-    timing = json.loads(timing_path.read_text()) if timing_path.exists() else {}
+    timing = read_timing(runs_root)
     configs = {name: {**base_config(algo, overrides, BUDGETS[budget]).to_dict(), "swept": field,
                       "values": [v for v, _ in values], "seeds": list(SEEDS)}
                for name, algo, overrides, field, values in TRAINING}
