@@ -188,8 +188,9 @@ def test_closed_loop_runner_equals_the_jax_evaluation(run, exported):
 
     recorded = json.loads((run / "eval.json").read_text())
     ours = summarize_evaluation(onnx_tasks)
-    assert ours["success_rate"] == recorded["success_rate"] and ours["energy_mean"] == recorded["energy_mean"]
-    assert ours["time_mean"] == pytest.approx(recorded["time_mean"], abs=1e-4)
+    assert ours["success_rate"] == recorded["success_rate"]
+    np.testing.assert_equal(ours["energy_mean"], recorded["energy_mean"])  # NaN (none solved) equals NaN
+    assert ours["time_mean"] == pytest.approx(recorded["time_mean"], abs=1e-4, nan_ok=True)
     off_by_one = {**onnx_tasks, "steps": onnx_tasks["steps"] + np.eye(16)[3]}
     assert len(onnx_runner.compare(off_by_one, jax_tasks)) == 1
 

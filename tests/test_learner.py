@@ -296,6 +296,24 @@ def test_evaluation_task_set_is_fixed_and_balanced():
     assert counts.min() >= 12 and counts.max() <= 13
 
 
+def test_evaluation_summary_counts_energy_and_time_over_solved_tasks_only():
+    rng = np.random.default_rng(0)
+    success = np.array([1, 0, 1, 1, 0, 0, 1, 0], np.float32)
+    per_task = {"success": success, "goal_index": np.arange(8) % 2, "steps": rng.integers(5, 500, 8),
+                "time": rng.uniform(1, 30, 8), "return": rng.normal(size=8), "line_steps": np.zeros(8)}
+    s = summarize_evaluation(per_task, goals=((1.0, 1.0), (2.0, 2.0)))
+    solved = success > 0.5
+    assert s["energy_mean"] == pytest.approx(np.mean(per_task["steps"][solved]))
+    assert s["energy_std"] == pytest.approx(stats.tstd(per_task["steps"][solved]))
+    assert s["time_mean"] == pytest.approx(np.mean(per_task["time"][solved]))
+    assert s["success_rate"] == 0.5 and s["min_goal_success"] == 0.25
+    # none solved: no energy figure (the timeout's step count is not one), not the mean over failures
+    failed = summarize_evaluation({**per_task, "success": np.zeros(8)}, goals=((1.0, 1.0), (2.0, 2.0)))
+    assert all(math.isnan(failed[k]) for k in ("energy_mean", "energy_std", "time_mean", "time_std"))
+    one = summarize_evaluation({**per_task, "success": np.eye(8)[2]}, goals=((1.0, 1.0), (2.0, 2.0)))
+    assert one["energy_mean"] == per_task["steps"][2] and math.isnan(one["energy_std"])
+
+
 def test_learns_an_easy_variant():
     """A goal just outside the start pocket, round the corner: SAC must solve it from scratch."""
     config = Config(algo="sac", dynamics="kinematic", num_envs=16, updates_per_iteration=2, hidden_sizes=(64, 64),

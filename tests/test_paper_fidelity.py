@@ -196,7 +196,7 @@ def tiny_run(tmp_path_factory):
 def test_a_nominal_robot_reproduces_the_kinematic_env_and_the_default_robot_does_not(tiny_run):
     from envs.limo.robot_sim import DEFAULT_ROBOT, RobotParams
     from train.onnx_runner import run_jax
-    from vtsrl.evaluation import summarize_evaluation, task_set
+    from vtsrl.evaluation import task_set
 
     # no friction, an instant motor of gain 1, no dead time, no noise: V_new = V_target, the nominal model
     nominal = RobotParams(base_friction=0.0, patches=(), motor_tau=1e-6, motor_gain=1.0, dead_time=0.0,
@@ -218,9 +218,10 @@ def test_a_nominal_robot_reproduces_the_kinematic_env_and_the_default_robot_does
     # the recorded drive counts steps and time as the evaluator does (on the run's evaluation tasks)
     keys, goals = task_set(config.eval_seed, config.eval_tasks, env.num_goals)
     drive = compute.decisions(fidelity.drive_env(env, meta, act, keys, goals))
-    evaluation = summarize_evaluation(run_jax(tiny_run), env.goals)
+    tasks = {k: np.asarray(v) for k, v in run_jax(tiny_run).items()}
     rate = compute.actions_per_second(drive["steps"], drive["time_s"], drive["success"])
-    assert rate["actions_per_s"] == pytest.approx(evaluation["energy_mean"] / evaluation["time_mean"], rel=1e-5)
+    over = tasks["success"] > 0.5 if (tasks["success"] > 0.5).any() else np.ones(len(tasks["success"]), bool)
+    assert rate["actions_per_s"] == pytest.approx(tasks["steps"][over].sum() / tasks["time"][over].sum(), rel=1e-5)
     assert len(drive["obs"]) == len(drive["durations"]) == int(rate["steps"])
 
 

@@ -66,7 +66,7 @@ def test_sweep_runs_equal_single_runs(straight, tmp_path):
     _assert_close_rows(_run_rows(rows, 3), _rows(tmp_path / "single"))
     ours = straight.evaluations[3]
     for key in ("success_rate", "energy_mean", "time_mean", "return_mean"):
-        assert ours[key] == pytest.approx(single.evaluation[key], rel=1e-4, abs=1e-5)
+        assert ours[key] == pytest.approx(single.evaluation[key], rel=1e-4, abs=1e-5, nan_ok=True)
     np.testing.assert_allclose(ours["alpha_m"], float(single.state.scheduler.alpha_m), rtol=1e-6)
     params = jax.tree.map(lambda x: x[3], straight.states[0].sac.actor_params)
     for a, b in zip(jax.tree.leaves(params), jax.tree.leaves(single.state.sac.actor_params)):
@@ -88,7 +88,7 @@ def test_memory_estimate_is_the_carry_and_outputs_are_complete(straight):
         assert float(row["success_mean"]) == pytest.approx(np.mean(success))
         assert float(row["success_std"]) == pytest.approx(np.std(success, ddof=1))
         assert float(row["alpha_m_mean"]) == pytest.approx(np.mean([e["alpha_m"] for e in runs]))
-    best = max(straight.table, key=lambda r: (r["success_mean"], -r["energy_mean"]))
+    best = max(straight.table, key=lambda r: (r["success_mean"], -np.nan_to_num(r["energy_mean"], nan=np.inf)))
     assert straight.best == best["psi"]
     assert f"best psi: {best['psi']:g}" in (d / "results.md").read_text()
     for name in ("learning_curves.png", "final_vs_psi.png", "policies/run-003.npz"):

@@ -120,7 +120,7 @@ def main(argv=None) -> int:
         rows.append(("jax", summarize_evaluation(jax_tasks, goals)))
     for name, s in rows:
         print(f"{name:>4}: {s['tasks']} tasks, success {s['success_rate']:.2%}, energy {s['energy_mean']:.2f} "
-              f"actions/task, time {s['time_mean']:.3f} s/task (over solved tasks, or all when none is)")
+              f"actions/task, time {s['time_mean']:.3f} s/task (over solved tasks; nan when none is)")
     if jax_tasks is None:
         return 0
     problems = compare(onnx_tasks, jax_tasks)

@@ -98,6 +98,13 @@ def _expand(mask, like):
     return mask.reshape(mask.shape + (1,) * (jnp.ndim(like) - 1))
 
 
+def _solved_stats(name: str, values) -> dict:
+    """{name_mean, name_std (ddof 1)} of the solved tasks' values; NaN where too few to define them."""
+    values = np.asarray(values, np.float64)
+    return {f"{name}_mean": float(values.mean()) if values.size else float("nan"),
+            f"{name}_std": float(values.std(ddof=1)) if values.size > 1 else float("nan")}
+
+
 def summarize_evaluation(per_task: dict, goals=map_data.GOALS) -> dict:
     """Host-side report: overall and per-goal success, energy (actions per task), time per task, and
     the share of tasks that touched a line."""
@@ -108,18 +115,15 @@ def summarize_evaluation(per_task: dict, goals=map_data.GOALS) -> dict:
         mask = r["goal_index"] == g
         per_goal[f"({float(goals[g][0]):g}, {float(goals[g][1]):g})"] = {
             "tasks": int(mask.sum()), "success": float(success[mask].mean()) if mask.any() else float("nan")}
-    solved = success if success.any() else np.ones_like(success)
     return {
         "tasks": int(success.size),
         "success_rate": float(success.mean()),
         "min_goal_success": float(np.nanmin([v["success"] for v in per_goal.values()])),
         "per_goal": per_goal,
         "return_mean": float(r["return"].mean()),
-        # energy and time over the solved tasks, as in the paper (a failed task has no completion time)
-        "energy_mean": float(r["steps"][solved].mean()),
-        "energy_std": float(r["steps"][solved].std(ddof=1)) if solved.sum() > 1 else 0.0,
-        "time_mean": float(r["time"][solved].mean()),
-        "time_std": float(r["time"][solved].std(ddof=1)) if solved.sum() > 1 else 0.0,
+        # energy and time over the solved tasks, as in the paper (a failed task has no completion
+        # time); NaN when none is solved, since the timeout's step count is no energy figure
+        **_solved_stats("energy", r["steps"][success]), **_solved_stats("time", r["time"][success]),
         "steps_all_mean": float(r["steps"].mean()),
         # tasks with a step that crossed a line or ended inside a region (the paper's reward lets a
         # success include them: the line charge does not end the episode)

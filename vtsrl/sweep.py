@@ -402,8 +402,15 @@ _TABLE = (("success", "success_rate"), ("energy", "energy_mean"), ("time", "time
 
 
 def _mean_std(x) -> tuple:
+    """Mean and std (ddof 1) over the seeds that have a value: energy and time are NaN for a run
+    that solved no task. NaN where no seed (mean) or fewer than two (std) have one."""
     x = np.asarray(x, np.float64)
-    return float(x.mean()), float(x.std(ddof=1)) if x.size > 1 else 0.0
+    x = x[np.isfinite(x)]
+    return (float(x.mean()) if x.size else float("nan")), (float(x.std(ddof=1)) if x.size > 1 else float("nan"))
+
+
+def _fmt(x: float, digits: int) -> str:
+    return "–" if not np.isfinite(x) else f"{x:.{digits}f}"
 
 
 def summary_table(sweep: Sweep, evaluations: list) -> list:
@@ -419,8 +426,8 @@ def summary_table(sweep: Sweep, evaluations: list) -> list:
 
 
 def best_value(sweep: Sweep, table: list):
-    """Highest mean success, then lowest mean energy."""
-    return min(table, key=lambda row: (-row["success_mean"], row["energy_mean"]))[sweep.field]
+    """Highest mean success, then lowest mean energy (none, NaN, counts as the highest)."""
+    return min(table, key=lambda row: (-row["success_mean"], np.nan_to_num(row["energy_mean"], nan=np.inf)))[sweep.field]
 
 
 def write_report(run_dir: Path, sweep: Sweep, config: Config, table: list, best, rows: list) -> None:
@@ -439,12 +446,13 @@ def write_report(run_dir: Path, sweep: Sweep, config: Config, table: list, best,
     for row in table:
         mark = " **best**" if row[field] == best else ""
         lines.append(f"| {format_value(row[field])}{mark} | {row['seeds']} | "
-                     f"{row['success_mean']:.3f} ± {row['success_std']:.3f} | "
-                     f"{row['energy_mean']:.2f} ± {row['energy_std']:.2f} | "
-                     f"{row['time_mean']:.3f} ± {row['time_std']:.3f} | "
-                     f"{row['alpha_m_mean']:.4f} ± {row['alpha_m_std']:.4f} |")
+                     f"{_fmt(row['success_mean'], 3)} ± {_fmt(row['success_std'], 3)} | "
+                     f"{_fmt(row['energy_mean'], 2)} ± {_fmt(row['energy_std'], 2)} | "
+                     f"{_fmt(row['time_mean'], 3)} ± {_fmt(row['time_std'], 3)} | "
+                     f"{_fmt(row['alpha_m_mean'], 4)} ± {_fmt(row['alpha_m_std'], 4)} |")
     lines += ["", f"best {field}: {format_value(best)} (success {best_row['success_mean']:.3f}, "
-              f"energy {best_row['energy_mean']:.2f}; highest success, then lowest energy)", ""]
+              f"energy {_fmt(best_row['energy_mean'], 2)}; highest success, then lowest energy; energy and "
+              "time over solved tasks, – where none)", ""]
     (run_dir / "results.md").write_text("\n".join(lines))
     checkpoint.write_json_atomic(run_dir / "summary.json", {**sweep.to_dict(), "best": best, "table": table})
     plot_learning_curves(run_dir / "learning_curves.png", sweep, rows)

@@ -37,8 +37,14 @@ LABELS = {"moseac": "MOSEAC", "moseac_no_alpha_max": "MOSEAC without alpha_max",
           "moseac_psi1e-2": "MOSEAC psi 1e-2", "moseac_psi1e-2_no_alpha_max": "MOSEAC psi 1e-2 without alpha_max",
           "seac": "SEAC",
           "sac_20hz": "SAC 20 Hz", "sac_60hz": "SAC 60 Hz"}
-# Equal env steps for every arm. The quick budget fits 15 runs in under an hour on the 2-core CPU.
-BUDGETS = {"quick": 50_000, "full": 400_000}
+# Equal env steps for every arm. The quick budget fits 21 runs in under an hour on the 2-core CPU.
+# The full budget is where MOSEAC has converged on this task: `make train ALGO=moseac` (same config)
+# passed 90 % eval success at 115,000-160,000 env steps and held 100 % from 210,000, while SEAC and
+# SAC stay under 25 % from 200,000 to 580,000 (runs/issue5, one seed each), so more buys nothing.
+BUDGETS = {"quick": 50_000, "full": 200_000}
+# The psi = 1e-2 pair is in the quick budget only: it shows how fast alpha_m rises per check, which
+# the quick budget does (7 declining checks by 50,000 env steps), and the cap needs 200 of them.
+QUICK_ONLY = ("moseac_psi1e-2",)
 SEEDS = (0, 1, 2)
 
 
@@ -68,7 +74,7 @@ def train_all(budget: str, runs_root: Path, only=None, max_minutes=None, extra=N
     seconds = {}
     started = time.perf_counter()
     for name, algo, overrides, field, values in TRAINING:
-        if only and name not in only:
+        if (only and name not in only) or (budget != "quick" and name in QUICK_ONLY):
             continue
         folder = runs_root / name
         if (folder / "summary.json").exists():
