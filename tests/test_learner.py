@@ -416,7 +416,15 @@ def test_a_stop_signal_during_a_checkpoint_save_lets_the_save_finish(tmp_path, m
     assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL  # the trainer's handler was removed again
 
 
-def test_a_second_stop_signal_stops_at_once():
+@pytest.fixture
+def sigint_as_at_a_terminal():
+    """SIGINT handled as in a foreground Python process (a background job starts with it ignored)."""
+    original = signal.signal(signal.SIGINT, signal.default_int_handler)
+    yield
+    signal.signal(signal.SIGINT, original)
+
+
+def test_a_second_stop_signal_stops_at_once(sigint_as_at_a_terminal):
     with stop_on_signals() as stop:
         os.kill(os.getpid(), signal.SIGINT)
         assert stop.requested and stop.signal_name == "SIGINT"
