@@ -38,9 +38,10 @@ LABELS = {"moseac": "MOSEAC", "moseac_no_alpha_max": "MOSEAC without alpha_max",
           "seac": "SEAC",
           "sac_20hz": "SAC 20 Hz", "sac_60hz": "SAC 60 Hz"}
 # Equal env steps for every arm. The quick budget fits 21 runs in under an hour on the 2-core CPU.
-# The full budget is where MOSEAC has converged on this task: `make train ALGO=moseac` (same config)
-# passed 90 % eval success at 115,000-160,000 env steps and held 100 % from 210,000, while SEAC and
-# SAC stay under 25 % from 200,000 to 580,000 (runs/issue5, one seed each), so more buys nothing.
+# The full budget is where MOSEAC has mostly converged on this task: `make train ALGO=moseac` (same
+# config) first passed 90 % eval success at 114,512 / 194,512 / 258,512 env steps (seeds 0-2; seed 0
+# at 100 % from 210,512, never below 97 % after), while SEAC and SAC stay under 25 % from 200,000 to
+# 580,000 (runs/issue5), so a longer budget would mostly buy MOSEAC's slower seeds.
 BUDGETS = {"quick": 50_000, "full": 200_000}
 # The psi = 1e-2 pair is in the quick budget only: it shows how fast alpha_m rises per check, which
 # the quick budget does (7 declining checks by 50,000 env steps), and the cap needs 200 of them.
