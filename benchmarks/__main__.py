@@ -54,7 +54,8 @@ def _sweep(quick):
 def _peer(quick):  # brax's own SAC beside ours, same task and budget
     from benchmarks.bench_brax_peer import bench_brax_peer
 
-    return bench_brax_peer(quick)
+    # the one-goal task both learn within the budget, so that speed is compared at equal success
+    return bench_brax_peer(quick, easy=True)
 
 
 def _scaling(quick):  # memory and time vs num_envs, replay size, sweep width; also writes results/scaling.md

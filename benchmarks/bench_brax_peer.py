@@ -1,7 +1,8 @@
 """The peer, side by side: brax's own SAC trainer and ours on the same LimoEnv task and budget.
 
-    python -m benchmarks --only peer --quick          # in the report (kinematic dynamics, small budget)
-    python -m benchmarks.bench_brax_peer [--quick] [--steps N]   # this benchmark alone, as a table
+    python -m benchmarks --only peer [--quick]        # in the report: the easy task (--quick: kinematic dynamics)
+    python -m benchmarks.bench_brax_peer --easy [--quick] [--steps N]   # the same, alone, as a table
+    python -m benchmarks.bench_brax_peer [--quick] [--steps N]          # the full eight-goal task
 
 Both learners train fixed-rate SAC (20 Hz, 2 action dims) on the task reward R_t of
 `LimoEnv(env_config(Config(algo="sac", ...)))` -- the same env object for both, which is
@@ -15,7 +16,11 @@ whose compiled program is reused), env steps/s with compile (every env step, pre
 the wall-clock from the first call up to the end of training: for brax the `train()` call less its
 own evaluations' `eval/walltime`, for ours init to the last chunk), the wall-clock of the whole
 run, and the success rate on our fixed 100-task evaluation (`vtsrl.evaluation`: the same seeded
-tasks, deterministic policy), with the matmul rate measured right after each run.
+tasks, deterministic policy), with the median matmul rate sampled at each segment boundary of that
+run (this machine's speed drifts by up to 2x over minutes) and the after-compile rate divided by it.
+Ours runs twice: with the default update order, and with `actor_critics="previous"`, brax's order
+(the actor's gradient against the critics before the step), so that the speed of the same math is
+compared too.
 
 Choices this file makes, and why:
 
@@ -75,6 +80,14 @@ from vtsrl.config import Config, HParams
 from vtsrl.evaluation import make_evaluator, summarize_evaluation
 from vtsrl.learner import make_learner
 
+# The easy task (tests/test_learner.py::test_learns_an_easy_variant): one goal just outside the start
+# pocket, round the corner, 100-step episodes. The full task is learned by neither SAC within the
+# budgets this CPU affords (benchmarks/results/peer-100k.md), so speed "at equal success" needs one
+# both learn. At EASY_STEPS brax's SAC and ours (either update order) solved all 100 evaluation tasks
+# (kinematic dynamics, benchmarks/results/peer-easy.md).
+EASY_GOALS = ((0.25, 0.0),)
+EASY_EPISODE_STEPS = 100
+EASY_STEPS = 40_000
 QUICK_STEPS = 6_000  # env steps over all envs (2,512 of them the random prefill at 16 envs)
 FULL_STEPS = 50_000
 SEGMENTS = 4  # timed segments after the prefill: the first carries the compile
@@ -182,7 +195,7 @@ def _check_supported(config: Config):
 
 
 def run_brax_sac(config: Config, env: LimoEnv | None = None, segments: int = SEGMENTS,
-                 num_eval_envs: int = BRAX_EVAL_ENVS) -> dict:
+                 num_eval_envs: int = BRAX_EVAL_ENVS, on_segment=lambda: None) -> dict:
     """brax.training.agents.sac.train on LimoEnv with config's budget and hyperparameters.
     -> timing, env steps and our evaluation of the deterministic policy."""
     with contextlib.redirect_stdout(io.StringIO()):
@@ -193,7 +206,12 @@ def run_brax_sac(config: Config, env: LimoEnv | None = None, segments: int = SEG
     env = env or LimoEnv(env_config(config))
     epochs = []  # (env steps after the epoch, its sps, training walltime so far)
 
+    callback_seconds = [0.0]  # on_segment's own time, not charged to brax
+
     def progress(step, metrics):
+        t = time.perf_counter()
+        on_segment()
+        callback_seconds[0] += time.perf_counter() - t
         if "training/sps" in metrics:
             epochs.append((int(step), float(metrics["training/sps"]), float(metrics["training/walltime"]),
                            float(metrics.get("eval/walltime", 0.0))))
@@ -211,7 +229,7 @@ def run_brax_sac(config: Config, env: LimoEnv | None = None, segments: int = SEG
             network_factory=functools.partial(sac_networks.make_sac_networks,
                                               hidden_layer_sizes=config.hidden_sizes))
         jax.block_until_ready(params)
-    wall = time.perf_counter() - start
+    wall = time.perf_counter() - start - callback_seconds[0]
     eval_seconds = float(metrics.get("eval/walltime", 0.0))  # brax's own evaluations, compile included
     # brax's epochs are equal: ceil((budget - prefill) / (segments * num_envs)) actor steps each
     prefill = -(-config.random_steps // config.num_envs) * config.num_envs
@@ -229,8 +247,10 @@ def run_brax_sac(config: Config, env: LimoEnv | None = None, segments: int = SEG
             "evaluation": evaluation, "make_policy": make_policy, "params": params}
 
 
-def run_vtsrl_sac(config: Config, env: LimoEnv | None = None, segments: int = SEGMENTS) -> dict:
-    """Our learner on the same budget: warmup (random prefill), then `segments` compiled chunks."""
+def run_vtsrl_sac(config: Config, env: LimoEnv | None = None, segments: int = SEGMENTS,
+                  on_segment=lambda: None) -> dict:
+    """Our learner on the same budget: warmup (random prefill), then `segments` compiled chunks;
+    `on_segment()` is called after each (outside the timing), as brax's progress_fn is."""
     _check_supported(config)
     n = config.num_envs
     warmup = max(math.ceil(config.random_steps / n), math.ceil(config.batch_size / n))
@@ -249,6 +269,9 @@ def run_vtsrl_sac(config: Config, env: LimoEnv | None = None, segments: int = SE
         state, _ = chunk(state, hp)
         jax.block_until_ready(state)
         times.append(time.perf_counter() - t0)
+        on_segment_start = time.perf_counter()
+        on_segment()
+        start += time.perf_counter() - on_segment_start  # not charged to training
     wall = time.perf_counter() - start
     total = int(state.iteration) * n
     later = times[1:]
@@ -264,18 +287,27 @@ REPORTED = ("env_steps", "prefill_env_steps", "updates", "steps_per_s_after_comp
             "first_segment_s", "wall_s", "success_rate", "eval_return")
 
 
-def bench_brax_peer(quick: bool = False, total_steps=None, **config_overrides) -> dict:
-    """Rows for the report: brax's SAC and ours, same task and budget."""
+def bench_brax_peer(quick: bool = False, total_steps=None, easy: bool = False, **config_overrides) -> dict:
+    """Rows for the report: brax's SAC and ours, same task and budget; `easy`: the one-goal task."""
+    if easy:
+        config_overrides = {"max_episode_steps": EASY_EPISODE_STEPS, **config_overrides}
+        total_steps = total_steps or EASY_STEPS
     config = peer_config(quick, total_steps, **config_overrides)
-    env = LimoEnv(env_config(config))
-    label = (f"SAC 20 Hz, {config.dynamics} dynamics, {config.num_envs} envs, batch {config.batch_size}, "
-             f"G={config.updates_per_iteration}")
+    env = LimoEnv(env_config(config, **({"goals": EASY_GOALS} if easy else {})))
+    label = (f"SAC 20 Hz, {config.dynamics} dynamics, {'easy task (one goal), ' if easy else ''}"
+             f"{config.num_envs} envs, batch {config.batch_size}, G={config.updates_per_iteration}")
     roofline = Roofline()
     rows = {}
-    for name, run in (("brax.training.agents.sac", run_brax_sac), ("vtsrl", run_vtsrl_sac)):
-        result = run(config, env)
-        # the matmul rate right after the run, as the report's other figures have beside them
-        rows[f"{name}: {label}"] = {**{k: result[k] for k in REPORTED}, "roofline_gflops": roofline.gflops(3)}
+    learners = (("brax.training.agents.sac", run_brax_sac, config), ("vtsrl", run_vtsrl_sac, config),
+                # the same update math as brax's: the actor's gradient against the critics before the step
+                ("vtsrl, actor_critics=previous", run_vtsrl_sac, dataclasses.replace(config, actor_critics="previous")))
+    for name, run, learner_config in learners:
+        samples = []  # the matmul rate at every segment boundary: the machine's speed during this run
+        result = run(learner_config, env, on_segment=lambda: samples.append(roofline.sample()))
+        gflops = float(np.median(samples))
+        rows[f"{name}: {label}"] = {**{k: result[k] for k in REPORTED}, "roofline_gflops": gflops,
+                                    "steps_per_s_after_compile_per_roofline_gflops":
+                                        result["steps_per_s_after_compile"] / gflops}
     return rows
 
 
@@ -285,8 +317,10 @@ def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help=f"kinematic dynamics, {QUICK_STEPS} env steps")
     parser.add_argument("--steps", type=int, default=None, help="env-step budget (overrides the default)")
+    parser.add_argument("--easy", action="store_true", help=f"the one-goal task {EASY_GOALS} both learners solve "
+                        f"({EASY_EPISODE_STEPS}-step episodes, {EASY_STEPS:,} env steps unless --steps)")
     args = parser.parse_args(argv)
-    print(markdown_tables(bench_brax_peer(quick=args.quick, total_steps=args.steps)))
+    print(markdown_tables(bench_brax_peer(quick=args.quick, total_steps=args.steps, easy=args.easy)))
 
 
 if __name__ == "__main__":

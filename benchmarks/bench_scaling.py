@@ -446,7 +446,7 @@ def write(result: dict, out: Path) -> None:
               "json); CPU affinity "
               f"{result['affinity']}; float32 matmul roofline {result['roofline_gflops_start']:.1f} GFLOP/s at the start, "
               f"{result['roofline_gflops_end']:.1f} at the end, and in each child right after its measurement (the "
-              "ratios use that one: a core shared with other work slows both alike); {result['seconds']:.0f} s in all; load average at the end "
+              f"ratios use that one: a core shared with other work slows both alike); {result['seconds']:.0f} s in all; load average at the end "
               f"{result['load_average_end']}.", ""]
     lines += ["## (a) num_envs", "", "The env step alone (jit(vmap(env.step)), random actions, median of the calls "
               "after the first):", ""]

@@ -59,6 +59,11 @@ class Config:
     init_alpha: float = 0.12  # entropy temperature; target entropy is -dim(A)
     reward_scale: float = 1.0  # the learner optimises reward_scale * R (brax's reward_scaling)
     relabel_fraction: float = 0.5  # share of each batch relabeled with another goal (needs progress=delta)
+    # Which critics the actor's gradient is taken against in an update: "updated" (the critics just
+    # stepped, as in the authors' PyTorch code) or "previous" (brax's and softlearning's order: the
+    # critic, actor and temperature gradients are then independent, so XLA overlaps them; about 10 %
+    # less time per update on 2 cores, benchmarks/bench_brax_peer.py).
+    actor_critics: str = "updated"
     # SEAC reward weights
     alpha_task: float = 3.0
     seac_alpha_eps: float = 0.1
@@ -97,9 +102,14 @@ class Config:
         """Hash of what fixes the compiled program and the carry's shapes (not run length or logging)."""
         # devices: the carry's (global) shapes do not depend on it; checkpoints record the count used
         ignored = {"total_steps", "eval_every_chunks", "checkpoint_every_chunks", "devices"}
-        payload = {k: v for k, v in self.to_dict().items() if k not in ignored}
+        payload = {k: v for k, v in self.to_dict().items()
+                   if k not in ignored and not (k in ADDED_LATER and v == ADDED_LATER[k])}
         return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:16]
 
+
+# Fields added after checkpoints existed, with the value every earlier run had: left out of
+# static_hash at that value, so those runs still resume and export.
+ADDED_LATER = {"actor_critics": "updated"}
 
 # Named sets of field values applied before the user's own: "paper" is the MOSEAC paper's literal
 # reward and networks (the default before issue 5, kept for the reproduction), "default" is Config().
@@ -153,6 +163,7 @@ def validate(c: Config) -> None:
         ("alpha_lr", c.alpha_lr >= 0, ">= 0"),
         ("init_alpha", c.init_alpha > 0, "> 0"),
         ("reward_scale", c.reward_scale > 0, "> 0"),
+        ("actor_critics", c.actor_critics in ("updated", "previous"), "updated | previous"),
         ("relabel_fraction", 0.0 <= c.relabel_fraction <= 1.0 and (c.relabel_fraction == 0 or c.progress != "paper"),
          "[0, 1], and 0 when progress = paper"),
         ("alpha_task", c.alpha_task >= 0, ">= 0"),

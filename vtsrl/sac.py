@@ -1,8 +1,9 @@
 """Soft actor-critic losses and the gradient update, shared by SAC, SEAC and MOSEAC.
 
 As in brax's sac/losses.py, each loss is a pure function of parameters and a batch; `update`
-composes them: critics first, then the actor against the new critics, then the temperature,
-then the Polyak step of the target critics.
+composes them: critics first, then the actor against the new critics (or, with
+Config.actor_critics = "previous", against the critics before this step, as brax does), then the
+temperature, then the Polyak step of the target critics.
 """
 
 from typing import NamedTuple
@@ -35,6 +36,7 @@ class SAC(NamedTuple):
     critic_optimizer: optax.GradientTransformation
     alpha_optimizer: optax.GradientTransformation
     target_entropy: float
+    actor_against_previous_critics: bool = False  # Config.actor_critics == "previous"
 
 
 def make_sac(config: Config) -> SAC:
@@ -44,7 +46,8 @@ def make_sac(config: Config) -> SAC:
         actor=Actor(config.hidden_sizes, config.action_size),
         critic=TwinCritic(config.hidden_sizes),
         actor_optimizer=adam(learning_rate=0.0), critic_optimizer=adam(learning_rate=0.0),
-        alpha_optimizer=adam(learning_rate=0.0), target_entropy=-float(config.action_size))
+        alpha_optimizer=adam(learning_rate=0.0), target_entropy=-float(config.action_size),
+        actor_against_previous_critics=config.actor_critics == "previous")
 
 
 def _with_lr(opt_state, lr):
@@ -107,8 +110,10 @@ def update(sac: SAC, state: SACState, batch: Transition, key, hp: HParams, axis_
     c_updates, critic_opt = sac.critic_optimizer.update(c_grads, state.critic_opt)
     critic_params = optax.apply_updates(state.critic_params, c_updates)
 
+    # "previous": the actor's gradient does not wait for the critic step (brax's order)
+    actor_critics = state.critic_params if sac.actor_against_previous_critics else critic_params
     (a_loss, log_prob), a_grads = jax.value_and_grad(actor_loss, has_aux=True)(
-        state.actor_params, sac, critic_params, state.log_alpha, batch, k_actor)
+        state.actor_params, sac, actor_critics, state.log_alpha, batch, k_actor)
     a_grads = _mean_over(a_grads, axis_name)
     a_updates, actor_opt = sac.actor_optimizer.update(a_grads, state.actor_opt)
     actor_params = optax.apply_updates(state.actor_params, a_updates)
