@@ -60,7 +60,7 @@ class Config:
     reward_scale: float = 1.0  # the learner optimises reward_scale * R (brax's reward_scaling)
     relabel_fraction: float = 0.5  # share of each batch relabeled with another goal (needs progress=delta)
     # Which critics the actor's gradient is taken against in an update: "updated" (the critics just
-    # stepped, as in the authors' PyTorch code) or "previous" (brax's and softlearning's order: the
+    # stepped, as in the paper's Algorithm 1) or "previous" (brax's order: the
     # critic, actor and temperature gradients are then independent, so XLA overlaps them; about 10 %
     # less time per update on 2 cores, benchmarks/bench_brax_peer.py).
     actor_critics: str = "updated"
