@@ -263,16 +263,16 @@ def run_vtsrl_sac(config: Config, env: LimoEnv | None = None, segments: int = SE
     state, _ = jax.jit(functools.partial(learner.run_chunk, learn=False,
                                          iterations=learner.warmup_iterations))(state, hp)
     chunk = jax.jit(functools.partial(learner.run_chunk, learn=True))
-    times = []
+    times, callback_seconds = [], 0.0  # on_segment's own time, not charged to training
     while int(state.iteration) < learner.total_iterations:
         t0 = time.perf_counter()
         state, _ = chunk(state, hp)
         jax.block_until_ready(state)
         times.append(time.perf_counter() - t0)
-        on_segment_start = time.perf_counter()
+        t1 = time.perf_counter()
         on_segment()
-        start += time.perf_counter() - on_segment_start  # not charged to training
-    wall = time.perf_counter() - start
+        callback_seconds += time.perf_counter() - t1
+    wall = time.perf_counter() - start - callback_seconds
     total = int(state.iteration) * n
     later = times[1:]
     evaluation = evaluate_policy(learner.env, learner.sac.actor, state.sac.actor_params, config)

@@ -25,24 +25,15 @@ def _timed(fn, *args, min_seconds: float):
     jax.block_until_ready(fn(*args))
     best, spent = float("inf"), 0.0
     while spent < min_seconds or best == float("inf"):
-        t = time.perf_counter()
-        jax.block_until_ready(fn(*args))
-        dt = time.perf_counter() - t
+        dt = _call_seconds(fn, *args)
         best, spent = min(best, dt), spent + dt
     return best
 
 
-def _timed_paired(fn, *args, roofline: Roofline, min_seconds: float):
-    """[(seconds of one call, roofline GFLOP/s sampled right after it)] over at least `min_seconds`."""
+def _call_seconds(fn, *args) -> float:
+    start = time.perf_counter()
     jax.block_until_ready(fn(*args))
-    pairs, spent = [], 0.0
-    while spent < min_seconds or len(pairs) < 3:
-        t = time.perf_counter()
-        jax.block_until_ready(fn(*args))
-        dt = time.perf_counter() - t
-        pairs.append((dt, roofline.sample()))
-        spent += dt
-    return pairs
+    return time.perf_counter() - start
 
 
 def env_steps_per_second(dynamics, num_envs: int, steps: int = 4, min_seconds: float = 2.0,
@@ -63,8 +54,10 @@ def env_steps_per_second(dynamics, num_envs: int, steps: int = 4, min_seconds: f
 
     if roofline is None:
         return num_envs * steps / _timed(run, state, jax.random.key(1), min_seconds=min_seconds)
+    key = jax.random.key(1)
+    jax.block_until_ready(run(state, key))  # compile and warm up
     pairs = [(num_envs * steps / dt, g) for dt, g in
-             _timed_paired(run, state, jax.random.key(1), roofline=roofline, min_seconds=min_seconds)]
+             roofline.paired(lambda: _call_seconds(run, state, key), repeats=3, min_seconds=min_seconds)]
     return float(np.median([rate for rate, _ in pairs])), pairs
 
 

@@ -68,10 +68,7 @@ def _xla_flops_per_step(env, num_envs: int) -> float:
 
 def _paired(timed, roofline: Roofline, repeats: int):
     """Alternate `timed()` (seconds) with roofline samples; (median seconds, median GFLOP/s, pairs)."""
-    pairs = []
-    for _ in range(repeats):
-        seconds = timed()
-        pairs.append((seconds, roofline.sample()))
+    pairs = roofline.paired(timed, repeats)
     seconds, gflops = np.array(pairs).T
     return float(np.median(seconds)), float(np.median(gflops)), pairs
 

@@ -30,6 +30,16 @@ class Roofline:
         jax.block_until_ready(self._f(self._a, self._b))
         return self.flops / (time.perf_counter() - start) / 1e9
 
+    def paired(self, timed, repeats: int = 3, min_seconds: float = 0.0) -> list:
+        """[(seconds, GFLOP/s)]: `timed()` (one measured call, returning its seconds), each followed by
+        one sample, at least `repeats` times and until the timed calls add up to `min_seconds`."""
+        pairs, spent = [], 0.0
+        while len(pairs) < repeats or spent < min_seconds:
+            seconds = timed()
+            pairs.append((seconds, self.sample()))
+            spent += seconds
+        return pairs
+
     def gflops(self, repeats: int = 5) -> float:
         """Median GFLOP/s over `repeats` calls."""
         return float(np.median([self.sample() for _ in range(repeats)]))

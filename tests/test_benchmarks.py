@@ -76,3 +76,13 @@ def test_gpu_check_without_a_gpu_says_so_and_exits_0():
 
 def test_peer_is_registered():
     assert "peer" in bench_main.REGISTRY
+
+
+def test_roofline_pairs_each_timed_call_with_one_sample():
+    from benchmarks.roofline import Roofline
+
+    roofline, calls = Roofline(n=64), []
+    timed = lambda: calls.append(1) or 0.4
+    pairs = roofline.paired(timed, repeats=2, min_seconds=1.0)  # 3 calls reach 1.2 s
+    assert len(pairs) == len(calls) == 3 and all(s == 0.4 and g > 0 for s, g in pairs)
+    assert len(roofline.paired(timed, repeats=5, min_seconds=1.0)) == 5
