@@ -22,8 +22,18 @@ def _flag(name: str) -> str:
     return "--" + name.replace("_", "-")
 
 
+class _Unset:
+    """A flag given as none/off/inf: None is already argparse's 'not given', so it needs its own value."""
+
+    def __repr__(self):
+        return "none"
+
+
+NO_VALUE = _Unset()
+
+
 def _parse_optional_float(text: str):
-    return None if text.lower() in ("none", "off", "inf") else float(text)
+    return NO_VALUE if text.lower() in ("none", "off", "inf") else float(text)
 
 
 def _parse_sizes(text: str):
@@ -45,7 +55,7 @@ def add_config_flags(parser: argparse.ArgumentParser) -> None:
         if field.name == "hidden_sizes":
             kind, shown = _parse_sizes, " ".join(map(str, default))
         elif typing.get_origin(hint) is typing.Union:  # Optional[float]
-            kind, shown = _parse_optional_float, default
+            kind, shown = _parse_optional_float, f"{default}; none, off or inf: no limit"
         elif isinstance(default, bool):
             kind, shown = (lambda t: t.lower() in ("1", "true", "yes")), default
         else:
@@ -59,6 +69,7 @@ def config_from_args(args: argparse.Namespace) -> Config:
     from vtsrl.config import preset_config
 
     given = {f.name: getattr(args, f.name) for f in dataclasses.fields(Config) if getattr(args, f.name) is not None}
+    given = {name: None if value is NO_VALUE else value for name, value in given.items()}
     return preset_config(getattr(args, "preset", "default"), **given)
 
 
@@ -112,7 +123,13 @@ def _demo(args) -> int:
     return 0
 
 
-def main(argv=None) -> int:
+# Subcommands with their own parsers: everything after the name goes to their main(argv).
+DELEGATED = {"dynamics": ("train.dynamics", "robot data, Transformer fitting, fine-tuning, torch import"),
+             "sweep": ("train.sweep", "train many (value, seed) pairs as one compiled, vmapped program"),
+             "export": ("train.export", "export a run's policy to ONNX and verify it")}
+
+
+def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="python -m train", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -140,18 +157,18 @@ def main(argv=None) -> int:
     demo.add_argument("--steps", type=int, default=500)
     demo.set_defaults(handler=_demo)
 
-    # Subcommands with their own parsers: everything after the name goes to their main(argv).
-    delegated = {"dynamics": ("train.dynamics", "robot data, Transformer fitting, fine-tuning, torch import"),
-                 "sweep": ("train.sweep", "train many (value, seed) pairs as one compiled, vmapped program"),
-                 "export": ("train.export", "export a run's policy to ONNX and verify it")}
-    for name, (_, help_text) in delegated.items():
+    for name, (_, help_text) in DELEGATED.items():
         sub.add_parser(name, help=help_text, add_help=False)
+    return parser
 
+
+def main(argv=None) -> int:
+    parser = build_parser()
     argv = sys.argv[1:] if argv is None else list(argv)
-    if argv and argv[0] in delegated:
+    if argv and argv[0] in DELEGATED:
         import importlib
 
-        return importlib.import_module(delegated[argv[0]][0]).main(argv[1:])
+        return importlib.import_module(DELEGATED[argv[0]][0]).main(argv[1:])
     args, rest = parser.parse_known_args(argv)
     if rest:
         parser.error(f"unrecognized arguments: {' '.join(rest)}")
