@@ -24,7 +24,7 @@ compared too.
 
 Choices this file makes, and why:
 
-- **device_put_replicated shim.** brax 0.14.2 calls `jax.device_put_replicated`, which JAX 0.10
+- **device_put_replicated shim** (`envs/limo/brax_wrappers.py`). brax 0.14.2 calls `jax.device_put_replicated`, which JAX 0.10
   removed (google/brax#671). `device_put_replicated_shim()` puts back, only while brax's `train`
   runs, an equivalent built from `jax.device_put`: the value stacked along a new leading axis of
   len(devices), sharded one slice per device. It is restored (removed) afterwards; the library does
@@ -34,7 +34,7 @@ Choices this file makes, and why:
   reset's state every time (each of the num_envs envs would replay one start and goal forever),
   and EpisodeWrapper's `truncation = 1 - done` at the limit is 0 when the env itself ends the
   episode at step 500, so brax would treat every time limit as a termination. So we pass
-  `wrap_env_fn=wrap_for_brax`: a plain `VmapWrapper` around the auto-resetting LimoEnv (fresh
+  `wrap_env_fn=wrap_for_brax` (`envs/limo/brax_wrappers.py`, public): a plain `VmapWrapper` around the auto-resetting LimoEnv (fresh
   random start and goal per episode, as our learner gets), plus `info["steps"]` (the episode's
   step count, which brax's `EvalWrapper` reads). LimoEnv already sets `done` (terminated or
   truncated) and `info["truncation"]`, which is all brax's SAC uses: discount = 1 - done, and the
@@ -69,12 +69,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-with contextlib.redirect_stdout(io.StringIO()):  # mujoco's optional-warp import prints to stdout
-    from brax.envs.base import Wrapper
-    from brax.envs.wrappers.training import VmapWrapper
-
 from benchmarks.roofline import Roofline
 from envs.limo import LimoEnv
+from envs.limo.brax_wrappers import device_put_replicated, device_put_replicated_shim, wrap_for_brax  # noqa: F401
 from vtsrl.algorithms import env_config
 from vtsrl.config import Config, HParams
 from vtsrl.evaluation import make_evaluator, summarize_evaluation
@@ -94,65 +91,7 @@ SEGMENTS = 4  # timed segments after the prefill: the first carries the compile
 BRAX_EVAL_ENVS = 16  # brax's own between-epoch evaluation (not reported; kept small)
 
 
-# --- the device_put_replicated shim ---------------------------------------------------------
-def device_put_replicated(x, devices):
-    """What `jax.device_put_replicated(x, devices)` gave, from `jax.device_put`: each leaf of x
-    stacked along a new leading axis of len(devices), slice i on devices[i]."""
-    from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
-
-    devices = list(devices)
-    if not devices:
-        raise ValueError("device_put_replicated: devices must be a non-empty sequence")
-    sharding = NamedSharding(Mesh(np.array(devices), ("devices",)), P("devices"))
-
-    def one(leaf):
-        leaf = jnp.asarray(leaf)
-        return jax.device_put(jnp.broadcast_to(leaf[None], (len(devices),) + leaf.shape), sharding)
-
-    return jax.tree.map(one, x)
-
-
-@contextlib.contextmanager
-def device_put_replicated_shim():
-    """Within the block, `jax.device_put_replicated` exists (the shim above, if JAX lacks it);
-    afterwards jax is as it was."""
-    missing = "device_put_replicated" not in vars(jax)
-    if missing:
-        jax.device_put_replicated = device_put_replicated
-    try:
-        yield
-    finally:
-        if missing:
-            del jax.device_put_replicated
-
-
-# --- brax's side: the env wrapper and the policy adapter --------------------------------------
-class _EpisodeSteps(Wrapper):
-    """Adds info["steps"] (steps of the episode just stepped, 0 after a reset) for brax's
-    EvalWrapper; everything else is LimoEnv's own (auto-reset, done, truncation)."""
-
-    def reset(self, rng):
-        state = self.env.reset(rng)
-        return state.replace(info={**state.info, "steps": jnp.zeros_like(state.reward)})
-
-    def step(self, state, action):
-        state = self.env.step(state, action)
-        return state.replace(info={**state.info, "steps": state.metrics["episode_steps"]})
-
-
-def wrap_for_brax(env, episode_length=None, action_repeat=1, randomization_fn=None):
-    """brax's `wrap_env_fn`: vmap over the auto-resetting LimoEnv, no Episode/AutoReset wrappers
-    (see the module docstring). `episode_length` is the env's own limit, checked here."""
-    if action_repeat != 1 or randomization_fn is not None:
-        raise ValueError("wrap_for_brax: action_repeat must be 1 and randomization_fn None for LimoEnv")
-    inner = env.unwrapped if hasattr(env, "unwrapped") else env
-    if not getattr(inner.config, "auto_reset", False):
-        raise ValueError("wrap_for_brax needs LimoEnv(auto_reset=True): brax's own resets are not used")
-    if episode_length is not None and episode_length != inner.config.max_steps:
-        raise ValueError(f"episode_length={episode_length} but LimoEnv ends episodes at {inner.config.max_steps}")
-    return _EpisodeSteps(VmapWrapper(env))
-
-
+# --- brax's side: the policy adapter (the env wrapper and the shim are envs/limo/brax_wrappers.py) ---
 class PolicyActor:
     """A deterministic action function in [-1, 1] presented as vtsrl's actor, for `make_evaluator`:
     apply(params, obs) -> (atanh(action), None), which the evaluator squashes back by tanh."""
