@@ -59,3 +59,37 @@ def test_sweep_keeps_refusing_the_swept_field_as_a_flag(capsys):
 
     assert sweep.main(["--field", "alpha_max", "--values", "3", "none", "--alpha-max", "none"]) == 2
     assert "--alpha-max is the swept field" in capsys.readouterr().err
+
+
+# --- experiments.paper.fidelity: where the report goes ----------------------------------------------------
+
+@pytest.fixture
+def fidelity_cli(monkeypatch):
+    from experiments.paper import fidelity
+
+    monkeypatch.setattr(fidelity, "run_fidelity", lambda run, tasks, policy, seed: {"run": str(run), "tasks": tasks})
+    monkeypatch.setattr(fidelity, "markdown", lambda report: "table")
+    return fidelity
+
+
+def test_fidelity_writes_its_report_beside_the_run_by_default(fidelity_cli, tmp_path):
+    import json
+
+    run = tmp_path / "run"
+    run.mkdir()
+    assert fidelity_cli.main([str(run), "--tasks", "3"]) == 0
+    assert json.loads((run / "fidelity.json").read_text()) == {"run": str(run), "tasks": 3}
+
+
+def test_fidelity_keeps_an_earlier_report_unless_out_names_it(fidelity_cli, tmp_path, capsys):
+    import json
+
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "fidelity.json").write_text('{"earlier": true}')
+    with pytest.raises(SystemExit):
+        fidelity_cli.main([str(run)])
+    assert "fidelity.json exists" in capsys.readouterr().err
+    assert json.loads((run / "fidelity.json").read_text()) == {"earlier": True}
+    assert fidelity_cli.main([str(run), "--out", str(run / "fidelity.json")]) == 0
+    assert json.loads((run / "fidelity.json").read_text())["run"] == str(run)

@@ -31,6 +31,9 @@ Definitions (the paper specifies none of them beyond the metric names):
   MSE = mean (a_sim - a_robot)^2; per-component figures too.
 
     python -m experiments.paper.fidelity runs/issue5/moseac-s0 [--tasks 100] [--out experiments/paper/results/fidelity.json]
+
+The report goes to RUN/fidelity.json unless --out says where; an existing RUN/fidelity.json is
+kept (the command stops and says so) unless --out names it.
 """
 
 import argparse
@@ -362,6 +365,9 @@ def show_and_save(text: str, report: dict, out) -> None:
         print(f"wrote {out}")
 
 
+DEFAULT_OUT = "fidelity.json"
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="python -m experiments.paper.fidelity", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -369,10 +375,16 @@ def main(argv=None) -> int:
     parser.add_argument("--tasks", type=int, default=None, help="evaluation tasks (default: the run's eval_tasks)")
     parser.add_argument("--policy", default="policy.npz", help="policy file in the run folder")
     parser.add_argument("--seed", type=int, default=0, help="seed of the robot's tracking noise")
-    parser.add_argument("--out", type=Path, default=None, help="write the report as JSON here")
+    parser.add_argument("--out", type=Path, default=None,
+                        help=f"write the report as JSON here (default: RUN/{DEFAULT_OUT}, if not there yet)")
     args = parser.parse_args(argv)
     if args.tasks is not None and args.tasks < 1:
         parser.error("--tasks must be >= 1")
+    if args.out is None:
+        args.out = args.run / DEFAULT_OUT
+        if args.out.exists():
+            parser.error(f"{args.out} exists (an earlier report); give --out PATH for a new file, "
+                         f"or --out {args.out} to replace it")
     report = run_fidelity(args.run, args.tasks, args.policy, args.seed)
     show_and_save(markdown(report), report, args.out)
     return 0
