@@ -18,7 +18,7 @@ help:
 	@echo "make train ALGO=moseac|seac|sac [HZ=20] [STEPS=N] [ENVS=N] [SEED=N] [ARGS='--field value ...']"
 	@echo "make test      run the test suite"
 	@echo "make sweep PSI=\"1e-5 1e-4\" SEEDS=3   one vmapped program over psi values and seeds"
-	@echo "make export RUN=runs/<run>           policy.onnx beside the run, verified"
+	@echo "make export RUN=runs/<run> [BEST=1]  policy.onnx (BEST=1: policy_best.onnx) beside the run, verified"
 	@echo "make dynamics  generate robot data and train the Transformer dynamics model"
 	@echo "make bench     run the benchmarks (report in benchmarks/results/)"
 	@echo "make bench-gpu on a GPU: short benchmarks + MOSEAC at 1,024 envs (<= 3 min), < 5 min in all; else says no GPU"
@@ -44,8 +44,8 @@ sweep: $(STAMP)
 	$(PY) -m train sweep --field psi --values $(PSI) --seeds $(SEEDS) --algo $(ALGO) $(TRAIN_FLAGS) $(ARGS)
 
 export: $(STAMP)
-	@test -n "$(RUN)" || (echo "usage: make export RUN=runs/<run>" >&2; exit 2)
-	$(PY) -m train export --run $(RUN) $(ARGS)
+	@test -n "$(RUN)" || (echo "usage: make export RUN=runs/<run> [BEST=1]" >&2; exit 2)
+	$(PY) -m train export --run $(RUN) $(if $(BEST),--policy best) $(ARGS)
 
 dynamics: $(STAMP)
 	$(PY) -m train dynamics $(or $(ARGS),bundle)

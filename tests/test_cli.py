@@ -93,3 +93,51 @@ def test_fidelity_keeps_an_earlier_report_unless_out_names_it(fidelity_cli, tmp_
     assert json.loads((run / "fidelity.json").read_text()) == {"earlier": True}
     assert fidelity_cli.main([str(run), "--out", str(run / "fidelity.json")]) == 0
     assert json.loads((run / "fidelity.json").read_text())["run"] == str(run)
+
+
+# --- python -m train export --policy best ----------------------------------------------------------------
+
+def _policy_file(path, seed=0):
+    """A MOSEAC actor as the trainer saves it (random weights)."""
+    import json
+
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from vtsrl import __version__
+    from vtsrl.networks import Actor
+    from vtsrl.trainer import flatten_params
+
+    meta = {"algo": "moseac", "hidden_sizes": [16], "action_size": 3, "obs_size": 49, "d_min": 0.02, "d_max": 0.5,
+            "fixed_duration": None, "static_hash": "0123456789abcdef", "version": __version__}
+    params = Actor((16,), 3).init(jax.random.PRNGKey(seed), jnp.zeros((1, 49)))
+    np.savez(path, __meta__=np.asarray(json.dumps(meta)), **flatten_params(params))
+
+
+def test_export_of_the_best_policy_from_the_command_line(tmp_path, capsys):
+    pytest.importorskip("torch")
+    pytest.importorskip("onnxruntime")
+    import onnx
+
+    from train import export
+
+    run = tmp_path / "run"
+    run.mkdir()
+    _policy_file(run / "policy_best.npz")
+    # only the best policy is there: the default (final) export names the file it misses
+    assert export.main(["--run", str(run), "--latency-calls", "0"]) == 2
+    assert "no policy.npz" in capsys.readouterr().err
+    assert export.main(["--run", str(run), "--policy", "best", "--latency-calls", "0"]) == 0
+    assert sorted(p.name for p in run.iterdir()) == ["policy_best.npz", "policy_best.onnx"]
+    props = {p.key: p.value for p in onnx.load(str(run / "policy_best.onnx")).metadata_props}
+    assert props["algorithm"] == "moseac" and props["action_size"] == "3"
+
+
+def test_export_policy_choice_is_checked(tmp_path, capsys):
+    from train import export
+
+    with pytest.raises(SystemExit):
+        export.main(["--run", str(tmp_path), "--policy", "latest"])
+    err = capsys.readouterr().err
+    assert "--policy" in err and "'best'" in err and "'final'" in err

@@ -1,6 +1,7 @@
-"""`python -m train export --run runs/<run>`: the trained policy as `policy.onnx`, verified.
+"""`python -m train export --run runs/<run> [--policy best]`: the trained policy as `policy.onnx`
+(`policy_best.onnx` for the best evaluated one), verified.
 
-The conversion reads only `policy.npz` (the actor's arrays and metadata, written by the trainer)
+The conversion reads only `policy.npz` or `policy_best.npz` (the actor's arrays and metadata, written by the trainer)
 and needs NumPy, torch and onnx: it rebuilds the actor as a torch module with the action decoding
 to robot units inside the graph, loads the weights (flax Dense kernels are (in, out), torch Linear
 weights (out, in): transposed), and exports with the dynamo exporter at opset 18 as one file.
@@ -28,6 +29,8 @@ from vtsrl import __version__
 from vtsrl.policy import POLICY_FILE, PolicyFileError, dense_name, read_policy
 
 ONNX_FILE = "policy.onnx"
+# --policy NAME -> (the trainer's file in the run folder, the export's default name beside it)
+POLICIES = {"final": (POLICY_FILE, ONNX_FILE), "best": ("policy_best.npz", "policy_best.onnx")}
 OPSET = 18
 TOLERANCE = 1e-5
 INSTALL_HINT = "pip install -e '.[export]'"
@@ -308,7 +311,8 @@ def export_run(run_dir, output=None, verify_only: bool = False, num_obs: int = 1
                policy_file: str = POLICY_FILE) -> dict:
     """Convert, verify, then rename into place; -> report. Raises ExportError (VerificationError)."""
     run_dir = Path(run_dir)
-    output = Path(output) if output else run_dir / ONNX_FILE
+    default_name = next((onnx for npz, onnx in POLICIES.values() if npz == policy_file), ONNX_FILE)
+    output = Path(output) if output else run_dir / default_name
     flat, meta = load_run(run_dir, policy_file)
     _need("onnx")
     _need("onnxruntime")
@@ -346,7 +350,12 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="python -m train export", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--run", type=Path, required=True, help="run folder, runs/<algo>-<time>")
-    parser.add_argument("--out", type=Path, default=None, help=f"output file (default: RUN/{ONNX_FILE})")
+    parser.add_argument("--policy", choices=sorted(POLICIES), default="final",
+                        help=f"which policy: final ({POLICIES['final'][0]}, the end of training) or best "
+                             f"({POLICIES['best'][0]}, the best evaluation so far) (default: final)")
+    parser.add_argument("--out", type=Path, default=None,
+                        help=f"output file (default: RUN/{POLICIES['final'][1]}, or RUN/{POLICIES['best'][1]} "
+                             "with --policy best)")
     parser.add_argument("--verify-only", action="store_true", help="verify an existing export, write nothing")
     parser.add_argument("--observations", type=int, default=1024, help="rollout observations to compare on")
     parser.add_argument("--tolerance", type=float, default=TOLERANCE, help="max abs difference allowed")
@@ -357,7 +366,7 @@ def main(argv=None) -> int:
         parser.error("--observations must be >= 1000")
     try:
         export_run(args.run, args.out, args.verify_only, args.observations, args.tolerance, args.latency_calls,
-                   args.seed)
+                   args.seed, policy_file=POLICIES[args.policy][0])
     except VerificationError as error:
         print(f"export FAILED verification: {error}", file=sys.stderr)
         return 1
