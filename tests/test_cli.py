@@ -141,3 +141,61 @@ def test_export_policy_choice_is_checked(tmp_path, capsys):
         export.main(["--run", str(tmp_path), "--policy", "latest"])
     err = capsys.readouterr().err
     assert "--policy" in err and "'best'" in err and "'final'" in err
+
+
+# --- python -m train dynamics: a new folder unless --replace-committed -------------------------------------
+
+@pytest.fixture
+def dynamics_cli(monkeypatch):
+    from train import dynamics
+
+    seen = {}
+    def fake_bundle(rows, max_epochs, seed, outputs, *rest):
+        seen["outputs"] = outputs
+        return {}
+
+    monkeypatch.setattr(dynamics, "bundle", fake_bundle)
+    return dynamics, seen
+
+
+def test_dynamics_bundle_writes_a_new_folder_by_default(dynamics_cli, tmp_path, monkeypatch):
+    dynamics, seen = dynamics_cli
+    monkeypatch.chdir(tmp_path)
+    assert dynamics.main(["bundle"]) == 0
+    out = seen["outputs"]
+    assert str(out.transformer.parent).startswith("runs/dynamics-")
+    assert out.transformer.name == "transformer.msgpack" and out.mlp.parent == out.results.parent
+    assert out.transformer != dynamics.BUNDLED_TRANSFORMER and out.results != dynamics.RESULTS
+
+
+def test_dynamics_replaces_the_bundled_models_only_on_request(dynamics_cli, tmp_path):
+    dynamics, seen = dynamics_cli
+    assert dynamics.main(["bundle", "--replace-committed"]) == 0
+    out = seen["outputs"]
+    assert (out.transformer, out.mlp, out.results) == (dynamics.BUNDLED_TRANSFORMER, dynamics.BUNDLED_MLP,
+                                                       dynamics.RESULTS)
+
+
+def test_dynamics_keeps_a_finished_model_in_the_out_folder(dynamics_cli, tmp_path, capsys):
+    dynamics, seen = dynamics_cli
+    (tmp_path / "transformer.msgpack").write_bytes(b"mine")
+    with pytest.raises(SystemExit):
+        dynamics.main(["bundle", "--out", str(tmp_path)])
+    assert "transformer.msgpack" in capsys.readouterr().err and "outputs" not in seen
+    assert (tmp_path / "transformer.msgpack").read_bytes() == b"mine"
+    with pytest.raises(SystemExit):
+        dynamics.main(["bundle", "--out", str(tmp_path), "--replace-committed"])
+
+
+def test_distill_into_a_folder_leaves_the_bundled_mlp_alone(tmp_path):
+    import json
+
+    from train import dynamics
+
+    bundled = dynamics.BUNDLED_MLP.read_bytes()
+    results = dynamics.RESULTS.read_bytes()
+    out = tmp_path / "out"
+    assert dynamics.main(["distill-bundled", "--rows", "600", "--max-epochs", "1", "--out", str(out)]) == 0
+    assert dynamics.BUNDLED_MLP.read_bytes() == bundled and dynamics.RESULTS.read_bytes() == results
+    assert (out / "mlp.msgpack").stat().st_size > 0
+    assert json.loads((out / "results.json").read_text())["distill"]["epochs_run"] == 1

@@ -10,13 +10,19 @@ Commands:
   import-torch  convert a state_dict of the authors' SimpleTransformer to our checkpoint
   evaluate      held-out position RMSE (mm) of a model and of the nominal model on a CSV
   bundle        the recipe of the shipped models: data, fit, float16 export, distillation
+  distill-bundled  the MLP step of that recipe alone, from the bundled Transformer
   shift-study   the fine-tuning comparison on the shifted robot: (a) none, (b) fine-tuned, (c) scratch
+
+bundle, distill-bundled and shift-study write their models, data and results.json into a new folder
+(`--out`, default runs/dynamics-<time>/). Only `--replace-committed` writes the bundled models that
+every default run loads (envs/limo/assets/) and the committed experiments/dynamics/results.json.
 """
 
 import argparse
 import json
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import jax
@@ -25,7 +31,9 @@ import numpy as np
 from envs.limo import dynamics_data, dynamics_fit, robot_sim
 from envs.limo.dynamics_models import BUNDLED_MLP, BUNDLED_TRANSFORMER, load_variables, save_variables
 
-RESULTS = Path("experiments/dynamics/results.json")
+ROOT = Path(__file__).resolve().parents[1]
+RESULTS = ROOT / "experiments" / "dynamics" / "results.json"
+RESULTS_FILE = "results.json"
 ROBOTS = {"default": robot_sim.DEFAULT_ROBOT, "shifted": robot_sim.SHIFTED_ROBOT}
 
 
@@ -110,7 +118,7 @@ def import_torch(state_dict_path, out):
     return variables
 
 
-def record(section: str, payload: dict, path: Path = RESULTS) -> None:
+def record(section: str, payload: dict, path: Path) -> None:
     """Merge one command's results into the results JSON (so each number keeps its command)."""
     path.parent.mkdir(parents=True, exist_ok=True)
     results = json.loads(path.read_text()) if path.exists() else {}
@@ -120,15 +128,40 @@ def record(section: str, payload: dict, path: Path = RESULTS) -> None:
 
 # Recipes -----------------------------------------------------------------------------------------
 
-def bundle(rows: int, max_epochs: int, seed: int, workdir: Path, skip_mlp: bool = False,
+@dataclass(frozen=True)
+class Outputs:
+    """Where a recipe writes: the two models, the results JSON and its working files (data, checkpoints)."""
+    transformer: Path
+    mlp: Path
+    results: Path
+    workdir: Path
+
+    @classmethod
+    def fresh(cls, out: Path, workdir=None) -> "Outputs":
+        out = Path(out)
+        return cls(out / BUNDLED_TRANSFORMER.name, out / BUNDLED_MLP.name, out / RESULTS_FILE,
+                   Path(workdir) if workdir else out / "work")
+
+    @classmethod
+    def committed(cls, workdir) -> "Outputs":
+        return cls(BUNDLED_TRANSFORMER, BUNDLED_MLP, RESULTS, Path(workdir))
+
+
+def default_out() -> Path:
+    return Path("runs") / f"dynamics-{time.strftime('%Y%m%d-%H%M%S')}"
+
+
+def bundle(rows: int, max_epochs: int, seed: int, outputs: Outputs, skip_mlp: bool = False,
            max_minutes=None) -> dict:
+    workdir = outputs.workdir
     t0 = time.time()
     data = generate_data(rows, seed, "default", workdir / "default.csv")
     result, test = fit_transformer(data, workdir / "transformer_best", max_epochs, seed, desc="bundle",
                                    max_minutes=max_minutes)
     fit_s = time.time() - t0
-    save_variables(BUNDLED_TRANSFORMER, result.variables, float16=True)
-    shipped = load_variables(BUNDLED_TRANSFORMER)
+    outputs.transformer.parent.mkdir(parents=True, exist_ok=True)
+    save_variables(outputs.transformer, result.variables, float16=True)
+    shipped = load_variables(outputs.transformer)
     out = {
         "rows": rows, "seed": seed, "max_epochs": max_epochs, "max_minutes": max_minutes,
         "epochs_run": result.epochs,
@@ -138,32 +171,34 @@ def bundle(rows: int, max_epochs: int, seed: int, workdir: Path, skip_mlp: bool 
         "transformer_bundled_float16_rmse_mm": rmse_of(shipped, test),
         "history_rmse_mm": [[round(float(np.sqrt(2 * a) * 1e3), 3), round(float(np.sqrt(2 * b) * 1e3), 3)]
                             for a, b in result.history],
-        "asset_bytes": BUNDLED_TRANSFORMER.stat().st_size,
+        "asset_bytes": outputs.transformer.stat().st_size, "transformer": str(outputs.transformer),
     }
-    record("bundle", out)
+    record("bundle", out, outputs.results)
     if not skip_mlp:
-        out["mlp"] = distill_recipe(data, seed)
+        out["mlp"] = distill_recipe(data, seed, outputs=outputs, teacher=outputs.transformer)
     return out
 
 
-def distill_recipe(data, seed: int, max_epochs: int = 200) -> dict:
+def distill_recipe(data, seed: int, max_epochs: int = 200, outputs: Outputs = None, teacher=BUNDLED_TRANSFORMER) -> dict:
     t0 = time.time()
-    teacher = load_variables(BUNDLED_TRANSFORMER)
+    teacher = load_variables(teacher)
     result, test = distill_mlp(teacher, data, None, max_epochs, seed)
-    save_variables(BUNDLED_MLP, result.variables, float16=True)
-    shipped = load_variables(BUNDLED_MLP)
+    outputs.mlp.parent.mkdir(parents=True, exist_ok=True)
+    save_variables(outputs.mlp, result.variables, float16=True)
+    shipped = load_variables(outputs.mlp)
     out = {"epochs_run": result.epochs, "wall_s": round(time.time() - t0, 1),
            "mlp_bundled_float16_rmse_mm": rmse_of(shipped, test),
            "transformer_bundled_float16_rmse_mm": rmse_of(teacher, test),
-           "nominal_rmse_mm": nominal_rmse(test), "asset_bytes": BUNDLED_MLP.stat().st_size}
-    record("distill", out)
+           "nominal_rmse_mm": nominal_rmse(test), "asset_bytes": outputs.mlp.stat().st_size, "mlp": str(outputs.mlp)}
+    record("distill", out, outputs.results)
     return out
 
 
 def shift_study(base, small_rows: int, test_rows: int, max_epochs_per_stage: int, scratch_epochs: int,
-                seed: int, workdir: Path) -> dict:
+                seed: int, outputs: Outputs) -> dict:
     """(a) the base model, (b) it fine-tuned, (c) a model from scratch on the same small shifted set,
     all on a separate held-out shifted set."""
+    workdir = outputs.workdir
     small = generate_data(small_rows, seed + 1, "shifted", workdir / "shifted_small.csv")
     held_out = dynamics_data.make_windows(generate_data(test_rows, seed + 2, "shifted",
                                                         workdir / "shifted_test.csv"))
@@ -182,11 +217,44 @@ def shift_study(base, small_rows: int, test_rows: int, max_epochs_per_stage: int
     out["c_scratch_rmse_mm"] = rmse_of(scratch.variables, held_out)
     out["c_epochs_run"] = scratch.epochs
     out["c_wall_s"] = round(time.time() - t0, 1)
-    record("shift_study", out)
+    record("shift_study", out, outputs.results)
     return out
 
 
 # Command line ------------------------------------------------------------------------------------
+
+# recipe -> (results.json sections it records, model files it writes)
+RECIPE_WRITES = {"bundle": (("bundle", "distill"), ("transformer", "mlp")),
+                 "distill-bundled": (("distill",), ("mlp",)),
+                 "shift-study": (("shift_study",), ())}
+
+
+def _shown(path: Path) -> str:
+    try:
+        return str(Path(path).resolve().relative_to(ROOT))
+    except ValueError:
+        return str(path)
+
+
+def recipe_outputs(args) -> Outputs:
+    """The recipe's Outputs; in a folder of the user's, what it would replace there must not exist yet
+    (FileExistsError says what and how to choose another)."""
+    if args.replace_committed:
+        if args.out is not None:
+            raise FileExistsError("give either --out (a new folder) or --replace-committed, not both")
+        return Outputs.committed(args.workdir or Path("runs") / "dynamics")
+    outputs = Outputs.fresh(args.out or default_out(), args.workdir)
+    sections, models = RECIPE_WRITES[args.command]
+    if args.command == "bundle" and args.skip_mlp:
+        sections, models = ("bundle",), ("transformer",)
+    existing = [str(getattr(outputs, m)) for m in models if getattr(outputs, m).exists()]
+    if outputs.results.exists():
+        recorded = json.loads(outputs.results.read_text())
+        existing += [f"{outputs.results} [{s}]" for s in sections if s in recorded]
+    if existing:
+        raise FileExistsError(f"{', '.join(existing)} already exist(s): give --out a new folder "
+                              f"(or --replace-committed for the bundled models)")
+    return outputs
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="python -m train dynamics", description=__doc__,
@@ -229,19 +297,29 @@ def main(argv=None) -> int:
     p.add_argument("--data", required=True)
     p.add_argument("--split", choices=("all", "test"), default="test")
 
+    def outputs_flags(p):
+        p.add_argument("--out", type=Path, default=None,
+                       help="new folder for the models and results.json (default: runs/dynamics-<time>/)")
+        p.add_argument("--replace-committed", action="store_true",
+                       help=f"write the bundled models every default run uses ({_shown(BUNDLED_TRANSFORMER.parent)}/) "
+                            f"and the committed {_shown(RESULTS)} instead of a new folder")
+        p.add_argument("--workdir", type=Path, default=None, help="data and checkpoints (default: OUT/work)")
+
     p = sub.add_parser("bundle", help="build the shipped models (see experiments/dynamics/README.md)")
     p.add_argument("--rows", type=int, default=50_000)
     p.add_argument("--max-epochs", type=int, default=15)
     p.add_argument("--max-minutes", type=float, default=20.0,
                    help="wall-clock budget of the fit: no epoch starts after it")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--workdir", default="runs/dynamics")
     p.add_argument("--skip-mlp", action="store_true")
+    outputs_flags(p)
 
     p = sub.add_parser("distill-bundled", help="distill the shipped MLP from the shipped Transformer")
     p.add_argument("--rows", type=int, default=50_000)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--max-epochs", type=int, default=200)
+    p.add_argument("--teacher", default=str(BUNDLED_TRANSFORMER), help="the Transformer to distill (default: bundled)")
+    outputs_flags(p)
 
     p = sub.add_parser("shift-study", help="fine-tuning comparison on the shifted robot")
     p.add_argument("--base", default=str(BUNDLED_TRANSFORMER))
@@ -250,9 +328,16 @@ def main(argv=None) -> int:
     p.add_argument("--max-epochs-per-stage", type=int, default=20)
     p.add_argument("--scratch-epochs", type=int, default=100)
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--workdir", default="runs/dynamics")
+    outputs_flags(p)
 
     args = parser.parse_args(argv)
+    if args.command in RECIPE_WRITES:
+        try:
+            outputs = recipe_outputs(args)
+        except FileExistsError as error:
+            parser.error(str(error))
+        print(f"writing to {outputs.results.parent}" + (" (the committed files)" if args.replace_committed else ""),
+              file=sys.stderr)
     if args.command == "generate":
         data = generate_data(args.rows, args.seed, args.robot, args.out, args.format)
         print(f"wrote {len(data)} rows to {args.out}")
@@ -278,15 +363,14 @@ def main(argv=None) -> int:
         print(json.dumps({"model_rmse_mm": rmse_of(load_variables(spec), windows),
                           "nominal_rmse_mm": nominal_rmse(windows), "windows": len(windows)}))
     elif args.command == "bundle":
-        print(json.dumps(bundle(args.rows, args.max_epochs, args.seed, Path(args.workdir), args.skip_mlp,
-                                args.max_minutes),
+        print(json.dumps(bundle(args.rows, args.max_epochs, args.seed, outputs, args.skip_mlp, args.max_minutes),
                          indent=2))
     elif args.command == "distill-bundled":
         data = generate_data(args.rows, args.seed, "default")
-        print(json.dumps(distill_recipe(data, args.seed, args.max_epochs), indent=2))
+        print(json.dumps(distill_recipe(data, args.seed, args.max_epochs, outputs, args.teacher), indent=2))
     elif args.command == "shift-study":
         print(json.dumps(shift_study(args.base, args.small_rows, args.test_rows, args.max_epochs_per_stage,
-                                     args.scratch_epochs, args.seed, Path(args.workdir)), indent=2))
+                                     args.scratch_epochs, args.seed, outputs), indent=2))
     return 0
 
 
