@@ -3,7 +3,10 @@
 PYTHON ?= python3
 VENV := .venv
 PY := $(VENV)/bin/python
-STAMP := $(VENV)/.installed-$(shell cksum pyproject.toml | cut -d' ' -f1)
+# GPU=1 adds the gpu extra (JAX's CUDA plugin), so that every target below runs on the GPU
+comma := ,
+EXTRAS := dev,export$(if $(GPU),$(comma)gpu)
+STAMP := $(VENV)/.installed-$(shell cksum pyproject.toml | cut -d' ' -f1)$(if $(GPU),-gpu)
 
 ALGO ?= moseac
 ARGS ?=
@@ -15,21 +18,23 @@ SEEDS ?= 3
 .PHONY: help venv test train sweep export bench bench-gpu demo dynamics paper clean
 
 help:
-	@echo "make train ALGO=moseac|seac|sac [HZ=20] [STEPS=N] [ENVS=N] [SEED=N] [ARGS='--field value ...']"
+	@echo "make train ALGO=moseac|seac|sac [HZ=20] [STEPS=N] [ENVS=N] [SEED=N] [ARGS='--field value ...'] [GPU=1]"
+	@echo "               GPU=1 (any target): install JAX's CUDA plugin into .venv first, so JAX runs on the GPU"
 	@echo "make test      run the test suite"
 	@echo "make sweep PSI=\"1e-5 1e-4\" SEEDS=3   one vmapped program over psi values and seeds"
 	@echo "make export RUN=runs/<run> [BEST=1]  policy.onnx (BEST=1: policy_best.onnx) beside the run, verified"
 	@echo "make dynamics  generate robot data and train the Transformer dynamics model into runs/dynamics-<time>/"
 	@echo "               (ARGS='bundle --replace-committed' replaces the bundled envs/limo/assets models)"
-	@echo "make bench     run the benchmarks (report in benchmarks/results/)"
-	@echo "make bench-gpu on a GPU: short benchmarks + MOSEAC at 1,024 envs (<= 3 min), < 5 min in all; else says no GPU"
+	@echo "make bench     run the benchmarks (report in a new runs/bench-<time>/; ARGS='--out benchmarks/results' replaces the committed one)"
+	@echo "make bench-gpu GPU=1  on a GPU: short benchmarks + MOSEAC at 1,024 envs (<= 3 min), < 5 min in all, in a new"
+	@echo "               runs/bench-gpu-<time>/; names the device each part ran on; without a GPU says so"
 	@echo "make paper [ARGS=--quick]  the paper's comparison: 5 algorithms x 3 seeds, tables and figures in experiments/paper/results/"
 	@echo "make demo      draw a rollout of a scripted policy to runs/demo.png"
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
-	$(PY) -m pip install --quiet -e '.[dev,export]'
+	$(PY) -m pip install --quiet -e '.[$(EXTRAS)]'
 	rm -f $(VENV)/.installed-*
 	touch $@
 

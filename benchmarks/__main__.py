@@ -3,16 +3,20 @@
     python -m benchmarks                 # all of them (make bench)
     python -m benchmarks --quick         # fewer sizes and repeats, for a smoke check
     python -m benchmarks --only env      # one (repeatable); --list names them
+    python -m benchmarks --out benchmarks/results   # replace the committed report
 
-Writes benchmarks/results/report.md (the markdown tables, also printed), report.json (the rows and
-the run's context: machine, load average, commit) and throughput.png (env steps/s against
-num_envs for every row that has `series`, `num_envs` and `steps_per_s`).
+Writes report.md (the markdown tables, also printed), report.json (the rows and the run's context:
+machine, devices, load average, commit) and throughput.png (env steps/s against num_envs for every
+row that has `series`, `num_envs` and `steps_per_s`) into a new folder, runs/bench-<time>/, unless
+--out names one. The committed report in benchmarks/results/ is replaced only by naming it.
 
-To add a benchmark: a function fn(quick: bool) -> {row: {column: scalar}} below, named in REGISTRY.
+To add a benchmark: a function fn(quick: bool) -> {row: {column: scalar}} below, named in REGISTRY
+(fn(quick, out) if it writes files of its own: out is the report's folder).
 """
 
 import argparse
 import datetime
+import inspect
 import json
 import os
 import platform
@@ -21,7 +25,12 @@ import sys
 import time
 from pathlib import Path
 
-RESULTS = Path(__file__).resolve().parent / "results"
+RESULTS = Path(__file__).resolve().parent / "results"  # the committed report
+
+
+def fresh_folder(stem: str) -> Path:
+    """A new folder name under runs/, so that no default run replaces an earlier report."""
+    return Path("runs") / f"{stem}-{time.strftime('%Y%m%d-%H%M%S')}"
 
 def _env(quick):
     from benchmarks.bench_env import bench_env
@@ -58,10 +67,10 @@ def _peer(quick):  # brax's own SAC beside ours, same task and budget
     return bench_brax_peer(quick, easy=True)
 
 
-def _scaling(quick):  # memory and time vs num_envs, replay size, sweep width; also writes results/scaling.md
+def _scaling(quick, out):  # memory and time vs num_envs, replay size, sweep width; also writes out/scaling.md
     from benchmarks.bench_scaling import bench_scaling
 
-    return bench_scaling(quick)["rows"]
+    return bench_scaling(quick, out=out)["rows"]
 
 
 # name -> fn(quick) -> rows, in report order. Each imports its module when run, so a broken one is
@@ -187,11 +196,14 @@ def plot(results: dict, path: Path):
 
 
 def main(argv=None):
-    parser = argparse.ArgumentParser(description="Run the benchmarks and write benchmarks/results/.")
+    parser = argparse.ArgumentParser(description="Run the benchmarks and write a report (default: a new "
+                                                 "runs/bench-<time>/).")
     parser.add_argument("--only", action="append", default=[], metavar="NAME",
                         help=f"run only these (repeatable or comma-separated): {', '.join(REGISTRY)}")
     parser.add_argument("--quick", action="store_true", help="fewer sizes and repeats")
-    parser.add_argument("--out", type=Path, default=RESULTS, help="report folder (default benchmarks/results)")
+    parser.add_argument("--out", type=Path, default=None,
+                        help="report folder (default: a new runs/bench-<time>/; benchmarks/results replaces the "
+                             "committed report)")
     parser.add_argument("--list", action="store_true", help="name the benchmarks and exit")
     args = parser.parse_args(argv)
     if args.list:
@@ -202,13 +214,17 @@ def main(argv=None):
     if unknown:
         parser.error(f"unknown benchmark(s) {unknown}; known: {list(REGISTRY)}")
 
+    args.out = args.out or fresh_folder("bench")
+    args.out.mkdir(parents=True, exist_ok=True)
     context = _context()
     results, seconds, failed = {}, {}, {}
     for name in names:
         print(f"[benchmarks] running {name}{' (quick)' if args.quick else ''} ...", file=sys.stderr, flush=True)
         start = time.perf_counter()
         try:
-            results[name] = REGISTRY[name](args.quick)
+            fn = REGISTRY[name]
+            wants_out = "out" in inspect.signature(fn).parameters
+            results[name] = fn(args.quick, args.out) if wants_out else fn(args.quick)
         except Exception as error:  # one broken benchmark must not lose the others' figures
             failed[name] = f"{type(error).__name__}: {error}"
             print(f"[benchmarks] {name} failed: {failed[name]}", file=sys.stderr)
@@ -216,7 +232,6 @@ def main(argv=None):
     context.update(load_average_end=[round(x, 2) for x in os.getloadavg()], seconds=seconds, quick=args.quick,
                    failed=failed)
 
-    args.out.mkdir(parents=True, exist_ok=True)
     drew = plot(results, args.out / "throughput.png")
     lines = [f"# Benchmark report ({context['date']})", "",
              f"{context['cpu']}, {context['cores']} cores; jax {context['jax']}, devices {context['devices']}; "

@@ -20,7 +20,9 @@ the field being varied:
 
 A child whose RSS passes `cap_bytes` (12 GiB) is killed and reported as such. Speeds sit beside the
 float32 matmul rate measured in the same run (benchmarks/roofline.py), before and after.
-Writes benchmarks/results/scaling.md and scaling.json (--quick: scaling-quick.*; or --out DIR).
+Writes scaling.md and scaling.json (--quick: scaling-quick.*) into --out DIR: by default a new
+runs/scaling-<time>/ (alone) or the report's folder (python -m benchmarks); the committed
+benchmarks/results/scaling.* are replaced only with --out benchmarks/results.
 """
 
 import argparse
@@ -279,8 +281,9 @@ def _ok(rows):
     return [r for r in rows if r["status"] == "ok"]
 
 
-def bench_scaling(quick: bool = False, out: Path | None = RESULTS, cap_bytes: int = CAP_BYTES) -> dict:
-    """Runs the plan; returns {"rows": report rows, "fits": ..., "check": ..., ...}; writes scaling.md/json."""
+def bench_scaling(quick: bool = False, out: Path | None = None, cap_bytes: int = CAP_BYTES) -> dict:
+    """Runs the plan; returns {"rows": report rows, "fits": ..., "check": ..., ...}; writes scaling.md/json into
+    `out` if given."""
     from vtsrl.config import Config
 
     plan = QUICK if quick else FULL
@@ -516,12 +519,18 @@ def write(result: dict, out: Path) -> None:
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--quick", action="store_true", help="small sizes, under a minute")
-    parser.add_argument("--out", type=Path, default=RESULTS)
+    parser.add_argument("--out", type=Path, default=None,
+                        help="folder for scaling.md/.json (default: a new runs/scaling-<time>/; benchmarks/results "
+                             "replaces the committed files)")
     parser.add_argument("--child", nargs=2, metavar=("KIND", "JSON"), help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.child:
         _child_main(*args.child)
         return 0
+    if args.out is None:
+        from benchmarks.__main__ import fresh_folder
+
+        args.out = fresh_folder("scaling")
     bench_scaling(quick=args.quick, out=args.out)
     print((args.out / ("scaling-quick.md" if args.quick else "scaling.md")).read_text())
     return 0

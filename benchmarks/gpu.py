@@ -10,13 +10,18 @@ own figures: each registered benchmark (`python -m benchmarks --only NAME --quic
 order, until the report's time is spent), then `vtsrl.trainer.train` on
 `Config(algo="moseac", num_envs=1024)` (the bundled dynamics) stopped after `--train-seconds` of
 wall-clock (compile included, as the trainer's `max_seconds` counts), or sooner if the 290 s in
-all would be passed. Writes report.md, report.json and throughput.png under --out (default
-benchmarks/results/gpu/), and prints the table.
+all would be passed. Writes report.md, report.json and throughput.png under --out (default: a new
+runs/bench-gpu-<time>/), and prints the table. Every part's row names the device it ran on (from
+its own jax.devices()), so a part that fell back to the CPU shows.
+
+JAX runs on a GPU only with its CUDA plugin: `make venv GPU=1` (or `pip install -e '.[gpu]'`). On a
+machine where NVIDIA's driver sees a GPU but JAX does not, the message says so and how to install it.
 """
 
 import argparse
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -24,7 +29,7 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-OUT = ROOT / "benchmarks" / "results" / "gpu"
+GPU_INSTALL = "make venv GPU=1 (or: pip install -e '.[gpu]')"
 ORDER = ("env", "dynamics", "learner", "peer", "sweep")  # most wanted first: the report stops when its time is spent
 TOTAL_SECONDS = 290.0  # everything, the GPU check included: under 5 minutes
 REPORT_SECONDS = 100.0
@@ -42,6 +47,28 @@ def gpu_devices() -> list:
         return [d for d in jax.devices() if d.platform in ("gpu", "cuda", "rocm")]
     except RuntimeError:
         return []
+
+
+def nvidia_gpu_present() -> bool:
+    """Whether NVIDIA's driver shows a GPU on this machine, whatever JAX sees."""
+    return shutil.which("nvidia-smi") is not None or Path("/dev/nvidia0").exists()
+
+
+def device_line(devices) -> str:
+    """The device(s) as one phrase: platform and names, e.g. 'gpu: cuda:0' or 'cpu: TFRT_CPU_0'."""
+    platforms = sorted({d.platform for d in devices})
+    return f"{'/'.join(platforms) or 'none'}: {', '.join(str(d) for d in devices)}"
+
+
+def no_gpu_message(devices, nvidia: bool) -> str:
+    """What bench-gpu says where JAX has no GPU, naming the device it would run on."""
+    message = f"no GPU found: JAX would run on {device_line(devices)}; nothing to run."
+    if nvidia:
+        message += (f" This machine has an NVIDIA GPU (nvidia-smi or /dev/nvidia0), but JAX has no CUDA backend: "
+                    f"install it with {GPU_INSTALL}, then run make bench-gpu again.")
+    else:
+        message += f" On a GPU machine, install JAX's CUDA plugin first: {GPU_INSTALL}."
+    return message
 
 
 _ENVIRON = dict(os.environ)  # before gpu_devices() sets XLA_PYTHON_CLIENT_PREALLOCATE for this process
@@ -87,8 +114,9 @@ def run_report(out: Path, seconds: float) -> tuple[dict, dict]:
         took = time.perf_counter() - start
         report = out / name / "report.json"
         if report.exists() and name in json.loads(report.read_text())["results"]:
-            results[name] = json.loads(report.read_text())["results"][name]
-            status[name] = f"ran in {took:.0f} s"
+            written = json.loads(report.read_text())
+            results[name] = written["results"][name]
+            status[name] = f"ran in {took:.0f} s on {', '.join(written['context'].get('devices', ['?']))}"
         else:
             status[name] = f"failed (exit {proc.returncode}): {proc.stderr.strip().splitlines()[-1:] or ''}"
     return results, status
@@ -101,12 +129,15 @@ def train_moseac(seconds: float, out: Path, num_envs: int = 1024, dynamics: str 
 
     config = Config(algo="moseac", num_envs=num_envs, dynamics=dynamics, total_steps=10 ** 9, chunk_iterations=50,
                     eval_every_chunks=10 ** 6, checkpoint_every_chunks=10 ** 6)
+    import jax
+
     result = train(config, run_dir=out / "moseac-1024", progress=False, tensorboard=False, max_seconds=seconds)
     rows = [json.loads(line) for line in (result.run_dir / "metrics.jsonl").read_text().splitlines() if line.strip()]
     later = [r["env_steps_per_second"] for r in rows[1:]]  # the first chunk carries the compile
     last = rows[-1] if rows else {"env_steps": 0, "updates": 0}
     evaluation = result.evaluation or {}
-    return {"num_envs": config.num_envs, "env_steps": last["env_steps"], "updates": last["updates"],
+    return {"device": device_line(jax.devices()), "num_envs": config.num_envs, "env_steps": last["env_steps"],
+            "updates": last["updates"],
             "chunks": len(rows), "wall_s": round(result.wall_seconds, 1),
             "steps_per_s_after_compile": sorted(later)[len(later) // 2] if later else float("nan"),
             "steps_per_s_with_compile": last["env_steps"] / result.wall_seconds,
@@ -125,7 +156,8 @@ def run_training(out: Path, seconds: float) -> tuple[dict | None, str]:
         return None, f"killed {seconds + TRAIN_SLACK:.0f} s after its start"
     if proc.returncode != 0 or not path.exists():
         return None, f"failed (exit {proc.returncode}): {proc.stderr.strip().splitlines()[-1:] or ''}"
-    return json.loads(path.read_text()), f"ran in {time.perf_counter() - start:.0f} s"
+    training = json.loads(path.read_text())
+    return training, f"ran in {time.perf_counter() - start:.0f} s on {training.get('device', '?')}"
 
 
 def main(argv=None) -> int:
@@ -133,7 +165,7 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description="Benchmarks and a short MOSEAC training on a GPU, if there is one.")
     parser.add_argument("--report-seconds", type=float, default=REPORT_SECONDS)
     parser.add_argument("--train-seconds", type=float, default=TRAIN_SECONDS)
-    parser.add_argument("--out", type=Path, default=OUT)
+    parser.add_argument("--out", type=Path, default=None, help="report folder (default: a new runs/bench-gpu-<time>/)")
     parser.add_argument("--train-only", type=float, default=None, help=argparse.SUPPRESS)  # the child process
     args = parser.parse_args(argv)
     if args.train_only is not None:
@@ -145,10 +177,14 @@ def main(argv=None) -> int:
     if not gpus:
         import jax
 
-        print(f"no GPU found (jax.devices(): {[str(d) for d in jax.devices()]}); nothing to run.")
+        print(no_gpu_message(jax.devices(), nvidia_gpu_present()))
         return 0
+    if args.out is None:
+        from benchmarks.__main__ import fresh_folder
+
+        args.out = fresh_folder("bench-gpu")
     args.out.mkdir(parents=True, exist_ok=True)
-    print(f"[gpu] {', '.join(str(d) for d in gpus)}: the report ({args.report_seconds:.0f} s at most), then "
+    print(f"[gpu] running on {device_line(gpus)}: the report ({args.report_seconds:.0f} s at most), then "
           f"MOSEAC at 1,024 envs (up to {args.train_seconds:.0f} s)", file=sys.stderr, flush=True)
     results, status = run_report(args.out, args.report_seconds)
     train_seconds = min(args.train_seconds, TOTAL_SECONDS - (time.perf_counter() - started) - TRAIN_SLACK)
@@ -159,7 +195,7 @@ def main(argv=None) -> int:
     from benchmarks.__main__ import markdown_tables, plot
 
     drew = plot(results, args.out / "throughput.png")
-    lines = [f"# GPU check ({time.strftime('%Y-%m-%dT%H:%M:%S')}): {', '.join(str(d) for d in gpus)}", "",
+    lines = [f"# GPU check ({time.strftime('%Y-%m-%dT%H:%M:%S')}) on {device_line(gpus)}", "",
              f"{time.perf_counter() - started:.0f} s in all; every benchmark --quick.", "",
              "| part | status |", "|---|---|", *[f"| {k} | {v} |" for k, v in status.items()], ""]
     for name, rows in results.items():
@@ -171,6 +207,7 @@ def main(argv=None) -> int:
     (args.out / "report.json").write_text(json.dumps({"status": status, "results": results,
                                                       "devices": [str(d) for d in gpus]}, indent=2, default=str))
     print(report)
+    print(f"[gpu] wrote {args.out}/report.md, report.json", file=sys.stderr)
     return 0
 
 
