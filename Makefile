@@ -15,7 +15,7 @@ TRAIN_FLAGS := $(if $(HZ),--hz $(HZ)) $(if $(STEPS),--steps $(STEPS)) $(if $(ENV
 PSI ?= 1e-5 3e-5 1e-4 3e-4 1e-3
 SEEDS ?= 3
 
-.PHONY: help venv test train sweep export bench bench-gpu demo dynamics paper clean
+.PHONY: help venv test mutants train sweep export bench bench-gpu demo dynamics paper clean
 
 help:
 	@echo "make train ALGO=moseac|seac|sac [HZ=20] [STEPS=N] [ENVS=N] [SEED=N] [ARGS='--field value ...'] [GPU=1]"
@@ -42,6 +42,11 @@ venv: $(STAMP)
 
 test: $(STAMP)
 	$(PY) -m pytest -q
+
+# Mutation testing of vtsrl/ on a copy of HEAD (not part of test: an hour or more on one core);
+# report in benchmarks/results/mutants.md. ARGS='--modules sac scheduler' narrows it.
+mutants: $(STAMP)
+	$(PY) benchmarks/mutants.py $(ARGS)
 
 train: $(STAMP)
 	$(PY) -m train train --algo $(ALGO) $(TRAIN_FLAGS) $(ARGS)

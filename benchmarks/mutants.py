@@ -1,0 +1,163 @@
+"""Mutation testing of the learner: `make mutants` (or `python benchmarks/mutants.py`).
+
+mutmut 3 mutates the modules named below one small change at a time (an operator, a constant, a
+comparison, an argument dropped) and runs the fast tests that reach the mutated function against
+each; a mutant the tests do not fail on "survives". The score is killed / tested, and every
+survivor is written to the report with its diff, for a person to judge (an equivalent mutant, or a
+gap to close with a test).
+
+It works on a copy of the committed tree (`git archive HEAD`), never in the checkout, so the
+checkout's files are never mutated. mutmut is installed into a folder of its own inside that copy
+and appended to sys.path (the project's venv, its pytest included, stays first). Workers are
+forked from mutmut's fork server after `jax` is imported but before any computation: a process
+that has run XLA is not safe to fork. One worker by default (`--workers`).
+"""
+
+import argparse
+import json
+import os
+import re
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+MUTMUT = "mutmut==3.10.0"
+MODULES = ("sac", "networks", "scheduler", "replay", "learner", "algorithms", "evaluation")
+# The fast tests of the learner. Left out (-k): whole training runs (train() end to end, resume,
+# learning, stop signals), each minutes per mutant on one core; the learning tests run in make test.
+TESTS = ("tests/test_sac_update.py", "tests/test_scheduler_trend.py", "tests/test_evaluator.py",
+         "tests/test_learner.py")
+LEFT_OUT = ("end_to_end", "resume_is_bit_exact", "another_config", "relabeling_learner", "learns", "stop_signal")
+# Imported by the fork server before it forks workers (imports only: no XLA computation yet).
+PRELOAD = ("numpy", "scipy.stats", "jax", "jax.numpy", "flax.linen", "optax", "hypothesis", "orbax.checkpoint")
+
+
+def setup_cfg(modules, tests) -> str:
+    lines = "\n    ".join
+    keyword = " and ".join(f"not {name}" for name in LEFT_OUT)
+    return f"""[mutmut]
+source_paths = vtsrl/
+only_mutate =
+    {lines(f"vtsrl/{m}.py" for m in modules)}
+also_copy =
+    envs/
+    train/
+    benchmarks/
+    experiments/
+pytest_add_cli_args_test_selection =
+    {lines(tests)}
+pytest_add_cli_args =
+    -x
+    -q
+    -p
+    no:cacheprovider
+    -k
+    {keyword}
+process_isolation = forkserver
+forkserver_warmup = import
+preload_modules =
+    {lines(PRELOAD)}
+"""
+
+
+def install_mutmut(tool_dir: Path) -> None:
+    if not (tool_dir / "mutmut").exists():
+        subprocess.run([sys.executable, "-m", "pip", "install", "--quiet", "--target", str(tool_dir), MUTMUT],
+                       check=True)
+
+
+def mutmut(work: Path, tool_dir: Path, *args, capture=False):
+    # appended, not prepended: the venv's own pytest and friends stay the ones imported
+    code = f"import sys; sys.path.append({str(tool_dir)!r}); from mutmut.__main__ import cli; cli()"
+    env = dict(os.environ, PYTHONDONTWRITEBYTECODE="1")
+    return subprocess.run([sys.executable, "-c", code, *args], cwd=work, env=env, check=not capture,
+                          capture_output=capture, text=True)
+
+
+def parse_results(text: str) -> dict:
+    """{mutant name: status} from `mutmut results --all true`."""
+    out = {}
+    for line in text.splitlines():
+        m = re.match(r"\s+(\S+): (.+)$", line)
+        if m:
+            out[m.group(1)] = m.group(2).strip()
+    return out
+
+
+def write_report(path: Path, statuses: dict, diffs: dict, modules, tests, seconds: float, reasons: dict) -> dict:
+    by_module = {}
+    for name, status in statuses.items():
+        module = name.split(".")[1] if name.startswith("vtsrl.") else name.split(".")[0]
+        by_module.setdefault(module, {}).setdefault(status, 0)
+        by_module[module][status] += 1
+    killed = sum(1 for s in statuses.values() if s in ("killed", "timeout"))
+    survived = sorted(n for n, s in statuses.items() if s == "survived")
+    untested = sorted(n for n, s in statuses.items() if s == "no tests")
+    tested = killed + len(survived)
+    score = 100.0 * killed / tested if tested else float("nan")
+    lines = [
+        "# Mutation testing of the learner (`make mutants`)", "",
+        f"mutmut 3 ({MUTMUT}) over `vtsrl/{{{','.join(modules)}}}.py` at commit "
+        f"`{subprocess.run(['git', 'rev-parse', '--short', 'HEAD'], cwd=ROOT, capture_output=True, text=True).stdout.strip()}`, "
+        f"tests: {', '.join(f'`{t}`' for t in tests)} without whole training runs (`-k` leaves out "
+        f"{', '.join(LEFT_OUT)}). "
+        f"{time.strftime('%Y-%m-%d')}, one worker on one core, {seconds / 60:.0f} min.", "",
+        f"**Score: {killed} of {tested} tested mutants killed ({score:.1f} %)**; "
+        f"{len(untested)} mutants reached by no selected test (not in the score).", "",
+        "| module | killed | survived | timeout | no tests | other |", "|---|---|---|---|---|---|"]
+    for module in sorted(by_module):
+        c = by_module[module]
+        other = sum(v for k, v in c.items() if k not in ("killed", "survived", "timeout", "no tests"))
+        lines.append(f"| {module} | {c.get('killed', 0)} | {c.get('survived', 0)} | {c.get('timeout', 0)} | "
+                     f"{c.get('no tests', 0)} | {other} |")
+    lines += ["", "## Survivors", ""]
+    for name in survived:
+        lines += [f"### `{name}`", "", reasons.get(name, "*(not yet judged)*"), "", "```diff",
+                  diffs.get(name, "").strip(), "```", ""]
+    if untested:
+        lines += ["## Reached by no selected test", "", *[f"- `{n}`" for n in untested], ""]
+    path.write_text("\n".join(lines))
+    return {"killed": killed, "tested": tested, "score": score, "survived": survived, "untested": untested}
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--modules", nargs="+", default=list(MODULES), choices=MODULES)
+    parser.add_argument("--tests", nargs="+", default=list(TESTS))
+    parser.add_argument("--work", type=Path, default=Path("/tmp/vtsrl-mutants"),
+                        help="the copy mutated and tested (deleted first)")
+    parser.add_argument("--workers", type=int, default=1)
+    parser.add_argument("--report", type=Path, default=ROOT / "benchmarks" / "results" / "mutants.md")
+    parser.add_argument("--reasons", type=Path, default=ROOT / "benchmarks" / "results" / "mutants-reasons.json",
+                        help="JSON {mutant: why it survives} written beside each survivor in the report")
+    parser.add_argument("--report-only", action="store_true", help="rewrite the report from the last run in --work")
+    args = parser.parse_args(argv)
+    work, tool_dir = args.work.resolve(), args.work.resolve().parent / "vtsrl-mutmut-tool"
+    if ROOT == work or ROOT in work.parents:
+        sys.exit("--work must lie outside the checkout: mutants are never written into it")
+    tests = [t for t in args.tests if (ROOT / t).exists()]
+    started = time.perf_counter()
+    if not args.report_only:
+        install_mutmut(tool_dir)
+        if work.exists():
+            shutil.rmtree(work)
+        work.mkdir(parents=True)
+        archive = subprocess.run(["git", "archive", "HEAD"], cwd=ROOT, check=True, capture_output=True).stdout
+        subprocess.run(["tar", "-x", "-C", str(work)], input=archive, check=True)
+        (work / "setup.cfg").write_text(setup_cfg(args.modules, tests))
+        mutmut(work, tool_dir, "run", "--max-children", str(args.workers))
+    seconds = time.perf_counter() - started
+    statuses = parse_results(mutmut(work, tool_dir, "results", "--all", "true", capture=True).stdout)
+    diffs = {n: mutmut(work, tool_dir, "show", n, capture=True).stdout.split("\n", 1)[-1]
+             for n, s in statuses.items() if s == "survived"}
+    reasons = json.loads(args.reasons.read_text()) if args.reasons.exists() else {}
+    summary = write_report(args.report, statuses, diffs, args.modules, tests, seconds, reasons)
+    print(f"{summary['killed']} of {summary['tested']} killed ({summary['score']:.1f} %); "
+          f"{len(summary['survived'])} survived; report: {args.report}")
+
+
+if __name__ == "__main__":
+    main()
