@@ -45,16 +45,27 @@ def test_loss_applies_the_ackermann_step_to_the_last_row():
 
 
 def test_required_power_inverts_the_step():
+    """The targets are the Ackermann step's displacements computed here in float64 NumPy (not by
+    the module's own predicted_displacement). Straight rows (delta = 0) invert exactly; with
+    steering the heading is taken at V_target, an error measured at <= 7e-6 W on these rows."""
     rng = np.random.default_rng(1)
     n = 200
     rows = rng.uniform([-1, -1, -1, -3, 0.02, 0.2, -0.3], [1, 1, 1, 3, 0.5, 1, 0.3], (n, 7))
     power = rng.normal(0, 0.5, n)
-    window = np.zeros((n, 10, 7), np.float32)
-    window[:, -1] = rows
-    disp = np.asarray(df.predicted_displacement(jnp.asarray(rows, jnp.float32), jnp.zeros(n), jnp.asarray(power)))
-    w = dd.Windows(window, np.ones((n, 10), bool), disp.astype(np.float32))
-    # Exact up to the small-steering approximation of the heading (and float32 targets).
-    np.testing.assert_allclose(df.required_power(w), power, atol=0.05)
+
+    def inverted(rows):
+        x, y, v, th, dt, vt, de = rows.T
+        v_new = v + (power / MASS_KG + (vt - v) / dt) * dt
+        th_new = th + v_new / WHEELBASE_M * np.tan(de) * dt
+        disp = np.stack([v_new * np.cos(th_new) * dt, v_new * np.sin(th_new) * dt], 1)
+        window = np.zeros((n, 10, 7))
+        window[:, -1] = rows
+        return df.required_power(dd.Windows(window, np.ones((n, 10), bool), disp))
+
+    straight = rows.copy()
+    straight[:, 6] = 0.0
+    np.testing.assert_allclose(inverted(straight), power, atol=1e-9)
+    np.testing.assert_allclose(inverted(rows), power, atol=3e-5)
 
 
 def test_nominal_model_is_mu_zero_power_zero(windows):

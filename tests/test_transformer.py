@@ -1,5 +1,7 @@
 """The Transformer dynamics model: last-query trick, masking, FLOP count, batching, torch import."""
 
+import math
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -57,24 +59,36 @@ def test_padded_rows_are_ignored_and_valid_rows_are_not():
     assert np.abs(np.asarray(changed_history[1] - base[1])).min() > 0
 
 
-def test_flop_count_matches_an_independent_count_and_the_issue():
+def _matmul_flops(fn, *args) -> int:
+    """2 x multiply-adds of every dot_general in fn's traced program (nested jaxprs included): what
+    the model really computes, read from its shapes rather than from a formula."""
+    def walk(jaxpr):
+        total = 0
+        for eqn in jaxpr.eqns:
+            if eqn.primitive.name == "dot_general":
+                (contracting, _), _ = eqn.params["dimension_numbers"]
+                lhs = eqn.invars[0].aval.shape
+                total += 2 * math.prod(eqn.outvars[0].aval.shape) * math.prod(lhs[i] for i in contracting)
+            for param in eqn.params.values():
+                for sub in param if isinstance(param, (tuple, list)) else (param,):
+                    inner = getattr(sub, "jaxpr", sub)
+                    if hasattr(inner, "eqns"):
+                        total += walk(inner)
+        return total
+
+    return walk(jax.make_jaxpr(fn)(*args).jaxpr)
+
+
+def test_flop_count_matches_the_traced_program_and_the_issue():
+    """forward_flops equals the matmul and attention FLOPs of the traced forward of one window,
+    with and without the last-query trick. Catches a formula that drifts from the model (a layer,
+    a projection or the trick's saving miscounted)."""
     variables = init_variables(jax.random.key(0))
-    params = variables["params"]
-
-    def dense_flops(p, rows):
-        return 2 * rows * p["kernel"].shape[0] * p["kernel"].shape[1]
-
-    seq = 10
-    total = dense_flops(params["input_fc"], seq) + dense_flops(params["output_fc"], 1)
-    for i in range(3):
-        layer = params[f"layer_{i}"]
-        q_rows = 1 if i == 2 else seq
-        d = layer["self_attn"]["in_proj_kernel"].shape[0]
-        total += 2 * seq * d * 2 * d + 2 * q_rows * d * d  # K, V of every row; Q of q_rows
-        total += 2 * 2 * q_rows * seq * d  # QK^T and weights x V
-        total += dense_flops(layer["self_attn"]["out_proj"], q_rows)
-        total += dense_flops(layer["linear1"], q_rows) + dense_flops(layer["linear2"], q_rows)
-    assert forward_flops() == total
+    window, valid = jnp.zeros((1, 10, 7)), jnp.ones((1, 10), bool)
+    for last_query_only in (True, False):
+        traced = _matmul_flops(lambda v, w, m: DynamicsTransformer(last_query_only=last_query_only).apply(v, w, m),
+                               variables, window, valid)
+        assert forward_flops(last_query_only=last_query_only) == traced
     assert forward_flops() == pytest.approx(25.5e6, rel=0.005)  # the issue's figures
     assert forward_flops(last_query_only=False) == pytest.approx(35.6e6, rel=0.005)
 
