@@ -29,7 +29,7 @@ help:
 	@echo "make bench-gpu GPU=1  on a GPU: short benchmarks + MOSEAC at 1,024 envs (<= 3 min), < 5 min in all, in a new"
 	@echo "               runs/bench-gpu-<time>/; names the device each part ran on; without a GPU says so"
 	@echo "make paper [ARGS=--quick]  the paper's comparison: 5 algorithms x 3 seeds, tables and figures in experiments/paper/results/"
-	@echo "make demo      draw a rollout of a scripted policy to runs/demo.png"
+	@echo "make demo [RUN=runs/<run>]  the map-aware planner (or the run's policy) driving to all 8 goals, drawn to runs/demo.png"
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -71,7 +71,7 @@ paper: $(STAMP)
 	$(PY) -m experiments.paper.run $(ARGS)
 
 demo: $(STAMP)
-	$(PY) -m train demo $(ARGS)
+	$(PY) -m train demo $(if $(RUN),--run $(RUN)) $(ARGS)
 
 clean:
 	rm -rf $(VENV) .pytest_cache .hypothesis

@@ -182,7 +182,7 @@ def run_brax_sac(config: Config, env: LimoEnv | None = None, segments: int = SEG
             "steps_per_s_after_compile": (segments - 1) * per_epoch / later_seconds if later_seconds else math.nan,
             "steps_per_s_with_compile": total / (wall - eval_seconds),
             "first_segment_s": per_epoch / epochs[0][1], "wall_s": wall,
-            "success_rate": evaluation["success_rate"], "eval_return": evaluation["return_mean"],
+            "clean_success_rate": evaluation["clean_success_rate"], "eval_return": evaluation["return_mean"],
             "evaluation": evaluation, "make_policy": make_policy, "params": params}
 
 
@@ -218,12 +218,12 @@ def run_vtsrl_sac(config: Config, env: LimoEnv | None = None, segments: int = SE
     return {"env_steps": total, "prefill_env_steps": learner.warmup_iterations * n, "updates": int(state.updates),
             "steps_per_s_after_compile": len(later) * config.chunk_iterations * n / sum(later) if later else math.nan,
             "steps_per_s_with_compile": total / wall, "first_segment_s": times[0], "wall_s": wall,
-            "success_rate": evaluation["success_rate"], "eval_return": evaluation["return_mean"],
+            "clean_success_rate": evaluation["clean_success_rate"], "eval_return": evaluation["return_mean"],
             "evaluation": evaluation}
 
 
 REPORTED = ("env_steps", "prefill_env_steps", "updates", "steps_per_s_after_compile", "steps_per_s_with_compile",
-            "first_segment_s", "wall_s", "success_rate", "eval_return")
+            "first_segment_s", "wall_s", "clean_success_rate", "eval_return")
 
 
 def bench_brax_peer(quick: bool = False, total_steps=None, easy: bool = False, **config_overrides) -> dict:

@@ -141,7 +141,7 @@ def train_moseac(seconds: float, out: Path, num_envs: int = 1024, dynamics: str 
             "chunks": len(rows), "wall_s": round(result.wall_seconds, 1),
             "steps_per_s_after_compile": sorted(later)[len(later) // 2] if later else float("nan"),
             "steps_per_s_with_compile": last["env_steps"] / result.wall_seconds,
-            "success_rate": evaluation.get("success_rate", float("nan")),
+            "clean_success_rate": evaluation.get("clean_success_rate", float("nan")),
             "eval_return": evaluation.get("return_mean", float("nan"))}
 
 

@@ -96,7 +96,7 @@ def test_brax_sac_runs_and_our_evaluator_scores_its_policy():
     result = peer.run_brax_sac(config, segments=1, num_eval_envs=1)
     assert "device_put_replicated" not in vars(jax) or _reference() is None
     assert result["env_steps"] >= config.total_steps and result["prefill_env_steps"] == 64
-    assert np.isfinite(result["success_rate"]) and 0.0 <= result["success_rate"] <= 1.0
+    assert np.isfinite(result["clean_success_rate"]) and 0.0 <= result["clean_success_rate"] <= 1.0
     assert result["evaluation"]["tasks"] == 100 and np.isfinite(result["eval_return"])
     # the adapter gives the evaluator brax's deterministic action (to the atanh clip)
     obs = jax.vmap(LimoEnv(dynamics="kinematic", fixed_duration=0.05).reset)(jax.random.split(jax.random.PRNGKey(1), 8)).obs

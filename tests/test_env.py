@@ -544,10 +544,15 @@ def test_render_writes_a_png_of_the_requested_size(tmp_path):
     assert np.abs(pixels - matplotlib.image.imread(empty)).sum() > 100  # the rollout and rays are drawn
 
 
-def test_demo_draws_a_scripted_rollout(tmp_path):
+def test_demo_draws_the_planner_driving_cleanly_to_every_goal(tmp_path):
+    """`make demo`: the map-aware planner from the paper's start to all 8 goals, each drive clean,
+    ending at its goal, drawn to a PNG that is not blank."""
     from train.demo import run_demo
 
-    path = run_demo(str(tmp_path / "demo.png"), 0, policy="scripted", steps=60)
-    assert _png_size(path) == (800, 800)
-    with pytest.raises(ValueError, match="policy"):
-        run_demo(str(tmp_path / "x.png"), 0, policy="greedy", steps=5)
+    path, paths = run_demo(str(tmp_path / "demo.png"))
+    assert len(paths) == 8 and all(p["clean"] for p in paths)
+    for p in paths:
+        assert np.linalg.norm(p["xy"][-1] - p["goal"]) <= 0.2 + 1e-5
+        assert len(p["durations"]) == len(p["xy"]) - 1 >= 1
+    pixels = matplotlib.image.imread(path)
+    assert pixels[..., :3].std() > 0.05

@@ -23,7 +23,7 @@ from vtsrl.networks import Actor
 from vtsrl.policy import decode_action, encode_action
 from vtsrl.trainer import flatten_params, train
 
-TINY = dict(dynamics="kinematic", num_envs=8, updates_per_iteration=1, hidden_sizes=(32, 32), batch_size=32,
+TINY = dict(dynamics="kinematic", demo_fraction=0.0, num_envs=8, updates_per_iteration=1, hidden_sizes=(32, 32), batch_size=32,
             random_steps=64, chunk_iterations=20, eval_tasks=16, eval_every_chunks=100, checkpoint_every_chunks=100,
             max_episode_steps=60)
 ROOT = Path(__file__).resolve().parents[1]
@@ -188,7 +188,7 @@ def test_closed_loop_runner_equals_the_jax_evaluation(run, exported):
 
     recorded = json.loads((run / "eval.json").read_text())
     ours = summarize_evaluation(onnx_tasks)
-    assert ours["success_rate"] == recorded["success_rate"]
+    assert ours["clean_success_rate"] == recorded["clean_success_rate"]
     np.testing.assert_equal(ours["energy_mean"], recorded["energy_mean"])  # NaN (none solved) equals NaN
     assert ours["time_mean"] == pytest.approx(recorded["time_mean"], abs=1e-4, nan_ok=True)
     off_by_one = {**onnx_tasks, "steps": onnx_tasks["steps"] + np.eye(16)[3]}

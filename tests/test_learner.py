@@ -31,7 +31,7 @@ from vtsrl.scheduler import alpha_eps_of, init_scheduler, least_squares_slope, u
 from vtsrl.stopping import stop_on_signals
 from vtsrl.trainer import train
 
-TINY = dict(dynamics="kinematic", num_envs=8, updates_per_iteration=1, hidden_sizes=(32, 32), batch_size=32,
+TINY = dict(dynamics="kinematic", demo_fraction=0.0, num_envs=8, updates_per_iteration=1, hidden_sizes=(32, 32), batch_size=32,
             random_steps=64, chunk_iterations=20, eval_tasks=16, eval_every_chunks=1, checkpoint_every_chunks=1,
             k_update=4, max_episode_steps=60)
 
@@ -127,7 +127,7 @@ def test_log_one_minus_tanh_sq_is_stable():
 def _transitions(start, rows):
     v = jnp.arange(start, start + rows, dtype=jnp.float32)
     return Transition(obs=v[:, None], action=v[:, None], reward=v, task_reward=v, duration=v, next_obs=v[:, None],
-                      terminal=v, out_of_map=v, on_line=v)
+                      terminal=v, out_of_map=v, on_line=v, progress=v, charge=v)
 
 
 def test_replay_wraps_around_in_place():
@@ -155,7 +155,8 @@ def test_truncation_bootstraps_and_termination_does_not():
     state = learner.init(jax.random.PRNGKey(0), hp)
     batch = Transition(obs=jnp.zeros((2, 49)), action=jnp.zeros((2, 2)), reward=jnp.ones((2,)),
                        task_reward=jnp.ones((2,)), duration=jnp.ones((2,)), next_obs=jnp.ones((2, 49)),
-                       terminal=jnp.asarray([0.0, 1.0]), out_of_map=jnp.zeros((2,)), on_line=jnp.zeros((2,)))
+                       terminal=jnp.asarray([0.0, 1.0]), out_of_map=jnp.zeros((2,)), on_line=jnp.zeros((2,)),
+                       progress=jnp.zeros((2,)), charge=jnp.zeros((2,)))
     # With critics that output the target exactly, the loss is zero; compare targets directly.
     key = jax.random.PRNGKey(3)
     mean, log_std = learner.sac.actor.apply(state.sac.actor_params, batch.next_obs)
@@ -296,7 +297,8 @@ def test_the_actor_steps_against_the_critics_its_order_names(order):
     batch = Transition(obs=jax.random.normal(k[0], (rows, obs_size)), action=jax.random.uniform(k[1], (rows, 2), minval=-1),
                        reward=jax.random.normal(k[2], (rows,)), task_reward=jnp.zeros(rows), duration=jnp.full(rows, 0.05),
                        next_obs=jax.random.normal(k[3], (rows, obs_size)), terminal=jnp.zeros(rows),
-                       out_of_map=jnp.zeros(rows), on_line=jnp.zeros(rows))
+                       out_of_map=jnp.zeros(rows), on_line=jnp.zeros(rows), progress=jnp.zeros(rows),
+                       charge=jnp.zeros(rows))
     state = init_sac(sac, jax.random.PRNGKey(4), obs_size, 2, hp)
     state, _ = update(sac, state, batch, jax.random.PRNGKey(5), hp)  # Adam moments not at zero
     key = jax.random.PRNGKey(6)
@@ -351,7 +353,7 @@ def test_evaluation_summary_counts_energy_and_time_over_solved_tasks_only():
     assert s["energy_mean"] == pytest.approx(np.mean(per_task["steps"][solved]))
     assert s["energy_std"] == pytest.approx(stats.tstd(per_task["steps"][solved]))
     assert s["time_mean"] == pytest.approx(np.mean(per_task["time"][solved]))
-    assert s["success_rate"] == 0.5 and s["min_goal_success"] == 0.25
+    assert s["clean_success_rate"] == 0.5 and s["clean_min_goal_success"] == 0.25
     # none solved: no energy figure (the timeout's step count is not one), not the mean over failures
     failed = summarize_evaluation({**per_task, "success": np.zeros(8)}, goals=((1.0, 1.0), (2.0, 2.0)))
     assert all(math.isnan(failed[k]) for k in ("energy_mean", "energy_std", "time_mean", "time_std"))
@@ -368,13 +370,13 @@ def test_learns_an_easy_variant():
     hp = HParams.from_config(config)
     evaluate = jax.jit(make_evaluator(env, learner.sac.actor, 0, 20))
     state = jax.jit(learner.init)(jax.random.PRNGKey(0), hp)
-    untrained = summarize_evaluation(evaluate(state.sac.actor_params), env.goals)["success_rate"]
+    untrained = summarize_evaluation(evaluate(state.sac.actor_params), env.goals)["clean_success_rate"]
     state, _ = jax.jit(partial(learner.run_chunk, learn=False, iterations=learner.warmup_iterations))(state, hp)
     chunk = jax.jit(partial(learner.run_chunk, learn=True))
     successes = []
     for _ in range(9):
         state, _ = chunk(state, hp)
-        successes.append(summarize_evaluation(evaluate(state.sac.actor_params), env.goals)["success_rate"])
+        successes.append(summarize_evaluation(evaluate(state.sac.actor_params), env.goals)["clean_success_rate"])
     assert untrained < 0.5
     assert max(successes[-3:]) >= 0.9, successes
 

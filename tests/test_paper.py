@@ -59,7 +59,7 @@ def test_shapiro_wilk_is_on_the_differences_and_paired_keeps_tasks_both_solved()
 
 
 def _fake_run(seed, success, steps, time, rate):
-    return (seed, {"success_rate": rate, "min_goal_success": 0.5,
+    return (seed, {"clean_success_rate": rate, "clean_min_goal_success": 0.5,
                    "per_task": {"success": success, "steps": steps, "time": time}}, "policies/x.npz", None)
 
 

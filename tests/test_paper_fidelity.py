@@ -178,7 +178,7 @@ def test_mean_sd_se_against_statistics():
 
 # end to end on a tiny run -----------------------------------------------------------------------
 
-TINY = {"dynamics": "kinematic", "num_envs": 8, "updates_per_iteration": 1, "hidden_sizes": (32, 32),
+TINY = {"dynamics": "kinematic", "demo_fraction": 0.0, "num_envs": 8, "updates_per_iteration": 1, "hidden_sizes": (32, 32),
         "batch_size": 32, "random_steps": 64, "chunk_iterations": 20, "eval_tasks": 16, "eval_every_chunks": 100,
         "checkpoint_every_chunks": 100, "max_episode_steps": 40}
 

@@ -21,7 +21,7 @@ from vtsrl.sweep import (CARRIES_ALIVE, Sweep, available_memory, plan_groups, pr
 from vtsrl.trainer import train
 
 # Short episodes and k_update=2 so that MOSEAC's scheduler acts within the budget and psi matters.
-TINY = dict(dynamics="kinematic", num_envs=8, updates_per_iteration=1, hidden_sizes=(32, 32), batch_size=32,
+TINY = dict(dynamics="kinematic", demo_fraction=0.0, num_envs=8, updates_per_iteration=1, hidden_sizes=(32, 32), batch_size=32,
             random_steps=64, chunk_iterations=20, eval_tasks=16, eval_every_chunks=1, checkpoint_every_chunks=1,
             k_update=2, max_episode_steps=10, buffer_capacity=2048)
 CONFIG = Config(algo="moseac", total_steps=8 * (8 + 40), **TINY)  # warmup 8 + 2 chunks
@@ -65,7 +65,7 @@ def test_sweep_runs_equal_single_runs(straight, tmp_path):
                    tensorboard=False)
     _assert_close_rows(_run_rows(rows, 3), _rows(tmp_path / "single"))
     ours = straight.evaluations[3]
-    for key in ("success_rate", "energy_mean", "time_mean", "return_mean"):
+    for key in ("clean_success_rate", "energy_mean", "time_mean", "return_mean"):
         assert ours[key] == pytest.approx(single.evaluation[key], rel=1e-4, abs=1e-5, nan_ok=True)
     np.testing.assert_allclose(ours["alpha_m"], float(single.state.scheduler.alpha_m), rtol=1e-6)
     params = jax.tree.map(lambda x: x[3], straight.states[0].sac.actor_params)
@@ -84,11 +84,11 @@ def test_memory_estimate_is_the_carry_and_outputs_are_complete(straight):
     assert [row["psi"] for row in table] == ["0.0001", "0.05"] and all(row["seeds"] == "2" for row in table)
     for row, value in zip(table, PSIS):
         runs = [e for e in straight.evaluations if e["psi"] == value]
-        success = [e["success_rate"] for e in runs]
-        assert float(row["success_mean"]) == pytest.approx(np.mean(success))
-        assert float(row["success_std"]) == pytest.approx(np.std(success, ddof=1))
+        success = [e["clean_success_rate"] for e in runs]
+        assert float(row["clean_success_mean"]) == pytest.approx(np.mean(success))
+        assert float(row["clean_success_std"]) == pytest.approx(np.std(success, ddof=1))
         assert float(row["alpha_m_mean"]) == pytest.approx(np.mean([e["alpha_m"] for e in runs]))
-    best = max(straight.table, key=lambda r: (r["success_mean"], -np.nan_to_num(r["energy_mean"], nan=np.inf)))
+    best = max(straight.table, key=lambda r: (r["clean_success_mean"], -np.nan_to_num(r["energy_mean"], nan=np.inf)))
     assert straight.best == best["psi"]
     assert f"best psi: {best['psi']:g}" in (d / "results.md").read_text()
     for name in ("learning_curves.png", "final_vs_psi.png", "policies/run-003.npz"):

@@ -1,7 +1,8 @@
 """`python -m train <command>`: the command line of vtsrl.
 
   train      train MOSEAC, SEAC or SAC (every Config field is a flag; see `train --help`)
-  demo       draw a rollout of a scripted or random policy to a PNG
+  demo       draw the map-aware planner (or a run's policy) driving to all 8 goals
+  demos      save the planner's demonstrations (or --evaluate the planner beside the learners)
   dynamics   generate robot data, fit / fine-tune / import the Transformer dynamics model
   sweep      many (psi, seed) runs as one compiled, vmapped program
   export     the trained policy to ONNX, verified against JAX
@@ -102,15 +103,22 @@ def _train(args) -> int:
               "in it, which differs between hosts)", file=sys.stderr)
         return 2
     max_seconds = args.minutes * 60 if args.minutes else None
-    result = train(config, run_dir=args.run_dir, resume=args.resume, max_seconds=max_seconds,
-                   target_success=args.target_success)
+    from vtsrl.demonstrations import DemonstrationError
+
+    try:
+        result = train(config, run_dir=args.run_dir, resume=args.resume, max_seconds=max_seconds,
+                       target_success=args.target_success)
+    except DemonstrationError as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
     ev = result.evaluation or {}
     print(f"run folder: {result.run_dir}")
     if ev:
-        per_goal = ", ".join(f"{g}: {v['success']:.2f}" for g, v in ev["per_goal"].items())
-        print(f"evaluation on {ev['tasks']} tasks: success {ev['success_rate']:.2%}, energy {ev['energy_mean']:.2f} "
-              f"actions/task, time {ev['time_mean']:.3f} s/task, return {ev['return_mean']:.1f}")
-        print(f"per-goal success: {per_goal}")
+        per_goal = ", ".join(f"{g}: {v['clean_success']:.2f}" for g, v in ev["per_goal"].items())
+        print(f"evaluation on {ev['tasks']} tasks: clean success {ev['clean_success_rate']:.2%} (plain success "
+              f"{ev['plain_success_rate']:.2%}), energy {ev['energy_mean']:.2f} actions/task, time "
+              f"{ev['time_mean']:.3f} s/task over the clean successes, return {ev['return_mean']:.1f}")
+        print(f"per-goal clean success: {per_goal}")
     print(f"wall-clock: {result.wall_seconds:.0f} s")
     return 130 if result.interrupted else 0
 
@@ -118,8 +126,45 @@ def _train(args) -> int:
 def _demo(args) -> int:
     from train.demo import run_demo
 
-    path = run_demo(args.out, args.seed, policy=args.policy, steps=args.steps)
+    path, paths = run_demo(args.out, args.run, args.policy_file, args.seed)
+    for p in paths:
+        print(f"goal {tuple(float(v) for v in p['goal'])}: clean {p['clean']}, reached {p['success']}, "
+              f"{len(p['durations'])} actions, {p['durations'].sum():.2f} s")
     print(f"wrote {path}")
+    return 0
+
+
+def _demos(args) -> int:
+    """Generate the planner's demonstrations for a config's env and save them, or evaluate the
+    planner on the evaluation tasks (--evaluate)."""
+    from envs.limo import LimoEnv
+    from vtsrl import demonstrations
+    from vtsrl.algorithms import env_config
+
+    try:
+        config = config_from_args(args)
+    except ValueError as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+    env = LimoEnv(env_config(config))
+    if args.evaluate:
+        from vtsrl.planner import evaluate_planner
+
+        ev = evaluate_planner(env, config.eval_seed, config.eval_tasks)
+        print(f"map-aware planner on {ev['tasks']} evaluation tasks: clean success {ev['clean_success_rate']:.2%} "
+              f"(plain {ev['plain_success_rate']:.2%}), energy {ev['energy_mean']:.2f} ± {ev['energy_std']:.2f} "
+              f"actions/task, time {ev['time_mean']:.3f} ± {ev['time_std']:.3f} s/task")
+        return 0
+    if args.out.exists():
+        print(f"error: {args.out} exists; give another --out (a finished file is never replaced)", file=sys.stderr)
+        return 2
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    rows = demonstrations.generate(env, demonstrations.seed_key(config.seed), config.demo_tasks_per_goal,
+                                   config.demo_explore_share)
+    demonstrations.save(args.out, rows, env)
+    ends = int((rows.terminal > 0).sum())
+    print(f"wrote {args.out}: {rows.obs.shape[0]} rows from {ends} clean drives "
+          f"({config.demo_tasks_per_goal} tried per goal); use it with --demonstrations {args.out}")
     return 0
 
 
@@ -150,12 +195,21 @@ def build_parser() -> argparse.ArgumentParser:
     multihost.add_argument("--process-id", type=int, default=None, help="this process, 0..N-1 (implies --distributed)")
     train.set_defaults(handler=_train)
 
-    demo = sub.add_parser("demo", help="draw a rollout of a scripted or random policy to a PNG")
+    demo = sub.add_parser("demo", help="draw the map-aware planner (or a run's policy) driving to all 8 goals to a PNG")
     demo.add_argument("--out", default="runs/demo.png")
-    demo.add_argument("--seed", type=int, default=0)
-    demo.add_argument("--policy", choices=("scripted", "random"), default="scripted")
-    demo.add_argument("--steps", type=int, default=500)
+    demo.add_argument("--run", type=Path, default=None, help="a run folder: draw its policy instead of the planner")
+    demo.add_argument("--policy-file", default="policy_best.npz",
+                      help="the run's policy file (default: policy_best.npz, else policy.npz)")
+    demo.add_argument("--seed", type=int, default=0, help="start noise of the drives")
     demo.set_defaults(handler=_demo)
+
+    demos = sub.add_parser("demos", help="save the map-aware planner's demonstrations for a config's env, "
+                                         "or evaluate the planner (--evaluate)")
+    add_config_flags(demos)
+    demos.add_argument("--out", type=Path, default=Path("runs/demonstrations.npz"))
+    demos.add_argument("--evaluate", action="store_true",
+                       help="instead: the planner on the evaluation tasks (clean success, energy, time)")
+    demos.set_defaults(handler=_demos)
 
     for name, (_, help_text) in DELEGATED.items():
         sub.add_parser(name, help=help_text, add_help=False)

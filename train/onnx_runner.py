@@ -119,8 +119,9 @@ def main(argv=None) -> int:
     if jax_tasks is not None:
         rows.append(("jax", summarize_evaluation(jax_tasks, goals)))
     for name, s in rows:
-        print(f"{name:>4}: {s['tasks']} tasks, success {s['success_rate']:.2%}, energy {s['energy_mean']:.2f} "
-              f"actions/task, time {s['time_mean']:.3f} s/task (over solved tasks; nan when none is)")
+        print(f"{name:>4}: {s['tasks']} tasks, clean success {s['clean_success_rate']:.2%} (plain "
+              f"{s['plain_success_rate']:.2%}), energy {s['energy_mean']:.2f} actions/task, time {s['time_mean']:.3f} "
+              "s/task (over the clean successes; nan when none is)")
     if jax_tasks is None:
         return 0
     problems = compare(onnx_tasks, jax_tasks)

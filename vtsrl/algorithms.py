@@ -40,7 +40,7 @@ def env_config(config: Config, **overrides) -> LimoConfig:
         fixed_duration=config.fixed_duration, d_min=config.d_min, d_max=config.d_max,
         max_steps=config.max_episode_steps, progress=config.progress, progress_scale=config.progress_scale,
         distance=config.distance, geodesic_clearance=config.geodesic_clearance,
-        start_heading=config.start_heading, line_crossing=config.line_crossing,
+        start_heading=config.start_heading, line_crossing=config.line_crossing, line_check=config.line_check,
         random_start_fraction=config.random_start_fraction)
     values.update(overrides)
     return LimoConfig(**values)

@@ -39,7 +39,10 @@ class Config:
     distance: str = "geodesic"
     geodesic_clearance: float = 0.12  # m kept from the lines by the geodesic distance's paths
     start_heading: str = "facing_opening"
-    line_crossing: str = "continue"  # or "terminate" (see envs.limo.LimoConfig)
+    # "terminate": entering a region ends the episode with the charge, so a shortcut loses the
+    # goal's value (at gamma 0.95 a flat -30 is worth less than a few steps saved); "continue" is the paper's.
+    line_crossing: str = "terminate"
+    line_check: str = "chord_and_arc"  # which path of a move the line rules judge (envs.limo.LimoConfig)
     random_start_fraction: float = 0.3  # exploring starts in training (evaluation keeps the paper's start)
     # data collection and learning
     num_envs: int = 16
@@ -59,6 +62,16 @@ class Config:
     init_alpha: float = 0.12  # entropy temperature; target entropy is -dim(A)
     reward_scale: float = 1.0  # the learner optimises reward_scale * R (brax's reward_scaling)
     relabel_fraction: float = 0.5  # share of each batch relabeled with another goal (needs progress=delta)
+    # Demonstrations of the map-aware planner (vtsrl.planner) mixed into every batch, as in RLPD:
+    # this share of each batch's rows comes from them. 0: none.
+    demo_fraction: float = 0.5
+    demo_tasks_per_goal: int = 32  # planner drives generated per goal when no file is given
+    demo_explore_share: float = 0.5  # share of those drives from exploring starts (the rest: the paper's)
+    demonstrations: str = ""  # a file from `python -m train demos`; "": generate at start
+    critic_layer_norm: bool = True  # LayerNorm after every hidden layer of the critics (RLPD)
+    # "per_step": gamma per decision, as in the paper; "per_second": gamma per second of driving,
+    # gamma ** D per step, so every rate sees the same horizon in time
+    discount: str = "per_step"
     # Which critics the actor's gradient is taken against in an update: "updated" (the critics just
     # stepped, as in the paper's Algorithm 1) or "previous" (brax's order: the
     # critic, actor and temperature gradients are then independent, so XLA overlaps them; about 10 %
@@ -113,10 +126,14 @@ ADDED_LATER = {"actor_critics": "updated"}
 
 # Named sets of field values applied before the user's own: "paper" is the MOSEAC paper's literal
 # reward and networks (the default before issue 5, kept for the reproduction), "default" is Config().
+# "shortcut" is the default before clean success was the measure (it reaches every goal through
+# the enclosed regions).
+SHORTCUT = dict(line_crossing="continue", line_check="chord", demo_fraction=0.0, critic_layer_norm=False)
 PRESETS = {
     "default": {},
+    "shortcut": SHORTCUT,
     "paper": dict(progress="paper", distance="euclidean", geodesic_clearance=0.0, progress_shaping=0.0,
-                  relabel_fraction=0.0, random_start_fraction=0.0, hidden_sizes=(256, 256, 256)),
+                  relabel_fraction=0.0, random_start_fraction=0.0, hidden_sizes=(256, 256, 256), **SHORTCUT),
 }
 
 
@@ -144,6 +161,11 @@ def validate(c: Config) -> None:
         ("charges", c.charges in ("scaled", "flat"), "scaled | flat"),
         ("distance", c.distance in ("euclidean", "geodesic"), "euclidean | geodesic"),
         ("line_crossing", c.line_crossing in ("continue", "terminate"), "continue | terminate"),
+        ("line_check", c.line_check in ("chord", "chord_and_arc"), "chord | chord_and_arc"),
+        ("demo_fraction", 0.0 <= c.demo_fraction < 1.0, "[0, 1)"),
+        ("demo_tasks_per_goal", c.demo_tasks_per_goal >= 1, ">= 1"),
+        ("demo_explore_share", 0.0 <= c.demo_explore_share <= 1.0, "[0, 1]"),
+        ("discount", c.discount in ("per_step", "per_second"), "per_step | per_second"),
         ("start_heading", c.start_heading in ("facing_opening", "uniform"), "facing_opening | uniform"),
         ("progress_scale", c.progress_scale > 0, "> 0"),
         ("random_start_fraction", 0.0 <= c.random_start_fraction <= 1.0, "[0, 1]"),

@@ -27,7 +27,7 @@ from envs.limo.env import POSITION_SCALE
 from vtsrl.algorithms import env_config, learner_reward
 from vtsrl.config import Config, HParams
 from vtsrl.networks import sample_action
-from vtsrl.replay import ReplayBuffer, Transition, add_batch, buffer_capacity, init_replay, sample
+from vtsrl.replay import ReplayBuffer, Transition, add_batch, buffer_capacity, init_replay, sample, sample_rows
 from vtsrl.sac import SAC, SACState, init_sac, make_sac, update
 from vtsrl.scheduler import SchedulerState, init_scheduler, update_scheduler
 
@@ -38,6 +38,7 @@ class EpisodeTracker:
 
     task_return: jnp.ndarray  # (num_envs,)
     steps: jnp.ndarray  # (num_envs,)
+    line_steps: jnp.ndarray  # (num_envs,) steps that touched a line or a region
 
 
 @struct.dataclass
@@ -47,12 +48,13 @@ class TrainState:
     scheduler: SchedulerState
     env_state: object  # brax State, batched over envs
     episodes: EpisodeTracker
+    demos: Transition  # the planner's clean drives (fixed rows; one dummy row when demo_fraction is 0)
     key: jnp.ndarray
     iteration: jnp.ndarray  # int32: iterations done (one step of every env each)
     updates: jnp.ndarray  # int32: gradient updates done
 
 
-CHUNK_METRICS = ("episodes", "successes", "episode_task_return", "episode_steps", "episode_time",
+CHUNK_METRICS = ("episodes", "successes", "clean_successes", "episode_task_return", "episode_steps", "episode_time",
                  "out_of_map", "line_steps", "task_reward", "shaped_reward", "duration")
 UPDATE_METRICS = ("critic_loss", "actor_loss", "alpha_loss", "q_mean", "entropy", "alpha")
 
@@ -65,6 +67,7 @@ class Learner(NamedTuple):
     run_chunk: Callable  # (state, hp, learn: static bool) -> (state, chunk metrics); not jitted
     warmup_iterations: int  # iterations of uniform random actions before learning
     total_iterations: int  # warmup + whole chunks covering config.total_steps
+    draw_batch: Callable = None  # (state, key, hp) -> the batch one update would learn from (one device)
     devices: int = 1  # devices the envs and replay are split over
     mesh: Mesh | None = None  # the one-axis mesh (axis DEVICE_AXIS) when devices > 1
 
@@ -96,7 +99,30 @@ def state_specs() -> TrainState:
     devices, everything else replicated."""
     split, same = P(DEVICE_AXIS), P()
     return TrainState(sac=same, replay=ReplayBuffer(data=split, insert_at=same, size=same), scheduler=same,
-                      env_state=split, episodes=split, key=same, iteration=same, updates=same)
+                      env_state=split, episodes=split, demos=same, key=same, iteration=same, updates=same)
+
+
+def demonstration_rows(config: Config, env: LimoEnv) -> Transition:
+    """The demonstration rows a learner of `config` mixes in: from config.demonstrations (checked to
+    fit the env) or generated from the planner, seeded by config.seed; one zero row when unused."""
+    from vtsrl import demonstrations
+
+    if config.demo_fraction > 0 and config.demonstrations:
+        return demonstrations.load(config.demonstrations, env)
+    if config.demo_fraction > 0:
+        rows = demonstrations.generate(env, demonstrations.seed_key(config.seed), config.demo_tasks_per_goal,
+                                       config.demo_explore_share)
+        if jax.tree.leaves(rows)[0].shape[0] == 0:
+            raise ValueError("the planner finished no demonstration cleanly in this env; set demo_fraction to 0")
+        return rows
+    return jax.tree.map(lambda x: np.zeros((1,) + x.shape, np.float32), _example_row(env))
+
+
+def _example_row(env: LimoEnv) -> Transition:
+    z = jnp.zeros(())
+    return Transition(obs=jnp.zeros((env.observation_size,)), action=jnp.zeros((env.action_size,)), reward=z,
+                      task_reward=z, duration=z, next_obs=jnp.zeros((env.observation_size,)), terminal=z,
+                      out_of_map=z, on_line=z, progress=z, charge=z)
 
 
 def make_learner(config: Config, env: LimoEnv | None = None) -> Learner:
@@ -135,21 +161,37 @@ def make_learner(config: Config, env: LimoEnv | None = None) -> Learner:
     def pmean(tree):
         return tree if axis is None else jax.lax.pmean(tree, axis)
 
+    demo_rows = jax.tree.map(np.asarray, demonstration_rows(config, env))
+    demo_batch = int(round(config.demo_fraction * local_batch))
+    online_batch = local_batch - demo_batch
+
     def init(key, hp: HParams) -> TrainState:
         k_sac, k_env, k_run = jax.random.split(key, 3)
         # every device draws all envs' starts and keeps its own: the same envs whatever the device count
         env_state = jax.vmap(env.reset)(local_rows(jax.random.split(k_env, n)))
-        example = Transition(
-            obs=jnp.zeros((obs_size,)), action=jnp.zeros((action_size,)), reward=jnp.zeros(()),
-            task_reward=jnp.zeros(()), duration=jnp.zeros(()), next_obs=jnp.zeros((obs_size,)),
-            terminal=jnp.zeros(()), out_of_map=jnp.zeros(()), on_line=jnp.zeros(()))
+        example = _example_row(env)
         zero_i = jnp.zeros((), jnp.int32)
         return TrainState(
             sac=init_sac(sac, k_sac, obs_size, action_size, hp), replay=init_replay(example, local_capacity),
             # the scheduler is replicated, over all envs: it sees every episode as on one device
             scheduler=init_scheduler(n, config.k_update, hp.init_alpha_m), env_state=env_state,
-            episodes=EpisodeTracker(task_return=jnp.zeros((local_n,)), steps=jnp.zeros((local_n,))),
-            key=k_run, iteration=zero_i, updates=zero_i)
+            episodes=EpisodeTracker(task_return=jnp.zeros((local_n,)), steps=jnp.zeros((local_n,)),
+                                    line_steps=jnp.zeros((local_n,))),
+            demos=jax.tree.map(jnp.asarray, demo_rows), key=k_run, iteration=zero_i, updates=zero_i)
+
+    def draw_batch(state: TrainState, replay: ReplayBuffer, key, hp: HParams) -> Transition:
+        """online_batch replay rows and demo_batch demonstration rows, every row's reward computed
+        now from its R_t, progress, charge and duration with the current scheduler, then a share
+        of the whole batch relabeled with other goals."""
+        batch = sample(replay, device_key(jax.random.fold_in(key, 0)), online_batch)
+        if demo_batch:
+            demos = sample_rows(state.demos, device_key(jax.random.fold_in(key, 3)), demo_batch)
+            batch = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), batch, demos)
+        batch = batch.replace(reward=learner_reward(config, batch.task_reward, batch.progress, batch.charge,
+                                                    batch.duration, state.scheduler, hp))
+        if config.relabel_fraction > 0:
+            batch = relabel_goals(batch, device_key(jax.random.fold_in(key, 2)), state.scheduler, hp)
+        return batch
 
     def relabel_goals(batch: Transition, key, scheduler, hp: HParams) -> Transition:
         """Give a share of the batch another of the env's goals, with the task reward recomputed
@@ -161,7 +203,7 @@ def make_learner(config: Config, env: LimoEnv | None = None) -> Learner:
         p1 = batch.next_obs[:, 0:2] * POSITION_SCALE
         task_reward, terminated, progress = jax.vmap(env.relabeled_task_reward)(
             p0, p1, goal_index, batch.out_of_map > 0, batch.on_line > 0)
-        charge = env.charge(batch.out_of_map > 0, batch.on_line > 0)
+        charge = batch.charge
         reward = learner_reward(config, task_reward, progress, charge, batch.duration, scheduler, hp)
         goal_obs = jnp.asarray(env.goals)[goal_index] / POSITION_SCALE
         swap = lambda new, old: jnp.where(pick[:, None], new, old)
@@ -169,6 +211,7 @@ def make_learner(config: Config, env: LimoEnv | None = None) -> Learner:
             obs=batch.obs.at[:, 2:4].set(swap(goal_obs, batch.obs[:, 2:4])),
             next_obs=batch.next_obs.at[:, 2:4].set(swap(goal_obs, batch.next_obs[:, 2:4])),
             reward=jnp.where(pick, reward, batch.reward), task_reward=jnp.where(pick, task_reward, batch.task_reward),
+            progress=jnp.where(pick, progress, batch.progress),
             terminal=jnp.where(pick, terminated.astype(jnp.float32), batch.terminal))
 
     def iteration(state: TrainState, hp: HParams, learn: bool):
@@ -187,14 +230,13 @@ def make_learner(config: Config, env: LimoEnv | None = None) -> Learner:
             obs=obs, action=action, reward=reward, task_reward=task_reward, duration=duration,
             next_obs=env_state.info["final_obs"], terminal=env_state.info["terminated"],
             out_of_map=env_state.metrics["out_of_map"],
-            on_line=jnp.maximum(env_state.metrics["in_region"], env_state.metrics["crossed_line"])))
+            on_line=jnp.maximum(env_state.metrics["in_region"], env_state.metrics["crossed_line"]),
+            progress=env_state.metrics["progress"], charge=env_state.metrics["charge"]))
 
         sac_state, update_metrics = state.sac, {name: jnp.zeros(()) for name in UPDATE_METRICS}
         if learn:
             def one_update(s, k):
-                batch = sample(replay, device_key(jax.random.fold_in(k, 0)), local_batch)
-                if config.relabel_fraction > 0:
-                    batch = relabel_goals(batch, device_key(jax.random.fold_in(k, 2)), state.scheduler, hp)
+                batch = draw_batch(state, replay, k, hp)
                 return update(sac, s, batch, device_key(jax.random.fold_in(k, 1)), hp, axis_name=axis)
 
             sac_state, per_update = jax.lax.scan(
@@ -210,17 +252,20 @@ def make_learner(config: Config, env: LimoEnv | None = None) -> Learner:
         task_return = state.episodes.task_return + task_reward
         steps = state.episodes.steps + 1.0
         m = env_state.metrics
+        line_steps = state.episodes.line_steps + jnp.maximum(m["in_region"], m["crossed_line"])
         f = done.astype(jnp.float32)
         chunk_metrics = {
             "episodes": jnp.sum(f), "successes": jnp.sum(m["success"]),
+            "clean_successes": jnp.sum(m["success"] * (line_steps == 0)),
             "episode_task_return": jnp.sum(f * task_return), "episode_steps": jnp.sum(f * steps),
             "episode_time": jnp.sum(f * m["episode_time"]), "out_of_map": jnp.sum(m["out_of_map"]),
             "line_steps": jnp.sum(jnp.maximum(m["in_region"], m["crossed_line"])),
             "task_reward": jnp.sum(task_reward), "shaped_reward": jnp.sum(reward), "duration": jnp.sum(duration),
             **update_metrics}
-        new_state = TrainState(
+        new_state = state.replace(
             sac=sac_state, replay=replay, scheduler=scheduler, env_state=env_state,
-            episodes=EpisodeTracker(task_return=jnp.where(done, 0.0, task_return), steps=jnp.where(done, 0.0, steps)),
+            episodes=EpisodeTracker(task_return=jnp.where(done, 0.0, task_return), steps=jnp.where(done, 0.0, steps),
+                                    line_steps=jnp.where(done, 0.0, line_steps)),
             key=key, iteration=state.iteration + 1,
             updates=state.updates + (config.updates_per_iteration if learn else 0))
         return new_state, chunk_metrics
@@ -251,8 +296,9 @@ def make_learner(config: Config, env: LimoEnv | None = None) -> Learner:
     # Rounded up to whole chunks, so every chunk runs the one compiled program.
     chunks = math.ceil(max(0, math.ceil(config.total_steps / n) - warmup) / config.chunk_iterations)
     total = warmup + chunks * config.chunk_iterations
-    return Learner(config=config, env=env, sac=sac, init=init, run_chunk=run_chunk,
-                   warmup_iterations=warmup, total_iterations=total, devices=devices, mesh=mesh)
+    return Learner(config=config, env=env, sac=sac, init=init, run_chunk=run_chunk, warmup_iterations=warmup,
+                   total_iterations=total, draw_batch=lambda state, key, hp: draw_batch(state, state.replay, key, hp),
+                   devices=devices, mesh=mesh)
 
 
 def summarize_chunk(metrics: dict, num_envs: int) -> dict:
@@ -262,6 +308,7 @@ def summarize_chunk(metrics: dict, num_envs: int) -> dict:
     env_steps = m["iterations"] * num_envs
     out = {
         "episodes": m["episodes"],
+        "train_clean_success": m["clean_successes"] / episodes if m["episodes"] else float("nan"),
         "train_success": m["successes"] / episodes if m["episodes"] else float("nan"),
         "train_return": m["episode_task_return"] / episodes if m["episodes"] else float("nan"),
         "train_episode_steps": m["episode_steps"] / episodes if m["episodes"] else float("nan"),

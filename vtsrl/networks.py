@@ -17,11 +17,15 @@ _LOG_2 = 0.6931471805599453
 class MLP(nn.Module):
     hidden_sizes: Sequence[int]
     out_size: int
+    layer_norm: bool = False  # LayerNorm before each hidden activation (keeps critics from diverging)
 
     @nn.compact
     def __call__(self, x):
         for size in self.hidden_sizes:
-            x = nn.relu(nn.Dense(size)(x))
+            x = nn.Dense(size)(x)
+            if self.layer_norm:
+                x = nn.LayerNorm()(x)
+            x = nn.relu(x)
         return nn.Dense(self.out_size)(x)
 
 
@@ -44,12 +48,13 @@ class TwinCritic(nn.Module):
     """(obs, action) -> (2,) independent Q estimates."""
 
     hidden_sizes: Sequence[int]
+    layer_norm: bool = False
 
     @nn.compact
     def __call__(self, obs, action):
         x = jnp.concatenate([obs, action], axis=-1)
-        q1 = MLP(self.hidden_sizes, 1)(x)[..., 0]
-        q2 = MLP(self.hidden_sizes, 1)(x)[..., 0]
+        q1 = MLP(self.hidden_sizes, 1, self.layer_norm)(x)[..., 0]
+        q2 = MLP(self.hidden_sizes, 1, self.layer_norm)(x)[..., 0]
         return jnp.stack([q1, q2], axis=-1)
 
 

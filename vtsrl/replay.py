@@ -14,13 +14,17 @@ from flax import struct
 class Transition:
     obs: jnp.ndarray
     action: jnp.ndarray
-    reward: jnp.ndarray  # the algorithm's shaped reward, as received at collection time
-    task_reward: jnp.ndarray  # the env's R_t, kept for relabeling and analysis
+    # The learner's reward. Stored as received at collection time (for logs); the learner recomputes
+    # it from the fields below whenever a batch is drawn, with the scheduler of that moment.
+    reward: jnp.ndarray
+    task_reward: jnp.ndarray  # the env's R_t
     duration: jnp.ndarray
     next_obs: jnp.ndarray  # the observation the step ended on (before any auto-reset)
     terminal: jnp.ndarray  # 1.0 for a true termination; time limits are not terminal
     out_of_map: jnp.ndarray  # goal-independent outcome flags, kept so a goal can be relabeled
     on_line: jnp.ndarray
+    progress: jnp.ndarray  # d_prev - d in m toward the row's goal (the env's metrics["progress"])
+    charge: jnp.ndarray  # the line or boundary part of R_t (metrics["charge"])
 
 
 @struct.dataclass
@@ -54,5 +58,11 @@ def add_batch(buffer: ReplayBuffer, batch: Transition) -> ReplayBuffer:
 
 def sample(buffer: ReplayBuffer, key, batch_size: int) -> Transition:
     """Uniform over the filled rows (with replacement)."""
-    index = jax.random.randint(key, (batch_size,), 0, jnp.maximum(buffer.size, 1))
-    return jax.tree.map(lambda x: x[index], buffer.data)
+    return sample_rows(buffer.data, key, batch_size, buffer.size)
+
+
+def sample_rows(rows: Transition, key, batch_size: int, size=None) -> Transition:
+    """Uniform over the first `size` rows (all when None), with replacement."""
+    count = jax.tree.leaves(rows)[0].shape[0] if size is None else jnp.maximum(size, 1)
+    index = jax.random.randint(key, (batch_size,), 0, count)
+    return jax.tree.map(lambda x: x[index], rows)

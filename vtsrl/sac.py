@@ -37,6 +37,7 @@ class SAC(NamedTuple):
     alpha_optimizer: optax.GradientTransformation
     target_entropy: float
     actor_against_previous_critics: bool = False  # Config.actor_critics == "previous"
+    discount_per_second: bool = False  # Config.discount == "per_second": gamma ** D per step
 
 
 def make_sac(config: Config) -> SAC:
@@ -44,10 +45,11 @@ def make_sac(config: Config) -> SAC:
     adam = optax.inject_hyperparams(optax.adam)
     return SAC(
         actor=Actor(config.hidden_sizes, config.action_size),
-        critic=TwinCritic(config.hidden_sizes),
+        critic=TwinCritic(config.hidden_sizes, config.critic_layer_norm),
         actor_optimizer=adam(learning_rate=0.0), critic_optimizer=adam(learning_rate=0.0),
         alpha_optimizer=adam(learning_rate=0.0), target_entropy=-float(config.action_size),
-        actor_against_previous_critics=config.actor_critics == "previous")
+        actor_against_previous_critics=config.actor_critics == "previous",
+        discount_per_second=config.discount == "per_second")
 
 
 def _with_lr(opt_state, lr):
@@ -77,7 +79,8 @@ def critic_loss(critic_params, sac: SAC, state: SACState, batch: Transition, key
     alpha = jnp.exp(state.log_alpha)
     # terminal is 0 for time limits, so truncated episodes bootstrap
     # reward_scale multiplies the algorithm's reward here only: the scheduler and logs see R itself
-    target = reward_scale * batch.reward + gamma * (1.0 - batch.terminal) * (next_q - alpha * next_log_prob)
+    discount = gamma ** batch.duration if sac.discount_per_second else gamma
+    target = reward_scale * batch.reward + discount * (1.0 - batch.terminal) * (next_q - alpha * next_log_prob)
     q = sac.critic.apply(critic_params, batch.obs, batch.action)
     error = q - jax.lax.stop_gradient(target)[:, None]
     return 0.5 * jnp.mean(jnp.sum(error**2, axis=-1)), jnp.mean(q)

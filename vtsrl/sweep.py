@@ -333,7 +333,7 @@ def run_sweep(config: Config, sweep: Sweep, run_dir: Optional[Path] = None, resu
                         bar.update(config.chunk_iterations * n * len(members))
                         postfix = {"group": f"{group + 1}/{groups}"}
                         if per_task is not None:
-                            postfix["eval_success"] = f"{np.mean([r['eval_success'] for r in rows]):.2f}"
+                            postfix["eval_clean"] = f"{np.mean([r['eval_clean_success'] for r in rows]):.2f}"
                         bar.set_postfix(postfix, refresh=False)
                 checkpoint.save(ckpt_dir, step_of(group, int(state.iteration[0])), state, config, progs.learner.devices)
                 states.append(state)
@@ -357,7 +357,10 @@ def run_sweep(config: Config, sweep: Sweep, run_dir: Optional[Path] = None, resu
         evaluations = [json.loads((run_dir / "evals" / f"run-{r:03d}.json").read_text()) for r in range(len(configs))]
         table = summary_table(sweep, evaluations)
         best = best_value(sweep, table)
-        write_report(run_dir, sweep, config, table, best, read_rows(metrics_path))
+        from vtsrl.planner import evaluate_planner
+
+        planner = evaluate_planner(progs.learner.env, config.eval_seed, config.eval_tasks)
+        write_report(run_dir, sweep, config, table, best, read_rows(metrics_path), planner)
     return SweepResult(run_dir=run_dir, sweep=sweep, states=states, evaluations=evaluations, table=table, best=best,
                        memory=memory, interrupted=interrupted, wall_seconds=time.perf_counter() - started)
 
@@ -398,7 +401,8 @@ def _write_final(run_dir, sweep, members, state, per_task, learner) -> None:
         save_policy(run_dir / "policies" / f"run-{r:03d}.npz", learner, _run(state.sac.actor_params, j))
 
 
-_TABLE = (("success", "success_rate"), ("energy", "energy_mean"), ("time", "time_mean"), ("alpha_m", "alpha_m"))
+_TABLE = (("clean_success", "clean_success_rate"), ("energy", "energy_mean"), ("time", "time_mean"),
+          ("plain_success", "plain_success_rate"), ("alpha_m", "alpha_m"))
 
 
 def _mean_std(x) -> tuple:
@@ -414,7 +418,8 @@ def _fmt(x: float, digits: int) -> str:
 
 
 def summary_table(sweep: Sweep, evaluations: list) -> list:
-    """Per value: success, energy, time and final alpha_m as mean and std (ddof 1) over seeds."""
+    """Per value: clean success, energy and time (over clean tasks), plain success and final alpha_m
+    as mean and std (ddof 1) over seeds."""
     table = []
     for value in sweep.values:
         runs = [e for e in evaluations if e[sweep.field] == value]
@@ -426,11 +431,12 @@ def summary_table(sweep: Sweep, evaluations: list) -> list:
 
 
 def best_value(sweep: Sweep, table: list):
-    """Highest mean success, then lowest mean energy (none, NaN, counts as the highest)."""
-    return min(table, key=lambda row: (-row["success_mean"], np.nan_to_num(row["energy_mean"], nan=np.inf)))[sweep.field]
+    """Highest mean clean success, then lowest mean energy (none, NaN, counts as the highest)."""
+    return min(table, key=lambda row: (-row["clean_success_mean"], np.nan_to_num(row["energy_mean"], nan=np.inf)))[sweep.field]
 
 
-def write_report(run_dir: Path, sweep: Sweep, config: Config, table: list, best, rows: list) -> None:
+def write_report(run_dir: Path, sweep: Sweep, config: Config, table: list, best, rows: list,
+                 planner: dict | None = None) -> None:
     field = sweep.field
     columns = [field, "seeds"] + [f"{name}_{stat}" for name, _ in _TABLE for stat in ("mean", "std")]
     with open(run_dir / "results.csv", "w", newline="") as f:
@@ -441,18 +447,26 @@ def write_report(run_dir: Path, sweep: Sweep, config: Config, table: list, best,
     lines = [f"# {config.algo} sweep of {field}: {len(sweep.values)} values x {len(sweep.seeds)} seeds",
              "", f"{config.total_steps} env steps per run; evaluation on {config.eval_tasks} fixed tasks "
              f"(seed {config.eval_seed}); mean ± std over seeds {list(sweep.seeds)}.", "",
-             f"| {field} | seeds | success | energy (actions/task) | time (s/task) | final alpha_m |",
-             "|---|---|---|---|---|---|"]
+             f"| {field} | seeds | clean success | energy (actions/clean task) | time (s/clean task) | "
+             "plain success | final alpha_m |",
+             "|---|---|---|---|---|---|---|"]
     for row in table:
         mark = " **best**" if row[field] == best else ""
         lines.append(f"| {format_value(row[field])}{mark} | {row['seeds']} | "
-                     f"{_fmt(row['success_mean'], 3)} ± {_fmt(row['success_std'], 3)} | "
+                     f"{_fmt(row['clean_success_mean'], 3)} ± {_fmt(row['clean_success_std'], 3)} | "
                      f"{_fmt(row['energy_mean'], 2)} ± {_fmt(row['energy_std'], 2)} | "
                      f"{_fmt(row['time_mean'], 3)} ± {_fmt(row['time_std'], 3)} | "
+                     f"{_fmt(row['plain_success_mean'], 3)} ± {_fmt(row['plain_success_std'], 3)} | "
                      f"{_fmt(row['alpha_m_mean'], 4)} ± {_fmt(row['alpha_m_std'], 4)} |")
-    lines += ["", f"best {field}: {format_value(best)} (success {best_row['success_mean']:.3f}, "
-              f"energy {_fmt(best_row['energy_mean'], 2)}; highest success, then lowest energy; energy and "
-              "time over solved tasks, – where none)", ""]
+    if planner is not None:
+        lines.append(f"| map-aware planner (baseline) | – | {planner['clean_success_rate']:.3f} | "
+                     f"{_fmt(planner['energy_mean'], 2)} ± {_fmt(planner['energy_std'], 2)} | "
+                     f"{_fmt(planner['time_mean'], 3)} ± {_fmt(planner['time_std'], 3)} | "
+                     f"{planner['plain_success_rate']:.3f} | – |")
+    lines += ["", f"best {field}: {format_value(best)} (clean success {best_row['clean_success_mean']:.3f}, "
+              f"energy {_fmt(best_row['energy_mean'], 2)}; highest clean success, then lowest energy; energy "
+              "and time over the clean successes, – where none; clean: goal reached with no line, region "
+              "or boundary touched on any move's chord or arc)", ""]
     (run_dir / "results.md").write_text("\n".join(lines))
     checkpoint.write_json_atomic(run_dir / "summary.json", {**sweep.to_dict(), "best": best, "table": table})
     plot_learning_curves(run_dir / "learning_curves.png", sweep, rows)
@@ -483,7 +497,7 @@ def _figure(panels: int):
 
 
 def plot_learning_curves(path: Path, sweep: Sweep, rows: list) -> None:
-    keys = (("train_return", "training return per episode"), ("eval_success", "evaluation success"))
+    keys = (("train_return", "training return per episode"), ("eval_clean_success", "evaluation clean success"))
     fig, axes = _figure(len(keys))
     for ax, (key, title) in zip(axes, keys):
         for value in sweep.values:
@@ -507,7 +521,7 @@ def _x_axis(values: tuple):
 
 def plot_final(path: Path, sweep: Sweep, table: list) -> None:
     x, log, labels = _x_axis(sweep.values)
-    panels = (("success", "final evaluation success"), ("energy", "final energy (actions/task)"),
+    panels = (("clean_success", "final evaluation clean success"), ("energy", "final energy (actions/task)"),
               ("time", "final time (s/task)"))
     fig, axes = _figure(len(panels))
     for ax, (name, title) in zip(axes, panels):

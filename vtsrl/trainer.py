@@ -63,9 +63,19 @@ def save_policy(path: Path, learner: Learner, actor_params) -> None:
 
 def evaluation_row(evaluation: dict) -> dict:
     """The numbers of a summarized evaluation that a metrics row carries (shared with sweeps)."""
-    return {"eval_success": evaluation["success_rate"], "eval_min_goal_success": evaluation["min_goal_success"],
-            "eval_return": evaluation["return_mean"], "eval_energy": evaluation["energy_mean"],
-            "eval_time": evaluation["time_mean"], "eval_line_task_share": evaluation.get("line_task_share")}
+    return {"eval_clean_success": evaluation["clean_success_rate"],
+            "eval_clean_min_goal_success": evaluation["clean_min_goal_success"],
+            "eval_energy": evaluation["energy_mean"], "eval_time": evaluation["time_mean"],
+            "eval_chord_clean_success": evaluation["chord_clean_success_rate"],
+            "eval_plain_success": evaluation["plain_success_rate"],
+            "eval_plain_min_goal_success": evaluation["plain_min_goal_success"],
+            "eval_return": evaluation["return_mean"], "eval_line_task_share": evaluation.get("line_task_share")}
+
+
+def reached_target(row: dict, target_success: float, target_min_goal: float) -> bool:
+    """An evaluation row at or above the clean-success target, overall and for every goal."""
+    return ("eval_clean_success" in row and row["eval_clean_success"] >= target_success
+            and row["eval_clean_min_goal_success"] >= target_min_goal)
 
 
 class _Logger:
@@ -108,8 +118,9 @@ def train(config: Config, run_dir: Optional[Path] = None, resume: bool = False, 
           tensorboard: bool = True, max_seconds: Optional[float] = None,
           target_success: Optional[float] = None, target_min_goal: float = 0.75) -> RunResult:
     """Train to config.total_steps (or until max_seconds of wall-clock, or until an evaluation reaches
-    target_success with every goal >= target_min_goal), evaluating and checkpointing. The best
-    evaluated policy so far is kept as policy_best.npz beside the final policy.npz."""
+    target_success clean success with every goal >= target_min_goal), evaluating and checkpointing.
+    The best evaluated policy so far (by clean success, then its worst goal) is kept as
+    policy_best.npz beside the final policy.npz."""
     started = time.perf_counter()
     run_dir = Path(run_dir) if run_dir else default_run_dir(config)
     ckpt_dir = run_dir / "checkpoints"
@@ -168,7 +179,7 @@ def train(config: Config, run_dir: Optional[Path] = None, resume: bool = False, 
                     row.update(evaluation_row(evaluation))
                     if lead:
                         checkpoint.write_json_atomic(run_dir / "eval.json", {**evaluation, "env_steps": row["env_steps"]})
-                    score = (evaluation["success_rate"], evaluation["min_goal_success"])
+                    score = (evaluation["clean_success_rate"], evaluation["clean_min_goal_success"])
                     if lead and (best is None or score > best):
                         best = score
                         save_policy(run_dir / "policy_best.npz", learner, state.sac.actor_params)
@@ -182,11 +193,11 @@ def train(config: Config, run_dir: Optional[Path] = None, resume: bool = False, 
                     bar.update(int(metrics["iterations"]) * n)
                     bar.set_postfix({
                         "steps/s": f"{row['env_steps_per_second']:.0f}",
-                        "success": f"{row.get('eval_success', row['train_success']):.2f}",
+                        "clean": f"{row['eval_clean_success']:.2f}" if "eval_clean_success" in row else "-",
+                        "train_clean": f"{row['train_clean_success']:.2f}",
                         "return": f"{row['train_return']:.1f}", "alpha_m": f"{row['alpha_m']:.4f}",
                         "alpha_eps": f"{row['alpha_eps']:.4f}"}, refresh=False)
-                if (target_success is not None and "eval_success" in row and row["eval_success"] >= target_success
-                        and row["eval_min_goal_success"] >= target_min_goal):
+                if target_success is not None and reached_target(row, target_success, target_min_goal):
                     break
         except KeyboardInterrupt:
             interrupted = True

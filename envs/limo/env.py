@@ -62,6 +62,13 @@ class LimoConfig:
     # "continue": the paper's order (a line charge, the episode goes on); "terminate": crossing into
     # a region also ends the episode, as leaving the map does, so a success never cuts through one.
     line_crossing: str = "continue"
+    # Which path of a move the line and boundary rules judge: "chord" (p0 -> p1, the straight move of
+    # the paper's kinematics) or "chord_and_arc" (also the arc a robot holding the steering for the
+    # whole duration drives, sampled at ARC_POINTS points: a long step can clip a corner the chord
+    # misses). The arc's own verdict is always in metrics["arc_on_line"] / ["arc_out_of_map"] when
+    # judge_arc is set, so an evaluation can report both.
+    line_check: str = "chord"
+    judge_arc: bool = False  # compute the arc's verdict into metrics even when line_check="chord"
     goals: Optional[tuple] = None  # ((x, y), ...) to replace the map's 8 goals (easy variants, tests)
     # Share of resets that start anywhere in free space with any heading ("exploring starts", a
     # training curriculum); the rest, and every evaluation task, start at the paper's start.
@@ -82,6 +89,8 @@ class LimoConfig:
                  "'continue' or 'terminate'")
         _require(self.start_heading in ("facing_opening", "uniform"), "start_heading", self.start_heading,
                  "'facing_opening' or 'uniform'")
+        _require(self.line_check in ("chord", "chord_and_arc"), "line_check", self.line_check,
+                 "'chord' or 'chord_and_arc'")
         _require(self.d_min > 0, "d_min", self.d_min, "> 0")
         _require(self.d_max > self.d_min, "d_max", self.d_max, f"> d_min ({self.d_min})")
         _require(self.fixed_duration is None or self.fixed_duration > 0, "fixed_duration",
@@ -126,8 +135,11 @@ class LimoState:
 
 # "progress" is d_prev - d in meters (per `distance`) whatever R_t contains, and "charge" the line or
 # boundary part of R_t (0 on other steps): a learner may shape with the one and re-weight the other.
+# "arc_on_line" / "arc_out_of_map": the same rules judged along the driven arc (0 unless the config
+# judges arcs).
 METRIC_NAMES = ("duration", "success", "in_region", "crossed_line", "out_of_map", "episode_time",
-                "episode_steps", "goal_index", "progress", "charge")
+                "episode_steps", "goal_index", "progress", "charge", "arc_on_line", "arc_out_of_map")
+ARC_POINTS = 8  # points sampled along a move's arc, its end included
 
 
 class LimoEnv(Env):
@@ -171,6 +183,11 @@ class LimoEnv(Env):
         return np.asarray(self._goals)
 
     @property
+    def geodesic_field(self):
+        """The goals' geodesic distance field (None unless distance="geodesic")."""
+        return self._geodesic
+
+    @property
     def backend(self) -> str:
         return "jax"
 
@@ -208,11 +225,13 @@ class LimoEnv(Env):
         valid = jnp.concatenate([limo.history_valid[1:], jnp.ones((1,), bool)])
         mu_k, power = self.dynamics(window, valid)
         pose = ackermann_step(limo.pose, duration, v_target, delta, mu_k, power)
+        turn = pose.theta - limo.pose.theta
         pose = pose.replace(theta=_wrap_angle(pose.theta))
 
         p0 = jnp.stack([limo.pose.x, limo.pose.y])
         p1 = jnp.stack([pose.x, pose.y])
-        out_of_map, crossed_line, in_region = self.move_events(p0, p1)
+        out_of_map, crossed_line, in_region, arc_out, arc_line = self.judged_events(
+            p0, p1, limo.pose.theta, pose.v * duration, turn)
         distance = self._distance(limo.goal_index, limo.goal, p1)
         reached = jnp.linalg.norm(p1 - limo.goal) <= cfg.goal_radius
         delta_progress = limo.last_distance - distance
@@ -235,7 +254,7 @@ class LimoEnv(Env):
             "duration": duration, "success": f32(success), "in_region": f32(in_region),
             "crossed_line": f32(crossed_line), "out_of_map": f32(out_of_map), "episode_time": moved.elapsed,
             "episode_steps": f32(steps), "goal_index": f32(limo.goal_index), "progress": delta_progress,
-            "charge": self.charge(out_of_map, on_line),
+            "charge": self.charge(out_of_map, on_line), "arc_on_line": f32(arc_line), "arc_out_of_map": f32(arc_out),
         }
         if cfg.auto_reset:
             next_limo = jax.tree.map(lambda a, b: jnp.where(done, a, b), fresh, moved)
@@ -256,6 +275,27 @@ class LimoEnv(Env):
         crossed_line = jnp.any(geometry.segment_crossings(p0, p1, self._inner))
         in_region = jnp.any(geometry.inside_polygons(p1, self._inner, self._region_onehot))
         return out_of_map, crossed_line, in_region
+
+    def judged_events(self, p0, p1, theta0, length, turn):
+        """(out_of_map, crossed_line, in_region, arc_out_of_map, arc_on_line) of a move from p0 heading
+        theta0 to p1, driven along an arc of `length` m turning by `turn` rad, by the config's rules:
+        with line_check="chord_and_arc" the arc's touches count as the move's (arc_on_line in
+        crossed_line). The arc's own verdict is False unless the config judges arcs."""
+        cfg = self.config
+        out_of_map, crossed_line, in_region = self.move_events(p0, p1)
+        arc_out, arc_line = jnp.zeros((), bool), jnp.zeros((), bool)
+        if cfg.judge_arc or cfg.line_check == "chord_and_arc":
+            arc_out, arc_line = self.path_events(arc_points(p0, theta0, length, turn, ARC_POINTS))
+        if cfg.line_check == "chord_and_arc":
+            out_of_map, crossed_line = out_of_map | arc_out, crossed_line | arc_line
+        return out_of_map, crossed_line, in_region, arc_out, arc_line
+
+    def path_events(self, points):
+        """(out_of_map, on_line) of a path through `points` (K, 2), its first point the start: any of
+        its pieces crosses the boundary or a line, or any point lies outside the map or in a region."""
+        p0, p1 = points[:-1], points[1:]
+        out, line, region = jax.vmap(self.move_events)(p0, p1)
+        return jnp.any(out), jnp.any(line | region)
 
     def charge(self, out_of_map, on_line):
         """The goal-independent part of R_t: the boundary or line charge of a step, else 0."""
@@ -346,6 +386,17 @@ class LimoEnv(Env):
             limo.last_command,
             lidar.reshape(-1) / POSITION_SCALE,
         ]).astype(jnp.float32)
+
+
+def arc_points(p0, theta0, length, turn, count):
+    """(count + 1, 2): p0 and `count` points evenly spaced along the arc of constant curvature that
+    starts at p0 heading theta0, has signed length `length` and turns by `turn`: the path of a
+    robot holding its steering over the step. The chord form is exact and stable as turn -> 0:
+    after a fraction s the robot is s * length * sinc(s turn / 2) along heading theta0 + s turn / 2."""
+    s = jnp.linspace(0.0, 1.0, count + 1)
+    half = 0.5 * s * turn
+    reach = s * length * jnp.sinc(half / math.pi)  # jnp.sinc(x) = sin(pi x) / (pi x)
+    return p0[None] + reach[:, None] * jnp.stack([jnp.cos(theta0 + half), jnp.sin(theta0 + half)], axis=-1)
 
 
 def _split_uniform(key, n):

@@ -79,3 +79,37 @@ def render_rollout(
     os.makedirs(os.path.dirname(out_path) or ".", exist_ok=True)
     figure.savefig(out_path, dpi=dpi, format="png")  # no bbox_inches="tight": the size stays size_px
     return out_path
+
+
+def render_paths(out_path, paths, d_min: float, d_max: float, title: str, goals=map_data.GOALS, goal_radius: float = 0.2,
+                 dpi: int = 100) -> str:
+    """The map with several drives, each step coloured by its duration (long actions in the open,
+    short ones near lines); a goal drawn o when its drive was clean, x when not. paths: dicts of
+    xy (T+1, 2), durations (T,), goal (2,) and clean (bool)."""
+    from matplotlib import cm, colors
+    from matplotlib.collections import LineCollection
+
+    fig = Figure(figsize=(7.5, 6.5), layout="constrained")
+    FigureCanvasAgg(fig)
+    ax = fig.subplots()
+    ax.add_patch(Polygon(np.asarray(map_data.OUTER_POLYGON), closed=True, fill=False, edgecolor="black", lw=2))
+    for region in map_data.REGION_POLYGONS:
+        ax.add_patch(Polygon(np.asarray(region), closed=True, facecolor="#fff3c4", edgecolor=LINE_YELLOW, lw=2))
+    for g in np.asarray(goals):
+        ax.add_patch(Circle(g, goal_radius, fill=False, edgecolor="tab:gray", lw=0.8, ls="--"))
+    norm = colors.Normalize(d_min, d_max)
+    for p in paths:
+        xy = np.asarray(p["xy"], np.float64)
+        lc = LineCollection(np.stack([xy[:-1], xy[1:]], 1), cmap="viridis", norm=norm, linewidths=2.2)
+        lc.set_array(np.asarray(p["durations"]))
+        ax.add_collection(lc)
+        ax.plot(*xy[1:].T, ".", color="black", ms=3)
+        ax.plot(*p["goal"], "o" if p["clean"] else "x", color="tab:red", ms=9, mfc="none", mew=2)
+    fig.colorbar(cm.ScalarMappable(norm=norm, cmap="viridis"), ax=ax, label="duration of the action (s)")
+    ax.set_xlim(-VIEW_LIMIT, VIEW_LIMIT)
+    ax.set_ylim(-VIEW_LIMIT, VIEW_LIMIT)
+    ax.set_aspect("equal")
+    ax.set_title(title, fontsize=10)
+    os.makedirs(os.path.dirname(os.path.abspath(out_path)), exist_ok=True)
+    fig.savefig(out_path, dpi=dpi)
+    return str(out_path)

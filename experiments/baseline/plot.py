@@ -38,19 +38,19 @@ def main(argv=None) -> int:
         rows, config, final = load(run_dir)
         label = (f"{config['algo']}" + (f" {config['hz']:g} Hz" if config["algo"] == "sac" else "")
                  + f" s{config['seed']}")
-        evals = [r for r in rows if "eval_success" in r]
-        hit = next((r for r in evals if r["eval_success"] >= 0.9 and r["eval_min_goal_success"] >= 0.75), None)
+        evals = [r for r in rows if "eval_clean_success" in r]
+        hit = next((r for r in evals if r["eval_clean_success"] >= 0.9 and r["eval_clean_min_goal_success"] >= 0.75), None)
         reached = f"{hit['wall_seconds'] / 60:.1f}, {hit['env_steps']:,}" if hit else "not reached"
         color = f"C{i}"
-        axes[0, 0].plot([r["wall_seconds"] / 60 for r in evals], [r["eval_success"] for r in evals], color=color, label=label)
-        axes[0, 1].plot([r["env_steps"] for r in evals], [r["eval_success"] for r in evals], color=color, label=label)
+        axes[0, 0].plot([r["wall_seconds"] / 60 for r in evals], [r["eval_clean_success"] for r in evals], color=color, label=label)
+        axes[0, 1].plot([r["env_steps"] for r in evals], [r["eval_clean_success"] for r in evals], color=color, label=label)
         axes[1, 0].plot([r["wall_seconds"] / 60 for r in rows], [r["train_return"] for r in rows], color=color, alpha=0.8)
         axes[1, 1].plot([r["env_steps"] for r in rows], [r["train_return"] for r in rows], color=color, alpha=0.8)
         last = rows[-1]
-        solved = final["success_rate"] > 0
+        solved = final["clean_success_rate"] > 0
         lines.append(
             f"| `{run_dir}` | {label} | {last['wall_seconds'] / 60:.1f} | {last['env_steps']:,} | {last['updates']:,} | "
-            f"{reached} | {final['success_rate']:.2f} | {final['min_goal_success']:.2f} | "
+            f"{reached} | {final['clean_success_rate']:.2f} | {final['clean_min_goal_success']:.2f} | "
             + (f"{final['energy_mean']:.2f} ± {final['energy_std']:.2f}" if solved else "–"))
         lines[-1] += (f" | {final['time_mean']:.3f} ± {final['time_std']:.3f} | {final['return_mean']:.1f} |" if solved
                       else f" | – | {final['return_mean']:.1f} |")

@@ -65,7 +65,7 @@ def run_candidate(name: str, seed: int, minutes: float, algo: str, overrides: di
 def load_curves(run_dir: Path):
     from vtsrl.sweep import read_rows
 
-    return [r for r in read_rows(run_dir / "metrics.jsonl") if "eval_success" in r]
+    return [r for r in read_rows(run_dir / "metrics.jsonl") if "eval_clean_success" in r]
 
 
 def at_minutes(curve: list, minutes: float):
@@ -101,17 +101,17 @@ def report(out_dir: Path = HERE / "results", runs: Path = RUNS, horizon: float =
         if not finals:
             continue
         mean = lambda key: sum(f[key] for f in finals) / len(finals)
-        per_seed = ", ".join(f"{f['eval_success']:.2f}" for f in finals)
+        per_seed = ", ".join(f"{f['eval_clean_success']:.2f}" for f in finals)
         early_rows = [at_minutes(c, early) for _, c in runs if c]
-        at_early = ", ".join("-" if r is None else f"{r['eval_success']:.2f}" for r in early_rows)
-        bests = [max(c, key=lambda r: (r["eval_success"], r["eval_min_goal_success"])) for _, c in runs if c]
-        best = ", ".join(f"{b['eval_success']:.2f} ({b['wall_seconds'] / 60:.1f})" for b in bests)
+        at_early = ", ".join("-" if r is None else f"{r['eval_clean_success']:.2f}" for r in early_rows)
+        bests = [max(c, key=lambda r: (r["eval_clean_success"], r["eval_clean_min_goal_success"])) for _, c in runs if c]
+        best = ", ".join(f"{b['eval_clean_success']:.2f} ({b['wall_seconds'] / 60:.1f})" for b in bests)
         best_goal = ", ".join(f"{b['eval_min_goal_success']:.2f}" for b in bests)
         line_share = ", ".join(f"{f['line_step_fraction']:.2f}" for f in finals)
         lines.append(f"| {name} | {len(finals)} | {mean('wall_seconds') / 60:.1f} | {mean('env_steps'):,.0f} | "
                      f"{mean('updates'):,.0f} | {at_early} | {per_seed} | {best} | {best_goal} | {line_share} |")
         for i, (_, c) in enumerate(runs):
-            ax.plot([r["wall_seconds"] / 60 for r in c], [r["eval_success"] for r in c],
+            ax.plot([r["wall_seconds"] / 60 for r in c], [r["eval_clean_success"] for r in c],
                     color=f"C{list(groups).index(name) % 10}", alpha=0.8, label=name if i == 0 else None)
     ax.set_xlabel("wall-clock (min)")
     ax.set_ylabel("success on the 100 evaluation tasks")

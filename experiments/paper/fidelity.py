@@ -225,9 +225,10 @@ def _robot_world(env):
                             last_duration=f32(last_duration), last_command=f32(last_command))
         return env.observe(limo)
 
-    def events(p0, p1, goal):
-        # the env's own move predicates and R_t rules decide success and termination
-        out_of_map, crossed_line, in_region = env.move_events(p0, p1)
+    def events(p0, p1, goal, theta0, length, turn):
+        # the env's own move predicates (chord, and the driven arc where the env judges it) and R_t
+        # rules decide success and termination
+        out_of_map, crossed_line, in_region, _, _ = env.judged_events(p0, p1, theta0, length, turn)
         reached = jnp.linalg.norm(p1 - goal) <= env.config.goal_radius
         _, success, terminated = env.task_reward(out_of_map, crossed_line | in_region, reached, jnp.zeros(()))
         return success, terminated
@@ -269,7 +270,8 @@ def drive_robot(env, meta, act, keys, goals, robot=None, seed: int = 0) -> list:
         moved = robot_step(state, duration, v_cmd, delta, robot)
         moved["theta"] = np.mod(moved["theta"] + math.pi, 2 * math.pi) - math.pi
         p0, p1 = np.stack([state["x"], state["y"]], 1), np.stack([moved["x"], moved["y"]], 1)
-        won, terminated = (np.asarray(v) for v in events(p0, p1, goal_xy))
+        turn = np.mod(moved["theta"] - state["theta"] + math.pi, 2 * math.pi) - math.pi
+        won, terminated = (np.asarray(v) for v in events(p0, p1, goal_xy, state["theta"], moved["v"] * duration, turn))
         live = ~ended
         state = {k: np.where(live, moved[k], state[k]) for k in state}  # an ended task never moves again
         steps, time = steps + live, time + np.where(live, duration, 0.0)

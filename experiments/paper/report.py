@@ -42,9 +42,9 @@ def tables(arms: dict, labels: dict) -> tuple:
     lines = ["## Success on the 100 evaluation tasks", "",
              "| algorithm | seeds | success per seed | mean | min per-goal success (per seed) |", "|---|---|---|---|---|"]
     for arm, runs in arms.items():
-        rates = [r[1]["success_rate"] for r in runs]
+        rates = [r[1]["clean_success_rate"] for r in runs]
         data["success"][arm] = {"per_seed": rates, "seeds": [r[0] for r in runs],
-                                "min_goal": [r[1]["min_goal_success"] for r in runs]}
+                                "min_goal": [r[1]["clean_min_goal_success"] for r in runs]}
         lines.append(f"| {labels[arm]} | {len(runs)} | {', '.join(f'{x:.2f}' for x in rates)} | {np.mean(rates):.3f} | "
                      f"{', '.join(f'{g:.2f}' for g in data['success'][arm]['min_goal'])} |")
     lines += ["", "## Descriptives (solved tasks, all seeds pooled; paper: its one model per algorithm)", "",
@@ -102,7 +102,7 @@ def curves(rows: list, key: str):
 
 def best_seed(runs: list):
     """The (seed, evaluation, policy file, folder) of an arm's most successful seed (lowest seed on ties)."""
-    return max(runs, key=lambda r: (r[1]["success_rate"], -r[0]))
+    return max(runs, key=lambda r: (r[1]["clean_success_rate"], -r[0]))
 
 
 def plot_curves(path: Path, arm_metrics: dict, labels: dict, panels) -> None:
@@ -131,7 +131,8 @@ def plot_curves(path: Path, arm_metrics: dict, labels: dict, panels) -> None:
 
 
 def write_report(out: Path, arms: dict, budget: str, command: str, configs: dict, timing: dict) -> dict:
-    from experiments.learnability.trajectories import draw, rollouts
+    from envs.limo.render import render_paths
+    from experiments.learnability.trajectories import rollouts
     from experiments.paper.run import LABELS, TRAINING
 
     out.mkdir(parents=True, exist_ok=True)
@@ -144,7 +145,7 @@ def write_report(out: Path, arms: dict, budget: str, command: str, configs: dict
             arm_metrics.update({arm: [r for r in rows if r[field] == value] for value, arm in present})
     plot_curves(out / "learning_curves.png", arm_metrics, LABELS,
                 (("train_return", "average task return per episode"), ("train_episode_steps", "energy: actions per episode"),
-                 ("eval_success", "success on the 100 evaluation tasks")))
+                 ("eval_clean_success", "success on the 100 evaluation tasks")))
     pair = {a: m for a, m in arm_metrics.items() if a.startswith("moseac")}
     if pair:
         plot_curves(out / "moseac_alpha_max.png", pair, LABELS,
@@ -154,9 +155,10 @@ def write_report(out: Path, arms: dict, budget: str, command: str, configs: dict
     for arm, runs in arms.items():
         seed, evaluation, policy, folder = best_seed(runs)
         config, paths = rollouts(folder, policy)
-        solved = sum(p["success"] for p in paths)
-        draw(config, paths, out / f"trajectories-{arm}.png",
-             f"{LABELS[arm]} (seed {seed}, its best): {solved}/8 goals, {sum(len(p['durations']) for p in paths)} actions")
+        clean = sum(p["clean"] for p in paths)
+        render_paths(out / f"trajectories-{arm}.png", paths, config.d_min, config.d_max,
+                     f"{LABELS[arm]} (seed {seed}, its best): {clean}/8 goals clean, "
+                     f"{sum(len(p['durations']) for p in paths)} actions")
         figures.append(f"trajectories-{arm}.png")
     robot = []
     if "moseac" in arms:  # the paper's sim-to-real and onboard-compute figures, for MOSEAC's best seed

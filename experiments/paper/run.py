@@ -18,6 +18,8 @@ import sys
 import time
 from pathlib import Path
 
+from vtsrl.evaluation import task_outcomes
+
 HERE = Path(__file__).parent
 
 # (sweep folder, algo, config overrides, swept field, its values -> arm names)
@@ -109,6 +111,10 @@ def arm_runs(runs_root: Path) -> dict:
             continue
         for path in sorted((folder / "evals").glob("run-*.json")):
             evaluation = json.loads(path.read_text())
+            # the tables describe and pair clean successes (the task the paper counts as done)
+            per_task = evaluation["per_task"]
+            per_task["plain_success"] = per_task["success"]
+            per_task["success"] = task_outcomes(per_task)["clean"].astype(float).tolist()
             arm = dict((v, a) for v, a in values)[evaluation[field]]
             arms.setdefault(arm, []).append((evaluation["seed"], evaluation, f"policies/{path.stem}.npz", folder))
     return {arm: sorted(runs, key=lambda r: r[0]) for arm, runs in arms.items()}

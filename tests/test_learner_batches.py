@@ -1,0 +1,171 @@
+"""What one update learns from: online and demonstration rows mixed, every row's reward computed
+when the batch is drawn (with the scheduler of that moment), goals relabeled consistently; each
+checked against a NumPy computation from the stored fields."""
+
+import dataclasses
+import hashlib
+import json
+from functools import partial
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from vtsrl import checkpoint
+from vtsrl.config import PRESETS, Config, HParams, preset_config
+from vtsrl.learner import make_learner
+
+SMALL = dict(dynamics="kinematic", num_envs=8, updates_per_iteration=1, hidden_sizes=(16, 16), batch_size=64,
+             random_steps=160, chunk_iterations=10, max_episode_steps=60, demo_tasks_per_goal=2,
+             distance="euclidean", geodesic_clearance=0.0)
+
+
+def _warm(config):
+    learner = make_learner(config)
+    hp = HParams.from_config(config)
+    state = jax.jit(learner.init)(jax.random.PRNGKey(0), hp)
+    state, _ = jax.jit(partial(learner.run_chunk, learn=False, iterations=learner.warmup_iterations))(state, hp)
+    return learner, hp, state
+
+
+@pytest.fixture(scope="module")
+def moseac():
+    return _warm(Config(algo="moseac", relabel_fraction=0.0, **SMALL))
+
+
+def _np(tree):
+    return jax.tree.map(np.asarray, tree)
+
+
+def _rows_in(rows, table):
+    """Bool per row of `rows`: is its (obs, action, next_obs) a row of `table`?"""
+    key = lambda t: np.concatenate([t.obs, t.action, t.next_obs], axis=1).round(6)
+    have = {r.tobytes() for r in key(table)}
+    return np.array([r.tobytes() in have for r in key(rows)])
+
+
+def test_half_of_each_batch_comes_from_the_demonstrations(moseac):
+    """Catches demo rows not mixed in, mixed at the wrong share, or drawn from the online buffer."""
+    learner, hp, state = moseac
+    batch = _np(jax.jit(learner.draw_batch)(state, jax.random.PRNGKey(5), hp))
+    demos = _np(state.demos)
+    online = jax.tree.map(lambda x: x[: int(state.replay.size)], _np(state.replay.data))
+    half = learner.config.batch_size // 2
+    assert _rows_in(jax.tree.map(lambda x: x[half:], batch), demos).all()
+    assert _rows_in(jax.tree.map(lambda x: x[:half], batch), online).all()
+    assert not _rows_in(jax.tree.map(lambda x: x[:half], batch), demos).any()  # random warmup never drives the planner's path
+    assert (demos.terminal > 0).sum() >= 12  # most of the 2 drives per goal clean, one terminal row each
+
+
+def test_reward_is_computed_when_drawn_with_the_current_scheduler(moseac):
+    """MOSEAC: R = alpha_m R_t D_min/D - alpha_eps + shaping * progress, with the alpha_m and
+    alpha_eps of the moment the batch is drawn (not those at collection); catches a reward frozen at
+    collection time, a dropped progress term or a wrong duration factor."""
+    learner, hp, state = moseac
+    scheduler = state.scheduler.replace(alpha_m=jnp.float32(2.5), alpha_eps=jnp.float32(0.07))
+    batch = _np(jax.jit(learner.draw_batch)(state.replace(scheduler=scheduler), jax.random.PRNGKey(6), hp))
+    c = learner.config
+    expected = 2.5 * batch.task_reward * (c.d_min / batch.duration) - 0.07 + c.progress_shaping * batch.progress
+    np.testing.assert_allclose(batch.reward, expected, rtol=1e-5, atol=1e-4)
+    assert np.abs(batch.progress).max() > 0.01 and (batch.task_reward != 0).any()  # both terms have teeth
+
+
+def test_seac_reward_and_the_collected_reward_of_the_replay():
+    """SEAC: R = 3 R_t - 0.1 - 0.11 D + shaping * progress, for drawn rows and for the reward the
+    replay stored at collection (what the training logs sum): catches the collected reward losing
+    its progress shaping."""
+    learner, hp, state = _warm(Config(algo="seac", relabel_fraction=0.0, demo_fraction=0.0, **SMALL))
+    rows = jax.tree.map(lambda x: x[: int(state.replay.size)], _np(state.replay.data))
+    expected = 3.0 * rows.task_reward - 0.1 - 0.11 * rows.duration + 50.0 * rows.progress
+    np.testing.assert_allclose(rows.reward, expected, rtol=1e-5, atol=1e-4)
+    assert np.abs(rows.progress).max() > 0.01
+    batch = _np(jax.jit(learner.draw_batch)(state, jax.random.PRNGKey(7), hp))
+    np.testing.assert_allclose(batch.reward, 3.0 * batch.task_reward - 0.1 - 0.11 * batch.duration
+                               + 50.0 * batch.progress, rtol=1e-5, atol=1e-4)
+
+
+def test_relabeled_rows_carry_the_new_goal_and_its_reward():
+    """relabel_fraction 1: every row (online and demonstration) gets a goal of the map, written into
+    obs and next_obs, and R_t, progress, terminal and the learner's reward recomputed for it
+    (Euclidean distance here, so NumPy recomputes them); catches a relabeled row that keeps the old
+    goal in obs or stores the raw R_t as its reward."""
+    learner, hp, state = _warm(Config(algo="moseac", relabel_fraction=1.0, **SMALL))
+    batch = _np(jax.jit(learner.draw_batch)(state, jax.random.PRNGKey(8), hp))
+    env, c = learner.env, learner.config
+    goals = env.goals.astype(np.float64)
+    goal = batch.obs[:, 2:4] * 1.5
+    index = np.argmin(np.linalg.norm(goal[:, None] - goals[None], axis=2), axis=1)
+    np.testing.assert_allclose(goal, goals[index], atol=1e-5)
+    np.testing.assert_array_equal(batch.next_obs[:, 2:4], batch.obs[:, 2:4])
+    p0, p1 = batch.obs[:, 0:2] * 1.5, batch.next_obs[:, 0:2] * 1.5
+    progress = np.linalg.norm(p0 - goals[index], axis=1) - np.linalg.norm(p1 - goals[index], axis=1)
+    reached = np.linalg.norm(p1 - goals[index], axis=1) <= 0.2
+    line, out = batch.on_line > 0, batch.out_of_map > 0
+    task_reward = np.where(out, -100.0, np.where(line, -30.0, np.where(reached, 500.0, 0.0)))
+    np.testing.assert_allclose(batch.progress, progress, atol=1e-4)
+    np.testing.assert_allclose(batch.task_reward, task_reward)
+    np.testing.assert_array_equal(batch.terminal, (out | line | reached).astype(np.float32))
+    expected = task_reward * (c.d_min / batch.duration) - 0.1 + 50.0 * progress  # alpha_m 1, alpha_eps 0.1 at start
+    np.testing.assert_allclose(batch.reward, expected, rtol=1e-4, atol=1e-3)
+    assert len(set(index.tolist())) >= 6 and reached.any()
+
+
+def test_the_previous_default_is_a_preset_and_its_checkpoints_are_refused(tmp_path):
+    """--preset shortcut is the default before clean success (lines charged, the episode goes on,
+    no demonstrations); a checkpoint written by that default, whose config lacks the new fields, is
+    refused on resume by the config hash, naming the fields that differ."""
+    old = preset_config("shortcut")
+    assert (old.line_crossing, old.line_check, old.demo_fraction, old.critic_layer_norm) == ("continue", "chord", 0.0, False)
+    assert preset_config("paper").line_crossing == "continue" and "shortcut" in PRESETS
+    new_fields = {"line_check", "demo_fraction", "demo_tasks_per_goal", "demo_explore_share", "demonstrations",
+                  "critic_layer_norm", "discount"}
+    written = {k: v for k, v in old.to_dict().items() if k not in new_fields}
+    ignored = {"total_steps", "eval_every_chunks", "checkpoint_every_chunks", "devices"}
+    payload = {k: v for k, v in written.items() if k not in ignored and not (k == "actor_critics" and v == "updated")}
+    old_hash = hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:16]
+    (tmp_path / checkpoint.MANIFEST).write_text(json.dumps(
+        {"version": checkpoint.__version__, "static_hash": old_hash, "config": written, "step": 1, "devices": 1}))
+    with pytest.raises(checkpoint.CheckpointMismatch, match="critic_layer_norm"):
+        checkpoint.check_compatible(tmp_path, Config())
+    with pytest.raises(checkpoint.CheckpointMismatch, match="fields that differ"):
+        checkpoint.check_compatible(tmp_path, old)
+
+
+def test_demonstration_settings_are_checked():
+    with pytest.raises(ValueError, match="demo_fraction"):
+        Config(demo_fraction=1.0)
+    with pytest.raises(ValueError, match="discount"):
+        Config(discount="per_minute")
+    with pytest.raises(ValueError, match="line_check"):
+        Config(line_check="arc")
+
+
+def test_per_second_discount_is_gamma_to_the_duration():
+    """discount='per_second': the bootstrap weight of a row is gamma ** D (NumPy), not gamma."""
+    from vtsrl.networks import sample_action
+    from vtsrl.replay import Transition
+    from vtsrl.sac import critic_loss, init_sac, make_sac
+
+    config = Config(algo="moseac", hidden_sizes=(8,), discount="per_second", gamma=0.8)
+    sac, hp = make_sac(config), HParams.from_config(config)
+    state = init_sac(sac, jax.random.PRNGKey(1), 49, 3, hp)
+    rows = 4
+    k = jax.random.split(jax.random.PRNGKey(2), 3)
+    duration = jnp.asarray([0.02, 0.1, 0.3, 0.5])
+    batch = Transition(obs=jax.random.normal(k[0], (rows, 49)), action=jax.random.uniform(k[1], (rows, 3), minval=-1),
+                       reward=jnp.ones(rows), task_reward=jnp.zeros(rows), duration=duration,
+                       next_obs=jax.random.normal(k[2], (rows, 49)), terminal=jnp.zeros(rows), out_of_map=jnp.zeros(rows),
+                       on_line=jnp.zeros(rows), progress=jnp.zeros(rows), charge=jnp.zeros(rows))
+    key = jax.random.PRNGKey(3)
+    loss, _ = critic_loss(state.critic_params, sac, state, batch, key, hp.gamma)
+    mean, log_std = sac.actor.apply(state.actor_params, batch.next_obs)
+    a, logp = sample_action(key, mean, log_std)
+    soft = np.asarray(jnp.min(sac.critic.apply(state.target_critic_params, batch.next_obs, a), -1)
+                      - jnp.exp(state.log_alpha) * logp, np.float64)
+    target = 1.0 + 0.8 ** np.asarray(duration, np.float64) * soft
+    q = np.asarray(sac.critic.apply(state.critic_params, batch.obs, batch.action), np.float64)
+    assert float(loss) == pytest.approx(0.5 * np.mean(np.sum((q - target[:, None]) ** 2, axis=1)), rel=1e-4)
+    per_step = dataclasses.replace(config, discount="per_step")
+    loss_step, _ = critic_loss(state.critic_params, make_sac(per_step), state, batch, key, hp.gamma)
+    assert abs(float(loss_step) - float(loss)) > 1e-6
