@@ -92,3 +92,30 @@ def test_the_evaluator_stops_at_the_step_limit_with_time_steps_times_the_duratio
     np.testing.assert_allclose(r["time"], max_steps * duration, rtol=1e-5)
     np.testing.assert_array_equal(r["success"], 0.0)
     assert r["goal_index"].shape == (6,)
+
+
+def test_the_summary_reports_each_goals_own_success_and_task_count():
+    """Per goal: its tasks' success share and count, keyed "(x, y)" by that goal's coordinates; the
+    energy's SD over exactly two solved tasks (scipy's ddof-1 SD); a success flag of exactly 0.5 is
+    not a success. Catches the goal mask inverted, the key built from the wrong coordinate, the
+    task count's key renamed, the SD left NaN for two values, and the 0.5 threshold made inclusive."""
+    from scipy import stats
+
+    from vtsrl.evaluation import summarize_evaluation
+
+    goals = ((1.0, -2.0), (3.0, 4.0), (-0.5, 0.25))
+    per_task = {"success": np.array([1, 0, 1, 1, 0.5, 0, 1, 0], np.float32),
+                "goal_index": np.array([0, 0, 0, 1, 1, 1, 1, 1]), "steps": np.array([10, 500, 30, 7, 500, 500, 9, 500]),
+                "time": np.linspace(1, 8, 8), "return": np.zeros(8), "line_steps": np.zeros(8)}
+    s = summarize_evaluation(per_task, goals=goals)
+    assert list(s["per_goal"]) == ["(1, -2)", "(3, 4)", "(-0.5, 0.25)"]
+    first, second, third = s["per_goal"].values()
+    assert first["tasks"] == 3 and second["tasks"] == 5 and third["tasks"] == 0
+    shares = [v for k, v in first.items() if "success" in k]
+    assert shares and all(v == pytest.approx(2 / 3) for v in shares)
+    assert all(v == pytest.approx(2 / 5) for k, v in second.items() if "success" in k)  # the 0.5 row fails
+    assert all(np.isnan(v) for k, v in third.items() if "success" in k)
+    rates = [v for k, v in s.items() if k.endswith("success_rate")]
+    assert rates and all(v == pytest.approx(4 / 8) for v in rates)
+    two = summarize_evaluation({**per_task, "success": np.array([1, 0, 0, 0, 0, 0, 1, 0], np.float32)}, goals=goals)
+    assert two["energy_std"] == pytest.approx(stats.tstd([10, 9]))
