@@ -13,25 +13,30 @@ from functools import partial
 import jax
 
 from benchmarks.roofline import Roofline
-from vtsrl.config import Config, HParams
+from vtsrl.config import Config, HParams, preset_config
 from vtsrl.learner import make_learner
 
 
-def _chunk_seconds(config: Config, iterations: int, repeats: int) -> float:
+def _timed_chunk(config: Config, iterations: int):
+    """A compiled, warmed-up chunk of `iterations` learning iterations: -> timed() -> seconds of one more."""
     learner = make_learner(config)
     hp = HParams.from_config(config)
     state = jax.jit(learner.init)(jax.random.PRNGKey(0), hp)
     state, _ = jax.jit(partial(learner.run_chunk, learn=False, iterations=learner.warmup_iterations))(state, hp)
     chunk = jax.jit(partial(learner.run_chunk, learn=True, iterations=iterations))
-    state, _ = chunk(state, hp)  # compile and warm up
-    jax.block_until_ready(state)
-    times = []
-    for _ in range(repeats):
+    holder = [jax.block_until_ready(chunk(state, hp)[0])]  # compile and warm up
+
+    def timed():
         start = time.perf_counter()
-        state, _ = chunk(state, hp)
-        jax.block_until_ready(state)
-        times.append(time.perf_counter() - start)
-    return statistics.median(times)
+        holder[0] = jax.block_until_ready(chunk(holder[0], hp)[0])
+        return time.perf_counter() - start
+
+    return timed
+
+
+def _chunk_seconds(config: Config, iterations: int, repeats: int) -> float:
+    timed = _timed_chunk(config, iterations)
+    return statistics.median(timed() for _ in range(repeats))
 
 
 def bench_learner(quick: bool = False) -> dict:
@@ -47,6 +52,21 @@ def bench_learner(quick: bool = False) -> dict:
             "updates_per_s": iterations * config.updates_per_iteration / seconds,
             "env_steps_per_s": iterations * config.num_envs / seconds,
             "roofline_gflops": gflops, "iterations": iterations, "repeats": repeats}
+    # What the clean-success default adds (demonstration rows in every batch, the arc check, LayerNorm
+    # critics) against the previous default, --preset shortcut: the two timed in turn, so both see
+    # the same machine.
+    for label, dynamics in (("kinematic", "kinematic"), ("bundled Transformer", "default")):
+        pair = {name: _timed_chunk(preset_config(name, dynamics=dynamics), iterations) for name in ("default", "shortcut")}
+        seconds = {name: [] for name in pair}
+        for _ in range(repeats):
+            for name, timed in pair.items():
+                seconds[name].append(timed())
+        median = {name: statistics.median(t) for name, t in seconds.items()}
+        rows[f"default vs --preset shortcut, {label}"] = {
+            "updates_per_s": iterations * base.updates_per_iteration / median["default"],
+            "shortcut_updates_per_s": iterations * base.updates_per_iteration / median["shortcut"],
+            "default_over_shortcut": median["shortcut"] / median["default"],
+            "roofline_gflops": roofline.gflops(3), "iterations": iterations, "repeats": repeats}
     # the update alone: one env per iteration and many updates make stepping negligible
     config = dataclasses.replace(base, dynamics="kinematic", num_envs=1, updates_per_iteration=16,
                                  random_steps=256, buffer_capacity=10_000)

@@ -169,3 +169,26 @@ def test_per_second_discount_is_gamma_to_the_duration():
     per_step = dataclasses.replace(config, discount="per_step")
     loss_step, _ = critic_loss(state.critic_params, make_sac(per_step), state, batch, key, hp.gamma)
     assert abs(float(loss_step) - float(loss)) > 1e-6
+
+
+@pytest.mark.parametrize("goal_reward", ["scaled", "unscaled"])
+def test_moseac_goal_reward_with_and_without_the_duration_factor(goal_reward):
+    """A goal step (terminal, no charge) pays alpha_m * 500 * D_min / D under "scaled" (the paper's)
+    and alpha_m * 500 whatever D under "unscaled"; a line step's -30 and a plain step are scaled
+    either way. Hand-computed: catches the goal reward left scaled, or a charge taken for a goal."""
+    from vtsrl.algorithms import learner_reward
+    from vtsrl.scheduler import init_scheduler
+
+    config = Config(algo="moseac", goal_reward=goal_reward, progress_shaping=0.0)
+    scheduler = init_scheduler(4, config.k_update, jnp.float32(1.0)).replace(alpha_m=jnp.float32(2.0),
+                                                                           alpha_eps=jnp.float32(0.05))
+    task_reward = jnp.asarray([500.0, 500.0, -30.0, 0.0])
+    charge = jnp.asarray([0.0, 0.0, -30.0, 0.0])
+    terminal = jnp.asarray([1.0, 1.0, 1.0, 0.0])
+    duration = jnp.asarray([0.02, 0.5, 0.5, 0.1])
+    got = np.asarray(learner_reward(config, task_reward, jnp.zeros(4), charge, duration, scheduler,
+                                    HParams.from_config(config), terminal))
+    goal = [1000.0, 1000.0] if goal_reward == "unscaled" else [1000.0, 1000.0 * 0.02 / 0.5]
+    np.testing.assert_allclose(got, np.array(goal + [2.0 * -30.0 * 0.02 / 0.5, 0.0]) - 0.05, rtol=1e-6)
+    with pytest.raises(ValueError, match="goal_reward"):
+        Config(goal_reward="flat")

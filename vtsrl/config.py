@@ -36,6 +36,10 @@ class Config:
     # "scaled": the line and boundary charges stay in R_t (MOSEAC scales them by D_min/D, SEAC by
     # alpha_task), as in the paper; "flat": they are paid as they are, whatever the step's length.
     charges: str = "scaled"
+    # "scaled": MOSEAC's D_min/D multiplies the goal's +500 too, as in the paper (it pays 25 times more
+    # after a 0.02 s step than after a 0.5 s one, so policies creep into the goal); "unscaled":
+    # alpha_m * 500 whatever the last step's length. SEAC and SAC have no duration factor on R_t.
+    goal_reward: str = "unscaled"
     distance: str = "geodesic"
     geodesic_clearance: float = 0.12  # m kept from the lines by the geodesic distance's paths
     start_heading: str = "facing_opening"
@@ -128,7 +132,8 @@ ADDED_LATER = {"actor_critics": "updated"}
 # reward and networks (the default before issue 5, kept for the reproduction), "default" is Config().
 # "shortcut" is the default before clean success was the measure (it reaches every goal through
 # the enclosed regions).
-SHORTCUT = dict(line_crossing="continue", line_check="chord", demo_fraction=0.0, critic_layer_norm=False)
+SHORTCUT = dict(line_crossing="continue", line_check="chord", demo_fraction=0.0, critic_layer_norm=False,
+                goal_reward="scaled")
 PRESETS = {
     "default": {},
     "shortcut": SHORTCUT,
@@ -159,6 +164,7 @@ def validate(c: Config) -> None:
         ("progress", c.progress in ("paper", "delta", "none"), "paper | delta | none"),
         ("progress_shaping", c.progress_shaping >= 0, ">= 0"),
         ("charges", c.charges in ("scaled", "flat"), "scaled | flat"),
+        ("goal_reward", c.goal_reward in ("scaled", "unscaled"), "scaled | unscaled"),
         ("distance", c.distance in ("euclidean", "geodesic"), "euclidean | geodesic"),
         ("line_crossing", c.line_crossing in ("continue", "terminate"), "continue | terminate"),
         ("line_check", c.line_check in ("chord", "chord_and_arc"), "chord | chord_and_arc"),

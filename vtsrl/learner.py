@@ -188,7 +188,7 @@ def make_learner(config: Config, env: LimoEnv | None = None) -> Learner:
             demos = sample_rows(state.demos, device_key(jax.random.fold_in(key, 3)), demo_batch)
             batch = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), batch, demos)
         batch = batch.replace(reward=learner_reward(config, batch.task_reward, batch.progress, batch.charge,
-                                                    batch.duration, state.scheduler, hp))
+                                                    batch.duration, state.scheduler, hp, batch.terminal))
         if config.relabel_fraction > 0:
             batch = relabel_goals(batch, device_key(jax.random.fold_in(key, 2)), state.scheduler, hp)
         return batch
@@ -203,8 +203,8 @@ def make_learner(config: Config, env: LimoEnv | None = None) -> Learner:
         p1 = batch.next_obs[:, 0:2] * POSITION_SCALE
         task_reward, terminated, progress = jax.vmap(env.relabeled_task_reward)(
             p0, p1, goal_index, batch.out_of_map > 0, batch.on_line > 0)
-        charge = batch.charge
-        reward = learner_reward(config, task_reward, progress, charge, batch.duration, scheduler, hp)
+        reward = learner_reward(config, task_reward, progress, batch.charge, batch.duration, scheduler, hp,
+                                terminated.astype(jnp.float32))
         goal_obs = jnp.asarray(env.goals)[goal_index] / POSITION_SCALE
         swap = lambda new, old: jnp.where(pick[:, None], new, old)
         return batch.replace(
@@ -225,7 +225,7 @@ def make_learner(config: Config, env: LimoEnv | None = None) -> Learner:
         env_state = step_envs(state.env_state, action)
         task_reward, duration = env_state.reward, env_state.metrics["duration"]
         reward = learner_reward(config, task_reward, env_state.metrics["progress"], env_state.metrics["charge"],
-                                duration, state.scheduler, hp)
+                                duration, state.scheduler, hp, env_state.info["terminated"])
         replay = add_batch(state.replay, Transition(
             obs=obs, action=action, reward=reward, task_reward=task_reward, duration=duration,
             next_obs=env_state.info["final_obs"], terminal=env_state.info["terminated"],
