@@ -43,7 +43,7 @@ venv: $(STAMP)
 test: $(STAMP)
 	$(PY) -m pytest -q
 
-# Mutation testing of vtsrl/ on a copy of HEAD (not part of test: an hour or more on one core);
+# Mutation testing of vtsrl/ on a copy of HEAD (not part of test: hours on one core);
 # report in benchmarks/results/mutants.md. ARGS='--modules sac scheduler' narrows it.
 mutants: $(STAMP)
 	$(PY) benchmarks/mutants.py $(ARGS)

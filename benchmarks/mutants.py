@@ -87,7 +87,8 @@ def parse_results(text: str) -> dict:
     return out
 
 
-def write_report(path: Path, statuses: dict, diffs: dict, modules, tests, seconds: float, reasons: dict) -> dict:
+def write_report(path: Path, statuses: dict, diffs: dict, modules, tests, seconds: float, reasons: dict,
+                 notes: str = "") -> dict:
     by_module = {}
     for name, status in statuses.items():
         module = name.split(".")[1] if name.startswith("vtsrl.") else name.split(".")[0]
@@ -104,7 +105,8 @@ def write_report(path: Path, statuses: dict, diffs: dict, modules, tests, second
         f"`{subprocess.run(['git', 'rev-parse', '--short', 'HEAD'], cwd=ROOT, capture_output=True, text=True).stdout.strip()}`, "
         f"tests: {', '.join(f'`{t}`' for t in tests)} without whole training runs (`-k` leaves out "
         f"{', '.join(LEFT_OUT)}). "
-        f"{time.strftime('%Y-%m-%d')}, one worker on one core, {seconds / 60:.0f} min.", "",
+        f"{time.strftime('%Y-%m-%d')}, one worker on one core"
+        + (f", {seconds / 60:.0f} min." if seconds == seconds else "."), "",
         f"**Score: {killed} of {tested} tested mutants killed ({score:.1f} %)**; "
         f"{len(untested)} mutants reached by no selected test (not in the score).", "",
         "| module | killed | survived | timeout | no tests | other |", "|---|---|---|---|---|---|"]
@@ -113,6 +115,12 @@ def write_report(path: Path, statuses: dict, diffs: dict, modules, tests, second
         other = sum(v for k, v in c.items() if k not in ("killed", "survived", "timeout", "no tests"))
         lines.append(f"| {module} | {c.get('killed', 0)} | {c.get('survived', 0)} | {c.get('timeout', 0)} | "
                      f"{c.get('no tests', 0)} | {other} |")
+    not_run = sum(1 for st in statuses.values() if st == "not checked")
+    if not_run:
+        lines += ["", f"**{not_run} mutants were not run** (the run was stopped before them): the score is of "
+                      "the mutants tested so far."]
+    if notes:
+        lines += ["", notes.strip()]
     lines += ["", "## Survivors", ""]
     for name in survived:
         lines += [f"### `{name}`", "", reasons.get(name, "*(not yet judged)*"), "", "```diff",
@@ -133,6 +141,8 @@ def main(argv=None):
     parser.add_argument("--report", type=Path, default=ROOT / "benchmarks" / "results" / "mutants.md")
     parser.add_argument("--reasons", type=Path, default=ROOT / "benchmarks" / "results" / "mutants-reasons.json",
                         help="JSON {mutant: why it survives} written beside each survivor in the report")
+    parser.add_argument("--notes", type=Path, default=ROOT / "benchmarks" / "results" / "mutants-notes.md",
+                        help="markdown put in the report before the survivors (how the run went, checks by hand)")
     parser.add_argument("--report-only", action="store_true", help="rewrite the report from the last run in --work")
     args = parser.parse_args(argv)
     work, tool_dir = args.work.resolve(), args.work.resolve().parent / "vtsrl-mutmut-tool"
@@ -140,7 +150,9 @@ def main(argv=None):
         sys.exit("--work must lie outside the checkout: mutants are never written into it")
     tests = [t for t in args.tests if (ROOT / t).exists()]
     started = time.perf_counter()
-    if not args.report_only:
+    if args.report_only:
+        seconds = float("nan")
+    else:
         install_mutmut(tool_dir)
         if work.exists():
             shutil.rmtree(work)
@@ -149,12 +161,13 @@ def main(argv=None):
         subprocess.run(["tar", "-x", "-C", str(work)], input=archive, check=True)
         (work / "setup.cfg").write_text(setup_cfg(args.modules, tests))
         mutmut(work, tool_dir, "run", "--max-children", str(args.workers))
-    seconds = time.perf_counter() - started
+        seconds = time.perf_counter() - started
     statuses = parse_results(mutmut(work, tool_dir, "results", "--all", "true", capture=True).stdout)
     diffs = {n: mutmut(work, tool_dir, "show", n, capture=True).stdout.split("\n", 1)[-1]
              for n, s in statuses.items() if s == "survived"}
     reasons = json.loads(args.reasons.read_text()) if args.reasons.exists() else {}
-    summary = write_report(args.report, statuses, diffs, args.modules, tests, seconds, reasons)
+    notes = args.notes.read_text() if args.notes.exists() else ""
+    summary = write_report(args.report, statuses, diffs, args.modules, tests, seconds, reasons, notes)
     print(f"{summary['killed']} of {summary['tested']} killed ({summary['score']:.1f} %); "
           f"{len(summary['survived'])} survived; report: {args.report}")
 
