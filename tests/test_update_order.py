@@ -69,16 +69,26 @@ def test_the_updated_order_steps_the_actor_against_the_critics_just_stepped(step
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-5, atol=1e-6)  # a step is ~3e-4
 
 
+# What runs before `actor_critics` ran with, for fields that now exist with another default or were
+# added since (those absent from this Config are skipped): a field added later keeps old runs'
+# hash only at these values, through ADDED_LATER.
+EARLIER_BEHAVIOUR = dict(line_crossing="continue", line_check="chord", demo_fraction=0.0, critic_layer_norm=False,
+                         discount="per_step")
+
+
+def _earlier_config(**fields):
+    known = {f.name for f in dataclasses.fields(Config)}
+    return Config(algo="sac", hidden_sizes=(16, 16), **{k: v for k, v in EARLIER_BEHAVIOUR.items() if k in known},
+                  **fields)
+
+
 def test_a_field_added_later_keeps_the_hash_earlier_runs_recorded():
     """093e03d8d2fa35ab is the static hash of Config(algo="sac", hidden_sizes=(16, 16)) as computed
-    by vtsrl/config.py before `actor_critics` existed (commit d4c7518's parent; line_crossing was
-    "continue" then). At its value then ("updated") the field must leave that hash as it was, so
-    those runs resume; another value must change it. A field added later must join ADDED_LATER at
-    the value earlier runs had, or this hash moves. Catches the ADDED_LATER rule dropped or
-    inverted, and a hash payload that changes shape."""
-    config = Config(algo="sac", hidden_sizes=(16, 16), line_crossing="continue")
-    assert config.static_hash() == "093e03d8d2fa35ab"
-    assert Config(algo="sac", hidden_sizes=(16, 16), line_crossing="continue", actor_critics="updated").static_hash() \
-        == "093e03d8d2fa35ab"
-    assert Config(algo="sac", hidden_sizes=(16, 16), line_crossing="continue",
-                  actor_critics="previous").static_hash() != "093e03d8d2fa35ab"
+    by vtsrl/config.py before `actor_critics` existed (commit d4c7518's parent). With every field
+    at the value those runs had, the hash must still be that one, so they resume; actor_critics at
+    another value must change it. A field added later must join ADDED_LATER at its earlier-
+    behaviour value, or this hash moves. Catches the ADDED_LATER rule dropped or inverted, and a
+    hash payload that changes shape."""
+    assert _earlier_config().static_hash() == "093e03d8d2fa35ab"
+    assert _earlier_config(actor_critics="updated").static_hash() == "093e03d8d2fa35ab"
+    assert _earlier_config(actor_critics="previous").static_hash() != "093e03d8d2fa35ab"
