@@ -88,7 +88,7 @@ def parse_results(text: str) -> dict:
 
 
 def write_report(path: Path, statuses: dict, diffs: dict, modules, tests, seconds: float, reasons: dict,
-                 notes: str = "") -> dict:
+                 notes: str = "", commit: str = "?") -> dict:
     by_module = {}
     for name, status in statuses.items():
         module = name.split(".")[1] if name.startswith("vtsrl.") else name.split(".")[0]
@@ -101,8 +101,7 @@ def write_report(path: Path, statuses: dict, diffs: dict, modules, tests, second
     score = 100.0 * killed / tested if tested else float("nan")
     lines = [
         "# Mutation testing of the learner (`make mutants`)", "",
-        f"mutmut 3 ({MUTMUT}) over `vtsrl/{{{','.join(modules)}}}.py` at commit "
-        f"`{subprocess.run(['git', 'rev-parse', '--short', 'HEAD'], cwd=ROOT, capture_output=True, text=True).stdout.strip()}`, "
+        f"mutmut 3 ({MUTMUT}) over `vtsrl/{{{','.join(modules)}}}.py` at commit `{commit}`, "
         f"tests: {', '.join(f'`{t}`' for t in tests)} without whole training runs (`-k` leaves out "
         f"{', '.join(LEFT_OUT)}). "
         f"{time.strftime('%Y-%m-%d')}, one worker on one core"
@@ -159,6 +158,8 @@ def main(argv=None):
         work.mkdir(parents=True)
         archive = subprocess.run(["git", "archive", "HEAD"], cwd=ROOT, check=True, capture_output=True).stdout
         subprocess.run(["tar", "-x", "-C", str(work)], input=archive, check=True)
+        head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True)
+        (work / ".mutated-commit").write_text(head.stdout.strip())
         (work / "setup.cfg").write_text(setup_cfg(args.modules, tests))
         mutmut(work, tool_dir, "run", "--max-children", str(args.workers))
         seconds = time.perf_counter() - started
@@ -167,7 +168,9 @@ def main(argv=None):
              for n, s in statuses.items() if s == "survived"}
     reasons = json.loads(args.reasons.read_text()) if args.reasons.exists() else {}
     notes = args.notes.read_text() if args.notes.exists() else ""
-    summary = write_report(args.report, statuses, diffs, args.modules, tests, seconds, reasons, notes)
+    marker = work / ".mutated-commit"
+    commit = marker.read_text().strip() if marker.exists() else "?"
+    summary = write_report(args.report, statuses, diffs, args.modules, tests, seconds, reasons, notes, commit)
     print(f"{summary['killed']} of {summary['tested']} killed ({summary['score']:.1f} %); "
           f"{len(summary['survived'])} survived; report: {args.report}")
 
