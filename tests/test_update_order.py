@@ -73,7 +73,7 @@ def test_the_updated_order_steps_the_actor_against_the_critics_just_stepped(step
 # added since (those absent from this Config are skipped): a field added later keeps old runs'
 # hash only at these values, through ADDED_LATER.
 EARLIER_BEHAVIOUR = dict(line_crossing="continue", line_check="chord", demo_fraction=0.0, critic_layer_norm=False,
-                         discount="per_step")
+                         discount="per_step", goal_reward="scaled")
 
 
 def _earlier_config(**fields):
