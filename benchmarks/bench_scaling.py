@@ -94,7 +94,7 @@ def child_env(num_envs: int, repeats: int, dynamics: str = "default") -> dict:
     from vtsrl.algorithms import env_config
     from vtsrl.config import Config
 
-    config = Config(num_envs=num_envs, buffer_capacity=max(num_envs, Config().buffer_capacity), dynamics=dynamics)
+    config = _config(num_envs=num_envs, buffer_capacity=max(num_envs, Config().buffer_capacity), dynamics=dynamics)
     env = LimoEnv(env_config(config))
     state = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.key(0), num_envs))
 
@@ -123,12 +123,12 @@ def child_learner(num_envs: int, buffer_capacity: int, iterations: int, repeats:
     """One learner chunk of `iterations` iterations (after the warmup), default config otherwise."""
     import jax
 
-    from vtsrl.config import Config, HParams
+    from vtsrl.config import HParams
     from vtsrl.learner import make_learner
     from vtsrl.replay import buffer_capacity as rounded_capacity
     from vtsrl.sweep import carry_bytes
 
-    config = Config(num_envs=num_envs, buffer_capacity=buffer_capacity, dynamics=dynamics)
+    config = _config(num_envs=num_envs, buffer_capacity=buffer_capacity, dynamics=dynamics)
     learner = make_learner(config)
     carry, replay = carry_bytes(learner, config)
     hp = HParams.from_config(config)
@@ -158,10 +158,10 @@ def child_sweep(k: int, chunk_iterations: int, repeats: int, dynamics: str = "de
     import jax
     import jax.numpy as jnp
 
-    from vtsrl.config import Config, HParams
+    from vtsrl.config import HParams
     from vtsrl.sweep import Sweep, carry_bytes, programs, run_configs, stack, static_config
 
-    config = Config(chunk_iterations=chunk_iterations, total_steps=16, dynamics=dynamics)
+    config = _config(chunk_iterations=chunk_iterations, total_steps=16, dynamics=dynamics)
     progs = programs(static_config(config))
     configs = run_configs(config, Sweep("psi", PSIS[:k], (0,)))
     hps = stack([HParams.from_config(c) for c in configs])
@@ -185,6 +185,14 @@ def child_sweep(k: int, chunk_iterations: int, repeats: int, dynamics: str = "de
 
 
 CHILDREN = {"env": child_env, "learner": child_learner, "sweep": child_sweep}
+
+
+def _config(dynamics: str, **fields):
+    """The measured config: Config() at these fields. The quick check (kinematic dynamics) leaves
+    out the demonstrations, whose planner drives take longer to compile than the rest of it."""
+    from vtsrl.config import Config
+
+    return Config(dynamics=dynamics, **fields, **({"demo_fraction": 0.0} if dynamics == "kinematic" else {}))
 
 
 def _child_main(kind: str, kwargs: str) -> None:

@@ -547,6 +547,8 @@ def test_render_writes_a_png_of_the_requested_size(tmp_path):
 def test_demo_draws_the_planner_driving_cleanly_to_every_goal(tmp_path):
     """`make demo`: the map-aware planner from the paper's start to all 8 goals, each drive clean,
     ending at its goal, drawn to a PNG that is not blank."""
+    import matplotlib.image
+
     from train.demo import run_demo
 
     path, paths = run_demo(str(tmp_path / "demo.png"))

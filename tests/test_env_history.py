@@ -57,7 +57,7 @@ def test_the_window_holds_this_episodes_rows_in_order_and_restarts_at_a_reset():
     rng = np.random.default_rng(0)
     actions = rng.uniform(-0.9, 0.9, (5, 3))
     actions[:, 1] = np.abs(actions[:, 1]) * 0.5 + 0.2  # forward, so V and theta move apart from 0
-    rows, episode_rows = [], []
+    rows = []
     for k, a in enumerate(actions):
         rows.append(_row(state, a))
         state = step(state, jnp.asarray(a, jnp.float32))

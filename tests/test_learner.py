@@ -26,7 +26,7 @@ from vtsrl.evaluation import make_evaluator, summarize_evaluation, task_set
 from vtsrl.learner import make_learner
 from vtsrl.networks import log_one_minus_tanh_sq, sample_action, squashed_gaussian_log_prob
 from vtsrl.replay import Transition, add_batch, init_replay, sample
-from vtsrl.sac import actor_loss, critic_loss, init_sac, make_sac, update
+from vtsrl.sac import critic_loss
 from vtsrl.scheduler import alpha_eps_of, init_scheduler, least_squares_slope, update_scheduler
 from vtsrl.stopping import stop_on_signals
 from vtsrl.trainer import train
@@ -283,51 +283,6 @@ def test_checkpoint_of_another_config_is_refused(tmp_path):
 def test_bad_config_values_name_the_field(field, value, message):
     with pytest.raises(ValueError, match=message):
         Config(**{field: value})
-
-
-@pytest.mark.parametrize("order", ["updated", "previous"])
-def test_the_actor_steps_against_the_critics_its_order_names(order):
-    """actor_critics="updated": the actor's Adam step uses the gradient against the critics just
-    stepped; "previous": against the critics the update started from (brax's order). The critic
-    step is the same either way."""
-    config = Config(algo="sac", hidden_sizes=(16, 16), batch_size=32, actor_critics=order)
-    sac, hp = make_sac(config), HParams.from_config(config)
-    obs_size, rows = 49, config.batch_size
-    k = jax.random.split(jax.random.PRNGKey(3), 4)
-    batch = Transition(obs=jax.random.normal(k[0], (rows, obs_size)), action=jax.random.uniform(k[1], (rows, 2), minval=-1),
-                       reward=jax.random.normal(k[2], (rows,)), task_reward=jnp.zeros(rows), duration=jnp.full(rows, 0.05),
-                       next_obs=jax.random.normal(k[3], (rows, obs_size)), terminal=jnp.zeros(rows),
-                       out_of_map=jnp.zeros(rows), on_line=jnp.zeros(rows), progress=jnp.zeros(rows),
-                       charge=jnp.zeros(rows))
-    state = init_sac(sac, jax.random.PRNGKey(4), obs_size, 2, hp)
-    state, _ = update(sac, state, batch, jax.random.PRNGKey(5), hp)  # Adam moments not at zero
-    key = jax.random.PRNGKey(6)
-    new, _ = update(sac, state, batch, key, hp)
-    _, k_actor = jax.random.split(key)
-    against = {"updated": new.critic_params, "previous": state.critic_params}
-    expected = {}
-    for name, critics in against.items():
-        grads = jax.grad(lambda p: actor_loss(p, sac, critics, state.log_alpha, batch, k_actor)[0])(state.actor_params)
-        step, _ = sac.actor_optimizer.update(grads, state.actor_opt)
-        expected[name] = jax.tree.map(lambda p, u: p + u, state.actor_params, step)
-    for got, want in zip(jax.tree.leaves(new.actor_params), jax.tree.leaves(expected[order])):
-        np.testing.assert_allclose(np.asarray(got), np.asarray(want), rtol=1e-5, atol=1e-7)
-    other = expected["previous" if order == "updated" else "updated"]
-    assert max(float(jnp.abs(a - b).max()) for a, b in zip(jax.tree.leaves(new.actor_params), jax.tree.leaves(other))) > 1e-6
-    updated_order, _ = update(make_sac(Config(algo="sac", hidden_sizes=(16, 16), batch_size=32)), state, batch, key, hp)
-    for a, b in zip(jax.tree.leaves(new.critic_params), jax.tree.leaves(updated_order.critic_params)):
-        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
-
-
-def test_a_field_added_later_keeps_earlier_runs_config_hash():
-    """Runs written before `actor_critics` existed recorded the hash of a config without it; at its
-    value then ("updated") the hash must be that one (so they resume), and another value must change it."""
-    import hashlib
-    config = Config(algo="sac", hidden_sizes=(16, 16))
-    before = {k: v for k, v in config.to_dict().items()
-              if k not in {"total_steps", "eval_every_chunks", "checkpoint_every_chunks", "devices", "actor_critics"}}
-    assert config.static_hash() == hashlib.sha256(json.dumps(before, sort_keys=True).encode()).hexdigest()[:16]
-    assert Config(algo="sac", hidden_sizes=(16, 16), actor_critics="previous").static_hash() != config.static_hash()
 
 
 def test_unknown_config_field_is_refused():

@@ -203,8 +203,14 @@ def test_a_nominal_robot_reproduces_the_kinematic_env_and_the_default_robot_does
                           position_noise=0.0, heading_noise=0.0, speed_noise=0.0)
     config, env, meta, act = fidelity.load_policy(tiny_run)
     keys, goals = task_set(config.eval_seed, 8, env.num_goals)
-    sim = fidelity.drive_env(env, meta, act, keys, goals)
-    same = fidelity.drive_robot(env, meta, act, keys, goals, robot=nominal)
+    # A smooth policy of small gain for the equivalence: a trained net can amplify the float32 vs
+    # float64 rounding of the two simulators (1e-7 m a step) into millimetres over 40 closed-loop
+    # steps, which says nothing about the robot model.
+    gentle = lambda obs: np.stack([0.3 * np.tanh(obs[:, 0]), 0.4 + 0.1 * np.tanh(obs[:, 1]),
+                                   0.3 * np.sin(obs[:, 5] * np.pi)], axis=1).astype(np.float32)
+    sim = fidelity.drive_env(env, meta, gentle, keys, goals)
+    same = fidelity.drive_robot(env, meta, gentle, keys, goals, robot=nominal)
+    assert max(e["steps"] for e in sim) >= 5  # the drives are long enough to show a drift
     assert [e["steps"] for e in same] == [e["steps"] for e in sim]
     assert [e["success"] for e in same] == [e["success"] for e in sim]
     for s, r in zip(sim, same):
@@ -212,7 +218,7 @@ def test_a_nominal_robot_reproduces_the_kinematic_env_and_the_default_robot_does
     m = fidelity.fidelity_metrics(sim, same)
     assert m["ate_m"] < 1e-4 and m["dtw_combined_per_pair_m"] < 1e-4 and m["control_mae"] < 1e-4
 
-    real = fidelity.drive_robot(env, meta, act, keys, goals, robot=DEFAULT_ROBOT)
+    real = fidelity.drive_robot(env, meta, gentle, keys, goals, robot=DEFAULT_ROBOT)
     assert fidelity.fidelity_metrics(sim, real)["ate_m"] > 1e-3  # the lagging motor and friction show
 
     # the recorded drive counts steps and time as the evaluator does (on the run's evaluation tasks)

@@ -126,7 +126,14 @@ def test_grouped_sweep_equals_one_group(straight, tmp_path):
     rows = _rows(grouped.run_dir)
     # (psi 0.05, seed 0) ran in group 1 and (psi 1e-4, seed 0) in the padded group 2
     for ours, theirs in ((0, 2), (6, 0)):
-        _assert_close_rows(_run_rows(rows, ours), _run_rows(_rows(straight.run_dir), theirs), rtol=1e-6, atol=1e-7)
+        # one run's slot differs between the groups; the carry agrees to float32 rounding, and so do
+        # the logged means, except the shaped reward's: a sum of +-25 terms that cancel to ~0.1, where
+        # float32 accumulation in another vector lane shows at 1e-6 absolute
+        ours_rows, theirs_rows = _run_rows(rows, ours), _run_rows(_rows(straight.run_dir), theirs)
+        drop = lambda rs: [{k: v for k, v in r.items() if k != "mean_shaped_reward"} for r in rs]
+        _assert_close_rows(drop(ours_rows), drop(theirs_rows), rtol=1e-6, atol=1e-7)
+        for a, b in zip(ours_rows, theirs_rows):
+            np.testing.assert_allclose(a["mean_shaped_reward"], b["mean_shaped_reward"], rtol=0, atol=1e-5)
     assert len({r["run"] for r in rows}) == 7  # the padding run is not reported
 
 

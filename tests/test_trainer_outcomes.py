@@ -113,12 +113,9 @@ def test_policy_best_is_the_first_policy_of_the_best_score(runs):
     assert any(not np.array_equal(saved[n], final[n]) for n in saved)
 
 
-@pytest.mark.xfail(strict=True, reason="a resumed run starts with no best score, so its first evaluation "
-                                       "replaces policy_best.npz / eval_best.json however poor")
 def test_a_resume_keeps_the_best_policy_of_the_run(runs):
     """The resumed run's evaluations (0.1, 0.1) score below evaluation 5's (0.9, 0.5): the kept best
-    must stay evaluation 5's. Fails today (the trainer's best is not restored on resume); strict,
-    so the fix shows up as an unexpected pass and this marker goes."""
+    must stay evaluation 5's (the trainer reads the run's eval_best.json on resume)."""
     best = json.loads((runs["run_dir"] / "eval_best.json").read_text())
     assert best["env_steps"] == runs["best_before"]["env_steps"]
 

@@ -84,11 +84,19 @@ def _earlier_config(**fields):
 
 def test_a_field_added_later_keeps_the_hash_earlier_runs_recorded():
     """093e03d8d2fa35ab is the static hash of Config(algo="sac", hidden_sizes=(16, 16)) as computed
-    by vtsrl/config.py before `actor_critics` existed (commit d4c7518's parent). With every field
-    at the value those runs had, the hash must still be that one, so they resume; actor_critics at
-    another value must change it. A field added later must join ADDED_LATER at its earlier-
-    behaviour value, or this hash moves. Catches the ADDED_LATER rule dropped or inverted, and a
-    hash payload that changes shape."""
-    assert _earlier_config().static_hash() == "093e03d8d2fa35ab"
-    assert _earlier_config(actor_critics="updated").static_hash() == "093e03d8d2fa35ab"
-    assert _earlier_config(actor_critics="previous").static_hash() != "093e03d8d2fa35ab"
+    by vtsrl/config.py before `actor_critics` existed (commit d4c7518's parent). The clean-success
+    default changed the carry itself (demonstration rows, two more replay fields, a per-episode line
+    count), so those checkpoints cannot be restored and must be refused by the hash, whatever their
+    field values: the earlier config no longer hashes to it. Within today's layout ADDED_LATER still
+    leaves actor_critics="updated" out of the payload (recomputed here with hashlib) and another
+    value changes it. Catches the ADDED_LATER rule dropped or inverted, and old runs let through."""
+    import hashlib
+    import json
+
+    assert _earlier_config().static_hash() != "093e03d8d2fa35ab"
+    config = _earlier_config(actor_critics="updated")
+    ignored = {"total_steps", "eval_every_chunks", "checkpoint_every_chunks", "devices", "actor_critics"}
+    payload = {k: v for k, v in config.to_dict().items() if k not in ignored}
+    expected = hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:16]
+    assert config.static_hash() == expected
+    assert _earlier_config(actor_critics="previous").static_hash() != expected

@@ -65,7 +65,7 @@ def generate(env: LimoEnv, key, tasks_per_goal: int = 32, explore_share: float =
     goals = jnp.repeat(jnp.arange(env.num_goals, dtype=jnp.int32), tasks_per_goal)
     n = goals.shape[0]
 
-    def drive(key):
+    def drive(key, goals):  # goals as an argument: a constant would be folded into the program at compile time
         state = jax.vmap(demo_env.reset_to_goal)(jax.random.split(key, n), goals)
         example = _row(state, state, jnp.zeros((n, env.action_size)))
         store = jax.tree.map(lambda x: jnp.zeros((horizon,) + x.shape, x.dtype), example)
@@ -91,7 +91,7 @@ def generate(env: LimoEnv, key, tasks_per_goal: int = 32, explore_share: float =
         _, store, ended, clean, steps = jax.lax.while_loop(running, body, start)
         return store, clean & ended, steps
 
-    store, clean, steps = jax.jit(drive)(key)
+    store, clean, steps = jax.jit(drive)(key, goals)
     store = jax.tree.map(np.asarray, store)
     # the rows of step t of task i are kept while that clean task was still driving
     lengths = np.asarray(jax.device_get(_task_lengths(store.terminal, int(steps))))

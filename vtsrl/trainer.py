@@ -156,6 +156,10 @@ def train(config: Config, run_dir: Optional[Path] = None, resume: bool = False, 
         bar = tqdm(total=learner.total_iterations * n, initial=int(state.iteration) * n, unit="step",
                    dynamic_ncols=True, desc=config.algo)
     evaluation, interrupted, chunks_done, best = None, False, 0, None
+    if resume and (run_dir / "eval_best.json").exists():  # the run's best so far stays its best
+        kept = json.loads((run_dir / "eval_best.json").read_text())
+        if "clean_success_rate" in kept:
+            best = (kept["clean_success_rate"], kept["clean_min_goal_success"])
     with stop_on_signals() as stop:  # handlers restored before the final save below
         try:
             while int(state.iteration) < learner.total_iterations:

@@ -283,7 +283,8 @@ class LimoEnv(Env):
         crossed_line). The arc's own verdict is False unless the config judges arcs."""
         cfg = self.config
         out_of_map, crossed_line, in_region = self.move_events(p0, p1)
-        arc_out, arc_line = jnp.zeros((), bool), jnp.zeros((), bool)
+        # zeros_like: under shard_map the flags must vary over the same axes as the move's
+        arc_out, arc_line = jnp.zeros_like(out_of_map), jnp.zeros_like(out_of_map)
         if cfg.judge_arc or cfg.line_check == "chord_and_arc":
             arc_out, arc_line = self.path_events(arc_points(p0, theta0, length, turn, ARC_POINTS))
         if cfg.line_check == "chord_and_arc":
