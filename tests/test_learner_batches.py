@@ -59,14 +59,18 @@ def test_half_of_each_batch_comes_from_the_demonstrations(moseac):
 
 
 def test_reward_is_computed_when_drawn_with_the_current_scheduler(moseac):
-    """MOSEAC: R = alpha_m R_t D_min/D - alpha_eps + shaping * progress, with the alpha_m and
+    """MOSEAC: R = alpha_m R_t D_min/D - alpha_eps + shaping * progress (the goal's R_t without
+    D_min/D, goal_reward="unscaled"), with the alpha_m and
     alpha_eps of the moment the batch is drawn (not those at collection); catches a reward frozen at
     collection time, a dropped progress term or a wrong duration factor."""
     learner, hp, state = moseac
     scheduler = state.scheduler.replace(alpha_m=jnp.float32(2.5), alpha_eps=jnp.float32(0.07))
     batch = _np(jax.jit(learner.draw_batch)(state.replace(scheduler=scheduler), jax.random.PRNGKey(6), hp))
     c = learner.config
-    expected = 2.5 * batch.task_reward * (c.d_min / batch.duration) - 0.07 + c.progress_shaping * batch.progress
+    goal = (batch.terminal > 0) & (batch.charge == 0)  # the default pays alpha_m * 500 without D_min/D
+    duration_factor = np.where(goal, 1.0, c.d_min / batch.duration)
+    expected = 2.5 * batch.task_reward * duration_factor - 0.07 + c.progress_shaping * batch.progress
+    assert goal.any()
     np.testing.assert_allclose(batch.reward, expected, rtol=1e-5, atol=1e-4)
     assert np.abs(batch.progress).max() > 0.01 and (batch.task_reward != 0).any()  # both terms have teeth
 
@@ -106,7 +110,8 @@ def test_relabeled_rows_carry_the_new_goal_and_its_reward():
     np.testing.assert_allclose(batch.progress, progress, atol=1e-4)
     np.testing.assert_allclose(batch.task_reward, task_reward)
     np.testing.assert_array_equal(batch.terminal, (out | line | reached).astype(np.float32))
-    expected = task_reward * (c.d_min / batch.duration) - 0.1 + 50.0 * progress  # alpha_m 1, alpha_eps 0.1 at start
+    factor = np.where(reached & ~line & ~out, 1.0, c.d_min / batch.duration)  # the goal's +500 unscaled
+    expected = task_reward * factor - 0.1 + 50.0 * progress  # alpha_m 1, alpha_eps 0.1 at start
     np.testing.assert_allclose(batch.reward, expected, rtol=1e-4, atol=1e-3)
     assert len(set(index.tolist())) >= 6 and reached.any()
 
