@@ -211,7 +211,7 @@ def test_progress_shaping_pays_per_meter_whatever_the_step_length(algo):
     s = init_scheduler(1, 2, 1.0)
     def shaping(progress, duration):
         total = learner_reward(config, jnp.asarray(0.0), jnp.asarray(progress), jnp.asarray(0.0),
-                               jnp.asarray(duration), s, hp)
+                               jnp.asarray(duration), s, hp, jnp.asarray(0.0))
         return float(total - shaped_reward(config, jnp.asarray(0.0), jnp.asarray(duration), s, hp))
     assert shaping(0.4, 0.4) == pytest.approx(4 * shaping(0.1, 0.1), rel=1e-6)
     assert shaping(0.4, 0.4) == pytest.approx(50.0 * 0.4, rel=1e-6)
@@ -227,12 +227,13 @@ def test_flat_charges_cost_the_same_for_any_step_length(algo):
     flat, scaled = Config(algo=algo, charges="flat"), Config(algo=algo)
     for duration in (0.02, 0.5):
         d = jnp.asarray(duration)
+        # a line step ends the episode by default: terminal, but charged, so no goal reward in it
         got = learner_reward(flat, jnp.asarray(-30.0), jnp.asarray(0.0), jnp.asarray(-30.0), d, s,
-                             HParams.from_config(flat))
+                             HParams.from_config(flat), jnp.asarray(1.0))
         expected = float(shaped_reward(flat, jnp.asarray(0.0), d, s, HParams.from_config(flat))) - 30.0
         assert float(got) == pytest.approx(expected, rel=1e-6)
         paper = learner_reward(scaled, jnp.asarray(-30.0), jnp.asarray(0.0), jnp.asarray(-30.0), d, s,
-                               HParams.from_config(scaled))
+                               HParams.from_config(scaled), jnp.asarray(1.0))
         assert float(paper) == pytest.approx(float(shaped_reward(scaled, jnp.asarray(-30.0), d, s,
                                                                   HParams.from_config(scaled))), rel=1e-6)
     with pytest.raises(ValueError, match="charges"):
