@@ -92,3 +92,31 @@ def test_tiny_moseac_sweep_gives_both_arms(tmp_path):
     assert all(len(r[1]["per_task"]["success"]) == 16 for r in arms["moseac_no_alpha_max"])
     # a second call finds the sweep finished and trains nothing
     assert run.train_all("quick", tmp_path, only=["moseac"], extra=tiny, progress=False) == {}
+
+
+def test_the_planner_stands_beside_the_learners_in_the_tables_unpaired():
+    """The report's planner arm: the map-aware planner on the sweep's env and evaluation tasks, its
+    success counted clean (a line touched on the chord or the arc fails the task), in the success
+    and descriptive tables, and left out of the paired tests (it has no seeds to pair by)."""
+    from vtsrl.config import Config
+
+    config = {**Config(dynamics="kinematic", eval_tasks=16).to_dict(), "swept": "alpha_max", "values": [3.0],
+              "seeds": [0]}
+    planners, labels, _ = report.planner_arms({"moseac": config})
+    assert list(planners) == ["planner"]
+    (seed, evaluation, _, _), = planners["planner"]
+    per_task = evaluation["per_task"]
+    clean = (np.asarray(per_task["plain_success"]) > 0) & (np.asarray(per_task["line_steps"]) == 0) & (
+        np.asarray(per_task["arc_line_steps"]) == 0)
+    np.testing.assert_array_equal(np.asarray(per_task["success"]) > 0, clean)
+    assert len(per_task["success"]) == 16 and evaluation["clean_success_rate"] == pytest.approx(clean.mean())
+    assert evaluation["clean_success_rate"] >= 0.9  # it knows the map: a broken score or judge fails here
+    rng = np.random.default_rng(4)
+    arms = {"moseac": [_fake_run(s, np.ones(16), rng.integers(3, 9, 16), rng.uniform(1, 3, 16), 1.0) for s in (0, 1)],
+            **planners}
+    lines, data = report.tables(arms, {**run.LABELS, **labels})
+    assert data["descriptives"]["planner_energy"]["N"] == int(clean.sum())
+    assert data["descriptives"]["planner_energy"]["mean"] == pytest.approx(
+        np.asarray(per_task["steps"], float)[clean].mean())
+    assert not any("planner" in name for name in data["tests"])
+    assert any(line.startswith("| map-aware planner (variable-time) |") for line in lines)

@@ -18,9 +18,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from envs.limo import LimoEnv
-from envs.limo.env import ARC_POINTS, arc_points
 from envs.limo.geodesic import build_geodesic_field, geodesic_distance
 from envs.limo.kinematics import WHEELBASE_M
+from vtsrl.evaluation import evaluation_env, make_task_runner, summarize_evaluation
 
 VIOLATION_COST = 100.0  # m of distance-to-go: larger than any path on the map
 PLANNER_CLEARANCE = 0.12  # m kept from the lines by the geodesic paths the planner follows
@@ -53,6 +53,7 @@ def make_planner(env: LimoEnv, clearance: float = PLANNER_CLEARANCE, **grid) -> 
     field = env.geodesic_field if same else build_geodesic_field(env.goals, clearance=clearance)
     commands = jnp.asarray(candidate_commands(env, **grid))
     radius = env.config.goal_radius
+    judge = evaluation_env(env)  # the evaluation's rules: chord and arc, whatever the training env judges
 
     def score(limo, command):
         duration, v, steer = command[0], command[1], command[2]
@@ -60,8 +61,7 @@ def make_planner(env: LimoEnv, clearance: float = PLANNER_CLEARANCE, **grid) -> 
         heading = limo.pose.theta + turn
         p0 = jnp.stack([limo.pose.x, limo.pose.y])
         p1 = p0 + v * duration * jnp.stack([jnp.cos(heading), jnp.sin(heading)])
-        out, crossed, inside = env.move_events(p0, p1)
-        arc_out, arc_line = env.path_events(arc_points(p0, limo.pose.theta, v * duration, turn, ARC_POINTS))
+        out, crossed, inside, arc_out, arc_line = judge.judged_events(p0, p1, limo.pose.theta, v * duration, turn)
         bad = out | crossed | inside | arc_out | arc_line
         reached = jnp.linalg.norm(p1 - limo.goal) <= radius
         # among moves that reach the goal, the shortest; otherwise the nearest to it
@@ -79,11 +79,14 @@ def make_planner(env: LimoEnv, clearance: float = PLANNER_CLEARANCE, **grid) -> 
     return policy
 
 
+def planner_tasks(env: LimoEnv, eval_seed: int, num_tasks: int) -> dict:
+    """The planner's per-task arrays (make_task_runner's) on the evaluation tasks of eval_seed."""
+    run = jax.jit(lambda: make_task_runner(env, eval_seed, num_tasks)(make_planner(env), None))
+    return {k: np.asarray(v) for k, v in run().items()}
+
+
 def evaluate_planner(env: LimoEnv, eval_seed: int, num_tasks: int) -> dict:
     """The planner on the evaluation tasks: summarize_evaluation's report, same tasks and measures
     as a learner's."""
-    from vtsrl.evaluation import make_task_runner, summarize_evaluation
-
-    run = jax.jit(lambda: make_task_runner(env, eval_seed, num_tasks)(make_planner(env), None))
-    return summarize_evaluation(run(), env.goals)
+    return summarize_evaluation(planner_tasks(env, eval_seed, num_tasks), env.goals)
 

@@ -21,6 +21,38 @@ PAPER_TESTS = {("seac", "energy"): {"W": 35.0, "z": -7.904, "p": "< .001"},
 MEASURES = (("energy", "steps", "actions per task"), ("time", "time", "seconds per task"))
 
 
+# The map-aware planner drives each env a learner drives (variable-time, and each fixed rate), on
+# the same evaluation tasks: the reference the learners' energy and time are held against.
+PLANNER_ARMS = (("planner", "moseac", "map-aware planner (variable-time)"),
+                ("planner_20hz", "sac_20hz", "map-aware planner at 20 Hz"),
+                ("planner_60hz", "sac_60hz", "map-aware planner at 60 Hz"))
+
+
+def planner_arms(configs: dict) -> tuple:
+    """-> ({arm: [(0, evaluation with per_task, None, None)]}, {arm: label}, {arm: env}) of the planner
+    on the env of each sweep in `configs` ({sweep name: Config dict}) that PLANNER_ARMS names."""
+    from envs.limo import LimoEnv
+    from vtsrl.algorithms import env_config
+    from vtsrl.config import config_from_dict
+    from vtsrl.evaluation import summarize_evaluation, task_outcomes
+    from vtsrl.planner import planner_tasks
+
+    arms, labels, envs = {}, {}, {}
+    for arm, sweep, label in PLANNER_ARMS:
+        if sweep not in configs:
+            continue
+        fields = {k: v for k, v in configs[sweep].items() if k not in ("swept", "values", "seeds")}
+        config = config_from_dict(fields)
+        env = LimoEnv(env_config(config))
+        per_task = planner_tasks(env, config.eval_seed, config.eval_tasks)
+        evaluation = summarize_evaluation(per_task, env.goals)
+        per_task = {k: np.asarray(v).tolist() for k, v in per_task.items()}
+        per_task["plain_success"] = per_task["success"]
+        per_task["success"] = task_outcomes(per_task)["clean"].astype(float).tolist()
+        arms[arm], labels[arm], envs[arm] = [(0, {**evaluation, "per_task": per_task}, None, None)], label, env
+    return arms, labels, envs
+
+
 def pooled(runs: list) -> dict:
     """Per-task arrays of every seed end to end (seed-major). Every seed is evaluated on the same
     tasks, so two arms pair up as (seed i, task t) with (seed i, task t)."""
@@ -65,7 +97,7 @@ def tables(arms: dict, labels: dict) -> tuple:
                   "|---|---|---|---|---|---|---|---|---|"]
         for measure, key, _ in MEASURES:
             for arm, tasks in pools.items():
-                if arm == "moseac":
+                if arm == "moseac" or arm.startswith("planner"):  # the planner has no seeds to pair with
                     continue
                 a, b = stats.paired(pools["moseac"], tasks, key)
                 normal, wilcoxon = stats.shapiro_wilk(a, b), stats.wilcoxon_signed_rank(a, b)
@@ -136,7 +168,8 @@ def write_report(out: Path, arms: dict, budget: str, command: str, configs: dict
     from experiments.paper.run import LABELS, TRAINING
 
     out.mkdir(parents=True, exist_ok=True)
-    lines, data = tables(arms, LABELS)
+    planners, planner_labels, planner_envs = planner_arms(configs)
+    lines, data = tables({**arms, **planners}, {**LABELS, **planner_labels})
     arm_metrics = {}
     for name, _, _, field, values in TRAINING:
         present = [(value, arm) for value, arm in values if arm in arms]
@@ -160,6 +193,16 @@ def write_report(out: Path, arms: dict, budget: str, command: str, configs: dict
                      f"{LABELS[arm]} (seed {seed}, its best): {clean}/8 goals clean, "
                      f"{sum(len(p['durations']) for p in paths)} actions")
         figures.append(f"trajectories-{arm}.png")
+    if "planner" in planner_envs:
+        from vtsrl.evaluation import goal_paths
+        from vtsrl.planner import make_planner
+
+        env = planner_envs["planner"]
+        paths = goal_paths(env, make_planner(env), None)
+        render_paths(out / "trajectories-planner.png", paths, env.config.d_min, env.config.d_max,
+                     f"{planner_labels['planner']}: {sum(p['clean'] for p in paths)}/8 goals clean, "
+                     f"{sum(len(p['durations']) for p in paths)} actions")
+        figures.append("trajectories-planner.png")
     robot = []
     if "moseac" in arms:  # the paper's sim-to-real and onboard-compute figures, for MOSEAC's best seed
         from experiments.paper import compute, fidelity
