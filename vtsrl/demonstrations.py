@@ -20,6 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from envs.limo import LimoEnv
+from vtsrl.evaluation import evaluation_env, start_tasks, step_tasks, task_outcomes, task_results
 from vtsrl.planner import make_planner
 from vtsrl.replay import Transition
 
@@ -55,56 +56,40 @@ def check_fits(signature: dict, env: LimoEnv) -> None:
 
 
 def generate(env: LimoEnv, key, tasks_per_goal: int = 32, explore_share: float = 0.5) -> Transition:
-    """Rows (numpy, one per step) of the planner's clean drives: tasks_per_goal tasks for every goal."""
+    """Rows (numpy, one per step) of the planner's clean drives: tasks_per_goal tasks for every goal,
+    each judged clean by the evaluation's rules (task_outcomes: chord and arc)."""
     # The drives may outlast a short training episode: a transition does not depend on the time
     # limit (truncation is not terminal), so the demonstrations get the paper's 500 steps.
     horizon = max(env.config.max_steps, DRIVE_STEPS)
-    demo_env = LimoEnv(dataclasses.replace(env.config, auto_reset=False, random_start_fraction=explore_share,
+    demo_env = LimoEnv(dataclasses.replace(evaluation_env(env).config, random_start_fraction=explore_share,
                                            max_steps=horizon))
     planner = make_planner(env)
     goals = jnp.repeat(jnp.arange(env.num_goals, dtype=jnp.int32), tasks_per_goal)
     n = goals.shape[0]
 
     def drive(key, goals):  # goals as an argument: a constant would be folded into the program at compile time
-        state = jax.vmap(demo_env.reset_to_goal)(jax.random.split(key, n), goals)
-        example = _row(state, state, jnp.zeros((n, env.action_size)))
+        tasks = start_tasks(demo_env, jax.random.split(key, n), goals)
+        example = _row(tasks.state, tasks.state, jnp.zeros((n, env.action_size)))
         store = jax.tree.map(lambda x: jnp.zeros((horizon,) + x.shape, x.dtype), example)
+        driving = jnp.zeros((horizon, n), bool)  # (step, task): the task had not ended before this step
 
         def body(carry):
-            state, store, ended, clean, t = carry
-            action = planner(None, state)
-            nxt = jax.vmap(demo_env.step)(state, action)
-            store = jax.tree.map(lambda s, x: s.at[t].set(x), store, _row(state, nxt, action))
-            live = ~ended
-            touched = (nxt.metrics["crossed_line"] + nxt.metrics["in_region"] + nxt.metrics["out_of_map"]) > 0
-            clean = jnp.where(live, clean & ~touched, clean)
-            done = nxt.done > 0
-            succeeded = nxt.metrics["success"] > 0
-            clean = jnp.where(live & done, clean & succeeded, clean)
-            keep = lambda a, b: jnp.where(live.reshape(live.shape + (1,) * (a.ndim - 1)), a, b)
-            return jax.tree.map(keep, nxt, state), store, ended | done, clean, t + 1
+            tasks, store, driving, t = carry
+            action = planner(None, tasks.state)
+            advanced, nxt = step_tasks(demo_env, tasks, action)
+            store = jax.tree.map(lambda s, x: s.at[t].set(x), store, _row(tasks.state, nxt, action))
+            return advanced, store, driving.at[t].set(~tasks.ended), t + 1
 
         def running(carry):
-            return jnp.any(~carry[2]) & (carry[4] < horizon)
+            return jnp.any(~carry[0].ended) & (carry[3] < horizon)
 
-        start = (state, store, jnp.zeros((n,), bool), jnp.ones((n,), bool), jnp.zeros((), jnp.int32))
-        _, store, ended, clean, steps = jax.lax.while_loop(running, body, start)
-        return store, clean & ended, steps
+        tasks, store, driving, _ = jax.lax.while_loop(running, body, (tasks, store, driving, jnp.zeros((), jnp.int32)))
+        return store, driving, task_results(tasks, goals)
 
-    store, clean, steps = jax.jit(drive)(key, goals)
-    store = jax.tree.map(np.asarray, store)
-    # the rows of step t of task i are kept while that clean task was still driving
-    lengths = np.asarray(jax.device_get(_task_lengths(store.terminal, int(steps))))
-    clean = np.asarray(clean)
-    keep = (np.arange(horizon)[None, :] < lengths[:, None]) & clean[:, None]  # (task, step)
-    return jax.tree.map(lambda x: np.swapaxes(x, 0, 1)[keep], store)  # each drive's rows in order
-
-
-def _task_lengths(terminal, steps):
-    """Steps each task took: up to and including its terminal step (the loop ran `steps` steps)."""
-    t = terminal[:steps] > 0
-    first = jnp.argmax(t, axis=0)
-    return jnp.where(jnp.any(t, axis=0), first + 1, steps)
+    store, driving, results = jax.device_get(jax.jit(drive)(key, goals))
+    clean = task_outcomes(results)["clean"]
+    keep = np.swapaxes(np.asarray(driving), 0, 1) & clean[:, None]  # (task, step)
+    return jax.tree.map(lambda x: np.swapaxes(np.asarray(x), 0, 1)[keep], store)  # each drive's rows in order
 
 
 def _row(state, nxt, action) -> Transition:

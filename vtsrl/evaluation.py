@@ -63,6 +63,12 @@ def start_tasks(eval_env: LimoEnv, keys, goals) -> Tasks:
 def advance_tasks(eval_env: LimoEnv, tasks: Tasks, action) -> Tasks:
     """One step of every task; an ended task's state is frozen, so it never moves again. The loop
     body of the evaluator, and of the ONNX closed-loop runner (whose actions come from outside)."""
+    return step_tasks(eval_env, tasks, action)[0]
+
+
+def step_tasks(eval_env: LimoEnv, tasks: Tasks, action):
+    """(advance_tasks's result, the env's step of every task before freezing): for a loop that
+    also records the transitions (the planner's demonstrations)."""
     nxt = jax.vmap(eval_env.step)(tasks.state, action)
     live = ~tasks.ended
     on_line = jnp.maximum(nxt.metrics["crossed_line"], nxt.metrics["in_region"])
@@ -74,7 +80,7 @@ def advance_tasks(eval_env: LimoEnv, tasks: Tasks, action) -> Tasks:
         ret=tasks.ret + jnp.where(live, nxt.reward, 0.0),
         success=jnp.where(live, nxt.metrics["success"], tasks.success),
         line_steps=tasks.line_steps + jnp.where(live, on_line, 0.0),
-        arc_line_steps=tasks.arc_line_steps + jnp.where(live, arc_bad, 0.0))
+        arc_line_steps=tasks.arc_line_steps + jnp.where(live, arc_bad, 0.0)), nxt
 
 
 def task_results(tasks: Tasks, goals) -> dict:
