@@ -28,8 +28,12 @@ MUTMUT = "mutmut==3.10.0"
 MODULES = ("sac", "networks", "scheduler", "replay", "learner", "algorithms", "evaluation")
 # The fast tests of the learner. Left out (-k): whole training runs (train() end to end, resume,
 # learning, stop signals), each minutes per mutant on one core; the learning tests run in make test.
-TESTS = ("tests/test_sac_update.py", "tests/test_scheduler_trend.py", "tests/test_evaluator.py",
-         "tests/test_learner.py")
+# Fastest first does not matter (mutmut orders each mutant's tests by their measured time); a file
+# here costs its run time twice at the start (stats and clean run), and then only for the mutants of
+# functions its tests reach.
+TESTS = ("tests/test_replay_mutants.py", "tests/test_algorithms_rewards.py", "tests/test_evaluation_mutants.py",
+         "tests/test_sac_update.py", "tests/test_scheduler_trend.py", "tests/test_evaluator.py",
+         "tests/test_learner.py", "tests/test_learner_batches.py", "tests/test_clean_success.py")
 LEFT_OUT = ("end_to_end", "resume_is_bit_exact", "another_config", "relabeling_learner", "learns", "stop_signal")
 # Imported by the fork server before it forks workers (imports only: no XLA computation yet).
 PRELOAD = ("numpy", "scipy.stats", "jax", "jax.numpy", "flax.linen", "optax", "hypothesis", "orbax.checkpoint")
