@@ -34,7 +34,10 @@ MODULES = ("sac", "networks", "scheduler", "replay", "learner", "algorithms", "e
 TESTS = ("tests/test_replay_mutants.py", "tests/test_algorithms_rewards.py", "tests/test_evaluation_mutants.py",
          "tests/test_sac_update.py", "tests/test_scheduler_trend.py", "tests/test_evaluator.py",
          "tests/test_learner.py", "tests/test_learner_batches.py", "tests/test_clean_success.py")
-LEFT_OUT = ("end_to_end", "resume_is_bit_exact", "another_config", "relabeling_learner", "learns", "stop_signal")
+LEFT_OUT = ("end_to_end", "resume_is_bit_exact", "another_config", "relabeling_learner", "learns", "stop_signal",
+            # the env's own checks in those files (they reach none of the modules mutated here), tens
+            # of seconds each in the stats and clean runs
+            "clips_a_region", "reproduces_the_env_reward")
 # Imported by the fork server before it forks workers (imports only: no XLA computation yet).
 PRELOAD = ("numpy", "scipy.stats", "jax", "jax.numpy", "flax.linen", "optax", "hypothesis", "orbax.checkpoint")
 
@@ -112,12 +115,18 @@ def write_report(path: Path, statuses: dict, diffs: dict, modules, tests, second
         + (f", {seconds / 60:.0f} min." if seconds == seconds else "."), "",
         f"**Score: {killed} of {tested} tested mutants killed ({score:.1f} %)**; "
         f"{len(untested)} mutants reached by no selected test (not in the score).", "",
-        "| module | killed | survived | timeout | no tests | other |", "|---|---|---|---|---|---|"]
+        "| module | mutants | killed | survived | timeout | no tests | not run | other | score | complete |",
+        "|---|---|---|---|---|---|---|---|---|---|"]
     for module in sorted(by_module):
         c = by_module[module]
-        other = sum(v for k, v in c.items() if k not in ("killed", "survived", "timeout", "no tests"))
-        lines.append(f"| {module} | {c.get('killed', 0)} | {c.get('survived', 0)} | {c.get('timeout', 0)} | "
-                     f"{c.get('no tests', 0)} | {other} |")
+        known = ("killed", "survived", "timeout", "no tests", "not checked")
+        other = sum(v for k, v in c.items() if k not in known)
+        done = c.get("killed", 0) + c.get("timeout", 0)
+        tried = done + c.get("survived", 0)
+        lines.append(f"| {module} | {sum(c.values())} | {c.get('killed', 0)} | {c.get('survived', 0)} | "
+                     f"{c.get('timeout', 0)} | {c.get('no tests', 0)} | {c.get('not checked', 0)} | {other} | "
+                     + (f"{100.0 * done / tried:.1f} %" if tried else "-") + " | "
+                     + ("yes" if not c.get("not checked", 0) else "no") + " |")
     not_run = sum(1 for st in statuses.values() if st == "not checked")
     if not_run:
         lines += ["", f"**{not_run} mutants were not run** (the run was stopped before them): the score is of "
@@ -147,33 +156,55 @@ def main(argv=None):
     parser.add_argument("--notes", type=Path, default=ROOT / "benchmarks" / "results" / "mutants-notes.md",
                         help="markdown put in the report before the survivors (how the run went, checks by hand)")
     parser.add_argument("--report-only", action="store_true", help="rewrite the report from the last run in --work")
+    parser.add_argument("--resume", action="store_true",
+                        help="keep --work and its results: refresh only its tests/ from HEAD (mutmut then re-tests "
+                             "the survivors of functions a changed test reaches) and go on with the mutants not run")
+    parser.add_argument("--only", nargs="+", default=(), metavar="PATTERN",
+                        help="run only these mutants (fnmatch patterns, e.g. 'vtsrl.replay.*'); they are re-run "
+                             "even if they have a result")
     args = parser.parse_args(argv)
     work, tool_dir = args.work.resolve(), args.work.resolve().parent / "vtsrl-mutmut-tool"
     if ROOT == work or ROOT in work.parents:
         sys.exit("--work must lie outside the checkout: mutants are never written into it")
     tests = [t for t in args.tests if (ROOT / t).exists()]
     started = time.perf_counter()
-    if args.report_only:
-        seconds = float("nan")
-    else:
+    modules_file, seconds_file = work / ".mutated-modules", work / ".run-seconds"
+    if (args.report_only or args.resume) and not (work / "mutants").exists():
+        sys.exit(f"no earlier run in {work}")
+    if args.report_only or args.resume:
+        args.modules = modules_file.read_text().split() if modules_file.exists() else args.modules
+    head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True).stdout.strip()
+    if not args.report_only:
         install_mutmut(tool_dir)
-        if work.exists():
-            shutil.rmtree(work)
-        work.mkdir(parents=True)
-        archive = subprocess.run(["git", "archive", "HEAD"], cwd=ROOT, check=True, capture_output=True).stdout
-        subprocess.run(["tar", "-x", "-C", str(work)], input=archive, check=True)
-        head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True)
-        (work / ".mutated-commit").write_text(head.stdout.strip())
+        if args.resume:
+            # the tests as committed now (the mutated sources stay those of the first run)
+            archive = subprocess.run(["git", "archive", "HEAD", "tests"], cwd=ROOT, check=True,
+                                     capture_output=True).stdout
+            subprocess.run(["tar", "-x", "-C", str(work)], input=archive, check=True)
+            (work / ".tests-commit").write_text(head)
+        else:
+            if work.exists():
+                shutil.rmtree(work)
+            work.mkdir(parents=True)
+            archive = subprocess.run(["git", "archive", "HEAD"], cwd=ROOT, check=True, capture_output=True).stdout
+            subprocess.run(["tar", "-x", "-C", str(work)], input=archive, check=True)
+            (work / ".mutated-commit").write_text(head)
+            modules_file.write_text(" ".join(args.modules))
+        # the same setup.cfg on a resume (the same modules, tests and options), so mutmut keeps its results
         (work / "setup.cfg").write_text(setup_cfg(args.modules, tests))
-        mutmut(work, tool_dir, "run", "--max-children", str(args.workers))
-        seconds = time.perf_counter() - started
+        mutmut(work, tool_dir, "run", "--max-children", str(args.workers), *args.only)
+        with seconds_file.open("a") as f:
+            f.write(f"{time.perf_counter() - started:.0f}\n")
+    seconds = sum(float(x) for x in seconds_file.read_text().split()) if seconds_file.exists() else float("nan")
     statuses = parse_results(mutmut(work, tool_dir, "results", "--all", "true", capture=True).stdout)
     diffs = {n: mutmut(work, tool_dir, "show", n, capture=True).stdout.split("\n", 1)[-1]
              for n, s in statuses.items() if s == "survived"}
     reasons = json.loads(args.reasons.read_text()) if args.reasons.exists() else {}
     notes = args.notes.read_text() if args.notes.exists() else ""
-    marker = work / ".mutated-commit"
+    marker, tests_marker = work / ".mutated-commit", work / ".tests-commit"
     commit = marker.read_text().strip() if marker.exists() else "?"
+    if tests_marker.exists():
+        commit += f" (tests as at `{tests_marker.read_text().strip()}`)"
     summary = write_report(args.report, statuses, diffs, args.modules, tests, seconds, reasons, notes, commit)
     print(f"{summary['killed']} of {summary['tested']} killed ({summary['score']:.1f} %); "
           f"{len(summary['survived'])} survived; report: {args.report}")
