@@ -1,0 +1,98 @@
+"""One learner chunk end to end, on a tiny kinematic config, checked against NumPy sums over the
+rows the chunk itself wrote to the replay (one row per env per iteration, in order): the chunk's
+logged sums, the per-env episode trackers, the counters; and in a learning chunk the actions taken
+from the actor (pinned to a known action) and the update count. Catches the chunk metrics and
+trackers read from the wrong field, not reset at an episode's end, or summed over the wrong steps,
+the learning chunk acting at random or from the wrong actor output, and the update counter."""
+
+from functools import partial
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from envs.limo import LimoEnv
+from vtsrl.algorithms import env_config
+from vtsrl.config import Config, HParams
+from vtsrl.learner import make_learner
+
+N, T, MAX_STEPS = 8, 12, 5
+CONFIG = Config(algo="moseac", dynamics="kinematic", demo_fraction=0.0, relabel_fraction=0.0, num_envs=N,
+                batch_size=16, random_steps=16, hidden_sizes=(16, 16), updates_per_iteration=2,
+                max_episode_steps=MAX_STEPS, chunk_iterations=2, k_update=4, progress="delta",
+                random_start_fraction=1.0)
+PINNED = np.array([0.5, -0.3, 0.8])  # the pinned actor's deterministic action
+
+
+def _episodes(rows):
+    """Per env, replayed in NumPy from the stored rows: which steps ended an episode (terminal, or
+    the MAX_STEPS-th step of one), and each step's running task return, step count, line steps and
+    time since the episode began."""
+    done = np.zeros((T, N), bool)
+    running = {k: np.zeros((T, N)) for k in ("ret", "steps", "lines", "time")}
+    acc = dict(ret=np.zeros(N), steps=np.zeros(N), lines=np.zeros(N), time=np.zeros(N))
+    for t in range(T):
+        acc["ret"] = acc["ret"] + rows.task_reward[t]
+        acc["steps"] = acc["steps"] + 1
+        acc["lines"] = acc["lines"] + rows.on_line[t]
+        acc["time"] = acc["time"] + rows.duration[t]
+        done[t] = (rows.terminal[t] > 0) | (acc["steps"] >= MAX_STEPS)
+        for k in running:
+            running[k][t] = acc[k]
+        for k in acc:
+            acc[k] = np.where(done[t], 0.0, acc[k])
+    return done, running, acc
+
+
+@pytest.fixture(scope="module")
+def chunk():
+    env = LimoEnv(env_config(CONFIG, goals=((0.25, 0.0), (0.6, -0.2))))  # near goals: some episodes succeed
+    learner = make_learner(CONFIG, env)
+    hp = HParams.from_config(CONFIG)
+    state = jax.jit(learner.init)(jax.random.PRNGKey(1), hp)
+    state, metrics = jax.jit(partial(learner.run_chunk, learn=False, iterations=T))(state, hp)
+    return learner, hp, state, jax.tree.map(np.asarray, metrics)
+
+
+def test_the_chunks_sums_and_the_episode_trackers_match_the_rows_it_wrote(chunk):
+    learner, _, state, m = chunk
+    rows = jax.tree.map(lambda x: np.asarray(x)[: T * N].reshape((T, N) + x.shape[1:]), state.replay.data)
+    done, running, left = _episodes(rows)
+    success = (rows.terminal > 0) & (rows.charge == 0)
+    assert done.sum() >= N and success.any() and (rows.on_line > 0).any()  # the checks below have teeth
+    expected = {
+        "episodes": done.sum(), "successes": success.sum(),
+        "clean_successes": (success & (running["lines"] == 0)).sum(),
+        "episode_task_return": running["ret"][done].sum(), "episode_steps": running["steps"][done].sum(),
+        "episode_time": running["time"][done].sum(), "out_of_map": rows.out_of_map.sum(),
+        "line_steps": rows.on_line.sum(), "task_reward": rows.task_reward.sum(), "shaped_reward": rows.reward.sum(),
+        "duration": rows.duration.sum(), "iterations": T}
+    for key, value in expected.items():
+        assert float(m[key]) == pytest.approx(float(value), rel=1e-5, abs=1e-3), key
+    for key in ("critic_loss", "actor_loss", "alpha_loss", "q_mean", "entropy", "alpha"):
+        assert float(m[key]) == 0.0, key  # no update in a warmup chunk
+    np.testing.assert_allclose(np.asarray(state.episodes.task_return), left["ret"], rtol=1e-5, atol=1e-4)
+    np.testing.assert_array_equal(np.asarray(state.episodes.steps), left["steps"])
+    np.testing.assert_array_equal(np.asarray(state.episodes.line_steps), left["lines"])
+    assert (int(state.iteration), int(state.updates), int(state.replay.size)) == (T, 0, T * N)
+    assert int(state.scheduler.episodes) == done.sum()  # MOSEAC's scheduler saw every finished episode
+
+
+def test_a_learning_chunk_acts_from_the_actor_and_counts_its_updates(chunk):
+    learner, hp, state, _ = chunk
+    params = jax.tree.map(lambda x: x, state.sac.actor_params)
+    mlp = params["params"]["MLP_0"]
+    last = max((k for k in mlp if k.startswith("Dense_")), key=lambda k: int(k.split("_")[1]))
+    # mean = arctanh(PINNED), raw log_std -3 (std ~ 0.007): the sampled action is PINNED within ~0.02
+    mlp[last] = {"kernel": jnp.zeros_like(mlp[last]["kernel"]),
+                 "bias": jnp.asarray(np.r_[np.arctanh(PINNED), [-3.0] * 3], jnp.float32)}
+    before = state.replace(sac=state.sac.replace(actor_params=params))
+    after, m = jax.jit(partial(learner.run_chunk, learn=True))(before, hp)
+    actions = np.asarray(after.replay.data.action[T * N:(T + 2) * N])
+    np.testing.assert_allclose(actions, np.broadcast_to(PINNED, actions.shape), atol=0.05)
+    assert (int(after.iteration), int(after.updates)) == (T + 2, 2 * 2)
+    assert all(np.isfinite(float(m[k])) and float(m[k]) != 0.0 for k in ("critic_loss", "q_mean", "alpha"))
+    moved = [float(jnp.abs(a - b).max()) for a, b in zip(jax.tree.leaves(after.sac.critic_params),
+                                                         jax.tree.leaves(before.sac.critic_params))]
+    assert max(moved) > 0
