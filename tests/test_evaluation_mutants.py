@@ -9,6 +9,7 @@ checked on its own with a real LimoEnv). Each test takes about a second."""
 
 import dataclasses
 import math
+import warnings
 from types import SimpleNamespace
 
 import jax
@@ -241,14 +242,24 @@ def test_the_summary_reports_every_figure_by_its_name():
         "plain_energy_mean": 7.0, "plain_energy_std": math.sqrt(20 / 3), "plain_time_mean": 2.75,
         "plain_time_std": math.sqrt(8.75 / 3), "return_mean": 94 / 6, "steps_all_mean": 128 / 6,
         "line_task_share": 2 / 6, "solved_line_task_share": 1 / 4}
-    got = summarize_evaluation(per_task, goals=((1.0, 2.0), (3.0, 4.0)))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no NumPy warning (a mean of no values, an SD of one)
+        got = summarize_evaluation(per_task, goals=((1.0, 2.0), (3.0, 4.0)))
     assert list(got) == list(expected)
     for key, value in expected.items():
         if key == "per_goal":
             assert got[key] == {g: pytest.approx(v) for g, v in value.items()}
         else:
             assert got[key] == pytest.approx(value), key
-    # nothing solved: the solved-only figures are NaN, the rest still defined
-    none = summarize_evaluation({**per_task, "success": np.zeros(6)}, goals=((1.0, 2.0), (3.0, 4.0)))
-    assert all(math.isnan(none[k]) for k in ("energy_mean", "plain_time_std", "solved_line_task_share"))
+    # nothing solved, and a goal without tasks: the solved-only figures and that goal's are NaN, the
+    # rest still defined, all without a NumPy warning; one solved task has a mean but no SD
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        none = summarize_evaluation({**per_task, "success": np.zeros(6)}, goals=((1.0, 2.0), (3.0, 4.0), (5.0, 6.0)))
+        one = summarize_evaluation({**per_task, "success": np.eye(6)[4]}, goals=((1.0, 2.0), (3.0, 4.0)))
+    assert all(math.isnan(none[k]) for k in ("energy_mean", "energy_std", "plain_time_mean", "plain_time_std",
+                                             "solved_line_task_share"))
+    assert all(math.isnan(v) for k, v in none["per_goal"]["(5, 6)"].items() if k != "tasks")
+    assert none["per_goal"]["(5, 6)"]["tasks"] == 0 and none["clean_min_goal_success"] == 0.0
     assert none["line_task_share"] == pytest.approx(2 / 6) and none["return_mean"] == pytest.approx(94 / 6)
+    assert one["energy_mean"] == 10.0 and one["time_mean"] == 5.0 and math.isnan(one["energy_std"])
