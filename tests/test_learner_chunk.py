@@ -21,7 +21,7 @@ N, T, MAX_STEPS = 8, 12, 5
 CONFIG = Config(algo="moseac", dynamics="kinematic", demo_fraction=0.0, relabel_fraction=0.0, num_envs=N,
                 batch_size=16, random_steps=16, hidden_sizes=(16, 16), updates_per_iteration=2,
                 max_episode_steps=MAX_STEPS, chunk_iterations=2, k_update=4, progress="delta",
-                random_start_fraction=1.0)
+                random_start_fraction=1.0, buffer_capacity=204)
 PINNED = np.array([0.5, -0.3, 0.8])  # the pinned actor's deterministic action
 
 
@@ -76,6 +76,10 @@ def test_the_chunks_sums_and_the_episode_trackers_match_the_rows_it_wrote(chunk)
     np.testing.assert_array_equal(np.asarray(state.episodes.steps), left["steps"])
     np.testing.assert_array_equal(np.asarray(state.episodes.line_steps), left["lines"])
     assert (int(state.iteration), int(state.updates), int(state.replay.size)) == (T, 0, T * N)
+    assert state.replay.data.obs.shape[0] == 200  # buffer_capacity 204 rounded down to a multiple of 8
+    # warmup acts uniformly in [-1, 1]^3
+    assert rows.action.min() >= -1 and rows.action.max() <= 1 and rows.action.min() < -0.9 < 0.9 < rows.action.max()
+    assert abs(rows.action.mean()) < 0.15
     assert int(state.scheduler.episodes) == done.sum()  # MOSEAC's scheduler saw every finished episode
 
 

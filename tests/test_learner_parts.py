@@ -16,7 +16,7 @@ from jax.sharding import PartitionSpec as P
 from envs.limo import LimoEnv
 from vtsrl import demonstrations, learner
 from vtsrl.config import Config
-from vtsrl.learner import demonstration_rows, resolve_devices, state_specs, summarize_chunk
+from vtsrl.learner import demonstration_rows, make_learner, resolve_devices, state_specs, summarize_chunk
 from vtsrl.replay import Transition
 
 SCALARS = ("reward", "task_reward", "duration", "terminal", "out_of_map", "on_line", "progress", "charge")
@@ -167,3 +167,19 @@ def test_the_chunk_summary_divides_episode_sums_by_episodes_and_step_sums_by_env
     assert all(math.isnan(none[k]) for k in ("train_clean_success", "train_success", "train_return",
                                              "train_episode_steps"))
     assert none["mean_duration"] == pytest.approx(0.2) and none["episodes"] == 0.0
+
+
+def test_warmup_and_total_iterations_cover_the_steps_in_whole_chunks():
+    """8 envs, random_steps 20 and batch 32: warmup max(ceil(20/8), ceil(32/8)) = 4 iterations; 296
+    total steps are 37 iterations, 33 after warmup, in 4 chunks of 10: 44 in all; 8 steps need no
+    chunk after warmup. A 3-action env for SAC (2 actions) is refused. Catches the warmup's terms
+    or rounding changed, the chunk count's rounding, and the action-size check dropped."""
+    tiny = dict(dynamics="kinematic", demo_fraction=0.0, num_envs=8, batch_size=32, random_steps=20,
+                chunk_iterations=10, hidden_sizes=(8,))
+    built = make_learner(Config(algo="moseac", total_steps=296, **tiny))
+    assert (built.warmup_iterations, built.total_iterations, built.devices, built.mesh) == (4, 44, 1, None)
+    assert make_learner(Config(algo="moseac", total_steps=8, **tiny)).total_iterations == 4
+    assert make_learner(Config(algo="moseac", total_steps=8, **{**tiny, "random_steps": 50})).warmup_iterations == 7
+    assert make_learner(Config(algo="moseac", total_steps=8 * 15, **tiny)).total_iterations == 24  # 11 left: 2 chunks
+    with pytest.raises(ValueError, match=r"^env takes 3 action dims, algo 'sac' needs 2$"):
+        make_learner(Config(algo="sac", total_steps=8, **tiny), LimoEnv(dynamics="kinematic"))
