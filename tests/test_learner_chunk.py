@@ -18,10 +18,12 @@ from vtsrl.config import Config, HParams
 from vtsrl.learner import make_learner
 
 N, T, MAX_STEPS = 8, 12, 5
+G = 2  # updates per iteration
+# small and plain (no LayerNorm, Euclidean distance): the two chunks' compiles are most of the time
 CONFIG = Config(algo="moseac", dynamics="kinematic", demo_fraction=0.0, relabel_fraction=0.0, num_envs=N,
-                batch_size=16, random_steps=16, hidden_sizes=(16, 16), updates_per_iteration=2,
-                max_episode_steps=MAX_STEPS, chunk_iterations=2, k_update=4, progress="delta",
-                random_start_fraction=1.0, buffer_capacity=204)
+                batch_size=16, random_steps=16, hidden_sizes=(8,), critic_layer_norm=False, updates_per_iteration=G,
+                max_episode_steps=MAX_STEPS, chunk_iterations=2, k_update=4, progress="delta", distance="euclidean",
+                geodesic_clearance=0.0, random_start_fraction=1.0, buffer_capacity=204)
 PINNED = np.array([0.5, -0.3, 0.8])  # the pinned actor's deterministic action
 
 
@@ -95,7 +97,7 @@ def test_a_learning_chunk_acts_from_the_actor_and_counts_its_updates(chunk):
     after, m = jax.jit(partial(learner.run_chunk, learn=True))(before, hp)
     actions = np.asarray(after.replay.data.action[T * N:(T + 2) * N])
     np.testing.assert_allclose(actions, np.broadcast_to(PINNED, actions.shape), atol=0.05)
-    assert (int(after.iteration), int(after.updates)) == (T + 2, 2 * 2)
+    assert (int(after.iteration), int(after.updates)) == (T + 2, 2 * G)
     assert all(np.isfinite(float(m[k])) and float(m[k]) != 0.0 for k in ("critic_loss", "q_mean", "alpha"))
     moved = [float(jnp.abs(a - b).max()) for a, b in zip(jax.tree.leaves(after.sac.critic_params),
                                                          jax.tree.leaves(before.sac.critic_params))]
