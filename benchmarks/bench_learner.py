@@ -67,6 +67,23 @@ def bench_learner(quick: bool = False) -> dict:
             "shortcut_updates_per_s": iterations * base.updates_per_iteration / median["shortcut"],
             "default_over_shortcut": median["shortcut"] / median["default"],
             "roofline_gflops": roofline.gflops(3), "iterations": iterations, "repeats": repeats}
+    # Each addition taken back alone (bundled Transformer, the default env): where the cost above lies.
+    # All timed in turn, as the pair above.
+    additions = {"default": {}, "without demonstration rows": dict(demo_fraction=0.0),
+                 "without LayerNorm critics": dict(critic_layer_norm=False),
+                 "chord only (no arc check)": dict(line_check="chord"),
+                 "line crossing continues the episode": dict(line_crossing="continue")}
+    timers = {name: _timed_chunk(dataclasses.replace(base, **fields), iterations) for name, fields in additions.items()}
+    seconds = {name: [] for name in timers}
+    for _ in range(repeats):
+        for name, timed in timers.items():
+            seconds[name].append(timed())
+    median = {name: statistics.median(t) for name, t in seconds.items()}
+    for name in additions:
+        rows[f"default, {name}"] = {
+            "updates_per_s": iterations * base.updates_per_iteration / median[name],
+            "over_default": median["default"] / median[name],
+            "roofline_gflops": roofline.gflops(3), "iterations": iterations, "repeats": repeats}
     # the update alone: one env per iteration and many updates make stepping negligible
     config = dataclasses.replace(base, dynamics="kinematic", num_envs=1, updates_per_iteration=16,
                                  random_steps=256, buffer_capacity=10_000)
