@@ -44,12 +44,15 @@ def test_an_empty_buffer_has_capacity_rows_of_each_leaf_with_its_dtype_and_int_c
 
 
 def test_writes_land_at_the_pointer_along_rows_and_wrap():
-    """Three writes of 2 rows into 4 rows: [1 2 . .], [1 2 3 4], [5 6 3 4]; pointer 2, 0, 2 and fill
-    2, 4, 4, all int32. Catches rows counted along the wrong axis, the pointer moved backward or by
-    division, the fill count subtracted or unbounded, the write at the wrong axis or position."""
-    buffer = init_replay(Row(obs=jnp.zeros((3,)), count=jnp.zeros((), jnp.int32)), capacity=4)
-    expected = [([1, 2, 0, 0], 2, 2), ([1, 2, 3, 4], 0, 4), ([5, 6, 3, 4], 2, 4)]
-    for (a, b), (count, insert_at, size) in zip(((1, 2), (3, 4), (5, 6)), expected):
+    """Four writes of 2 rows into 6 rows: [1 2 . . . .], [1 2 3 4 . .], [1 2 3 4 5 6], [7 8 3 4 5 6];
+    pointer 2, 4, 0, 2 and fill 2, 4, 6, 6, all int32 (6 rows, not 4: with a capacity of two writes
+    a pointer moved backward lands on the same rows). Catches rows counted along the wrong axis, the
+    pointer moved backward or by division, the fill count subtracted or unbounded, the write at the
+    wrong axis or position."""
+    buffer = init_replay(Row(obs=jnp.zeros((3,)), count=jnp.zeros((), jnp.int32)), capacity=6)
+    expected = [([1, 2, 0, 0, 0, 0], 2, 2), ([1, 2, 3, 4, 0, 0], 4, 4), ([1, 2, 3, 4, 5, 6], 0, 6),
+                ([7, 8, 3, 4, 5, 6], 2, 6)]
+    for (a, b), (count, insert_at, size) in zip(((1, 2), (3, 4), (5, 6), (7, 8)), expected):
         buffer = jax.jit(add_batch)(buffer, _rows([a, b]))
         np.testing.assert_array_equal(np.asarray(buffer.data.count), count)
         np.testing.assert_array_equal(np.asarray(buffer.data.obs), np.stack([count, np.multiply(10, count),
