@@ -263,3 +263,19 @@ def test_the_summary_reports_every_figure_by_its_name():
     assert none["per_goal"]["(5, 6)"]["tasks"] == 0 and none["clean_min_goal_success"] == 0.0
     assert none["line_task_share"] == pytest.approx(2 / 6) and none["return_mean"] == pytest.approx(94 / 6)
     assert one["energy_mean"] == 10.0 and one["time_mean"] == 5.0 and math.isnan(one["energy_std"])
+
+
+def test_the_summarys_means_and_sds_are_taken_in_float64():
+    """The evaluator's per-task times are float32; the summary's mean and SD over 1,000 tasks are
+    those of the float64 values (NumPy in float64), not float32 sums' (which differ here by more
+    than 1e-9 relative). Catches the float64 conversion dropped."""
+    rng = np.random.default_rng(3)
+    time = rng.uniform(0.5, 30.0, 1000).astype(np.float32)
+    per_task = {"success": np.ones(1000, np.float32), "line_steps": np.zeros(1000, np.float32),
+                "arc_line_steps": np.zeros(1000, np.float32), "steps": np.full(1000, 5.0, np.float32), "time": time,
+                "return": np.zeros(1000, np.float32), "goal_index": np.arange(1000) % 2}
+    s = summarize_evaluation(per_task, goals=((1.0, 2.0), (3.0, 4.0)))
+    exact = time.astype(np.float64)
+    assert abs(float(time.mean()) - exact.mean()) > 1e-9 * exact.mean()  # float32 would show
+    assert s["time_mean"] == pytest.approx(exact.mean(), rel=1e-12)
+    assert s["time_std"] == pytest.approx(exact.std(ddof=1), rel=1e-12)
