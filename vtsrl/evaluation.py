@@ -106,8 +106,12 @@ def make_task_runner(env: LimoEnv, eval_seed: int, num_tasks: int) -> Callable:
             tasks, t = carry
             return advance_tasks(eval_env, tasks, policy(params, tasks.state)), t + 1
 
-        tasks, _ = jax.lax.while_loop(running, body, (start_tasks(eval_env, keys, goals), jnp.zeros((), jnp.int32)))
-        return task_results(tasks, goals)
+        # Behind the barrier the task set is not a compile-time constant: XLA would otherwise fold each
+        # task's start (a gather of its goal's geodesic field) into the program at compile time.
+        task_keys, task_goals = jax.lax.optimization_barrier((keys, goals))
+        tasks, _ = jax.lax.while_loop(running, body, (start_tasks(eval_env, task_keys, task_goals),
+                                                      jnp.zeros((), jnp.int32)))
+        return task_results(tasks, task_goals)
 
     return run
 
