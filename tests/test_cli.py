@@ -199,3 +199,19 @@ def test_distill_into_a_folder_leaves_the_bundled_mlp_alone(tmp_path):
     assert dynamics.BUNDLED_MLP.read_bytes() == bundled and dynamics.RESULTS.read_bytes() == results
     assert (out / "mlp.msgpack").stat().st_size > 0
     assert json.loads((out / "results.json").read_text())["distill"]["epochs_run"] == 1
+
+
+def test_resume_continues_the_runs_own_config_with_the_given_flags_over_it(trained, tmp_path):
+    """`--resume` reads the run folder's config.json: a SAC run at 20 Hz, seed 2, resumed with only
+    --run-dir and --steps, stays SAC at 20 Hz, seed 2 (the flags' defaults, MOSEAC seed 0, would be
+    refused by the checkpoint), and the run length given on the command line applies."""
+    import json
+
+    from vtsrl.config import Config
+
+    run_dir = tmp_path / "sac-run"
+    run_dir.mkdir()
+    (run_dir / "config.json").write_text(json.dumps({"config": Config(algo="sac", hz=20.0, seed=2).to_dict()}))
+    config = trained("--run-dir", str(run_dir), "--resume", "--steps", "123456")
+    assert (config.algo, config.hz, config.seed, config.total_steps) == ("sac", 20.0, 2, 123456)
+    assert cli.main(["train", "--run-dir", str(tmp_path / "no-run"), "--resume"]) == 2

@@ -10,9 +10,11 @@
 
 import argparse
 import dataclasses
+import json
 import sys
 import typing
 from pathlib import Path
+from typing import Optional
 
 from vtsrl.config import Config
 
@@ -66,12 +68,24 @@ def add_config_flags(parser: argparse.ArgumentParser) -> None:
                             help=f"(default: {shown})")
 
 
-def config_from_args(args: argparse.Namespace) -> Config:
-    from vtsrl.config import preset_config
+def config_from_args(args: argparse.Namespace, run_config: Optional[dict] = None) -> Config:
+    """The preset with the given flags over it; or, when resuming, the run's own config with the
+    given flags over it (a flag that changes the compiled program is then refused by the checkpoint)."""
+    from vtsrl.config import config_from_dict, preset_config
 
     given = {f.name: getattr(args, f.name) for f in dataclasses.fields(Config) if getattr(args, f.name) is not None}
     given = {name: None if value is NO_VALUE else value for name, value in given.items()}
+    if run_config is not None:
+        return config_from_dict({**run_config, **given})
     return preset_config(getattr(args, "preset", "default"), **given)
+
+
+def resumed_run_config(run_dir) -> dict:
+    """The config.json a run folder was started with (what --resume continues)."""
+    path = Path(run_dir) / "config.json"
+    if not path.is_file():
+        raise ValueError(f"--resume: {path} not found; --run-dir must be a run folder that `train` wrote")
+    return json.loads(path.read_text())["config"]
 
 
 def init_distributed(args) -> bool:
@@ -90,13 +104,13 @@ def init_distributed(args) -> bool:
 def _train(args) -> int:
     from vtsrl.trainer import train
 
-    try:
-        config = config_from_args(args)
-    except ValueError as error:
-        print(f"error: {error}", file=sys.stderr)
-        return 2
     if args.resume and not args.run_dir:
         print("error: --resume needs --run-dir (the run folder to continue)", file=sys.stderr)
+        return 2
+    try:
+        config = config_from_args(args, resumed_run_config(args.run_dir) if args.resume else None)
+    except ValueError as error:
+        print(f"error: {error}", file=sys.stderr)
         return 2
     if init_distributed(args) and not args.run_dir:
         print("error: on several hosts give --run-dir, a folder every host sees (the default name has the time "
