@@ -27,10 +27,13 @@ END = np.array([2, 5, 3, 1])  # the step at which task i's episode ends
 DT = np.array([0.1, 0.2, 0.3, 0.4])  # step k of task i lasts DT[i] * k s
 REWARD = np.array([1.0, -2.0, 3.0, 0.5])
 GOAL_REACHED = np.array([True, False, True, True])
-# metrics by step k (from 1): chord crosses a line at k = 2, ends in a region at k = 3; the arc
-# touches a line at k = 1 and leaves the map at k = 4 (a task counts those up to its END)
-LINE_STEPS = np.array([sum(k in (2, 3) for k in range(1, e + 1)) for e in END])  # [1, 2, 2, 0]
-ARC_STEPS = np.array([sum(k in (1, 4) for k in range(1, e + 1)) for e in END])  # [1, 2, 1, 1]
+# metrics by step k (from 1), for every task but CLEAN_TASK: chord crosses a line at k = 2, ends in
+# a region at k = 3; the arc touches a line at k = 1 and leaves the map at k = 4 (a task counts
+# those up to its END). CLEAN_TASK reaches its goal touching nothing: the one clean success.
+CLEAN_TASK = 2
+FAULTY = np.arange(4) != CLEAN_TASK
+LINE_STEPS = FAULTY * np.array([sum(k in (2, 3) for k in range(1, e + 1)) for e in END])  # [1, 2, 0, 0]
+ARC_STEPS = FAULTY * np.array([sum(k in (1, 4) for k in range(1, e + 1)) for e in END])  # [1, 2, 0, 1]
 
 
 @struct.dataclass
@@ -53,7 +56,8 @@ class Scripted:
     """Task i (its goal index) starts at (i + u, 0) with u drawn from its key, and its step k moves it
     to (i + u + k / 10, -k), lasts DT[i] k, pays REWARD[i]; its episode ends at k = END[i], but it
     keeps stepping afterwards (success 0, fresh durations, more line touches), so only the
-    evaluator's freezing keeps an ended task's figures. obs is (k, i), a 2-wide leaf."""
+    evaluator's freezing keeps an ended task's figures. obs is (k, i), a 2-wide leaf. Its line and
+    arc touches are those listed above (none for CLEAN_TASK)."""
 
     num_goals = 4
     goals = ((1.0, 2.0), (3.0, 4.0), (5.0, 6.0), (7.0, 8.0))
@@ -76,9 +80,11 @@ class Scripted:
         i, k = p.i, p.k + 1.0
         at_end = k == jnp.asarray(END, jnp.float32)[i]
         success = at_end & jnp.asarray(GOAL_REACHED)[i]
+        faulty = jnp.asarray(FAULTY)[i]
         f = lambda b: b.astype(jnp.float32)
         metrics = dict(state.metrics, duration=jnp.asarray(DT, jnp.float32)[i] * k, success=f(success),
-                       crossed_line=f(k == 2), in_region=f(k == 3), arc_on_line=f(k == 1), arc_out_of_map=f(k == 4),
+                       crossed_line=f((k == 2) & faulty), in_region=f((k == 3) & faulty),
+                       arc_on_line=f((k == 1) & faulty), arc_out_of_map=f((k == 4) & faulty),
                        out_of_map=f(at_end & ~success))
         pose = Pose(x=p.x0 + k / 10, y=-k)
         return state.replace(pipeline_state=p.replace(k=k, pose=pose), obs=jnp.stack([k, 1.0 * i]),
@@ -153,7 +159,7 @@ def test_the_task_runner_stops_at_the_step_limit_and_reports_goals_in_task_order
     assert sorted(r["goal_index"].tolist()) == [0, 0, 1, 1, 2, 2, 3, 3]
     np.testing.assert_array_equal(r["steps"], np.minimum(END, 4)[r["goal_index"]])
     np.testing.assert_array_equal(r["success"], (GOAL_REACHED & (END <= 4))[r["goal_index"]])
-    np.testing.assert_array_equal(r["arc_line_steps"], np.array([1, 2, 1, 1])[r["goal_index"]])
+    np.testing.assert_array_equal(r["arc_line_steps"], np.array([1, 2, 0, 1])[r["goal_index"]])
     assert set(r) == {"success", "steps", "time", "return", "goal_index", "line_steps", "arc_line_steps"}
 
 
@@ -161,7 +167,7 @@ def test_goal_paths_draws_each_goals_drive_until_it_ends(monkeypatch):
     """Per goal g (task g, key PRNGKey(seed + g)): xy is the start then one point per step taken,
     durations DT[g] k for k = 1..END[g], its outcome and line counts. Catches the keys' seed rule
     (and its default seed 0), the steps cut at the wrong count, a wrong entry name, durations not
-    differenced from 0, and clean and plain outcomes swapped."""
+    differenced from 0, and clean and plain outcomes swapped or the clean flag lost."""
     monkeypatch.setattr(evaluation, "evaluation_env", lambda env: env)
     env = Scripted(max_steps=6)
     policy = lambda params, state: jnp.zeros((state.obs.shape[0], 3))
@@ -178,7 +184,8 @@ def test_goal_paths_draws_each_goals_drive_until_it_ends(monkeypatch):
             assert path["success"] == bool(GOAL_REACHED[g])
             assert path["clean"] == bool(GOAL_REACHED[g] and LINE_STEPS[g] == 0 and ARC_STEPS[g] == 0)
             assert (path["line_steps"], path["arc_line_steps"]) == (LINE_STEPS[g], ARC_STEPS[g])
-    # task 3 reaches its goal in one step with an arc fault: plain success, not clean
+    # task 2 is the clean success; task 3 reaches its goal in one step with an arc fault: plain only
+    assert paths[2]["clean"] and paths[2]["success"]
     assert paths[3]["success"] and not paths[3]["clean"]
 
 
