@@ -160,6 +160,9 @@ def main(argv=None):
     parser.add_argument("--resume", action="store_true",
                         help="keep --work and its results: refresh only its tests/ from HEAD (mutmut then re-tests "
                              "the survivors of functions a changed test reaches) and go on with the mutants not run")
+    parser.add_argument("--keep-tests", action="store_true",
+                        help="with --resume: keep the copy's tests as they are (a changed test file resets the "
+                             "results of every function its tests reach)")
     parser.add_argument("--only", nargs="+", default=(), metavar="PATTERN",
                         help="run only these mutants (fnmatch patterns, e.g. 'vtsrl.replay.*'); they are re-run "
                              "even if they have a result")
@@ -177,7 +180,9 @@ def main(argv=None):
     head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True).stdout.strip()
     if not args.report_only:
         install_mutmut(tool_dir)
-        if args.resume:
+        if args.resume and args.keep_tests:
+            pass
+        elif args.resume:
             # the tests as committed now (the mutated sources stay those of the first run)
             archive = subprocess.run(["git", "archive", "HEAD", "tests"], cwd=ROOT, check=True,
                                      capture_output=True).stdout
