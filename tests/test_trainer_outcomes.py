@@ -143,3 +143,15 @@ def test_restore_returns_the_latest_of_the_kept_steps(tmp_path):
     np.testing.assert_array_equal(np.asarray(state["x"]), 11.0)
     older, step = checkpoint.restore(tmp_path, {"x": np.zeros(4, np.float32)}, config, step=7)
     assert step == 7 and math.isclose(float(np.asarray(older["x"])[0]), 7.0)
+
+
+def test_a_resumed_runs_wall_clock_counts_on_from_where_it_stopped(runs):
+    """Rows written after the resume carry the run's wall-clock, not this process's: a curve against
+    wall-clock never runs backward at the resume (a resume that restarts the clock at 0 fails)."""
+    rows = [json.loads(line) for line in (runs["run_dir"] / "metrics.jsonl").read_text().splitlines()]
+    kept = [r for r in rows if r["iteration"] <= runs["latest"]]
+    after = [r for r in rows if r["iteration"] > runs["latest"]]
+    assert kept and after
+    walls = [r["wall_seconds"] for r in rows]
+    assert all(b >= a for a, b in zip(walls, walls[1:]))
+    assert after[0]["wall_seconds"] > kept[-1]["wall_seconds"]

@@ -98,6 +98,13 @@ class _Logger:
         tmp.write_text("".join(r + "\n" for r in rows))
         tmp.replace(self.jsonl)
 
+    def last_wall_seconds(self) -> float:
+        """The run's wall-clock at its last kept row (0 if none): a resumed run counts on from it."""
+        if not self.enabled or not self.jsonl.exists():
+            return 0.0
+        rows = [json.loads(line) for line in self.jsonl.read_text().splitlines() if line.strip()]
+        return float(rows[-1].get("wall_seconds", 0.0)) if rows else 0.0
+
     def log(self, row: dict) -> None:
         if not self.enabled:
             return
@@ -143,9 +150,11 @@ def train(config: Config, run_dir: Optional[Path] = None, resume: bool = False, 
     logger = _Logger(run_dir, tensorboard, enabled=lead)
 
     state = init(jax.random.PRNGKey(config.seed), hp)
+    earlier_seconds = 0.0  # wall-clock of the run before this process (its rows count on from it)
     if resume:
         state, _ = checkpoint.restore(ckpt_dir, state, config, devices=learner.devices)
         logger.truncate_after(int(state.iteration))
+        earlier_seconds = logger.last_wall_seconds()
     else:
         state, _ = warmup(state, hp)
 
@@ -173,7 +182,8 @@ def train(config: Config, run_dir: Optional[Path] = None, resume: bool = False, 
                 state, chunks_done = new_state, chunks_done + 1
                 seconds = time.perf_counter() - t0
                 row = {"iteration": int(state.iteration), "env_steps": int(state.iteration) * n,
-                       "updates": int(state.updates), "wall_seconds": time.perf_counter() - started,
+                       "updates": int(state.updates),
+                       "wall_seconds": earlier_seconds + time.perf_counter() - started,
                        "env_steps_per_second": float(metrics["iterations"]) * n / seconds,
                        "alpha_m": float(state.scheduler.alpha_m), "alpha_eps": float(state.scheduler.alpha_eps),
                        **summarize_chunk(metrics, n)}
