@@ -76,13 +76,14 @@ def report(out_dir: Path = HERE / "results" / "levers", runs: Path = RUNS, horiz
              "| lever | changes | clean success at horizon | worst goal at horizon | actions per clean task | "
              "env steps to the bar | seeds at the bar |",
              "|---|---|---|---|---|---|---|"]
-    fig, axes = plt.subplots(1, len(LEVERS), figsize=(3.2 * len(LEVERS), 3.0), sharey=True)
-    for ax, (name, fields) in zip(axes, LEVERS.items()):
-        folders = sorted(runs.glob(f"{name}-s*"), key=_seed_of)
-        folders = [f for f in folders if (f / "metrics.jsonl").exists()]
-        if not folders:
-            ax.set_title(f"{name}\n(no runs)", fontsize=8)
-            continue
+    ran = {name: [f for f in sorted(runs.glob(f"{name}-s*"), key=_seed_of) if (f / "metrics.jsonl").exists()]
+           for name in LEVERS}
+    ran = {name: folders for name, folders in ran.items() if folders}
+    if not ran:
+        raise FileNotFoundError(f"no lever runs under {runs}")
+    fig, axes = plt.subplots(1, len(ran), figsize=(3.2 * len(ran), 3.0), sharey=True, squeeze=False)
+    for ax, (name, folders) in zip(axes[0], ran.items()):
+        fields = LEVERS[name]
         clean, worst, actions, to_bar = [], [], [], []
         for folder in folders:
             rows = evaluations(folder, horizon)
@@ -103,7 +104,7 @@ def report(out_dir: Path = HERE / "results" / "levers", runs: Path = RUNS, horiz
         ax.set_xlabel("env steps (thousands)")
         ax.axhline(BAR, color="grey", lw=0.5, ls="--")
         ax.legend(fontsize=6)
-    axes[0].set_ylabel("clean success, 100 tasks")
+    axes[0][0].set_ylabel("clean success, 100 tasks")
     fig.tight_layout()
     fig.savefig(out_dir / "curves.png", dpi=110)
     table = "\n".join(lines) + "\n"
