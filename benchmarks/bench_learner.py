@@ -34,6 +34,17 @@ def _timed_chunk(config: Config, iterations: int):
     return timed
 
 
+def _median_seconds_in_turn(configs: dict, iterations: int, repeats: int) -> dict:
+    """{name: median seconds of one chunk} of each config, the configs timed one after another in
+    every repeat, so all of them see the same machine."""
+    timers = {name: _timed_chunk(config, iterations) for name, config in configs.items()}
+    seconds = {name: [] for name in timers}
+    for _ in range(repeats):
+        for name, timed in timers.items():
+            seconds[name].append(timed())
+    return {name: statistics.median(t) for name, t in seconds.items()}
+
+
 def _chunk_seconds(config: Config, iterations: int, repeats: int) -> float:
     timed = _timed_chunk(config, iterations)
     return statistics.median(timed() for _ in range(repeats))
@@ -56,12 +67,8 @@ def bench_learner(quick: bool = False) -> dict:
     # critics) against the previous default, --preset shortcut: the two timed in turn, so both see
     # the same machine.
     for label, dynamics in (("kinematic", "kinematic"), ("bundled Transformer", "default")):
-        pair = {name: _timed_chunk(preset_config(name, dynamics=dynamics), iterations) for name in ("default", "shortcut")}
-        seconds = {name: [] for name in pair}
-        for _ in range(repeats):
-            for name, timed in pair.items():
-                seconds[name].append(timed())
-        median = {name: statistics.median(t) for name, t in seconds.items()}
+        median = _median_seconds_in_turn({name: preset_config(name, dynamics=dynamics) for name in ("default", "shortcut")},
+                                         iterations, repeats)
         rows[f"default vs --preset shortcut, {label}"] = {
             "updates_per_s": iterations * base.updates_per_iteration / median["default"],
             "shortcut_updates_per_s": iterations * base.updates_per_iteration / median["shortcut"],
@@ -73,12 +80,8 @@ def bench_learner(quick: bool = False) -> dict:
                  "without LayerNorm critics": dict(critic_layer_norm=False),
                  "chord only (no arc check)": dict(line_check="chord"),
                  "line crossing continues the episode": dict(line_crossing="continue")}
-    timers = {name: _timed_chunk(dataclasses.replace(base, **fields), iterations) for name, fields in additions.items()}
-    seconds = {name: [] for name in timers}
-    for _ in range(repeats):
-        for name, timed in timers.items():
-            seconds[name].append(timed())
-    median = {name: statistics.median(t) for name, t in seconds.items()}
+    median = _median_seconds_in_turn({name: dataclasses.replace(base, **fields) for name, fields in additions.items()},
+                                     iterations, repeats)
     for name in additions:
         rows[f"default, {name}"] = {
             "updates_per_s": iterations * base.updates_per_iteration / median[name],
