@@ -88,22 +88,17 @@ class _Logger:
 
             self.writer = SummaryWriter(str(run_dir / "tb"))
 
-    def truncate_after(self, iteration: int) -> None:
-        """Drop rows written after the checkpoint being resumed (they will be recomputed)."""
-        if not self.enabled or not self.jsonl.exists():
-            return
-        rows = [line for line in self.jsonl.read_text().splitlines()
-                if line.strip() and json.loads(line).get("iteration", 0) <= iteration]
-        tmp = self.jsonl.with_name(self.jsonl.name + ".tmp")
-        tmp.write_text("".join(r + "\n" for r in rows))
-        tmp.replace(self.jsonl)
-
-    def last_wall_seconds(self) -> float:
-        """The run's wall-clock at its last kept row (0 if none): a resumed run counts on from it."""
+    def truncate_after(self, iteration: int) -> float:
+        """Drop rows written after the checkpoint being resumed (they will be recomputed); -> the run's
+        wall-clock at its last kept row (0 if none), from which a resumed run counts on."""
         if not self.enabled or not self.jsonl.exists():
             return 0.0
-        rows = [json.loads(line) for line in self.jsonl.read_text().splitlines() if line.strip()]
-        return float(rows[-1].get("wall_seconds", 0.0)) if rows else 0.0
+        kept = [(line, row) for line in self.jsonl.read_text().splitlines() if line.strip()
+                for row in [json.loads(line)] if row.get("iteration", 0) <= iteration]
+        tmp = self.jsonl.with_name(self.jsonl.name + ".tmp")
+        tmp.write_text("".join(line + "\n" for line, _ in kept))
+        tmp.replace(self.jsonl)
+        return float(kept[-1][1].get("wall_seconds", 0.0)) if kept else 0.0
 
     def log(self, row: dict) -> None:
         if not self.enabled:
@@ -153,8 +148,7 @@ def train(config: Config, run_dir: Optional[Path] = None, resume: bool = False, 
     earlier_seconds = 0.0  # wall-clock of the run before this process (its rows count on from it)
     if resume:
         state, _ = checkpoint.restore(ckpt_dir, state, config, devices=learner.devices)
-        logger.truncate_after(int(state.iteration))
-        earlier_seconds = logger.last_wall_seconds()
+        earlier_seconds = logger.truncate_after(int(state.iteration))
     else:
         state, _ = warmup(state, hp)
 
