@@ -34,7 +34,8 @@ def planner_arms(configs: dict) -> tuple:
     from envs.limo import LimoEnv
     from vtsrl.algorithms import env_config
     from vtsrl.config import config_from_dict
-    from vtsrl.evaluation import summarize_evaluation, task_outcomes
+    from experiments.paper.run import clean_as_success
+    from vtsrl.evaluation import summarize_evaluation
     from vtsrl.planner import planner_tasks
 
     arms, labels, envs = {}, {}, {}
@@ -46,9 +47,7 @@ def planner_arms(configs: dict) -> tuple:
         env = LimoEnv(env_config(config))
         per_task = planner_tasks(env, config.eval_seed, config.eval_tasks)
         evaluation = summarize_evaluation(per_task, env.goals)
-        per_task = {k: np.asarray(v).tolist() for k, v in per_task.items()}
-        per_task["plain_success"] = per_task["success"]
-        per_task["success"] = task_outcomes(per_task)["clean"].astype(float).tolist()
+        per_task = clean_as_success(per_task)
         arms[arm], labels[arm], envs[arm] = [(0, {**evaluation, "per_task": per_task}, None, None)], label, env
     return arms, labels, envs
 

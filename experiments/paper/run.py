@@ -18,6 +18,8 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
+
 from vtsrl.evaluation import task_outcomes
 
 HERE = Path(__file__).parent
@@ -102,6 +104,15 @@ def train_all(budget: str, runs_root: Path, only=None, max_minutes=None, extra=N
     return seconds
 
 
+def clean_as_success(per_task: dict) -> dict:
+    """Per-task lists with "success" the clean outcome and the plain one kept as "plain_success": the
+    tables describe and pair clean successes (the task the paper counts as done)."""
+    per_task = {k: np.asarray(v).tolist() for k, v in per_task.items()}
+    per_task["plain_success"] = per_task["success"]
+    per_task["success"] = task_outcomes(per_task)["clean"].astype(float).tolist()
+    return per_task
+
+
 def arm_runs(runs_root: Path) -> dict:
     """{arm: [(seed, evaluation with per_task, policy file, sweep folder)]} of the finished sweeps."""
     arms = {}
@@ -111,10 +122,7 @@ def arm_runs(runs_root: Path) -> dict:
             continue
         for path in sorted((folder / "evals").glob("run-*.json")):
             evaluation = json.loads(path.read_text())
-            # the tables describe and pair clean successes (the task the paper counts as done)
-            per_task = evaluation["per_task"]
-            per_task["plain_success"] = per_task["success"]
-            per_task["success"] = task_outcomes(per_task)["clean"].astype(float).tolist()
+            evaluation["per_task"] = clean_as_success(evaluation["per_task"])
             arm = dict((v, a) for v, a in values)[evaluation[field]]
             arms.setdefault(arm, []).append((evaluation["seed"], evaluation, f"policies/{path.stem}.npz", folder))
     return {arm: sorted(runs, key=lambda r: r[0]) for arm, runs in arms.items()}
