@@ -120,3 +120,35 @@ def test_the_planner_stands_beside_the_learners_in_the_tables_unpaired():
         np.asarray(per_task["steps"], float)[clean].mean())
     assert not any("planner" in name for name in data["tests"])
     assert any(line.startswith("| map-aware planner (variable-time) |") for line in lines)
+
+
+def test_pareto_front_is_the_points_no_other_beats_in_both():
+    rng = np.random.default_rng(0)
+    cloud = rng.uniform(0, 1, (40, 2))
+    points = {f"p{i}": tuple(p) for i, p in enumerate(cloud)}
+    points["nan"] = (float("nan"), 0.0)  # an arm with no clean task is no point at all
+    front = report.pareto_front(points)
+    # independent: sorted by energy, a point is on the front iff its time is below every earlier one's
+    order = np.argsort(cloud[:, 0])
+    expected, best = [], np.inf
+    for i in order:
+        if cloud[i, 1] < best:
+            expected.append(f"p{i}")
+            best = cloud[i, 1]
+    assert front == expected
+
+
+def test_per_goal_table_counts_clean_tasks_per_goal_over_seeds():
+    goals = {"(1, 1)": {}, "(2, 2)": {}}
+    runs = []
+    for seed in (0, 1):
+        goal_index = np.array([0, 0, 1, 1, 1])
+        success = np.array([1, 0, 1, 1, 0]) if seed == 0 else np.array([1, 1, 0, 0, 0])
+        steps = np.arange(5) + 10 * seed
+        runs.append((seed, {"per_goal": goals, "per_task": {"goal_index": goal_index, "success": success,
+                                                             "steps": steps, "time": steps / 4}}, None, None))
+    _, data = report.per_goal_table({"moseac": runs}, run.LABELS)
+    g0, g1 = data["moseac"]["(1, 1)"], data["moseac"]["(2, 2)"]
+    assert g0["tasks"] == 4 and g0["clean_success"] == pytest.approx(3 / 4)
+    assert g0["actions"] == pytest.approx(np.mean([0, 10, 11]))
+    assert g1["clean_success"] == pytest.approx(2 / 6) and g1["seconds"] == pytest.approx(np.mean([2, 3]) / 4)

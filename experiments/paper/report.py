@@ -24,6 +24,7 @@ MEASURES = (("energy", "steps", "actions per task"), ("time", "time", "seconds p
 # The map-aware planner drives each env a learner drives (variable-time, and each fixed rate), on
 # the same evaluation tasks: the reference the learners' energy and time are held against.
 PLANNER_ARMS = (("planner", "moseac", "map-aware planner (variable-time)"),
+                ("planner_10hz", "sac_10hz", "map-aware planner at 10 Hz"),
                 ("planner_20hz", "sac_20hz", "map-aware planner at 20 Hz"),
                 ("planner_60hz", "sac_60hz", "map-aware planner at 60 Hz"))
 
@@ -118,6 +119,107 @@ def tables(arms: dict, labels: dict) -> tuple:
     return lines, data
 
 
+def seed_means(runs: list, key: str) -> np.ndarray:
+    """Per seed, the mean of per-task `key` over that seed's clean successes (NaN where none)."""
+    out = []
+    for r in runs:
+        t = {k: np.asarray(v, np.float64) for k, v in r[1]["per_task"].items()}
+        solved = t["success"] > 0
+        out.append(t[key][solved].mean() if solved.any() else math.nan)
+    return np.asarray(out)
+
+
+def per_goal_table(arms: dict, labels: dict) -> tuple:
+    """-> (markdown lines, {arm: {goal: {clean_success, actions, seconds}}}): per goal, the clean
+    success over all seeds' tasks to it, and actions and seconds per clean task there."""
+    data, lines = {}, []
+    goals = None
+    for arm, runs in arms.items():
+        tasks = pooled(runs)
+        names = list(runs[0][1]["per_goal"])
+        goals = goals or names
+        data[arm] = {}
+        for g, name in enumerate(names):
+            at = tasks["goal_index"] == g
+            solved = at & (tasks["success"] > 0)
+            data[arm][name] = {"tasks": int(at.sum()), "clean_success": float(solved.sum() / max(at.sum(), 1)),
+                               "actions": float(tasks["steps"][solved].mean()) if solved.any() else math.nan,
+                               "seconds": float(tasks["time"][solved].mean()) if solved.any() else math.nan}
+    if not goals:
+        return lines, data
+    lines = ["", "## Per goal (all seeds pooled): clean success, actions / seconds per clean task", "",
+             "| algorithm | " + " | ".join(goals) + " |", "|---|" + "---|" * len(goals)]
+    for arm, per in data.items():
+        cells = [f"{per[g]['clean_success']:.2f}, {_f(per[g]['actions'], 1)} / {_f(per[g]['seconds'], 2)}"
+                 if g in per else "-" for g in goals]
+        lines.append(f"| {labels[arm]} | " + " | ".join(cells) + " |")
+    return lines, data
+
+
+def psi_table(arms: dict, labels: dict) -> tuple:
+    """-> (markdown lines, data) of the psi study: per arm, clean success per seed, the final alpha_m
+    per seed, and actions and seconds per clean task (mean over seeds)."""
+    data = {}
+    lines = ["", "## Where alpha_max binds: the psi study", "",
+             "| arm | clean success per seed | final alpha_m per seed | actions per clean task | seconds per clean task |",
+             "|---|---|---|---|---|"]
+    for arm, runs in arms.items():
+        rates = [r[1]["clean_success_rate"] for r in runs]
+        alpha = [r[1].get("alpha_m", math.nan) for r in runs]
+        actions, seconds = seed_means(runs, "steps"), seed_means(runs, "time")
+        data[arm] = {"seeds": [r[0] for r in runs], "clean_success": rates, "alpha_m": alpha,
+                     "actions": actions.tolist(), "seconds": seconds.tolist()}
+        lines.append(f"| {labels[arm]} | {', '.join(f'{x:.2f}' for x in rates)} | "
+                     f"{', '.join(_f(a, 3) for a in alpha)} | {_f(float(np.nanmean(actions)) if np.isfinite(actions).any() else math.nan, 2)} | "
+                     f"{_f(float(np.nanmean(seconds)) if np.isfinite(seconds).any() else math.nan, 2)} |")
+    return lines, data
+
+
+def pareto_front(points: dict) -> list:
+    """The names in {name: (energy, time)} that no other point beats in both (lower is better), by energy."""
+    finite = {k: p for k, p in points.items() if np.all(np.isfinite(p))}
+    front = [k for k, (e, t) in finite.items()
+             if not any(e2 <= e and t2 <= t and (e2 < e or t2 < t) for k2, (e2, t2) in finite.items() if k2 != k)]
+    return sorted(front, key=lambda k: finite[k][0])
+
+
+def plot_energy_time(path: Path, arms: dict, labels: dict) -> list:
+    """Energy (actions) against time (s) per clean task: each arm a point at its mean over seeds with
+    bars of one SD over seeds, the Pareto front drawn through. -> the front's arms."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    points, spread = {}, {}
+    for arm, runs in arms.items():
+        e, t = seed_means(runs, "steps"), seed_means(runs, "time")
+        ok = np.isfinite(e) & np.isfinite(t)
+        if not ok.any():
+            continue
+        points[arm] = (float(e[ok].mean()), float(t[ok].mean()))
+        spread[arm] = (float(e[ok].std(ddof=1)) if ok.sum() > 1 else 0.0, float(t[ok].std(ddof=1)) if ok.sum() > 1 else 0.0)
+    front = pareto_front(points)
+    fig, ax = plt.subplots(figsize=(6.4, 4.6))
+    for i, (arm, (e, t)) in enumerate(points.items()):
+        marker = "*" if arm.startswith("planner") else "o"
+        ax.errorbar(e, t, xerr=spread[arm][0], yerr=spread[arm][1], fmt=marker, color=f"C{i}", ms=9 if marker == "*" else 6,
+                    capsize=3, label=labels[arm])
+    if front:
+        ax.plot([points[a][0] for a in front], [points[a][1] for a in front], "k--", lw=1, alpha=0.6, label="Pareto front")
+    ax.set_xscale("log")
+    ax.set_xlabel("energy: actions per clean task (log)")
+    ax.set_ylabel("time per clean task (s)")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=7)
+    ax.set_title("mean over seeds ± SD over seeds; lower-left is better", fontsize=9)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return front
+
+
 def curves(rows: list, key: str):
     """(env_steps, mean, SD) over the seeds of rows of one arm, at the steps every seed logged."""
     by_seed = {}
@@ -164,17 +266,33 @@ def plot_curves(path: Path, arm_metrics: dict, labels: dict, panels) -> None:
 def write_report(out: Path, arms: dict, budget: str, command: str, configs: dict, timing: dict) -> dict:
     from envs.limo.render import render_paths
     from experiments.learnability.trajectories import rollouts
-    from experiments.paper.run import LABELS, TRAINING
+    from experiments.paper.run import COMPARISON, LABELS, TRAINING
 
     out.mkdir(parents=True, exist_ok=True)
     planners, planner_labels, planner_envs = planner_arms(configs)
-    lines, data = tables({**arms, **planners}, {**LABELS, **planner_labels})
+    labels = {**LABELS, **planner_labels}
+    compared = {arm: arms[arm] for arm in COMPARISON if arm in arms}
+    lines, data = tables({**compared, **planners}, labels)
+    goal_lines, data["per_goal"] = per_goal_table({**compared, **planners}, labels)
+    lines += goal_lines
     arm_metrics = {}
-    for name, _, _, field, values in TRAINING:
-        present = [(value, arm) for value, arm in values if arm in arms]
+    for spec in TRAINING:
+        present = [(value, arm) for value, arm in spec.arms if arm in arms]
         if present:  # one metrics.jsonl per sweep, split by the swept value
             rows = read_rows(arms[present[0][1]][0][3] / "metrics.jsonl")
-            arm_metrics.update({arm: [r for r in rows if r[field] == value] for value, arm in present})
+            arm_metrics.update({arm: [r for r in rows if r[spec.field] == value] for value, arm in present})
+    psi_arms = {arm: runs for arm, runs in arms.items() if arm not in COMPARISON}
+    if psi_arms:
+        psi_lines, data["psi_study"] = psi_table(psi_arms, labels)
+        lines += psi_lines
+        plot_curves(out / "psi_alpha_max.png", {a: arm_metrics[a] for a in psi_arms if a in arm_metrics}, LABELS,
+                    (("eval_clean_success", "clean success on the 100 evaluation tasks"), ("alpha_m", "alpha_m"),
+                     ("train_episode_steps", "energy: actions per episode")))
+    front = plot_energy_time(out / "energy_time.png", {**compared, **planners}, labels)
+    data["pareto_front"] = front
+    lines += ["", "Pareto front of energy and time per clean task (neither lower in both): "
+              + ", ".join(labels[a] for a in front), "", "![energy against time per task](energy_time.png)"]
+    arm_metrics = {a: m for a, m in arm_metrics.items() if a in COMPARISON}
     plot_curves(out / "learning_curves.png", arm_metrics, LABELS,
                 (("train_return", "average task return per episode"), ("train_episode_steps", "energy: actions per episode"),
                  ("eval_clean_success", "success on the 100 evaluation tasks")))
@@ -184,7 +302,7 @@ def write_report(out: Path, arms: dict, budget: str, command: str, configs: dict
                     (("train_return", "average task return per episode"), ("alpha_m", "alpha_m"),
                      ("train_episode_steps", "energy: actions per episode")))
     figures = []
-    for arm, runs in arms.items():
+    for arm, runs in compared.items():
         seed, evaluation, policy, folder = best_seed(runs)
         config, paths = rollouts(folder, policy)
         clean = sum(p["clean"] for p in paths)
@@ -220,6 +338,8 @@ def write_report(out: Path, arms: dict, budget: str, command: str, configs: dict
               "Training wall-clock per sweep (s): " + ", ".join(f"{k} {v:.0f}" for k, v in timing.items()), ""]
     body = header + lines + robot + ["", "## Figures", "", "![learning curves](learning_curves.png)", "",
                              "![MOSEAC and MOSEAC without alpha_max](moseac_alpha_max.png)", ""]
+    if psi_arms:
+        body += ["![the psi study, with and without alpha_max](psi_alpha_max.png)", ""]
     body += [f"![{f}]({f})" for f in figures]
     (out / "report.md").write_text("\n".join(body) + "\n")
     write_json_atomic(out / "configs.json", configs)

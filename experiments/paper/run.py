@@ -1,22 +1,27 @@
-"""Reproduce the paper's comparison (issue 8): MOSEAC, MOSEAC without alpha_max, SEAC, SAC at 20 Hz
-and at 60 Hz, each over the same seeds and the same env-step budget, then the paper's tables and
-figures from their final evaluations on the same 100 tasks.
+"""Reproduce the paper's comparison on the clean task: MOSEAC, MOSEAC without alpha_max, SEAC, and
+SAC at 10, 20 and 60 Hz, each over the same seeds and the same env-step budget, then the paper's
+tables and figures from their final evaluations on the same 100 tasks; and a psi study of where
+alpha_max binds.
 
-    make paper ARGS=--quick          # the quick budget (see BUDGETS), under an hour on 2 cores
+    make paper ARGS=--quick          # the quick budget (see BUDGETS): a smoke test of the pipeline
     make paper                       # the full budget
-    python -m experiments.paper.run --quick --analyze   # tables and figures from finished runs only
+    python -m experiments.paper.run --only seac sac_20hz   # some sweeps (two processes may split them)
+    python -m experiments.paper.run --analyze   # tables and figures from finished sweeps only
 
 Every algorithm trains as one vmapped sweep over its seeds (one compiled program); MOSEAC and
 MOSEAC without alpha_max are one sweep over alpha_max = (3, none), since alpha_max is a traced
-hyperparameter, and the same pair again at psi = 1e-2 (alpha_m rises 100x faster per check). The sweeps land in runs/paper/<budget>/<name>/ and resume where they stopped;
-tables, figures and the exact commands and configs go to experiments/paper/results/<budget>/.
+hyperparameter, and the psi study is one sweep over psi with the cap and one without. The sweeps
+land in runs/paper/<budget>/<name>/ and resume where they stopped; tables, figures and the exact
+commands and configs go to experiments/paper/results/<budget>/.
 """
 
 import argparse
+import dataclasses
 import json
 import sys
 import time
 from pathlib import Path
+from typing import Optional
 
 import numpy as np
 
@@ -24,33 +29,62 @@ from vtsrl.evaluation import task_outcomes
 
 HERE = Path(__file__).parent
 
-# (sweep folder, algo, config overrides, swept field, its values -> arm names)
-TRAINING = (
-    ("moseac", "moseac", {}, "alpha_max", ((3.0, "moseac"), (None, "moseac_no_alpha_max"))),
-    # With the paper's psi = 1e-4 and a trend check every k_update episodes, alpha_m needs 20,000
-    # declining checks to reach alpha_max = 3, so the cap never binds at these budgets (the authors'
-    # code checked on every env step: REFERENCE.md, known faults). psi = 1e-2 needs 200; the quick
-    # budget has about 7 declining checks (alpha_m 1.07), so there the pair shows the rise only.
-    ("moseac_psi1e-2", "moseac", {"psi": 1e-2}, "alpha_max",
-     ((3.0, "moseac_psi1e-2"), (None, "moseac_psi1e-2_no_alpha_max"))),
-    ("seac", "seac", {}, "psi", ((1e-4, "seac"),)),  # SEAC ignores psi: a one-value sweep over seeds
-    ("sac_20hz", "sac", {"hz": 20.0}, "psi", ((1e-4, "sac_20hz"),)),
-    ("sac_60hz", "sac", {"hz": 60.0}, "psi", ((1e-4, "sac_60hz"),)),
-)
-LABELS = {"moseac": "MOSEAC", "moseac_no_alpha_max": "MOSEAC without alpha_max",
-          "moseac_psi1e-2": "MOSEAC psi 1e-2", "moseac_psi1e-2_no_alpha_max": "MOSEAC psi 1e-2 without alpha_max",
-          "seac": "SEAC",
-          "sac_20hz": "SAC 20 Hz", "sac_60hz": "SAC 60 Hz"}
-# Equal env steps for every arm. The quick budget fits 21 runs in under an hour on the 2-core CPU.
-# The full budget is where MOSEAC has mostly converged on this task: `make train ALGO=moseac` (same
-# config) first passed 90 % eval success at 114,512 / 194,512 / 258,512 env steps (seeds 0-2; seed 0
-# at 100 % from 210,512, never below 97 % after), while SEAC and SAC stay under 25 % from 200,000 to
-# 580,000 (runs/issue5), so a longer budget would mostly buy MOSEAC's slower seeds.
-BUDGETS = {"quick": 50_000, "full": 200_000}
-# The psi = 1e-2 pair is in the quick budget only: it shows how fast alpha_m rises per check, which
-# the quick budget does (7 declining checks by 50,000 env steps), and the cap needs 200 of them.
-QUICK_ONLY = ("moseac_psi1e-2",)
 SEEDS = (0, 1, 2)
+
+
+@dataclasses.dataclass(frozen=True)
+class SweepSpec:
+    """One compiled training sweep: `algo` with `overrides`, over `field`'s values and `seeds`.
+    `arms` names the runs of each value ((value, arm), ...); `steps` ({budget: env steps}) sets a
+    budget of its own, where the comparison's one budget (BUDGETS) is not what the sweep is for."""
+
+    name: str
+    algo: str
+    overrides: dict
+    field: str
+    arms: tuple
+    seeds: tuple = SEEDS
+    steps: Optional[dict] = None
+
+    def total_steps(self, budget: str) -> int:
+        return (self.steps or BUDGETS)[budget]
+
+
+PSI_STUDY = (1e-3, 1e-2, 1e-1)
+
+
+def _psi_arms(suffix: str) -> tuple:
+    return tuple((psi, f"moseac_psi{psi:.0e}".replace("e-0", "e-") + suffix) for psi in PSI_STUDY)
+
+
+TRAINING = (
+    SweepSpec("moseac", "moseac", {}, "alpha_max", ((3.0, "moseac"), (None, "moseac_no_alpha_max"))),
+    SweepSpec("seac", "seac", {}, "psi", ((1e-4, "seac"),)),  # SEAC ignores psi: a one-value sweep over seeds
+    SweepSpec("sac_20hz", "sac", {"hz": 20.0}, "psi", ((1e-4, "sac_20hz"),)),
+    SweepSpec("sac_60hz", "sac", {"hz": 60.0}, "psi", ((1e-4, "sac_60hz"),)),
+    SweepSpec("sac_10hz", "sac", {"hz": 10.0}, "psi", ((1e-4, "sac_10hz"),)),
+    # Where alpha_max binds. With psi = 1e-4 and a trend check every k_update episodes, alpha_m
+    # needs about 20,000 declining checks to reach the cap of 3, so at these budgets MOSEAC without
+    # alpha_max is MOSEAC to the bit (the authors' code checked on every env step: REFERENCE.md,
+    # known faults). psi 1e-1 reaches the cap in about 20 declining checks, 1e-2 in about 200; each
+    # psi set is one compiled program, with the cap and without.
+    SweepSpec("psi_alpha_max", "moseac", {"alpha_max": 3.0}, "psi", _psi_arms(""), seeds=(0, 1),
+              steps={"quick": 50_000, "full": 100_000}),
+    SweepSpec("psi_no_alpha_max", "moseac", {"alpha_max": None}, "psi", _psi_arms("_no_alpha_max"), seeds=(0, 1),
+              steps={"quick": 50_000, "full": 100_000}),
+)
+LABELS = {"moseac": "MOSEAC", "moseac_no_alpha_max": "MOSEAC without alpha_max", "seac": "SEAC",
+          "sac_10hz": "SAC 10 Hz", "sac_20hz": "SAC 20 Hz", "sac_60hz": "SAC 60 Hz",
+          **{arm: f"MOSEAC psi {psi:g}" for psi, arm in _psi_arms("")},
+          **{arm: f"MOSEAC psi {psi:g} without alpha_max" for psi, arm in _psi_arms("_no_alpha_max")}}
+# The comparison's arms (the paper's table); the psi study stands in its own table and figure.
+COMPARISON = ("moseac", "moseac_no_alpha_max", "seac", "sac_10hz", "sac_20hz", "sac_60hz")
+# Equal env steps for every arm of the comparison. The full budget is where every learner is on its
+# plateau by the clean-success curves of `make train` (the default config, 3 seeds each, README
+# "Results, measured"): the bar of 90 % clean with every goal at 75 % was first passed at <= 82,512
+# env steps by MOSEAC, <= 114,512 by SAC 20 Hz and 146,512-178,512 by SEAC. The quick budget is a
+# smoke test of the whole pipeline.
+BUDGETS = {"quick": 50_000, "full": 200_000}
 
 
 def base_config(algo: str, overrides: dict, total_steps: int, extra=None):
@@ -65,21 +99,27 @@ def command_line(budget: str) -> str:
 
 
 def read_timing(runs_root: Path) -> dict:
-    """{sweep name: training seconds over every call}, from runs_root/timing.json."""
-    path = runs_root / "timing.json"
-    return json.loads(path.read_text()) if path.exists() else {}
+    """{sweep name: training seconds over every call}, from each sweep folder's timing.json (one file
+    per sweep, so sweeps trained by two processes at once do not overwrite each other's time)."""
+    timing = {}
+    for spec in TRAINING:
+        path = runs_root / spec.name / "timing.json"
+        if path.exists():
+            timing[spec.name] = json.loads(path.read_text())["seconds"]
+    return timing
 
 
 def train_all(budget: str, runs_root: Path, only=None, max_minutes=None, extra=None, progress=True) -> dict:
     """Run (or resume, or skip when finished) every training sweep; -> {name: seconds this call}.
-    Each sweep's seconds are added to runs_root/timing.json as soon as it stops, interrupted or not."""
+    Each sweep's seconds are added to its timing.json as soon as it stops, interrupted or not."""
     from vtsrl.checkpoint import write_json_atomic
     from vtsrl.sweep import Sweep, run_sweep
 
     seconds = {}
     started = time.perf_counter()
-    for name, algo, overrides, field, values in TRAINING:
-        if (only and name not in only) or (budget != "quick" and name in QUICK_ONLY):
+    for spec in TRAINING:
+        name = spec.name
+        if only and name not in only:
             continue
         folder = runs_root / name
         if (folder / "summary.json").exists():
@@ -88,15 +128,15 @@ def train_all(budget: str, runs_root: Path, only=None, max_minutes=None, extra=N
         left = None if max_minutes is None else max_minutes * 60 - (time.perf_counter() - started)
         if left is not None and left <= 0:
             break
-        config = base_config(algo, overrides, BUDGETS[budget], extra)
-        sweep = Sweep(field, tuple(v for v, _ in values), SEEDS)
+        config = base_config(spec.algo, spec.overrides, spec.total_steps(budget), extra)
+        sweep = Sweep(spec.field, tuple(v for v, _ in spec.arms), spec.seeds)
         resume = (folder / "checkpoints").exists() and any((folder / "checkpoints").iterdir())
         print(f"{name}: {'resuming' if resume else 'training'} {len(sweep.runs)} runs in {folder}", flush=True)
         t0 = time.perf_counter()
         result = run_sweep(config, sweep, run_dir=folder, resume=resume, max_seconds=left, progress=progress)
         seconds[name] = time.perf_counter() - t0
-        timing = read_timing(runs_root)
-        write_json_atomic(runs_root / "timing.json", {**timing, name: timing.get(name, 0.0) + seconds[name]})
+        earlier = read_timing(runs_root).get(name, 0.0)
+        write_json_atomic(folder / "timing.json", {"seconds": earlier + seconds[name]})
         if result.interrupted:
             raise KeyboardInterrupt
         if result.best is None:  # stopped by max_minutes
@@ -116,14 +156,14 @@ def clean_as_success(per_task: dict) -> dict:
 def arm_runs(runs_root: Path) -> dict:
     """{arm: [(seed, evaluation with per_task, policy file, sweep folder)]} of the finished sweeps."""
     arms = {}
-    for name, _, _, field, values in TRAINING:
-        folder = runs_root / name
+    for spec in TRAINING:
+        folder = runs_root / spec.name
         if not (folder / "summary.json").exists():
             continue
         for path in sorted((folder / "evals").glob("run-*.json")):
             evaluation = json.loads(path.read_text())
             evaluation["per_task"] = clean_as_success(evaluation["per_task"])
-            arm = dict((v, a) for v, a in values)[evaluation[field]]
+            arm = dict((v, a) for v, a in spec.arms)[evaluation[spec.field]]
             arms.setdefault(arm, []).append((evaluation["seed"], evaluation, f"policies/{path.stem}.npz", folder))
     return {arm: sorted(runs, key=lambda r: r[0]) for arm, runs in arms.items()}
 
@@ -132,7 +172,7 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--quick", action="store_true", help=f"the quick budget ({BUDGETS['quick']:,} env steps per run)")
     parser.add_argument("--analyze", action="store_true", help="skip training: tables and figures from finished sweeps")
-    parser.add_argument("--only", nargs="*", choices=[t[0] for t in TRAINING], help="train only these sweeps")
+    parser.add_argument("--only", nargs="*", choices=[t.name for t in TRAINING], help="train only these sweeps")
     parser.add_argument("--minutes", type=float, default=None, help="stop training after this much wall-clock (resumable)")
     parser.add_argument("--runs", type=Path, default=Path("runs/paper"), help="root of the sweep folders")
     args = parser.parse_args(argv)
@@ -152,9 +192,9 @@ def main(argv=None) -> int:
         print(f"no finished sweeps under {runs_root}", file=sys.stderr)
         return 1
     timing = read_timing(runs_root)
-    configs = {name: {**base_config(algo, overrides, BUDGETS[budget]).to_dict(), "swept": field,
-                      "values": [v for v, _ in values], "seeds": list(SEEDS)}
-               for name, algo, overrides, field, values in TRAINING}
+    configs = {t.name: {**base_config(t.algo, t.overrides, t.total_steps(budget)).to_dict(), "swept": t.field,
+                        "values": [v for v, _ in t.arms], "seeds": list(t.seeds)}
+               for t in TRAINING}
     write_report(out, arms, budget=budget, command=command_line(budget), configs=configs, timing=timing)
     print(f"results in {out}")
     return 0
