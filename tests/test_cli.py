@@ -215,3 +215,26 @@ def test_resume_continues_the_runs_own_config_with_the_given_flags_over_it(train
     config = trained("--run-dir", str(run_dir), "--resume", "--steps", "123456")
     assert (config.algo, config.hz, config.seed, config.total_steps) == ("sac", 20.0, 2, 123456)
     assert cli.main(["train", "--run-dir", str(tmp_path / "no-run"), "--resume"]) == 2
+
+
+def test_train_into_a_folder_holding_a_run_is_refused_and_the_run_kept(tmp_path, capsys):
+    """A rerun from the shell history without --resume must not replace a finished run's files."""
+    run_dir = tmp_path / "finished"
+    run_dir.mkdir()
+    files = {"config.json": b'{"config": {"algo": "moseac"}}', "policy.npz": b"weights", "eval.json": b"{}"}
+    for name, payload in files.items():
+        (run_dir / name).write_bytes(payload)
+    assert cli.main(["train", "--run-dir", str(run_dir), "--dynamics", "kinematic", "--steps", "1000"]) == 2
+    message = capsys.readouterr().err
+    assert "already holds a run" in message and "--resume" in message and "rm -r" in message
+    assert {p.name: p.read_bytes() for p in run_dir.iterdir()} == files
+
+
+def test_train_into_an_empty_folder_is_not_refused(tmp_path):
+    from vtsrl.trainer import refuse_to_overwrite
+
+    (tmp_path / "empty").mkdir()
+    refuse_to_overwrite(tmp_path / "empty")  # nothing to lose there
+    (tmp_path / "empty" / "metrics.jsonl").write_text("")
+    with pytest.raises(FileExistsError, match="metrics.jsonl"):
+        refuse_to_overwrite(tmp_path / "empty")

@@ -117,12 +117,14 @@ def _train(args) -> int:
               "in it, which differs between hosts)", file=sys.stderr)
         return 2
     max_seconds = args.minutes * 60 if args.minutes else None
+    from vtsrl.checkpoint import CheckpointMismatch
     from vtsrl.demonstrations import DemonstrationError
+    from vtsrl.trainer import RunExists
 
     try:
         result = train(config, run_dir=args.run_dir, resume=args.resume, max_seconds=max_seconds,
                        target_success=args.target_success)
-    except DemonstrationError as error:
+    except (DemonstrationError, RunExists, CheckpointMismatch, FileNotFoundError) as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
     ev = result.evaluation or {}

@@ -35,6 +35,22 @@ class RunResult:
     wall_seconds: float
 
 
+class RunExists(FileExistsError):
+    """A run folder that already holds a run, given without resume: its files are never replaced."""
+
+
+# Files a run writes; a folder with any of them holds a run that a fresh start would overwrite.
+RUN_FILES = ("config.json", "metrics.jsonl", "policy.npz", "policy_best.npz", "eval.json", "checkpoints")
+
+
+def refuse_to_overwrite(run_dir: Path) -> None:
+    found = [name for name in RUN_FILES if (run_dir / name).exists()]
+    if found:
+        raise RunExists(f"{run_dir} already holds a run ({', '.join(found)}); continue it with --resume "
+                        f"(--run-dir {run_dir} --resume), or start over in another --run-dir "
+                        f"(or remove this one first: rm -r {run_dir})")
+
+
 def default_run_dir(config: Config, root="runs") -> Path:
     return Path(root) / f"{config.algo}-{time.strftime('%Y%m%d-%H%M%S')}"
 
@@ -126,6 +142,8 @@ def train(config: Config, run_dir: Optional[Path] = None, resume: bool = False, 
     started = time.perf_counter()
     run_dir = Path(run_dir) if run_dir else default_run_dir(config)
     ckpt_dir = run_dir / "checkpoints"
+    if not resume:
+        refuse_to_overwrite(run_dir)
     if resume and checkpoint.latest_step(ckpt_dir) is None:
         raise FileNotFoundError(f"--resume: no checkpoint in {ckpt_dir}")
     learner = make_learner(config)
