@@ -5,8 +5,8 @@ import dataclasses
 import numpy as np
 import pytest
 
-from envs.limo import dynamics_data as dd
-from envs.limo import robot_sim
+from envs.dynamics_pipeline import dynamics_data as dd
+from envs.dynamics_pipeline import robot_sim
 
 
 @pytest.fixture(scope="module")

@@ -5,9 +5,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from envs.limo import dynamics_data as dd
-from envs.limo import dynamics_fit as df
-from envs.limo import mlp_dynamics, robot_sim
+from envs.dynamics_pipeline import distill, robot_sim
+from envs.dynamics_pipeline import dynamics_data as dd
+from envs.dynamics_pipeline import dynamics_fit as df
+from envs.limo import mlp_dynamics
 from envs.limo.kinematics import GRAVITY, MASS_KG, WHEELBASE_M
 
 SMALL = df.FitConfig(max_epochs=6, patience=3, batch_size=64)
@@ -139,11 +140,11 @@ def test_distilled_mlp_tracks_the_teacher(windows):
     teacher = init_variables(jax.random.key(7))
     teacher["norm"] = df.input_stats(train)
     val = val.take(slice(0, 200))
-    result = mlp_dynamics.distill(teacher, train.take(slice(0, 640)), val, jax.random.key(8),
+    result = distill.distill(teacher, train.take(slice(0, 640)), val, jax.random.key(8),
                                   df.FitConfig(max_epochs=8, batch_size=64, patience=3))
     # Better than the best constant prediction of the teacher's outputs (their variance, in the
     # units of out_scale that the distillation loss uses).
-    out = np.stack([np.asarray(o) for o in mlp_dynamics._batched(df.TRANSFORMER_APPLY, teacher, val)], 1)
+    out = np.stack([np.asarray(o) for o in distill.batched_apply(df.TRANSFORMER_APPLY, teacher, val)], 1)
     constant_loss = np.mean(np.var(out, axis=0) / np.asarray(teacher["norm"]["out_scale"]) ** 2)
     assert result.best_val_loss < 0.5 * constant_loss
 

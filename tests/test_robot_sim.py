@@ -5,7 +5,7 @@ import math
 
 import numpy as np
 
-from envs.limo import robot_sim
+from envs.dynamics_pipeline import robot_sim
 from envs.limo.kinematics import GRAVITY, WHEELBASE_M
 
 ROBOT = robot_sim.DEFAULT_ROBOT

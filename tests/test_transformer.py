@@ -142,7 +142,7 @@ def _authors_module(torch):
 
 def test_torch_import_matches_the_authors_module():
     torch = pytest.importorskip("torch")
-    from envs.limo.torch_import import convert_state_dict
+    from envs.dynamics_pipeline.torch_import import convert_state_dict
 
     torch.manual_seed(0)
     module = _authors_module(torch)().eval()

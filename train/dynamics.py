@@ -28,7 +28,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from envs.limo import dynamics_data, dynamics_fit, robot_sim
+from envs.dynamics_pipeline import distill, dynamics_data, dynamics_fit, robot_sim
 from envs.limo.dynamics_models import BUNDLED_MLP, BUNDLED_TRANSFORMER, load_variables, save_variables
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -96,12 +96,10 @@ def fine_tune_transformer(init, data, out_dir, max_epochs_per_stage: int = 200, 
 
 
 def distill_mlp(teacher, data, out, max_epochs: int = 200, seed: int = 0):
-    from envs.limo import mlp_dynamics
-
     train, val, test = splits(_data(data))
     teacher_vars = load_variables(teacher) if not isinstance(teacher, dict) else teacher
-    result = mlp_dynamics.distill(teacher_vars, train, val, jax.random.key(seed),
-                                  dynamics_fit.FitConfig(max_epochs=max_epochs, batch_size=256))
+    result = distill.distill(teacher_vars, train, val, jax.random.key(seed),
+                             dynamics_fit.FitConfig(max_epochs=max_epochs, batch_size=256))
     if out is not None:
         save_variables(out, result.variables)
     return result, test
@@ -110,7 +108,7 @@ def distill_mlp(teacher, data, out, max_epochs: int = 200, seed: int = 0):
 def import_torch(state_dict_path, out):
     import torch
 
-    from envs.limo.torch_import import convert_state_dict
+    from envs.dynamics_pipeline.torch_import import convert_state_dict
 
     state = torch.load(state_dict_path, map_location="cpu", weights_only=True)
     variables = convert_state_dict(state)

@@ -2,7 +2,7 @@
 
 The paper ran its MOSEAC policy on the real Limo and in simulation and reported ATE 0.036 m (all
 trajectories combined into one), DTW 0.531, control-output MAE 0.002 and MSE 4.49e-5. We have no
-robot: the "real robot" is the ground-truth simulator `envs/limo/robot_sim.py` (floor friction
+robot: the "real robot" is the ground-truth simulator `envs/dynamics_pipeline/robot_sim.py` (floor friction
 patches, a lagging motor with dead time, tracking noise), and the "sim" is the training env
 (LimoEnv with the run's dynamics model, the bundled Transformer by default).
 
@@ -240,7 +240,7 @@ def drive_robot(env, meta, act, keys, goals, robot=None, seed: int = 0) -> list:
     """The policy closed loop on the ground-truth robot simulator, from the env's start poses."""
     import jax
 
-    from envs.limo.robot_sim import DEFAULT_ROBOT, robot_step
+    from envs.dynamics_pipeline.robot_sim import DEFAULT_ROBOT, robot_step
 
     robot = DEFAULT_ROBOT if robot is None else robot
     rng = np.random.default_rng(seed)

@@ -29,7 +29,7 @@ import math
 import numpy as np
 
 from envs.limo.kinematics import GRAVITY, WHEELBASE_M
-from envs.limo import dynamics_data
+from envs.dynamics_pipeline import dynamics_data
 
 
 @dataclasses.dataclass(frozen=True)

@@ -22,7 +22,7 @@ import numpy as np
 import optax
 from flax import struct
 
-from envs.limo.dynamics_data import Windows
+from envs.dynamics_pipeline.dynamics_data import Windows
 from envs.limo.kinematics import GRAVITY, MASS_KG, WHEELBASE_M, Pose, ackermann_step
 
 ApplyFn = Callable  # (variables, window (B,10,7), valid (B,10), train, key) -> (mu_k (B,), P (B,))
