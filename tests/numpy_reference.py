@@ -1,6 +1,6 @@
 """An independent plain-NumPy (float64, loops) model of the Limo env, for the tests to compare against.
 
-Written from REFERENCE.md and issue 2, not from envs/limo: the map is restated here, and each test
+Written from docs/reference.md, not from envs/limo: the map is restated here, and each test
 uses a different algorithm from the JAX code where one exists (orientation tests for segment
 crossing, the winding number for point in polygon, a per-ray per-segment linear solve for lidar).
 """
@@ -9,7 +9,7 @@ import math
 
 import numpy as np
 
-# --- the map, restated from REFERENCE.md --------------------------------------------------------
+# --- the map, restated from docs/reference.md --------------------------------------------------------
 INNER_SEGMENTS = np.array([
     # zone_left_down
     (0, 0, -1, 0), (-1, 0, -1, -1), (-1, -1, 0, -1), (0, -1, 0, -0.75), (0, -0.75, -0.57, -0.75),

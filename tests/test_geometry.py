@@ -39,7 +39,7 @@ def f32(*values):
 
 
 def test_map_matches_reference():
-    """The env's map arrays are the segments, goals and start of REFERENCE.md."""
+    """The env's map arrays are the segments, goals and start of docs/reference.md."""
     def as_set(segments):
         # A segment and its reverse are the same line.
         rounded = np.round(np.asarray(segments, np.float64), 5)

@@ -8,7 +8,7 @@ and an nn.Sequential of the same three modules convert.
 
 The result has mean 0, std 1 and out_scale 1 in "norm", i.e. exactly the original's arithmetic.
 Note on inputs: the authors recorded AngularSpeed in the 4th column where this project feeds the
-tracked heading theta (REFERENCE.md, known faults); a model trained on their CSVs saw the former.
+tracked heading theta (docs/reference.md, faults of the original); a model trained on their CSVs saw the former.
 
 Needs only NumPy: pass tensors or arrays (the CLI loads the file with torch).
 """

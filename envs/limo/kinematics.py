@@ -1,7 +1,7 @@
 """The Ackermann step of the MOSEAC paper (Definition def:ackerman_model), with a tracked heading.
 
 The original feeds the previous steering command in as theta; here theta is state, integrated from
-the yaw rate V/L * tan(delta), as REFERENCE.md gives it.
+the yaw rate V/L * tan(delta), as docs/reference.md gives it.
 """
 
 import jax.numpy as jnp

@@ -1,6 +1,6 @@
 """The paper's Transformer dynamics model in flax.linen, and its DynamicsModel wrapper for the env.
 
-Architecture (REFERENCE.md, "Dynamics model"; the authors' `SimpleTransformer`): Linear(7 -> 128),
+Architecture (docs/reference.md, "Dynamics model"; the authors' `SimpleTransformer`): Linear(7 -> 128),
 3 post-LayerNorm encoder layers (d_model 128, 8 heads, feed-forward 2048, ReLU, dropout 0.1 in
 training only), Linear(128 -> 2) on the last position, mu_k through a ReLU. No positional encoding
 and no final LayerNorm, as in the original. Parameter names follow torch's `nn.TransformerEncoderLayer`

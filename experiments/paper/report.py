@@ -13,7 +13,7 @@ from experiments.paper import stats
 from vtsrl.checkpoint import write_json_atomic
 from vtsrl.sweep import read_rows
 
-# REFERENCE.md, "Results to compare against": mean ± SD over 100 tasks, Wilcoxon MOSEAC - SEAC
+# docs/reference.md, "Published results": mean ± SD over 100 tasks, Wilcoxon MOSEAC - SEAC
 PAPER = {"moseac": {"energy": (10.13, 4.733), "time": (4.341, 2.038)},
          "seac": {"energy": (11.66, 4.740), "time": (4.456, 2.044)}}
 PAPER_TESTS = {("seac", "energy"): {"W": 35.0, "z": -7.904, "p": "< .001"},

@@ -65,8 +65,8 @@ TRAINING = (
     SweepSpec("sac_10hz", "sac", {"hz": 10.0}, "psi", ((1e-4, "sac_10hz"),)),
     # Where alpha_max binds. With psi = 1e-4 and a trend check every k_update episodes, alpha_m
     # needs about 20,000 declining checks to reach the cap of 3, so at these budgets MOSEAC without
-    # alpha_max is MOSEAC to the bit (the authors' code checked on every env step: REFERENCE.md,
-    # known faults). psi 1e-1 reaches the cap in about 20 declining checks, 1e-2 in about 200; each
+    # alpha_max is MOSEAC to the bit (the authors' code checked on every env step: docs/reference.md,
+    # faults of the original). psi 1e-1 reaches the cap in about 20 declining checks, 1e-2 in about 200; each
     # psi set is one compiled program, with the cap and without.
     SweepSpec("psi_alpha_max", "moseac", {"alpha_max": 3.0}, "psi", _psi_arms(""), seeds=(0, 1),
               steps={"quick": 50_000, "full": 100_000}),
