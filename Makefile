@@ -15,12 +15,13 @@ TRAIN_FLAGS := $(if $(HZ),--hz $(HZ)) $(if $(STEPS),--steps $(STEPS)) $(if $(ENV
 PSI ?= 1e-5 3e-5 1e-4 3e-4 1e-3
 SEEDS ?= 3
 
-.PHONY: help venv test mutants train sweep export bench bench-gpu demo dynamics paper clean
+.PHONY: help venv test lint mutants train sweep export bench bench-gpu demo dynamics paper clean
 
 help:
 	@echo "make train ALGO=moseac|seac|sac [HZ=20] [STEPS=N] [ENVS=N] [SEED=N] [ARGS='--field value ...'] [GPU=1]"
 	@echo "               GPU=1 (any target): install JAX's CUDA plugin into .venv first, so JAX runs on the GPU"
 	@echo "make test      run the test suite"
+	@echo "make lint      ruff: lint and format check (configured in pyproject.toml)"
 	@echo "make sweep PSI=\"1e-5 1e-4\" SEEDS=3   one vmapped program over psi values and seeds"
 	@echo "make export RUN=runs/<run> [BEST=1]  policy.onnx (BEST=1: policy_best.onnx) beside the run, verified"
 	@echo "make dynamics  generate robot data and train the Transformer dynamics model into runs/dynamics-<time>/"
@@ -42,6 +43,10 @@ venv: $(STAMP)
 
 test: $(STAMP)
 	$(PY) -m pytest -q
+
+lint: $(STAMP)
+	$(PY) -m ruff check .
+	$(PY) -m ruff format --check .
 
 # Mutation testing of vtsrl/ on a copy of HEAD (not part of test: hours on one core);
 # report in benchmarks/results/mutants.md. ARGS='--modules sac scheduler' narrows it.

@@ -24,24 +24,25 @@ compared too.
 
 Choices this file makes, and why:
 
-- **device_put_replicated shim** (`envs/limo/brax_wrappers.py`). brax 0.14.2 calls `jax.device_put_replicated`, which JAX 0.10
-  removed (google/brax#671). `device_put_replicated_shim()` puts back, only while brax's `train`
-  runs, an equivalent built from `jax.device_put`: the value stacked along a new leading axis of
-  len(devices), sharded one slice per device. It is restored (removed) afterwards; the library does
-  not carry it.
+- **device_put_replicated shim** (`envs/limo/brax_wrappers.py`). brax 0.14.2 calls
+  `jax.device_put_replicated`, which JAX 0.10 removed (google/brax#671).
+  `device_put_replicated_shim()` puts back, only while brax's `train` runs, an equivalent built from
+  `jax.device_put`: the value stacked along a new leading axis of len(devices), sharded one slice
+  per device. It is restored (removed) afterwards; the library does not carry it.
 - **Resets and the time limit.** brax's default `wrap_env` is Vmap -> EpisodeWrapper ->
   AutoResetWrapper. Both wrappers conflict with LimoEnv: AutoResetWrapper resets to the *first*
-  reset's state every time (each of the num_envs envs would replay one start and goal forever),
-  and EpisodeWrapper's `truncation = 1 - done` at the limit is 0 when the env itself ends the
-  episode at step 500, so brax would treat every time limit as a termination. So we pass
-  `wrap_env_fn=wrap_for_brax` (`envs/limo/brax_wrappers.py`, public): a plain `VmapWrapper` around the auto-resetting LimoEnv (fresh
-  random start and goal per episode, as our learner gets), plus `info["steps"]` (the episode's
-  step count, which brax's `EvalWrapper` reads). LimoEnv already sets `done` (terminated or
-  truncated) and `info["truncation"]`, which is all brax's SAC uses: discount = 1 - done, and the
-  critic loss masks truncated transitions (`next_observation` there is the fresh start's
-  observation, so it must not be bootstrapped from; ours bootstraps from `info["final_obs"]`).
-  `episode_length=max_episode_steps` (500) only sets the length of brax's own evaluation unroll.
-  `randomization_fn` is for brax `System` domain randomization and does not apply here.
+  reset's state every time (each of the num_envs envs would replay one start and goal forever), and
+  EpisodeWrapper's `truncation = 1 - done` at the limit is 0 when the env itself ends the episode at
+  step 500, so brax would treat every time limit as a termination. So we pass
+  `wrap_env_fn=wrap_for_brax` (`envs/limo/brax_wrappers.py`, public): a plain `VmapWrapper` around
+  the auto-resetting LimoEnv (fresh random start and goal per episode, as our learner gets), plus
+  `info["steps"]` (the episode's step count, which brax's `EvalWrapper` reads). LimoEnv already sets
+  `done` (terminated or truncated) and `info["truncation"]`, which is all brax's SAC uses: discount
+  = 1 - done, and the critic loss masks truncated transitions (`next_observation` there is the fresh
+  start's observation, so it must not be bootstrapped from; ours bootstraps from
+  `info["final_obs"]`). `episode_length=max_episode_steps` (500) only sets the length of brax's own
+  evaluation unroll. `randomization_fn` is for brax `System` domain randomization and does not apply
+  here.
 - **Evaluation of brax's policy.** `make_policy(params, deterministic=True)` gives tanh(loc) of
   its Gaussian; `PolicyActor` presents it to `vtsrl.evaluation.make_evaluator` as an actor whose
   "mean" is atanh(action) (clipped 1e-6 inside [-1, 1]), so our evaluator's tanh returns brax's
@@ -118,10 +119,12 @@ def peer_config(quick: bool, total_steps=None, **overrides) -> Config:
     # brax sees only the env's R_t: vtsrl's default progress shaping moves into R_t (for SAC, R = R_t,
     # so delta progress x progress_shaping in R_t is the same reward) and relabeling is off for both.
     default = Config()
-    same_task = dict(progress="delta", progress_scale=default.progress_shaping, progress_shaping=0.0,
-                     relabel_fraction=0.0)
-    return Config(algo="sac", dynamics="kinematic" if quick else "default", total_steps=steps,
-                  **{**same_task, **overrides})
+    same_task = dict(
+        progress="delta", progress_scale=default.progress_shaping, progress_shaping=0.0, relabel_fraction=0.0
+    )
+    return Config(
+        algo="sac", dynamics="kinematic" if quick else "default", total_steps=steps, **{**same_task, **overrides}
+    )
 
 
 def _check_supported(config: Config):
@@ -133,8 +136,13 @@ def _check_supported(config: Config):
         raise ValueError("brax trains on the env's task reward alone: progress_shaping and relabel_fraction must be 0")
 
 
-def run_brax_sac(config: Config, env: LimoEnv | None = None, segments: int = SEGMENTS,
-                 num_eval_envs: int = BRAX_EVAL_ENVS, on_segment=lambda: None) -> dict:
+def run_brax_sac(
+    config: Config,
+    env: LimoEnv | None = None,
+    segments: int = SEGMENTS,
+    num_eval_envs: int = BRAX_EVAL_ENVS,
+    on_segment=lambda: None,
+) -> dict:
     """brax.training.agents.sac.train on LimoEnv with config's budget and hyperparameters.
     -> timing, env steps and our evaluation of the deterministic policy."""
     with contextlib.redirect_stdout(io.StringIO()):
@@ -152,21 +160,39 @@ def run_brax_sac(config: Config, env: LimoEnv | None = None, segments: int = SEG
         on_segment()
         callback_seconds[0] += time.perf_counter() - t
         if "training/sps" in metrics:
-            epochs.append((int(step), float(metrics["training/sps"]), float(metrics["training/walltime"]),
-                           float(metrics.get("eval/walltime", 0.0))))
+            epochs.append(
+                (
+                    int(step),
+                    float(metrics["training/sps"]),
+                    float(metrics["training/walltime"]),
+                    float(metrics.get("eval/walltime", 0.0)),
+                )
+            )
 
     start = time.perf_counter()
     with device_put_replicated_shim():
         make_policy, params, metrics = sac_train.train(
-            environment=env, num_timesteps=config.total_steps, episode_length=config.max_episode_steps,
-            wrap_env_fn=wrap_for_brax, num_envs=config.num_envs, num_eval_envs=num_eval_envs,
-            learning_rate=config.actor_lr, discounting=config.gamma, seed=config.seed,
-            batch_size=config.batch_size, num_evals=segments + 1, normalize_observations=False,
-            reward_scaling=config.reward_scale, tau=config.tau, min_replay_size=config.random_steps,
-            max_replay_size=config.buffer_capacity, grad_updates_per_step=config.updates_per_iteration,
-            deterministic_eval=True, progress_fn=progress,
-            network_factory=functools.partial(sac_networks.make_sac_networks,
-                                              hidden_layer_sizes=config.hidden_sizes))
+            environment=env,
+            num_timesteps=config.total_steps,
+            episode_length=config.max_episode_steps,
+            wrap_env_fn=wrap_for_brax,
+            num_envs=config.num_envs,
+            num_eval_envs=num_eval_envs,
+            learning_rate=config.actor_lr,
+            discounting=config.gamma,
+            seed=config.seed,
+            batch_size=config.batch_size,
+            num_evals=segments + 1,
+            normalize_observations=False,
+            reward_scaling=config.reward_scale,
+            tau=config.tau,
+            min_replay_size=config.random_steps,
+            max_replay_size=config.buffer_capacity,
+            grad_updates_per_step=config.updates_per_iteration,
+            deterministic_eval=True,
+            progress_fn=progress,
+            network_factory=functools.partial(sac_networks.make_sac_networks, hidden_layer_sizes=config.hidden_sizes),
+        )
         jax.block_until_ready(params)
     wall = time.perf_counter() - start - callback_seconds[0]
     eval_seconds = float(metrics.get("eval/walltime", 0.0))  # brax's own evaluations, compile included
@@ -177,17 +203,25 @@ def run_brax_sac(config: Config, env: LimoEnv | None = None, segments: int = SEG
     assert len(epochs) == segments and total == prefill + segments * per_epoch, (epochs, prefill, per_epoch)
     later_seconds = sum(per_epoch / sps for _, sps, _, _ in epochs[1:])
     evaluation = evaluate_policy(env, PolicyActor(make_policy), params, config)
-    return {"env_steps": total, "prefill_env_steps": prefill,
-            "updates": (total - prefill) // config.num_envs * config.updates_per_iteration,
-            "steps_per_s_after_compile": (segments - 1) * per_epoch / later_seconds if later_seconds else math.nan,
-            "steps_per_s_with_compile": total / (wall - eval_seconds),
-            "first_segment_s": per_epoch / epochs[0][1], "wall_s": wall,
-            "clean_success_rate": evaluation["clean_success_rate"], "eval_return": evaluation["return_mean"],
-            "evaluation": evaluation, "make_policy": make_policy, "params": params}
+    return {
+        "env_steps": total,
+        "prefill_env_steps": prefill,
+        "updates": (total - prefill) // config.num_envs * config.updates_per_iteration,
+        "steps_per_s_after_compile": (segments - 1) * per_epoch / later_seconds if later_seconds else math.nan,
+        "steps_per_s_with_compile": total / (wall - eval_seconds),
+        "first_segment_s": per_epoch / epochs[0][1],
+        "wall_s": wall,
+        "clean_success_rate": evaluation["clean_success_rate"],
+        "eval_return": evaluation["return_mean"],
+        "evaluation": evaluation,
+        "make_policy": make_policy,
+        "params": params,
+    }
 
 
-def run_vtsrl_sac(config: Config, env: LimoEnv | None = None, segments: int = SEGMENTS,
-                  on_segment=lambda: None) -> dict:
+def run_vtsrl_sac(
+    config: Config, env: LimoEnv | None = None, segments: int = SEGMENTS, on_segment=lambda: None
+) -> dict:
     """Our learner on the same budget: warmup (random prefill), then `segments` compiled chunks;
     `on_segment()` is called after each (outside the timing), as brax's progress_fn is."""
     _check_supported(config)
@@ -199,8 +233,9 @@ def run_vtsrl_sac(config: Config, env: LimoEnv | None = None, segments: int = SE
     hp = HParams.from_config(config)
     start = time.perf_counter()
     state = jax.jit(learner.init)(jax.random.PRNGKey(config.seed), hp)
-    state, _ = jax.jit(functools.partial(learner.run_chunk, learn=False,
-                                         iterations=learner.warmup_iterations))(state, hp)
+    state, _ = jax.jit(functools.partial(learner.run_chunk, learn=False, iterations=learner.warmup_iterations))(
+        state, hp
+    )
     chunk = jax.jit(functools.partial(learner.run_chunk, learn=True))
     times, callback_seconds = [], 0.0  # on_segment's own time, not charged to training
     while int(state.iteration) < learner.total_iterations:
@@ -215,15 +250,31 @@ def run_vtsrl_sac(config: Config, env: LimoEnv | None = None, segments: int = SE
     total = int(state.iteration) * n
     later = times[1:]
     evaluation = evaluate_policy(learner.env, learner.sac.actor, state.sac.actor_params, config)
-    return {"env_steps": total, "prefill_env_steps": learner.warmup_iterations * n, "updates": int(state.updates),
-            "steps_per_s_after_compile": len(later) * config.chunk_iterations * n / sum(later) if later else math.nan,
-            "steps_per_s_with_compile": total / wall, "first_segment_s": times[0], "wall_s": wall,
-            "clean_success_rate": evaluation["clean_success_rate"], "eval_return": evaluation["return_mean"],
-            "evaluation": evaluation}
+    return {
+        "env_steps": total,
+        "prefill_env_steps": learner.warmup_iterations * n,
+        "updates": int(state.updates),
+        "steps_per_s_after_compile": len(later) * config.chunk_iterations * n / sum(later) if later else math.nan,
+        "steps_per_s_with_compile": total / wall,
+        "first_segment_s": times[0],
+        "wall_s": wall,
+        "clean_success_rate": evaluation["clean_success_rate"],
+        "eval_return": evaluation["return_mean"],
+        "evaluation": evaluation,
+    }
 
 
-REPORTED = ("env_steps", "prefill_env_steps", "updates", "steps_per_s_after_compile", "steps_per_s_with_compile",
-            "first_segment_s", "wall_s", "clean_success_rate", "eval_return")
+REPORTED = (
+    "env_steps",
+    "prefill_env_steps",
+    "updates",
+    "steps_per_s_after_compile",
+    "steps_per_s_with_compile",
+    "first_segment_s",
+    "wall_s",
+    "clean_success_rate",
+    "eval_return",
+)
 
 
 def bench_brax_peer(quick: bool = False, total_steps=None, easy: bool = False, **config_overrides) -> dict:
@@ -233,31 +284,42 @@ def bench_brax_peer(quick: bool = False, total_steps=None, easy: bool = False, *
         total_steps = total_steps or EASY_STEPS
     config = peer_config(quick, total_steps, **config_overrides)
     env = LimoEnv(env_config(config, **({"goals": EASY_GOALS} if easy else {})))
-    label = (f"SAC 20 Hz, {config.dynamics} dynamics, {'easy task (one goal), ' if easy else ''}"
-             f"{config.num_envs} envs, batch {config.batch_size}, G={config.updates_per_iteration}")
+    label = (
+        f"SAC 20 Hz, {config.dynamics} dynamics, {'easy task (one goal), ' if easy else ''}"
+        f"{config.num_envs} envs, batch {config.batch_size}, G={config.updates_per_iteration}"
+    )
     roofline = Roofline()
     rows = {}
-    learners = (("brax.training.agents.sac", run_brax_sac, config), ("vtsrl", run_vtsrl_sac, config),
-                # the same update math as brax's: the actor's gradient against the critics before the step
-                ("vtsrl, actor_critics=previous", run_vtsrl_sac, dataclasses.replace(config, actor_critics="previous")))
+    learners = (
+        ("brax.training.agents.sac", run_brax_sac, config),
+        ("vtsrl", run_vtsrl_sac, config),
+        # the same update math as brax's: the actor's gradient against the critics before the step
+        ("vtsrl, actor_critics=previous", run_vtsrl_sac, dataclasses.replace(config, actor_critics="previous")),
+    )
     for name, run, learner_config in learners:
         samples = []  # the matmul rate at every segment boundary: the machine's speed during this run
         result = run(learner_config, env, on_segment=lambda: samples.append(roofline.sample()))
         gflops = float(np.median(samples))
-        rows[f"{name}: {label}"] = {**{k: result[k] for k in REPORTED}, "roofline_gflops": gflops,
-                                    "steps_per_s_after_compile_per_roofline_gflops":
-                                        result["steps_per_s_after_compile"] / gflops}
+        rows[f"{name}: {label}"] = {
+            **{k: result[k] for k in REPORTED},
+            "roofline_gflops": gflops,
+            "steps_per_s_after_compile_per_roofline_gflops": result["steps_per_s_after_compile"] / gflops,
+        }
     return rows
 
 
 def main(argv=None):
-    from benchmarks.__main__ import markdown_tables
+    from benchmarks.report import markdown_tables
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help=f"kinematic dynamics, {QUICK_STEPS} env steps")
     parser.add_argument("--steps", type=int, default=None, help="env-step budget (overrides the default)")
-    parser.add_argument("--easy", action="store_true", help=f"the one-goal task {EASY_GOALS} both learners solve "
-                        f"({EASY_EPISODE_STEPS}-step episodes, {EASY_STEPS:,} env steps unless --steps)")
+    parser.add_argument(
+        "--easy",
+        action="store_true",
+        help=f"the one-goal task {EASY_GOALS} both learners solve "
+        f"({EASY_EPISODE_STEPS}-step episodes, {EASY_STEPS:,} env steps unless --steps)",
+    )
     args = parser.parse_args(argv)
     print(markdown_tables(bench_brax_peer(quick=args.quick, total_steps=args.steps, easy=args.easy)))
 

@@ -36,8 +36,9 @@ def _call_seconds(fn, *args) -> float:
     return time.perf_counter() - start
 
 
-def env_steps_per_second(dynamics, num_envs: int, steps: int = 4, min_seconds: float = 2.0,
-                         roofline: Roofline | None = None):
+def env_steps_per_second(
+    dynamics, num_envs: int, steps: int = 4, min_seconds: float = 2.0, roofline: Roofline | None = None
+):
     """vmap(env.step) over `num_envs`, `steps` steps per jitted call (lax.scan), random actions.
     -> best steps/s; with `roofline`, (median steps/s, [(steps/s, roofline GFLOP/s) per call])."""
     from envs.limo import LimoEnv
@@ -50,14 +51,17 @@ def env_steps_per_second(dynamics, num_envs: int, steps: int = 4, min_seconds: f
     def run(state, key):
         def body(s, k):
             return step(s, jax.random.uniform(k, (num_envs, env.action_size), minval=-1, maxval=1)), None
+
         return jax.lax.scan(body, state, jax.random.split(key, steps))[0]
 
     if roofline is None:
         return num_envs * steps / _timed(run, state, jax.random.key(1), min_seconds=min_seconds)
     key = jax.random.key(1)
     jax.block_until_ready(run(state, key))  # compile and warm up
-    pairs = [(num_envs * steps / dt, g) for dt, g in
-             roofline.paired(lambda: _call_seconds(run, state, key), repeats=3, min_seconds=min_seconds)]
+    pairs = [
+        (num_envs * steps / dt, g)
+        for dt, g in roofline.paired(lambda: _call_seconds(run, state, key), repeats=3, min_seconds=min_seconds)
+    ]
     return float(np.median([rate for rate, _ in pairs])), pairs
 
 
@@ -93,8 +97,14 @@ def bench_dynamics(env_counts=ENV_COUNTS, chunk_sizes=(None, 128, 256), min_seco
     flops = forward_flops()
     samples = []  # every roofline sample of the run
     t_vars, m_vars = _variables("transformer"), _variables("mlp")
-    report = {"matmul_gflops": None, "transformer_mflop_per_step": round(flops / 1e6, 2),
-              "transformer": {}, "transformer_best": {}, "mlp": {}, "kinematic": {}}
+    report = {
+        "matmul_gflops": None,
+        "transformer_mflop_per_step": round(flops / 1e6, 2),
+        "transformer": {},
+        "transformer_best": {},
+        "mlp": {},
+        "kinematic": {},
+    }
     for n in env_counts:
         runs, fractions = {}, {}
         for chunk in chunk_sizes:
@@ -107,10 +117,12 @@ def bench_dynamics(env_counts=ENV_COUNTS, chunk_sizes=(None, 128, 256), min_seco
             samples += [g for _, g in pairs]
         best = max(fractions, key=fractions.get)
         report["transformer"][n] = {k: round(v, 1) for k, v in runs.items()}
-        report["transformer_best"][n] = {"steps_per_s": round(runs[best], 1), "variant": best,
-                                         "roofline_fraction": round(fractions[best], 3)}
-        report["mlp"][n] = round(env_steps_per_second(MLPDynamics(m_vars), n, steps=16,
-                                                      min_seconds=min_seconds), 1)
+        report["transformer_best"][n] = {
+            "steps_per_s": round(runs[best], 1),
+            "variant": best,
+            "roofline_fraction": round(fractions[best], 3),
+        }
+        report["mlp"][n] = round(env_steps_per_second(MLPDynamics(m_vars), n, steps=16, min_seconds=min_seconds), 1)
         report["kinematic"][n] = round(env_steps_per_second("kinematic", n, steps=16, min_seconds=min_seconds), 1)
     report["matmul_gflops"] = round(float(np.median(samples)), 1)  # the median sample, for the per-GFLOP columns
     return report

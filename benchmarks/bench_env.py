@@ -38,7 +38,8 @@ def _steps_per_call(num_envs: int, guess_rate: float = 1e6) -> int:
 
 def _rollout(env, num_envs: int, devices: int):
     """(jitted fn(state, actions) -> state, state, actions) for `steps` steps of vmap(env.step)."""
-    from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
+    from jax.sharding import Mesh, NamedSharding
+    from jax.sharding import PartitionSpec as P
 
     steps = _steps_per_call(num_envs)
     state = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.key(0), num_envs))
@@ -100,12 +101,15 @@ def env_rows(env_counts, repeats: int, device_counts=(1, 2), roofline: Roofline 
             rate = n * steps / np.median(seconds)
             label = f"{d} device{'s' if d > 1 else ''}" + (" (shard_map)" if d > 1 else "")
             rows[f"kinematic, {n} envs, {label}"] = {
-                "series": f"kinematic, {label}", "num_envs": n, "steps_per_s": round(rate, 1),
+                "series": f"kinematic, {label}",
+                "num_envs": n,
+                "steps_per_s": round(rate, 1),
                 "best_steps_per_s": round(n * steps / seconds.min(), 1),
                 "roofline_gflops": round(float(np.median(gflops)), 1),
                 "steps_per_s_per_roofline_gflops": round(float(np.median(n * steps / seconds / gflops)), 1),
                 "roofline_fraction": round(rate * flops / 1e9 / float(np.median(gflops)), 4),
-                "steps_per_call": steps, "repeats": repeats,
+                "steps_per_call": steps,
+                "repeats": repeats,
             }
     return rows
 
@@ -119,8 +123,9 @@ def pair_row(repeats: int, roofline: Roofline) -> dict:
     pairs_per_env = NUM_RAYS * len(map_data.ALL_SEGMENTS)
     origins = jax.random.uniform(jax.random.key(2), (PAIR_ENVS, 2), minval=-1.3, maxval=1.3)
     headings = jax.random.uniform(jax.random.key(3), (PAIR_ENVS,), minval=-np.pi, maxval=np.pi)
-    lidar = jax.jit(jax.vmap(lambda o, h: geometry.lidar_distances(
-        o, geometry.ray_directions(h, NUM_RAYS), segments, 4.0)))
+    lidar = jax.jit(
+        jax.vmap(lambda o, h: geometry.lidar_distances(o, geometry.ray_directions(h, NUM_RAYS), segments, 4.0))
+    )
     calls = 20  # one call is ~2 ms: time a batch of them
 
     def timed():
@@ -133,14 +138,18 @@ def pair_row(repeats: int, roofline: Roofline) -> dict:
     jax.block_until_ready(lidar(origins, headings))
     seconds, gflops, pairs = _paired(timed, roofline, repeats)
     ns = seconds / (PAIR_ENVS * pairs_per_env) * 1e9
-    return {f"ray-segment pair ({PAIR_ENVS} envs x {NUM_RAYS} rays x {len(map_data.ALL_SEGMENTS)} segments)": {
-        "ns_per_pair": round(ns, 3), "lidar_passes_per_s": round(PAIR_ENVS / seconds, 1),
-        "roofline_gflops": round(gflops, 1),
-        # matmul FLOPs the machine does in the time of one pair test: lower is better
-        "roofline_flops_per_pair": round(float(np.median([s / (PAIR_ENVS * pairs_per_env) * g * 1e9
-                                                          for s, g in pairs])), 1),
-        "repeats": repeats,
-    }}
+    return {
+        f"ray-segment pair ({PAIR_ENVS} envs x {NUM_RAYS} rays x {len(map_data.ALL_SEGMENTS)} segments)": {
+            "ns_per_pair": round(ns, 3),
+            "lidar_passes_per_s": round(PAIR_ENVS / seconds, 1),
+            "roofline_gflops": round(gflops, 1),
+            # matmul FLOPs the machine does in the time of one pair test: lower is better
+            "roofline_flops_per_pair": round(
+                float(np.median([s / (PAIR_ENVS * pairs_per_env) * g * 1e9 for s, g in pairs])), 1
+            ),
+            "repeats": repeats,
+        }
+    }
 
 
 def _measure(env_counts, repeats: int) -> dict:
@@ -165,10 +174,18 @@ def bench_env(quick: bool = False, env_counts=None, repeats: int = None) -> dict
         return _measure(env_counts, repeats)
     env = dict(os.environ)
     env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "") + f" --xla_force_host_platform_device_count={DEVICES}").strip()
-    cmd = [sys.executable, "-m", "benchmarks.bench_env", "--repeats", str(repeats),
-           "--counts", ",".join(str(n) for n in env_counts)]
-    done = subprocess.run(cmd, env=env, capture_output=True, text=True, check=False,
-                          cwd=Path(__file__).resolve().parents[1])
+    cmd = [
+        sys.executable,
+        "-m",
+        "benchmarks.bench_env",
+        "--repeats",
+        str(repeats),
+        "--counts",
+        ",".join(str(n) for n in env_counts),
+    ]
+    done = subprocess.run(
+        cmd, env=env, capture_output=True, text=True, check=False, cwd=Path(__file__).resolve().parents[1]
+    )
     if done.returncode:
         raise RuntimeError(f"{' '.join(cmd)} failed:\n{done.stderr[-3000:]}")
     return json.loads(done.stdout)

@@ -62,36 +62,54 @@ def bench_learner(quick: bool = False) -> dict:
         rows[f"default config ({config.num_envs} envs, G={config.updates_per_iteration}), {label}"] = {
             "updates_per_s": iterations * config.updates_per_iteration / seconds,
             "env_steps_per_s": iterations * config.num_envs / seconds,
-            "roofline_gflops": gflops, "iterations": iterations, "repeats": repeats}
+            "roofline_gflops": gflops,
+            "iterations": iterations,
+            "repeats": repeats,
+        }
     # What the clean-success default adds (demonstration rows in every batch, the arc check, LayerNorm
     # critics) against the previous default, --preset shortcut: the two timed in turn, so both see
     # the same machine.
     for label, dynamics in (("kinematic", "kinematic"), ("bundled Transformer", "default")):
-        median = _median_seconds_in_turn({name: preset_config(name, dynamics=dynamics) for name in ("default", "shortcut")},
-                                         iterations, repeats)
+        median = _median_seconds_in_turn(
+            {name: preset_config(name, dynamics=dynamics) for name in ("default", "shortcut")}, iterations, repeats
+        )
         rows[f"default vs --preset shortcut, {label}"] = {
             "updates_per_s": iterations * base.updates_per_iteration / median["default"],
             "shortcut_updates_per_s": iterations * base.updates_per_iteration / median["shortcut"],
             "default_over_shortcut": median["shortcut"] / median["default"],
-            "roofline_gflops": roofline.gflops(3), "iterations": iterations, "repeats": repeats}
+            "roofline_gflops": roofline.gflops(3),
+            "iterations": iterations,
+            "repeats": repeats,
+        }
     # Each addition taken back alone (bundled Transformer, the default env): where the cost above lies.
     # All timed in turn, as the pair above.
-    additions = {"default": {}, "without demonstration rows": dict(demo_fraction=0.0),
-                 "without LayerNorm critics": dict(critic_layer_norm=False),
-                 "chord only (no arc check)": dict(line_check="chord"),
-                 "line crossing continues the episode": dict(line_crossing="continue")}
-    median = _median_seconds_in_turn({name: dataclasses.replace(base, **fields) for name, fields in additions.items()},
-                                     iterations, repeats)
+    additions = {
+        "default": {},
+        "without demonstration rows": dict(demo_fraction=0.0),
+        "without LayerNorm critics": dict(critic_layer_norm=False),
+        "chord only (no arc check)": dict(line_check="chord"),
+        "line crossing continues the episode": dict(line_crossing="continue"),
+    }
+    median = _median_seconds_in_turn(
+        {name: dataclasses.replace(base, **fields) for name, fields in additions.items()}, iterations, repeats
+    )
     for name in additions:
         rows[f"default, {name}"] = {
             "updates_per_s": iterations * base.updates_per_iteration / median[name],
             "over_default": median["default"] / median[name],
-            "roofline_gflops": roofline.gflops(3), "iterations": iterations, "repeats": repeats}
+            "roofline_gflops": roofline.gflops(3),
+            "iterations": iterations,
+            "repeats": repeats,
+        }
     # the update alone: one env per iteration and many updates make stepping negligible
-    config = dataclasses.replace(base, dynamics="kinematic", num_envs=1, updates_per_iteration=16,
-                                 random_steps=256, buffer_capacity=10_000)
+    config = dataclasses.replace(
+        base, dynamics="kinematic", num_envs=1, updates_per_iteration=16, random_steps=256, buffer_capacity=10_000
+    )
     seconds = _chunk_seconds(config, max(2, iterations // 4), repeats)
     rows["SAC update alone (256x3 nets, batch 256)"] = {
-        "updates_per_s": max(2, iterations // 4) * 16 / seconds, "roofline_gflops": roofline.gflops(3),
-        "iterations": max(2, iterations // 4), "repeats": repeats}
+        "updates_per_s": max(2, iterations // 4) * 16 / seconds,
+        "roofline_gflops": roofline.gflops(3),
+        "iterations": max(2, iterations // 4),
+        "repeats": repeats,
+    }
     return rows

@@ -115,11 +115,19 @@ def child_env(num_envs: int, repeats: int, dynamics: str = "default") -> dict:
     first = time.perf_counter() - t
     seconds = _median_seconds(once, repeats)
     state_bytes = sum(x.nbytes for x in jax.tree.leaves(holder["state"]))
-    return {"num_envs": num_envs, "env_state_bytes": state_bytes, "first_call_s": first,
-            "s_per_env_step": seconds, "env_steps_per_s": num_envs / seconds, "repeats": repeats}
+    return {
+        "num_envs": num_envs,
+        "env_state_bytes": state_bytes,
+        "first_call_s": first,
+        "s_per_env_step": seconds,
+        "env_steps_per_s": num_envs / seconds,
+        "repeats": repeats,
+    }
 
 
-def child_learner(num_envs: int, buffer_capacity: int, iterations: int, repeats: int, dynamics: str = "default") -> dict:
+def child_learner(
+    num_envs: int, buffer_capacity: int, iterations: int, repeats: int, dynamics: str = "default"
+) -> dict:
     """One learner chunk of `iterations` iterations (after the warmup), default config otherwise."""
     import jax
 
@@ -146,11 +154,19 @@ def child_learner(num_envs: int, buffer_capacity: int, iterations: int, repeats:
     first = time.perf_counter() - t
     seconds = _median_seconds(once, repeats)
     g = config.updates_per_iteration
-    return {"num_envs": num_envs, "buffer_capacity": rounded_capacity(buffer_capacity, num_envs),
-            "carry_bytes": carry, "replay_bytes": replay, "warmup_iterations": learner.warmup_iterations,
-            "first_chunk_s": first, "iterations": iterations, "repeats": repeats,
-            "s_per_iteration": seconds / iterations, "s_per_update": seconds / (iterations * g),
-            "env_steps_per_s": iterations * num_envs / seconds}
+    return {
+        "num_envs": num_envs,
+        "buffer_capacity": rounded_capacity(buffer_capacity, num_envs),
+        "carry_bytes": carry,
+        "replay_bytes": replay,
+        "warmup_iterations": learner.warmup_iterations,
+        "first_chunk_s": first,
+        "iterations": iterations,
+        "repeats": repeats,
+        "s_per_iteration": seconds / iterations,
+        "s_per_update": seconds / (iterations * g),
+        "env_steps_per_s": iterations * num_envs / seconds,
+    }
 
 
 def child_sweep(k: int, chunk_iterations: int, repeats: int, dynamics: str = "default") -> dict:
@@ -178,10 +194,17 @@ def child_sweep(k: int, chunk_iterations: int, repeats: int, dynamics: str = "de
     jax.block_until_ready(once())
     first = time.perf_counter() - t
     seconds = _median_seconds(once, repeats)
-    return {"k": k, "carry_bytes": k * per_run, "carry_bytes_per_run": per_run, "chunk_iterations": chunk_iterations,
-            "first_chunk_s": first, "repeats": repeats, "s_per_chunk": seconds,
-            "s_per_run_iteration": seconds / (k * chunk_iterations),
-            "env_steps_per_s": k * chunk_iterations * config.num_envs / seconds}
+    return {
+        "k": k,
+        "carry_bytes": k * per_run,
+        "carry_bytes_per_run": per_run,
+        "chunk_iterations": chunk_iterations,
+        "first_chunk_s": first,
+        "repeats": repeats,
+        "s_per_chunk": seconds,
+        "s_per_run_iteration": seconds / (k * chunk_iterations),
+        "env_steps_per_s": k * chunk_iterations * config.num_envs / seconds,
+    }
 
 
 CHILDREN = {"env": child_env, "learner": child_learner, "sweep": child_sweep}
@@ -214,8 +237,13 @@ def measure(kind: str, cap_bytes: int = CAP_BYTES, timeout_s: float = 1200.0, **
     env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
     with tempfile.TemporaryFile("w+") as out, tempfile.TemporaryFile("w+") as err:
         start = time.perf_counter()
-        proc = subprocess.Popen([sys.executable, "-m", "benchmarks.bench_scaling", "--child", kind, json.dumps(kwargs)],
-                                cwd=ROOT, env=env, stdout=out, stderr=err)
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "benchmarks.bench_scaling", "--child", kind, json.dumps(kwargs)],
+            cwd=ROOT,
+            env=env,
+            stdout=out,
+            stderr=err,
+        )
         killed, polled_peak = None, 0
         while True:
             pid, status, usage = os.wait4(proc.pid, os.WNOHANG)
@@ -242,14 +270,18 @@ def measure(kind: str, cap_bytes: int = CAP_BYTES, timeout_s: float = 1200.0, **
         row = {"kind": kind, **kwargs}
         row["ru_maxrss_bytes"] = usage.ru_maxrss * 1024
         if lines and proc.returncode == 0:
-            row.update(json.loads(lines[-1][len(MARK):]), status="ok")
+            row.update(json.loads(lines[-1][len(MARK) :]), status="ok")
             row["peak_rss_bytes"] = row["vm_hwm_bytes"]  # the child's own high-water mark at the end of its measurement
         else:
             row["status"] = killed or f"failed (exit {proc.returncode}): {err.read()[-600:].strip()}"
             row["peak_rss_bytes"] = max(row["ru_maxrss_bytes"], polled_peak)
         row["wall_s"] = round(wall, 1)
-    print(f"[scaling] {kind} {kwargs}: {row['status']}, peak RSS {row['peak_rss_bytes'] / GIB:.3f} GiB, "
-          f"{row['wall_s']} s", file=sys.stderr, flush=True)
+    print(
+        f"[scaling] {kind} {kwargs}: {row['status']}, peak RSS {row['peak_rss_bytes'] / GIB:.3f} GiB, "
+        f"{row['wall_s']} s",
+        file=sys.stderr,
+        flush=True,
+    )
     return row
 
 
@@ -276,13 +308,32 @@ class Plan:
 
 # --quick checks the machinery in about a minute on one core: the kinematic model (the Transformer
 # env and learner take 20-30 s each to start and compile), few sizes.
-QUICK = Plan(env_sizes=(16, 8192), learner_sizes=(16,), replay_sizes=(100_000,), widths=(2,),
-             env_repeats=2, learner_steps=32, learner_repeats=1, sweep_chunk_iterations=2, check=False,
-             grow_while_s=0.0, dynamics="kinematic")
+QUICK = Plan(
+    env_sizes=(16, 8192),
+    learner_sizes=(16,),
+    replay_sizes=(100_000,),
+    widths=(2,),
+    env_repeats=2,
+    learner_steps=32,
+    learner_repeats=1,
+    sweep_chunk_iterations=2,
+    check=False,
+    grow_while_s=0.0,
+    dynamics="kinematic",
+)
 # Up to 16,384 envs, then x4 while the line predicts < 80 % of the cap and a step < grow_while_s.
-FULL = Plan(env_sizes=(16, 64, 256, 1024, 4096, 16384), learner_sizes=(16, 64, 256, 1024, 4096, 16384),
-            replay_sizes=(10_000, 100_000, 1_000_000, 4_000_000), widths=(1, 2, 4, 8), env_repeats=3,
-            learner_steps=40_960, learner_repeats=3, sweep_chunk_iterations=10, check=True, grow_while_s=40.0)
+FULL = Plan(
+    env_sizes=(16, 64, 256, 1024, 4096, 16384),
+    learner_sizes=(16, 64, 256, 1024, 4096, 16384),
+    replay_sizes=(10_000, 100_000, 1_000_000, 4_000_000),
+    widths=(1, 2, 4, 8),
+    env_repeats=3,
+    learner_steps=40_960,
+    learner_repeats=3,
+    sweep_chunk_iterations=10,
+    check=True,
+    grow_while_s=40.0,
+)
 
 
 def _ok(rows):
@@ -309,28 +360,44 @@ def bench_scaling(quick: bool = False, out: Path | None = None, cap_bytes: int =
         if not sizes and len(ok) >= 3 and plan.grow_while_s > 0:
             a, b, _ = fit_line([r["num_envs"] for r in ok], [r["peak_rss_bytes"] for r in ok])
             nxt = ok[-1]["num_envs"] * 4
-            if (a + b * nxt < 0.8 * cap_bytes and ok[-1]["s_per_env_step"] * 4 < plan.grow_while_s
-                    and env_rows[-1]["status"] == "ok"):
+            if (
+                a + b * nxt < 0.8 * cap_bytes
+                and ok[-1]["s_per_env_step"] * 4 < plan.grow_while_s
+                and env_rows[-1]["status"] == "ok"
+            ):
                 sizes.append(nxt)
+
     def iterations(n):
         return int(np.clip(plan.learner_steps // n, 2, 20))
 
     learner_rows = []
     for n in plan.learner_sizes:
         if n <= default.buffer_capacity:  # Config requires buffer_capacity >= num_envs
-            learner_rows.append(measure("learner", cap_bytes, num_envs=n, buffer_capacity=default.buffer_capacity,
-                                        iterations=iterations(n), repeats=plan.learner_repeats,
-                                        dynamics=plan.dynamics))
+            learner_rows.append(
+                measure(
+                    "learner",
+                    cap_bytes,
+                    num_envs=n,
+                    buffer_capacity=default.buffer_capacity,
+                    iterations=iterations(n),
+                    repeats=plan.learner_repeats,
+                    dynamics=plan.dynamics,
+                )
+            )
 
     fits = {}
     for name, rows in (("env step", env_rows), ("learner", learner_rows)):
         ok = _ok(rows)
         if len(ok) >= 2:
             a, b, worst = fit_line([r["num_envs"] for r in ok], [r["peak_rss_bytes"] for r in ok])
-            fits[name] = {"a_bytes": a, "b_bytes_per_env": b, "max_rel_residual": worst,
-                          "points": [r["num_envs"] for r in ok],
-                          "largest_num_envs_24GiB": largest_fitting(a, b, HOST_BYTES),
-                          "largest_num_envs_12GiB": largest_fitting(a, b, cap_bytes)}
+            fits[name] = {
+                "a_bytes": a,
+                "b_bytes_per_env": b,
+                "max_rel_residual": worst,
+                "points": [r["num_envs"] for r in ok],
+                "largest_num_envs_24GiB": largest_fitting(a, b, HOST_BYTES),
+                "largest_num_envs_12GiB": largest_fitting(a, b, cap_bytes),
+            }
 
     # the check: the env step near the largest num_envs that fits the cap, against the line
     check = None
@@ -340,11 +407,22 @@ def bench_scaling(quick: bool = False, out: Path | None = None, cap_bytes: int =
         n = int(0.9 * fit["largest_num_envs_12GiB"]) // 128 * 128  # 90 %: room for the fit's error
         predicted_step_s = biggest["s_per_env_step"] * n / biggest["num_envs"]
         if n > biggest["num_envs"]:
-            row = measure("env", cap_bytes, timeout_s=max(600.0, 6 * predicted_step_s), num_envs=n, repeats=1,
-                          dynamics=plan.dynamics)
+            row = measure(
+                "env",
+                cap_bytes,
+                timeout_s=max(600.0, 6 * predicted_step_s),
+                num_envs=n,
+                repeats=1,
+                dynamics=plan.dynamics,
+            )
             predicted = fit["a_bytes"] + fit["b_bytes_per_env"] * n
-            check = {"num_envs": n, "predicted_bytes": predicted, "row": row,
-                     "predicted_step_s": predicted_step_s, "status": row["status"]}
+            check = {
+                "num_envs": n,
+                "predicted_bytes": predicted,
+                "row": row,
+                "predicted_step_s": predicted_step_s,
+                "status": row["status"],
+            }
             if row["status"] == "ok":
                 check["measured_bytes"] = row["peak_rss_bytes"]
                 check["rel_error"] = (row["peak_rss_bytes"] - predicted) / predicted
@@ -354,21 +432,44 @@ def bench_scaling(quick: bool = False, out: Path | None = None, cap_bytes: int =
     replay_rows = []
     for capacity in plan.replay_sizes:
         same = [r for r in learner_rows if r["num_envs"] == default.num_envs and r["buffer_capacity"] == capacity]
-        replay_rows.append(same[0] if same else  # the default-config learner row is this row: not run twice
-                           measure("learner", cap_bytes, num_envs=default.num_envs, buffer_capacity=capacity,
-                                   iterations=iterations(default.num_envs), repeats=plan.learner_repeats,
-                                   dynamics=plan.dynamics))
+        replay_rows.append(
+            same[0]
+            if same
+            # the default-config learner row is this row: not run twice
+            else measure(
+                "learner",
+                cap_bytes,
+                num_envs=default.num_envs,
+                buffer_capacity=capacity,
+                iterations=iterations(default.num_envs),
+                repeats=plan.learner_repeats,
+                dynamics=plan.dynamics,
+            )
+        )
     ok = _ok(replay_rows)
     if len(ok) >= 2:
         a, b, worst = fit_line([r["buffer_capacity"] for r in ok], [r["peak_rss_bytes"] for r in ok])
-        fits["replay"] = {"a_bytes": a, "b_bytes_per_row": b, "max_rel_residual": worst,
-                          "points": [r["buffer_capacity"] for r in ok]}
+        fits["replay"] = {
+            "a_bytes": a,
+            "b_bytes_per_row": b,
+            "max_rel_residual": worst,
+            "points": [r["buffer_capacity"] for r in ok],
+        }
         times = [r["s_per_update"] for r in ok]
         fits["replay"]["s_per_update_max_over_min"] = max(times) / min(times)
 
     # (c) sweep width
-    sweep_rows = [measure("sweep", cap_bytes, k=k, chunk_iterations=plan.sweep_chunk_iterations,
-                          repeats=plan.learner_repeats, dynamics=plan.dynamics) for k in plan.widths]
+    sweep_rows = [
+        measure(
+            "sweep",
+            cap_bytes,
+            k=k,
+            chunk_iterations=plan.sweep_chunk_iterations,
+            repeats=plan.learner_repeats,
+            dynamics=plan.dynamics,
+        )
+        for k in plan.widths
+    ]
     ok = _ok(sweep_rows)
     if len(ok) >= 2:
         a, b, worst = fit_line([r["k"] for r in ok], [r["peak_rss_bytes"] for r in ok])
@@ -376,11 +477,23 @@ def bench_scaling(quick: bool = False, out: Path | None = None, cap_bytes: int =
 
     roofline_end = _roofline_gflops()
     roofline = (roofline_start + roofline_end) / 2
-    result = {"quick": quick, "dynamics": plan.dynamics, "cap_bytes": cap_bytes, "host_bytes": HOST_BYTES,
-              "roofline_gflops_start": roofline_start, "roofline_gflops_end": roofline_end,
-              "env": env_rows, "learner": learner_rows, "replay": replay_rows, "sweep": sweep_rows,
-              "fits": fits, "check": check, "seconds": round(time.perf_counter() - started, 1),
-              "load_average_end": [round(x, 2) for x in os.getloadavg()], "affinity": sorted(os.sched_getaffinity(0))}
+    result = {
+        "quick": quick,
+        "dynamics": plan.dynamics,
+        "cap_bytes": cap_bytes,
+        "host_bytes": HOST_BYTES,
+        "roofline_gflops_start": roofline_start,
+        "roofline_gflops_end": roofline_end,
+        "env": env_rows,
+        "learner": learner_rows,
+        "replay": replay_rows,
+        "sweep": sweep_rows,
+        "fits": fits,
+        "check": check,
+        "seconds": round(time.perf_counter() - started, 1),
+        "load_average_end": [round(x, 2) for x in os.getloadavg()],
+        "affinity": sorted(os.sched_getaffinity(0)),
+    }
     result["rows"] = report_rows(result, roofline)
     if out is not None:
         write(result, Path(out))
@@ -402,39 +515,74 @@ def _measured_row(r: dict, fields, ratio_name: str, rate) -> dict:
 
 def report_rows(result: dict, roofline: float) -> dict:
     """{row: {column: scalar}} for benchmarks/__main__.py's tables."""
-    rows = {"matmul roofline (scaling run)": {"gflops_start": result["roofline_gflops_start"],
-                                              "gflops_end": result["roofline_gflops_end"]}}
+    rows = {
+        "matmul roofline (scaling run)": {
+            "gflops_start": result["roofline_gflops_start"],
+            "gflops_end": result["roofline_gflops_end"],
+        }
+    }
     env_rate = lambda r: r["env_steps_per_s"]
     for r in result["env"]:
-        rows[f"env step, {r['num_envs']} envs"] = _measured_row(r, lambda r: dict(
-            env_state_mib=_mib(r["env_state_bytes"]), s_per_env_step=r["s_per_env_step"],
-            env_steps_per_s=r["env_steps_per_s"]), "steps_per_s_per_roofline_gflops", env_rate)
+        rows[f"env step, {r['num_envs']} envs"] = _measured_row(
+            r,
+            lambda r: dict(
+                env_state_mib=_mib(r["env_state_bytes"]),
+                s_per_env_step=r["s_per_env_step"],
+                env_steps_per_s=r["env_steps_per_s"],
+            ),
+            "steps_per_s_per_roofline_gflops",
+            env_rate,
+        )
     for r in result["learner"]:
-        rows[f"learner, {r['num_envs']} envs"] = _measured_row(r, lambda r: dict(
-            carry_mib=_mib(r["carry_bytes"]), replay_rows=r["buffer_capacity"],
-            s_per_iteration=r["s_per_iteration"], env_steps_per_s=r["env_steps_per_s"]),
-            "steps_per_s_per_roofline_gflops", env_rate)
+        rows[f"learner, {r['num_envs']} envs"] = _measured_row(
+            r,
+            lambda r: dict(
+                carry_mib=_mib(r["carry_bytes"]),
+                replay_rows=r["buffer_capacity"],
+                s_per_iteration=r["s_per_iteration"],
+                env_steps_per_s=r["env_steps_per_s"],
+            ),
+            "steps_per_s_per_roofline_gflops",
+            env_rate,
+        )
     for r in result["replay"]:
-        rows[f"replay {r['buffer_capacity']:,} rows"] = _measured_row(r, lambda r: dict(
-            carry_mib=_mib(r["carry_bytes"]), replay_mib=_mib(r["replay_bytes"]), s_per_update=r["s_per_update"]),
-            "updates_per_s_per_roofline_gflops", lambda r: 1 / r["s_per_update"])
+        rows[f"replay {r['buffer_capacity']:,} rows"] = _measured_row(
+            r,
+            lambda r: dict(
+                carry_mib=_mib(r["carry_bytes"]), replay_mib=_mib(r["replay_bytes"]), s_per_update=r["s_per_update"]
+            ),
+            "updates_per_s_per_roofline_gflops",
+            lambda r: 1 / r["s_per_update"],
+        )
     for r in result["sweep"]:
-        rows[f"sweep K={r['k']}"] = _measured_row(r, lambda r: dict(
-            carry_mib=_mib(r["carry_bytes"]), s_per_chunk=r["s_per_chunk"],
-            s_per_run_iteration=r["s_per_run_iteration"], env_steps_per_s=r["env_steps_per_s"]),
-            "steps_per_s_per_roofline_gflops", env_rate)
+        rows[f"sweep K={r['k']}"] = _measured_row(
+            r,
+            lambda r: dict(
+                carry_mib=_mib(r["carry_bytes"]),
+                s_per_chunk=r["s_per_chunk"],
+                s_per_run_iteration=r["s_per_run_iteration"],
+                env_steps_per_s=r["env_steps_per_s"],
+            ),
+            "steps_per_s_per_roofline_gflops",
+            env_rate,
+        )
     for name, fit in result["fits"].items():
         rows[f"fit: peak RSS vs {name}"] = {k: v for k, v in fit.items() if not isinstance(v, list)}
     if result["check"]:
         c = result["check"]
         rows["check: env step near the 12 GiB limit"] = {
-            "num_envs": c["num_envs"], "predicted_mib": _mib(c["predicted_bytes"]), "status": c["status"],
-            **({"measured_mib": _mib(c["measured_bytes"]), "rel_error": c["rel_error"]} if "rel_error" in c else {})}
+            "num_envs": c["num_envs"],
+            "predicted_mib": _mib(c["predicted_bytes"]),
+            "status": c["status"],
+            **({"measured_mib": _mib(c["measured_bytes"]), "rel_error": c["rel_error"]} if "rel_error" in c else {}),
+        }
     return rows
 
 
 def _table(header: list, lines: list) -> list:
-    return ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)] + ["| " + " | ".join(l) + " |" for l in lines]
+    return ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)] + [
+        "| " + " | ".join(cells) + " |" for cells in lines
+    ]
 
 
 def _fmt(x, digits=3):
@@ -449,76 +597,187 @@ def write(result: dict, out: Path) -> None:
     out.mkdir(parents=True, exist_ok=True)
     fname = "scaling-quick" if result["quick"] else "scaling"  # a quick check never replaces the measured figures
     fits, lines = result["fits"], []
-    lines += [f"# Scaling: memory and time vs num_envs, replay size and sweep width{' (--quick)' if result['quick'] else ''}",
-              "", "`python -m benchmarks --only scaling` (benchmarks/bench_scaling.py). Default `Config()` (MOSEAC, "
-              + ("bundled Transformer dynamics" if result["dynamics"] == "default" else f"dynamics {result['dynamics']!r}")
-              + ") except the varied field; each configuration in a fresh subprocess, "
-              "peak RSS = that child's VmHWM at the end of its measurement (compilation included; ru_maxrss in the "
-              "json); CPU affinity "
-              f"{result['affinity']}; float32 matmul roofline {result['roofline_gflops_start']:.1f} GFLOP/s at the start, "
-              f"{result['roofline_gflops_end']:.1f} at the end, and in each child right after its measurement (the "
-              f"ratios use that one: a core shared with other work slows both alike); {result['seconds']:.0f} s in all; load average at the end "
-              f"{result['load_average_end']}.", ""]
-    lines += ["## (a) num_envs", "", "The env step alone (jit(vmap(env.step)), random actions, median of the calls "
-              "after the first):", ""]
-    lines += _table(["num_envs", "status", "peak RSS (MiB)", "env state (MiB)", "s per env step", "env steps/s",
-                     "roofline GFLOP/s (same child)", "steps/s per roofline GFLOP/s"],
-                    [[f"{r['num_envs']:,}", r["status"], _fmt(_mib(r["peak_rss_bytes"]))] +
-                     ([_fmt(_mib(r["env_state_bytes"])), _fmt(r["s_per_env_step"]), _fmt(r["env_steps_per_s"]),
-                       _fmt(r["roofline_gflops"]), _fmt(r["env_steps_per_s"] / r["roofline_gflops"])]
-                      if r["status"] == "ok" else [""] * 5)
-                     for r in result["env"]])
-    lines += ["", "One learner chunk (default config: 4 updates per iteration, batch 256, replay 100,000 rows rounded "
-              "down to a multiple of num_envs), seconds per iteration after compile:", ""]
-    lines += _table(["num_envs", "status", "peak RSS (MiB)", "carry (MiB)", "replay rows", "s per iteration",
-                     "env steps/s", "per roofline GFLOP/s", "first chunk (s, compile incl.)"],
-                    [[f"{r['num_envs']:,}", r["status"], _fmt(_mib(r["peak_rss_bytes"]))] +
-                     ([_fmt(_mib(r["carry_bytes"])), f"{r['buffer_capacity']:,}", _fmt(r["s_per_iteration"]),
-                       _fmt(r["env_steps_per_s"]), _fmt(r["env_steps_per_s"] / r["roofline_gflops"]),
-                       _fmt(r["first_chunk_s"])] if r["status"] == "ok" else [""] * 6)
-                     for r in result["learner"]])
-    lines += ["", "Config requires buffer_capacity >= num_envs, so with the default 100,000 rows training stops at "
-              "100,000 envs whatever the memory; the learner line is over the sizes measured.", ""]
+    lines += [
+        f"# Scaling: memory and time vs num_envs, replay size and sweep width{' (--quick)' if result['quick'] else ''}",
+        "",
+        "`python -m benchmarks --only scaling` (benchmarks/bench_scaling.py). Default `Config()` (MOSEAC, "
+        + ("bundled Transformer dynamics" if result["dynamics"] == "default" else f"dynamics {result['dynamics']!r}")
+        + ") except the varied field; each configuration in a fresh subprocess, "
+        "peak RSS = that child's VmHWM at the end of its measurement (compilation included; ru_maxrss in the "
+        "json); CPU affinity "
+        f"{result['affinity']}; float32 matmul roofline {result['roofline_gflops_start']:.1f} GFLOP/s at the start, "
+        f"{result['roofline_gflops_end']:.1f} at the end, and in each child right after its measurement (the "
+        f"ratios use that one: a core shared with other work slows both alike); {result['seconds']:.0f} s in all; "
+        "load average at the end "
+        f"{result['load_average_end']}.",
+        "",
+    ]
+    lines += [
+        "## (a) num_envs",
+        "",
+        "The env step alone (jit(vmap(env.step)), random actions, median of the calls after the first):",
+        "",
+    ]
+    lines += _table(
+        [
+            "num_envs",
+            "status",
+            "peak RSS (MiB)",
+            "env state (MiB)",
+            "s per env step",
+            "env steps/s",
+            "roofline GFLOP/s (same child)",
+            "steps/s per roofline GFLOP/s",
+        ],
+        [
+            [f"{r['num_envs']:,}", r["status"], _fmt(_mib(r["peak_rss_bytes"]))]
+            + (
+                [
+                    _fmt(_mib(r["env_state_bytes"])),
+                    _fmt(r["s_per_env_step"]),
+                    _fmt(r["env_steps_per_s"]),
+                    _fmt(r["roofline_gflops"]),
+                    _fmt(r["env_steps_per_s"] / r["roofline_gflops"]),
+                ]
+                if r["status"] == "ok"
+                else [""] * 5
+            )
+            for r in result["env"]
+        ],
+    )
+    lines += [
+        "",
+        "One learner chunk (default config: 4 updates per iteration, batch 256, replay 100,000 rows rounded "
+        "down to a multiple of num_envs), seconds per iteration after compile:",
+        "",
+    ]
+    lines += _table(
+        [
+            "num_envs",
+            "status",
+            "peak RSS (MiB)",
+            "carry (MiB)",
+            "replay rows",
+            "s per iteration",
+            "env steps/s",
+            "per roofline GFLOP/s",
+            "first chunk (s, compile incl.)",
+        ],
+        [
+            [f"{r['num_envs']:,}", r["status"], _fmt(_mib(r["peak_rss_bytes"]))]
+            + (
+                [
+                    _fmt(_mib(r["carry_bytes"])),
+                    f"{r['buffer_capacity']:,}",
+                    _fmt(r["s_per_iteration"]),
+                    _fmt(r["env_steps_per_s"]),
+                    _fmt(r["env_steps_per_s"] / r["roofline_gflops"]),
+                    _fmt(r["first_chunk_s"]),
+                ]
+                if r["status"] == "ok"
+                else [""] * 6
+            )
+            for r in result["learner"]
+        ],
+    )
+    lines += [
+        "",
+        "Config requires buffer_capacity >= num_envs, so with the default 100,000 rows training stops at "
+        "100,000 envs whatever the memory; the learner line is over the sizes measured.",
+        "",
+    ]
     for name in ("env step", "learner"):
         if name in fits:
             f = fits[name]
-            lines.append(f"- **{name}**: peak RSS = {_mib(f['a_bytes']):,.1f} MiB + {f['b_bytes_per_env'] / 1024:,.3f} KiB "
-                         f"x num_envs (least squares over {f['points']}; largest residual {100 * f['max_rel_residual']:.1f} %). "
-                         f"Largest num_envs that fits 24 GiB: **{f['largest_num_envs_24GiB']:,}**; 12 GiB: "
-                         f"{f['largest_num_envs_12GiB']:,}.")
+            lines.append(
+                f"- **{name}**: peak RSS = {_mib(f['a_bytes']):,.1f} MiB + {f['b_bytes_per_env'] / 1024:,.3f} KiB "
+                f"x num_envs (least squares over {f['points']}; largest residual {100 * f['max_rel_residual']:.1f} %). "
+                f"Largest num_envs that fits 24 GiB: **{f['largest_num_envs_24GiB']:,}**; 12 GiB: "
+                f"{f['largest_num_envs_12GiB']:,}."
+            )
     c = result["check"]
     if c:
         if "rel_error" in c:
-            lines.append(f"- **check**: the env step at {c['num_envs']:,} envs (90 % of the 12 GiB prediction) peaked at "
-                         f"{_mib(c['measured_bytes']):,.0f} MiB against {_mib(c['predicted_bytes']):,.0f} MiB from the line: "
-                         f"error {100 * c['rel_error']:+.1f} %.")
+            lines.append(
+                f"- **check**: the env step at {c['num_envs']:,} envs (90 % of the 12 GiB prediction) peaked at "
+                f"{_mib(c['measured_bytes']):,.0f} MiB against {_mib(c['predicted_bytes']):,.0f} MiB from the line: "
+                f"error {100 * c['rel_error']:+.1f} %."
+            )
         else:
             lines.append(f"- **check** at {c['num_envs']:,} envs: {c['status']}")
     lines += ["", "## (b) replay size (buffer_capacity, 16 envs)", ""]
-    lines += _table(["buffer_capacity", "status", "peak RSS (MiB)", "carry (MiB)", "replay (MiB)", "s per update",
-                     "updates/s", "per roofline GFLOP/s"],
-                    [[f"{r['buffer_capacity']:,}", r["status"], _fmt(_mib(r["peak_rss_bytes"]))] +
-                     ([_fmt(_mib(r["carry_bytes"])), _fmt(_mib(r["replay_bytes"])), _fmt(r["s_per_update"]),
-                       _fmt(1 / r["s_per_update"]), _fmt(1 / r["s_per_update"] / r["roofline_gflops"], 3)]
-                      if r["status"] == "ok" else [""] * 5)
-                     for r in result["replay"]])
+    lines += _table(
+        [
+            "buffer_capacity",
+            "status",
+            "peak RSS (MiB)",
+            "carry (MiB)",
+            "replay (MiB)",
+            "s per update",
+            "updates/s",
+            "per roofline GFLOP/s",
+        ],
+        [
+            [f"{r['buffer_capacity']:,}", r["status"], _fmt(_mib(r["peak_rss_bytes"]))]
+            + (
+                [
+                    _fmt(_mib(r["carry_bytes"])),
+                    _fmt(_mib(r["replay_bytes"])),
+                    _fmt(r["s_per_update"]),
+                    _fmt(1 / r["s_per_update"]),
+                    _fmt(1 / r["s_per_update"] / r["roofline_gflops"], 3),
+                ]
+                if r["status"] == "ok"
+                else [""] * 5
+            )
+            for r in result["replay"]
+        ],
+    )
     if "replay" in fits:
         f = fits["replay"]
-        lines += ["", f"- peak RSS = {_mib(f['a_bytes']):,.1f} MiB + {f['b_bytes_per_row']:,.1f} B x buffer_capacity "
-                  f"(largest residual {100 * f['max_rel_residual']:.1f} %); seconds per update (env step of 16 envs "
-                  f"included, a quarter per update) vary by a factor {f['s_per_update_max_over_min']:.2f} over the sizes."]
+        lines += [
+            "",
+            f"- peak RSS = {_mib(f['a_bytes']):,.1f} MiB + {f['b_bytes_per_row']:,.1f} B x buffer_capacity "
+            f"(largest residual {100 * f['max_rel_residual']:.1f} %); seconds per update (env step of 16 envs "
+            f"included, a quarter per update) vary by a factor {f['s_per_update_max_over_min']:.2f} over the sizes.",
+        ]
     lines += ["", "## (c) sweep width K (psi values vmapped, vtsrl.sweep.programs, 16 envs each)", ""]
-    lines += _table(["K", "status", "peak RSS (MiB)", "carry (MiB)", "s per chunk", "s per run-iteration",
-                     "env steps/s (all runs)", "per roofline GFLOP/s", "first chunk (s)"],
-                    [[str(r["k"]), r["status"], _fmt(_mib(r["peak_rss_bytes"]))] +
-                     ([_fmt(_mib(r["carry_bytes"])), _fmt(r["s_per_chunk"]), _fmt(r["s_per_run_iteration"]),
-                       _fmt(r["env_steps_per_s"]), _fmt(r["env_steps_per_s"] / r["roofline_gflops"]),
-                       _fmt(r["first_chunk_s"])] if r["status"] == "ok" else [""] * 6)
-                     for r in result["sweep"]])
+    lines += _table(
+        [
+            "K",
+            "status",
+            "peak RSS (MiB)",
+            "carry (MiB)",
+            "s per chunk",
+            "s per run-iteration",
+            "env steps/s (all runs)",
+            "per roofline GFLOP/s",
+            "first chunk (s)",
+        ],
+        [
+            [str(r["k"]), r["status"], _fmt(_mib(r["peak_rss_bytes"]))]
+            + (
+                [
+                    _fmt(_mib(r["carry_bytes"])),
+                    _fmt(r["s_per_chunk"]),
+                    _fmt(r["s_per_run_iteration"]),
+                    _fmt(r["env_steps_per_s"]),
+                    _fmt(r["env_steps_per_s"] / r["roofline_gflops"]),
+                    _fmt(r["first_chunk_s"]),
+                ]
+                if r["status"] == "ok"
+                else [""] * 6
+            )
+            for r in result["sweep"]
+        ],
+    )
     if "sweep" in fits:
         f = fits["sweep"]
-        lines += ["", f"- peak RSS = {_mib(f['a_bytes']):,.1f} MiB + {_mib(f['b_bytes_per_run']):,.1f} MiB x K "
-                  f"(largest residual {100 * f['max_rel_residual']:.1f} %)."]
+        lines += [
+            "",
+            f"- peak RSS = {_mib(f['a_bytes']):,.1f} MiB + {_mib(f['b_bytes_per_run']):,.1f} MiB x K "
+            f"(largest residual {100 * f['max_rel_residual']:.1f} %).",
+        ]
     (out / f"{fname}.md").write_text("\n".join(lines) + "\n")
     (out / f"{fname}.json").write_text(json.dumps({k: v for k, v in result.items() if k != "rows"}, indent=2))
     print(f"[scaling] wrote {out / fname}.md, .json", file=sys.stderr)
@@ -527,16 +786,20 @@ def write(result: dict, out: Path) -> None:
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--quick", action="store_true", help="small sizes, under a minute")
-    parser.add_argument("--out", type=Path, default=None,
-                        help="folder for scaling.md/.json (default: a new runs/scaling-<time>/; benchmarks/results "
-                             "replaces the committed files)")
+    parser.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        help="folder for scaling.md/.json (default: a new runs/scaling-<time>/; benchmarks/results "
+        "replaces the committed files)",
+    )
     parser.add_argument("--child", nargs=2, metavar=("KIND", "JSON"), help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.child:
         _child_main(*args.child)
         return 0
     if args.out is None:
-        from benchmarks.__main__ import fresh_folder
+        from benchmarks.report import fresh_folder
 
         args.out = fresh_folder("scaling")
     bench_scaling(quick=args.quick, out=args.out)

@@ -23,15 +23,33 @@ PSIS = (1e-5, 3e-5, 1e-4, 3e-4, 1e-3, 3e-3, 1e-2, 3e-2)
 
 def _config(quick: bool, accelerator: bool) -> Config:
     if accelerator:  # the default networks and batch; many envs
-        return Config(dynamics="kinematic", num_envs=256, chunk_iterations=100,
-                      total_steps=256 * (100 + (2 if quick else 10) * 100))
+        return Config(
+            dynamics="kinematic",
+            num_envs=256,
+            chunk_iterations=100,
+            total_steps=256 * (100 + (2 if quick else 10) * 100),
+        )
     if quick:  # small networks: per-op overhead, which vmapping shares out, weighs most
-        return Config(dynamics="kinematic", num_envs=8, hidden_sizes=(64, 64), batch_size=64,
-                      updates_per_iteration=1, buffer_capacity=20_000, random_steps=64, chunk_iterations=50,
-                      total_steps=8 * (8 + 8 * 50))
+        return Config(
+            dynamics="kinematic",
+            num_envs=8,
+            hidden_sizes=(64, 64),
+            batch_size=64,
+            updates_per_iteration=1,
+            buffer_capacity=20_000,
+            random_steps=64,
+            chunk_iterations=50,
+            total_steps=8 * (8 + 8 * 50),
+        )
     # the default networks, batch and G: compute-bound on the CPU
-    return Config(dynamics="kinematic", num_envs=16, buffer_capacity=50_000, random_steps=256, chunk_iterations=50,
-                  total_steps=16 * (16 + 4 * 50))
+    return Config(
+        dynamics="kinematic",
+        num_envs=16,
+        buffer_capacity=50_000,
+        random_steps=256,
+        chunk_iterations=50,
+        total_steps=16 * (16 + 4 * 50),
+    )
 
 
 def _timed(fn) -> float:
@@ -90,11 +108,26 @@ def bench_sweep(quick: bool = True, k: int | None = None, repeats: int | None = 
         sequential_best = min(sequential_best, _timed(sequential))
     steps = learner.total_iterations * config.num_envs
     return {
-        "device": f"{device.platform}: {device.device_kind}", "k": k, "env_steps_per_run": steps,
-        "config": {f: getattr(config, f) for f in ("num_envs", "hidden_sizes", "batch_size", "updates_per_iteration",
-                                                    "buffer_capacity", "chunk_iterations", "dynamics")},
-        "sweep_seconds": sweep_best, "sequential_seconds": sequential_best, "ratio": sweep_best / sequential_best,
-        "sweep_first_seconds": sweep_first, "sequential_first_seconds": sequential_first,
+        "device": f"{device.platform}: {device.device_kind}",
+        "k": k,
+        "env_steps_per_run": steps,
+        "config": {
+            f: getattr(config, f)
+            for f in (
+                "num_envs",
+                "hidden_sizes",
+                "batch_size",
+                "updates_per_iteration",
+                "buffer_capacity",
+                "chunk_iterations",
+                "dynamics",
+            )
+        },
+        "sweep_seconds": sweep_best,
+        "sequential_seconds": sequential_best,
+        "ratio": sweep_best / sequential_best,
+        "sweep_first_seconds": sweep_first,
+        "sequential_first_seconds": sequential_first,
         "ratio_with_compile_per_run": sweep_first / (k * sequential_first),
         "sweep_env_steps_per_second": k * steps / sweep_best,
         "sequential_env_steps_per_second": k * steps / sequential_best,

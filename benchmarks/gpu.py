@@ -64,8 +64,10 @@ def no_gpu_message(devices, nvidia: bool) -> str:
     """What bench-gpu says where JAX has no GPU, naming the device it would run on."""
     message = f"no GPU found: JAX would run on {device_line(devices)}; nothing to run."
     if nvidia:
-        message += (f" This machine has an NVIDIA GPU (nvidia-smi or /dev/nvidia0), but JAX has no CUDA backend: "
-                    f"install it with {GPU_INSTALL}, then run make bench-gpu again.")
+        message += (
+            f" This machine has an NVIDIA GPU (nvidia-smi or /dev/nvidia0), but JAX has no CUDA backend: "
+            f"install it with {GPU_INSTALL}, then run make bench-gpu again."
+        )
     else:
         message += f" On a GPU machine, install JAX's CUDA plugin first: {GPU_INSTALL}."
     return message
@@ -81,8 +83,15 @@ def _child_env() -> dict:
 def _run(cmd: list, timeout: float) -> subprocess.CompletedProcess:
     """subprocess.run in its own process group; past `timeout` the whole group is killed (a
     benchmark may start processes of its own) and subprocess.TimeoutExpired raised."""
-    proc = subprocess.Popen(cmd, cwd=ROOT, env=_child_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True, start_new_session=True)
+    proc = subprocess.Popen(
+        cmd,
+        cwd=ROOT,
+        env=_child_env(),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+    )
     try:
         stdout, stderr = proc.communicate(timeout=timeout)
     except subprocess.TimeoutExpired:
@@ -95,7 +104,7 @@ def _run(cmd: list, timeout: float) -> subprocess.CompletedProcess:
 def run_report(out: Path, seconds: float) -> tuple[dict, dict]:
     """Each benchmark in ORDER, quick, in its own process. -> (results by name, status by name)."""
     sys.path.insert(0, str(ROOT))
-    from benchmarks.__main__ import REGISTRY
+    from benchmarks.registry import REGISTRY
 
     deadline = time.perf_counter() + seconds
     results, status = {}, {}
@@ -106,8 +115,9 @@ def run_report(out: Path, seconds: float) -> tuple[dict, dict]:
             continue
         start = time.perf_counter()
         try:
-            proc = _run([sys.executable, "-m", "benchmarks", "--only", name, "--quick", "--out", str(out / name)],
-                        timeout=left)
+            proc = _run(
+                [sys.executable, "-m", "benchmarks", "--only", name, "--quick", "--out", str(out / name)], timeout=left
+            )
         except subprocess.TimeoutExpired:
             status[name] = f"stopped at the report's time limit ({left:.0f} s)"
             continue
@@ -127,8 +137,15 @@ def train_moseac(seconds: float, out: Path, num_envs: int = 1024, dynamics: str 
     from vtsrl.config import Config
     from vtsrl.trainer import train
 
-    config = Config(algo="moseac", num_envs=num_envs, dynamics=dynamics, total_steps=10 ** 9, chunk_iterations=50,
-                    eval_every_chunks=10 ** 6, checkpoint_every_chunks=10 ** 6)
+    config = Config(
+        algo="moseac",
+        num_envs=num_envs,
+        dynamics=dynamics,
+        total_steps=10**9,
+        chunk_iterations=50,
+        eval_every_chunks=10**6,
+        checkpoint_every_chunks=10**6,
+    )
     import jax
 
     result = train(config, run_dir=out / "moseac-1024", progress=False, tensorboard=False, max_seconds=seconds)
@@ -136,13 +153,18 @@ def train_moseac(seconds: float, out: Path, num_envs: int = 1024, dynamics: str 
     later = [r["env_steps_per_second"] for r in rows[1:]]  # the first chunk carries the compile
     last = rows[-1] if rows else {"env_steps": 0, "updates": 0}
     evaluation = result.evaluation or {}
-    return {"device": device_line(jax.devices()), "num_envs": config.num_envs, "env_steps": last["env_steps"],
-            "updates": last["updates"],
-            "chunks": len(rows), "wall_s": round(result.wall_seconds, 1),
-            "steps_per_s_after_compile": sorted(later)[len(later) // 2] if later else float("nan"),
-            "steps_per_s_with_compile": last["env_steps"] / result.wall_seconds,
-            "clean_success_rate": evaluation.get("clean_success_rate", float("nan")),
-            "eval_return": evaluation.get("return_mean", float("nan"))}
+    return {
+        "device": device_line(jax.devices()),
+        "num_envs": config.num_envs,
+        "env_steps": last["env_steps"],
+        "updates": last["updates"],
+        "chunks": len(rows),
+        "wall_s": round(result.wall_seconds, 1),
+        "steps_per_s_after_compile": sorted(later)[len(later) // 2] if later else float("nan"),
+        "steps_per_s_with_compile": last["env_steps"] / result.wall_seconds,
+        "clean_success_rate": evaluation.get("clean_success_rate", float("nan")),
+        "eval_return": evaluation.get("return_mean", float("nan")),
+    }
 
 
 def run_training(out: Path, seconds: float) -> tuple[dict | None, str]:
@@ -150,8 +172,10 @@ def run_training(out: Path, seconds: float) -> tuple[dict | None, str]:
     path.unlink(missing_ok=True)
     start = time.perf_counter()
     try:
-        proc = _run([sys.executable, "-m", "benchmarks.gpu", "--train-only", str(seconds), "--out", str(out)],
-                    timeout=seconds + TRAIN_SLACK)
+        proc = _run(
+            [sys.executable, "-m", "benchmarks.gpu", "--train-only", str(seconds), "--out", str(out)],
+            timeout=seconds + TRAIN_SLACK,
+        )
     except subprocess.TimeoutExpired:
         return None, f"killed {seconds + TRAIN_SLACK:.0f} s after its start"
     if proc.returncode != 0 or not path.exists():
@@ -180,32 +204,44 @@ def main(argv=None) -> int:
         print(no_gpu_message(jax.devices(), nvidia_gpu_present()))
         return 0
     if args.out is None:
-        from benchmarks.__main__ import fresh_folder
+        from benchmarks.report import fresh_folder
 
         args.out = fresh_folder("bench-gpu")
     args.out.mkdir(parents=True, exist_ok=True)
-    print(f"[gpu] running on {device_line(gpus)}: the report ({args.report_seconds:.0f} s at most), then "
-          f"MOSEAC at 1,024 envs (up to {args.train_seconds:.0f} s)", file=sys.stderr, flush=True)
+    print(
+        f"[gpu] running on {device_line(gpus)}: the report ({args.report_seconds:.0f} s at most), then "
+        f"MOSEAC at 1,024 envs (up to {args.train_seconds:.0f} s)",
+        file=sys.stderr,
+        flush=True,
+    )
     results, status = run_report(args.out, args.report_seconds)
     train_seconds = min(args.train_seconds, TOTAL_SECONDS - (time.perf_counter() - started) - TRAIN_SLACK)
     training, status["moseac training"] = run_training(args.out, train_seconds)
     if training is not None:
         results["moseac training"] = {"MOSEAC, 1,024 envs, bundled dynamics": training}
 
-    from benchmarks.__main__ import markdown_tables, plot
+    from benchmarks.report import markdown_tables, plot
 
     drew = plot(results, args.out / "throughput.png")
-    lines = [f"# GPU check ({time.strftime('%Y-%m-%dT%H:%M:%S')}) on {device_line(gpus)}", "",
-             f"{time.perf_counter() - started:.0f} s in all; every benchmark --quick.", "",
-             "| part | status |", "|---|---|", *[f"| {k} | {v} |" for k, v in status.items()], ""]
+    lines = [
+        f"# GPU check ({time.strftime('%Y-%m-%dT%H:%M:%S')}) on {device_line(gpus)}",
+        "",
+        f"{time.perf_counter() - started:.0f} s in all; every benchmark --quick.",
+        "",
+        "| part | status |",
+        "|---|---|",
+        *[f"| {k} | {v} |" for k, v in status.items()],
+        "",
+    ]
     for name, rows in results.items():
         lines += [f"## {name}", "", markdown_tables(rows), ""]
     if drew:
         lines += ["![throughput](throughput.png)", ""]
     report = "\n".join(lines)
     (args.out / "report.md").write_text(report)
-    (args.out / "report.json").write_text(json.dumps({"status": status, "results": results,
-                                                      "devices": [str(d) for d in gpus]}, indent=2, default=str))
+    (args.out / "report.json").write_text(
+        json.dumps({"status": status, "results": results, "devices": [str(d) for d in gpus]}, indent=2, default=str)
+    )
     print(report)
     print(f"[gpu] wrote {args.out}/report.md, report.json", file=sys.stderr)
     return 0

@@ -31,14 +31,31 @@ MODULES = ("sac", "networks", "scheduler", "replay", "learner", "algorithms", "e
 # Fastest first does not matter (mutmut orders each mutant's tests by their measured time); a file
 # here costs its run time twice at the start (stats and clean run), and then only for the mutants of
 # functions its tests reach.
-TESTS = ("tests/test_replay_mutants.py", "tests/test_algorithms_rewards.py", "tests/test_evaluation_mutants.py",
-         "tests/test_learner_parts.py", "tests/test_learner_chunk.py",
-         "tests/test_sac_update.py", "tests/test_scheduler_trend.py", "tests/test_evaluator.py",
-         "tests/test_learner.py", "tests/test_learner_batches.py", "tests/test_clean_success.py")
-LEFT_OUT = ("end_to_end", "resume_is_bit_exact", "another_config", "relabeling_learner", "learns", "stop_signal",
-            # the env's own checks in those files (they reach none of the modules mutated here), tens
-            # of seconds each in the stats and clean runs
-            "clips_a_region", "reproduces_the_env_reward")
+TESTS = (
+    "tests/test_replay_mutants.py",
+    "tests/test_algorithms_rewards.py",
+    "tests/test_evaluation_mutants.py",
+    "tests/test_learner_parts.py",
+    "tests/test_learner_chunk.py",
+    "tests/test_sac_update.py",
+    "tests/test_scheduler_trend.py",
+    "tests/test_evaluator.py",
+    "tests/test_learner.py",
+    "tests/test_learner_batches.py",
+    "tests/test_clean_success.py",
+)
+LEFT_OUT = (
+    "end_to_end",
+    "resume_is_bit_exact",
+    "another_config",
+    "relabeling_learner",
+    "learns",
+    "stop_signal",
+    # the env's own checks in those files (they reach none of the modules mutated here), tens
+    # of seconds each in the stats and clean runs
+    "clips_a_region",
+    "reproduces_the_env_reward",
+)
 # Imported by the fork server before it forks workers (imports only: no XLA computation yet).
 PRELOAD = ("numpy", "scipy.stats", "jax", "jax.numpy", "flax.linen", "optax", "hypothesis", "orbax.checkpoint")
 
@@ -73,16 +90,18 @@ preload_modules =
 
 def install_mutmut(tool_dir: Path) -> None:
     if not (tool_dir / "mutmut").exists():
-        subprocess.run([sys.executable, "-m", "pip", "install", "--quiet", "--target", str(tool_dir), MUTMUT],
-                       check=True)
+        subprocess.run(
+            [sys.executable, "-m", "pip", "install", "--quiet", "--target", str(tool_dir), MUTMUT], check=True
+        )
 
 
 def mutmut(work: Path, tool_dir: Path, *args, capture=False):
     # appended, not prepended: the venv's own pytest and friends stay the ones imported
     code = f"import sys; sys.path.append({str(tool_dir)!r}); from mutmut.__main__ import cli; cli()"
     env = dict(os.environ, PYTHONDONTWRITEBYTECODE="1")
-    return subprocess.run([sys.executable, "-c", code, *args], cwd=work, env=env, check=not capture,
-                          capture_output=capture, text=True)
+    return subprocess.run(
+        [sys.executable, "-c", code, *args], cwd=work, env=env, check=not capture, capture_output=capture, text=True
+    )
 
 
 def parse_results(text: str) -> dict:
@@ -95,8 +114,17 @@ def parse_results(text: str) -> dict:
     return out
 
 
-def write_report(path: Path, statuses: dict, diffs: dict, modules, tests, seconds: float, reasons: dict,
-                 notes: str = "", commit: str = "?") -> dict:
+def write_report(
+    path: Path,
+    statuses: dict,
+    diffs: dict,
+    modules,
+    tests,
+    seconds: float,
+    reasons: dict,
+    notes: str = "",
+    commit: str = "?",
+) -> dict:
     by_module = {}
     for name, status in statuses.items():
         module = name.split(".")[1] if name.startswith("vtsrl.") else name.split(".")[0]
@@ -108,36 +136,55 @@ def write_report(path: Path, statuses: dict, diffs: dict, modules, tests, second
     tested = killed + len(survived)
     score = 100.0 * killed / tested if tested else float("nan")
     lines = [
-        "# Mutation testing of the learner (`make mutants`)", "",
+        "# Mutation testing of the learner (`make mutants`)",
+        "",
         f"mutmut 3 ({MUTMUT}) over `vtsrl/{{{','.join(modules)}}}.py` at commit `{commit}`, "
         f"tests: {', '.join(f'`{t}`' for t in tests)} without whole training runs (`-k` leaves out "
         f"{', '.join(LEFT_OUT)}). "
         f"{time.strftime('%Y-%m-%d')}, one worker on one core"
-        + (f", {seconds / 60:.0f} min." if seconds == seconds else "."), "",
+        + (f", {seconds / 60:.0f} min." if seconds == seconds else "."),
+        "",
         f"**Score: {killed} of {tested} tested mutants killed ({score:.1f} %)**; "
-        f"{len(untested)} mutants reached by no selected test (not in the score).", "",
+        f"{len(untested)} mutants reached by no selected test (not in the score).",
+        "",
         "| module | mutants | killed | survived | timeout | no tests | not run | other | score | complete |",
-        "|---|---|---|---|---|---|---|---|---|---|"]
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
     for module in sorted(by_module):
         c = by_module[module]
         known = ("killed", "survived", "timeout", "no tests", "not checked")
         other = sum(v for k, v in c.items() if k not in known)
         done = c.get("killed", 0) + c.get("timeout", 0)
         tried = done + c.get("survived", 0)
-        lines.append(f"| {module} | {sum(c.values())} | {c.get('killed', 0)} | {c.get('survived', 0)} | "
-                     f"{c.get('timeout', 0)} | {c.get('no tests', 0)} | {c.get('not checked', 0)} | {other} | "
-                     + (f"{100.0 * done / tried:.1f} %" if tried else "-") + " | "
-                     + ("yes" if not c.get("not checked", 0) else "no") + " |")
+        lines.append(
+            f"| {module} | {sum(c.values())} | {c.get('killed', 0)} | {c.get('survived', 0)} | "
+            f"{c.get('timeout', 0)} | {c.get('no tests', 0)} | {c.get('not checked', 0)} | {other} | "
+            + (f"{100.0 * done / tried:.1f} %" if tried else "-")
+            + " | "
+            + ("yes" if not c.get("not checked", 0) else "no")
+            + " |"
+        )
     not_run = sum(1 for st in statuses.values() if st == "not checked")
     if not_run:
-        lines += ["", f"**{not_run} mutants were not run** (the run was stopped before them): the score is of "
-                      "the mutants tested so far."]
+        lines += [
+            "",
+            f"**{not_run} mutants were not run** (the run was stopped before them): the score is of "
+            "the mutants tested so far.",
+        ]
     if notes:
         lines += ["", notes.strip()]
     lines += ["", "## Survivors", ""]
     for name in survived:
-        lines += [f"### `{name}`", "", reasons.get(name, "*(not yet judged)*"), "", "```diff",
-                  diffs.get(name, "").strip(), "```", ""]
+        lines += [
+            f"### `{name}`",
+            "",
+            reasons.get(name, "*(not yet judged)*"),
+            "",
+            "```diff",
+            diffs.get(name, "").strip(),
+            "```",
+            "",
+        ]
     if untested:
         lines += ["## Reached by no selected test", "", *[f"- `{n}`" for n in untested], ""]
     path.write_text("\n".join(lines))
@@ -148,24 +195,44 @@ def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--modules", nargs="+", default=list(MODULES), choices=MODULES)
     parser.add_argument("--tests", nargs="+", default=list(TESTS))
-    parser.add_argument("--work", type=Path, default=Path("/tmp/vtsrl-mutants"),
-                        help="the copy mutated and tested (deleted first)")
+    parser.add_argument(
+        "--work", type=Path, default=Path("/tmp/vtsrl-mutants"), help="the copy mutated and tested (deleted first)"
+    )
     parser.add_argument("--workers", type=int, default=1)
     parser.add_argument("--report", type=Path, default=ROOT / "benchmarks" / "results" / "mutants.md")
-    parser.add_argument("--reasons", type=Path, default=ROOT / "benchmarks" / "results" / "mutants-reasons.json",
-                        help="JSON {mutant: why it survives} written beside each survivor in the report")
-    parser.add_argument("--notes", type=Path, default=ROOT / "benchmarks" / "results" / "mutants-notes.md",
-                        help="markdown put in the report before the survivors (how the run went, checks by hand)")
+    parser.add_argument(
+        "--reasons",
+        type=Path,
+        default=ROOT / "benchmarks" / "results" / "mutants-reasons.json",
+        help="JSON {mutant: why it survives} written beside each survivor in the report",
+    )
+    parser.add_argument(
+        "--notes",
+        type=Path,
+        default=ROOT / "benchmarks" / "results" / "mutants-notes.md",
+        help="markdown put in the report before the survivors (how the run went, checks by hand)",
+    )
     parser.add_argument("--report-only", action="store_true", help="rewrite the report from the last run in --work")
-    parser.add_argument("--resume", action="store_true",
-                        help="keep --work and its results: refresh only its tests/ from HEAD (mutmut then re-tests "
-                             "the survivors of functions a changed test reaches) and go on with the mutants not run")
-    parser.add_argument("--keep-tests", action="store_true",
-                        help="with --resume: keep the copy's tests as they are (a changed test file resets the "
-                             "results of every function its tests reach)")
-    parser.add_argument("--only", nargs="+", default=(), metavar="PATTERN",
-                        help="run only these mutants (fnmatch patterns, e.g. 'vtsrl.replay.*'); they are re-run "
-                             "even if they have a result")
+    parser.add_argument(
+        "--resume",
+        action="store_true",
+        help="keep --work and its results: refresh only its tests/ from HEAD (mutmut then re-tests "
+        "the survivors of functions a changed test reaches) and go on with the mutants not run",
+    )
+    parser.add_argument(
+        "--keep-tests",
+        action="store_true",
+        help="with --resume: keep the copy's tests as they are (a changed test file resets the "
+        "results of every function its tests reach)",
+    )
+    parser.add_argument(
+        "--only",
+        nargs="+",
+        default=(),
+        metavar="PATTERN",
+        help="run only these mutants (fnmatch patterns, e.g. 'vtsrl.replay.*'); they are re-run "
+        "even if they have a result",
+    )
     args = parser.parse_args(argv)
     work, tool_dir = args.work.resolve(), args.work.resolve().parent / "vtsrl-mutmut-tool"
     if ROOT == work or ROOT in work.parents:
@@ -177,15 +244,18 @@ def main(argv=None):
         sys.exit(f"no earlier run in {work}")
     if args.report_only or args.resume:
         args.modules = modules_file.read_text().split() if modules_file.exists() else args.modules
-    head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True).stdout.strip()
+    head = subprocess.run(
+        ["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True
+    ).stdout.strip()
     if not args.report_only:
         install_mutmut(tool_dir)
         if args.resume and args.keep_tests:
             pass
         elif args.resume:
             # the tests as committed now (the mutated sources stay those of the first run)
-            archive = subprocess.run(["git", "archive", "HEAD", "tests"], cwd=ROOT, check=True,
-                                     capture_output=True).stdout
+            archive = subprocess.run(
+                ["git", "archive", "HEAD", "tests"], cwd=ROOT, check=True, capture_output=True
+            ).stdout
             subprocess.run(["tar", "-x", "-C", str(work)], input=archive, check=True)
             (work / ".tests-commit").write_text(head)
         else:
@@ -203,8 +273,11 @@ def main(argv=None):
             f.write(f"{time.perf_counter() - started:.0f}\n")
     seconds = sum(float(x) for x in seconds_file.read_text().split()) if seconds_file.exists() else float("nan")
     statuses = parse_results(mutmut(work, tool_dir, "results", "--all", "true", capture=True).stdout)
-    diffs = {n: mutmut(work, tool_dir, "show", n, capture=True).stdout.split("\n", 1)[-1]
-             for n, s in statuses.items() if s == "survived"}
+    diffs = {
+        n: mutmut(work, tool_dir, "show", n, capture=True).stdout.split("\n", 1)[-1]
+        for n, s in statuses.items()
+        if s == "survived"
+    }
     reasons = json.loads(args.reasons.read_text()) if args.reasons.exists() else {}
     notes = args.notes.read_text() if args.notes.exists() else ""
     marker, tests_marker = work / ".mutated-commit", work / ".tests-commit"
@@ -212,8 +285,10 @@ def main(argv=None):
     if tests_marker.exists():
         commit += f" (tests as at `{tests_marker.read_text().strip()}`)"
     summary = write_report(args.report, statuses, diffs, args.modules, tests, seconds, reasons, notes, commit)
-    print(f"{summary['killed']} of {summary['tested']} killed ({summary['score']:.1f} %); "
-          f"{len(summary['survived'])} survived; report: {args.report}")
+    print(
+        f"{summary['killed']} of {summary['tested']} killed ({summary['score']:.1f} %); "
+        f"{len(summary['survived'])} survived; report: {args.report}"
+    )
 
 
 if __name__ == "__main__":

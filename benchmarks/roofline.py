@@ -19,7 +19,7 @@ class Roofline:
 
     def __init__(self, n: int = DEFAULT_SIZE):
         self.n = n
-        self.flops = 2.0 * n ** 3
+        self.flops = 2.0 * n**3
         self._a = jax.random.normal(jax.random.key(0), (n, n), jnp.float32)
         self._b = jax.random.normal(jax.random.key(1), (n, n), jnp.float32)
         self._f = jax.jit(lambda a, b: a @ b)

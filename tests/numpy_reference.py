@@ -10,21 +10,48 @@ import math
 import numpy as np
 
 # --- the map, restated from docs/reference.md --------------------------------------------------------
-INNER_SEGMENTS = np.array([
-    # zone_left_down
-    (0, 0, -1, 0), (-1, 0, -1, -1), (-1, -1, 0, -1), (0, -1, 0, -0.75), (0, -0.75, -0.57, -0.75),
-    (-0.57, -0.75, -0.57, -0.3), (-0.57, -0.3, 0, -0.3), (0, -0.3, 0, 0),
-    # zone_left_up
-    (0, 0.4, 0, 1), (0, 1, -1, 1), (-1, 1, -1, 0.4), (-1, 0.4, 0, 0.4),
-    # zone_right_up
-    (0.5, 0, 1, 0), (1, 0, 1, 1), (1, 1, 0.5, 1), (0.5, 1, 0.5, 0),
-    # zone_right_down
-    (0.5, -1, 0.5, -0.5), (0.5, -0.5, 1, -0.5), (1, -0.5, 1, -1), (1, -1, 0.5, -1),
-], dtype=np.float64)
-OUTER_SEGMENTS = np.array([
-    (1.4, -1.2, 1.2, -1.4), (1.2, -1.4, -1.2, -1.4), (-1.2, -1.4, -1.4, -1.2), (-1.4, -1.2, -1.4, 1.2),
-    (-1.4, 1.2, -1.2, 1.4), (-1.2, 1.4, 1.2, 1.4), (1.2, 1.4, 1.4, 1.2), (1.4, 1.2, 1.4, -1.2),
-], dtype=np.float64)
+INNER_SEGMENTS = np.array(
+    [
+        # zone_left_down
+        (0, 0, -1, 0),
+        (-1, 0, -1, -1),
+        (-1, -1, 0, -1),
+        (0, -1, 0, -0.75),
+        (0, -0.75, -0.57, -0.75),
+        (-0.57, -0.75, -0.57, -0.3),
+        (-0.57, -0.3, 0, -0.3),
+        (0, -0.3, 0, 0),
+        # zone_left_up
+        (0, 0.4, 0, 1),
+        (0, 1, -1, 1),
+        (-1, 1, -1, 0.4),
+        (-1, 0.4, 0, 0.4),
+        # zone_right_up
+        (0.5, 0, 1, 0),
+        (1, 0, 1, 1),
+        (1, 1, 0.5, 1),
+        (0.5, 1, 0.5, 0),
+        # zone_right_down
+        (0.5, -1, 0.5, -0.5),
+        (0.5, -0.5, 1, -0.5),
+        (1, -0.5, 1, -1),
+        (1, -1, 0.5, -1),
+    ],
+    dtype=np.float64,
+)
+OUTER_SEGMENTS = np.array(
+    [
+        (1.4, -1.2, 1.2, -1.4),
+        (1.2, -1.4, -1.2, -1.4),
+        (-1.2, -1.4, -1.4, -1.2),
+        (-1.4, -1.2, -1.4, 1.2),
+        (-1.4, 1.2, -1.2, 1.4),
+        (-1.2, 1.4, 1.2, 1.4),
+        (1.2, 1.4, 1.4, 1.2),
+        (1.4, 1.2, 1.4, -1.2),
+    ],
+    dtype=np.float64,
+)
 ALL_SEGMENTS = np.concatenate([INNER_SEGMENTS, OUTER_SEGMENTS])
 # Each region's polygon is the chain of its segments' start points, in order.
 REGION_POLYGONS = [INNER_SEGMENTS[a:b, :2] for a, b in ((0, 8), (8, 12), (12, 16), (16, 20))]
@@ -81,8 +108,12 @@ def segments_intersect(p, q, a, b):
     o1, o2, o3, o4 = _orientation(p, q, a), _orientation(p, q, b), _orientation(a, b, p), _orientation(a, b, q)
     if o1 != o2 and o3 != o4:
         return True
-    return ((o1 == 0 and _on_segment(p, q, a)) or (o2 == 0 and _on_segment(p, q, b))
-            or (o3 == 0 and _on_segment(a, b, p)) or (o4 == 0 and _on_segment(a, b, q)))
+    return (
+        (o1 == 0 and _on_segment(p, q, a))
+        or (o2 == 0 and _on_segment(p, q, b))
+        or (o3 == 0 and _on_segment(a, b, p))
+        or (o4 == 0 and _on_segment(a, b, q))
+    )
 
 
 def point_segment_distance(point, segment):
@@ -100,8 +131,12 @@ def segment_segment_distance(p, q, segment):
     if segments_intersect(p, q, a, b):
         return 0.0
     pq = np.concatenate([p, q])
-    return min(point_segment_distance(p, segment), point_segment_distance(q, segment),
-               point_segment_distance(a, pq), point_segment_distance(b, pq))
+    return min(
+        point_segment_distance(p, segment),
+        point_segment_distance(q, segment),
+        point_segment_distance(a, pq),
+        point_segment_distance(b, pq),
+    )
 
 
 def crossing_is_ambiguous(p, q, segment, tol):
@@ -109,8 +144,15 @@ def crossing_is_ambiguous(p, q, segment, tol):
     close to the other segment (collinear and touching cases included)."""
     a, b = np.asarray(segment[:2]), np.asarray(segment[2:])
     pq = np.concatenate([p, q])
-    return min(point_segment_distance(p, segment), point_segment_distance(q, segment),
-               point_segment_distance(a, pq), point_segment_distance(b, pq)) < tol
+    return (
+        min(
+            point_segment_distance(p, segment),
+            point_segment_distance(q, segment),
+            point_segment_distance(a, pq),
+            point_segment_distance(b, pq),
+        )
+        < tol
+    )
 
 
 def winding_number(points, polygon):
@@ -216,8 +258,12 @@ def task_reward(p0, p1, goal, d0, d_prev, progress="paper", distance=None):
     in_region = in_any_region(p1)
     reached = np.linalg.norm(p1 - goal) <= GOAL_RADIUS
     d = np.linalg.norm(p1 - goal) if distance is None else distance
-    flags = dict(out_of_map=out_of_map, crossed_line=crossed_line, in_region=in_region,
-                 success=(not out_of_map and not (crossed_line or in_region) and reached))
+    flags = dict(
+        out_of_map=out_of_map,
+        crossed_line=crossed_line,
+        in_region=in_region,
+        success=(not out_of_map and not (crossed_line or in_region) and reached),
+    )
     if out_of_map:
         return R_BOUNDARY, True, flags
     if crossed_line or in_region:
@@ -233,5 +279,4 @@ def env_step(x, y, v, theta, goal, d0, d_prev, action, progress="paper", fixed_d
     x1, y1, v1, theta1 = ackermann_step(x, y, v, theta, duration, v_target, delta)
     reward, terminated, flags = task_reward((x, y), (x1, y1), goal, d0, d_prev, progress)
     obs = observation(x1, y1, v1, theta1, goal, duration, (v_target, delta))
-    return dict(obs=obs, reward=reward, terminated=terminated, duration=duration, p1=np.array([x1, y1]),
-                **flags)
+    return dict(obs=obs, reward=reward, terminated=terminated, duration=duration, p1=np.array([x1, y1]), **flags)

@@ -30,20 +30,33 @@ EXPECTED = {
         -30 * 0.16 - 0.05 + 0.2,
         6 * 0.4 - 0.05 - 0.8,
         -28 * 0.5 - 0.05 + 1.2,
-        -100 * 0.2 - 0.05],
+        -100 * 0.2 - 0.05,
+    ],
     # the paper's: the goal's 500 scaled by D_min/D too
     ("moseac", "scaled", "scaled"): [
-        500 * 0.08 - 0.05 + 0.4, -30 * 0.16 - 0.05 + 0.2, 6 * 0.4 - 0.05 - 0.8, -28 * 0.5 - 0.05 + 1.2,
-        -100 * 0.2 - 0.05],
+        500 * 0.08 - 0.05 + 0.4,
+        -30 * 0.16 - 0.05 + 0.2,
+        6 * 0.4 - 0.05 - 0.8,
+        -28 * 0.5 - 0.05 + 1.2,
+        -100 * 0.2 - 0.05,
+    ],
     # flat charges: the charge taken out of R_t and paid as it is
-    ("moseac", "unscaled", "flat"): [
-        1000.35, 0.0 - 0.05 - 30 + 0.2, 1.55, 2 * 0.5 - 0.05 - 30 + 1.2, 0.0 - 0.05 - 100],
+    ("moseac", "unscaled", "flat"): [1000.35, 0.0 - 0.05 - 30 + 0.2, 1.55, 2 * 0.5 - 0.05 - 30 + 1.2, 0.0 - 0.05 - 100],
     # SEAC: 3 R_t - 0.1 - 0.11 D + 4 progress (goal_reward does not apply to it)
     ("seac", "unscaled", "scaled"): [
-        1500 - 0.1 - 0.055 + 0.4, -90 - 0.1 - 0.0275 + 0.2, 18 - 0.1 - 0.011 - 0.8, -84 - 0.1 - 0.0088 + 1.2,
-        -300 - 0.1 - 0.022],
+        1500 - 0.1 - 0.055 + 0.4,
+        -90 - 0.1 - 0.0275 + 0.2,
+        18 - 0.1 - 0.011 - 0.8,
+        -84 - 0.1 - 0.0088 + 1.2,
+        -300 - 0.1 - 0.022,
+    ],
     ("seac", "unscaled", "flat"): [
-        1500.245, 0 - 0.1 - 0.0275 - 30 + 0.2, 17.089, 6 - 0.1 - 0.0088 - 30 + 1.2, 0 - 0.1 - 0.022 - 100],
+        1500.245,
+        0 - 0.1 - 0.0275 - 30 + 0.2,
+        17.089,
+        6 - 0.1 - 0.0088 - 30 + 1.2,
+        0 - 0.1 - 0.022 - 100,
+    ],
     # SAC: R_t + 4 progress, whichever option
     ("sac", "unscaled", "scaled"): [500.4, -29.8, 5.2, -26.8, -100.0],
     ("sac", "scaled", "flat"): [500.4, -29.8, 5.2, -26.8, -100.0],
@@ -52,11 +65,13 @@ EXPECTED = {
 
 def _reward(algo, goal_reward, charges, terminal=TERMINAL):
     config = Config(algo=algo, goal_reward=goal_reward, charges=charges, progress_shaping=SHAPING)
-    scheduler = init_scheduler(5, config.k_update, 1.0).replace(alpha_m=jnp.float32(ALPHA_M),
-                                                               alpha_eps=jnp.float32(ALPHA_EPS))
+    scheduler = init_scheduler(5, config.k_update, 1.0).replace(
+        alpha_m=jnp.float32(ALPHA_M), alpha_eps=jnp.float32(ALPHA_EPS)
+    )
     f = lambda v: None if v is None else jnp.asarray(v, jnp.float32)
-    return learner_reward(config, f(R_T), f(PROGRESS), f(CHARGE), f(DURATION), scheduler,
-                          HParams.from_config(config), f(terminal))
+    return learner_reward(
+        config, f(R_T), f(PROGRESS), f(CHARGE), f(DURATION), scheduler, HParams.from_config(config), f(terminal)
+    )
 
 
 @pytest.mark.parametrize("algo,goal_reward,charges", sorted(EXPECTED))
@@ -93,13 +108,37 @@ def test_env_config_copies_every_env_field_of_the_config():
     """Every field env_config maps, set away from both Config's and LimoConfig's defaults, reaches
     the LimoConfig; "default" dynamics is the bundled model; overrides win. Catches a field dropped,
     set to None or misspelt, the default-dynamics rule inverted, and the overrides ignored."""
-    config = Config(algo="sac", hz=10.0, dynamics="kinematic", d_min=0.03, d_max=0.4, max_episode_steps=77,
-                    progress="delta", progress_scale=2.5, distance="geodesic", geodesic_clearance=0.07,
-                    start_heading="uniform", line_crossing="terminate", line_check="chord_and_arc",
-                    random_start_fraction=0.45)
-    expected = dict(dynamics="kinematic", fixed_duration=0.1, d_min=0.03, d_max=0.4, max_steps=77, progress="delta",
-                    progress_scale=2.5, distance="geodesic", geodesic_clearance=0.07, start_heading="uniform",
-                    line_crossing="terminate", line_check="chord_and_arc", random_start_fraction=0.45)
+    config = Config(
+        algo="sac",
+        hz=10.0,
+        dynamics="kinematic",
+        d_min=0.03,
+        d_max=0.4,
+        max_episode_steps=77,
+        progress="delta",
+        progress_scale=2.5,
+        distance="geodesic",
+        geodesic_clearance=0.07,
+        start_heading="uniform",
+        line_crossing="terminate",
+        line_check="chord_and_arc",
+        random_start_fraction=0.45,
+    )
+    expected = dict(
+        dynamics="kinematic",
+        fixed_duration=0.1,
+        d_min=0.03,
+        d_max=0.4,
+        max_steps=77,
+        progress="delta",
+        progress_scale=2.5,
+        distance="geodesic",
+        geodesic_clearance=0.07,
+        start_heading="uniform",
+        line_crossing="terminate",
+        line_check="chord_and_arc",
+        random_start_fraction=0.45,
+    )
     got = dataclasses.asdict(env_config(config))
     for name, value in expected.items():
         assert got[name] == (pytest.approx(value) if isinstance(value, float) else value), name

@@ -20,9 +20,22 @@ import numpy as np
 import pytest
 
 RECORD = Path(__file__).parent / "data" / "pinned_carry.json"
-CONFIG = dict(algo="moseac", dynamics="kinematic", num_envs=8, updates_per_iteration=2, hidden_sizes=(32, 32),
-              batch_size=32, random_steps=64, chunk_iterations=10, max_episode_steps=40, k_update=2,
-              demo_fraction=0.5, demo_tasks_per_goal=1, buffer_capacity=1024, seed=3)
+CONFIG = dict(
+    algo="moseac",
+    dynamics="kinematic",
+    num_envs=8,
+    updates_per_iteration=2,
+    hidden_sizes=(32, 32),
+    batch_size=32,
+    random_steps=64,
+    chunk_iterations=10,
+    max_episode_steps=40,
+    k_update=2,
+    demo_fraction=0.5,
+    demo_tasks_per_goal=1,
+    buffer_capacity=1024,
+    seed=3,
+)
 CHUNKS = 2
 
 
@@ -52,8 +65,12 @@ def digest(state) -> dict:
             a = np.asarray(jax.random.key_data(leaf))
         sha.update(a.tobytes())
         wide = a.astype(np.float64)
-        leaves[jax.tree_util.keystr(path)] = {"dtype": str(a.dtype), "shape": list(a.shape),
-                                              "sum": float(wide.sum()), "sum_sq": float((wide ** 2).sum())}
+        leaves[jax.tree_util.keystr(path)] = {
+            "dtype": str(a.dtype),
+            "shape": list(a.shape),
+            "sum": float(wide.sum()),
+            "sum_sq": float((wide**2).sum()),
+        }
     return {"leaves": leaves, "sha256": sha.hexdigest()}
 
 

@@ -105,7 +105,7 @@ def test_the_gpu_extra_is_jax_cuda_at_the_pinned_jax():
     project = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
     (jax_pin,) = [d for d in project["dependencies"] if d.startswith("jax")]
     (cuda,) = project["optional-dependencies"]["gpu"]
-    assert cuda.startswith("jax[cuda") and cuda.split("]", 1)[1] == jax_pin[len("jax"):]
+    assert cuda.startswith("jax[cuda") and cuda.split("]", 1)[1] == jax_pin[len("jax") :]
     # not installed by default: make venv installs dev and export only, unless GPU=1
     makefile = (ROOT / "Makefile").read_text()
     assert "EXTRAS := dev,export$(if $(GPU),$(comma)gpu)" in makefile

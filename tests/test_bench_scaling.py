@@ -45,11 +45,22 @@ def test_largest_fitting_by_hand():
 
 def test_quick_end_to_end(tmp_path):
     env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    result = subprocess.run([sys.executable, "-m", "benchmarks.bench_scaling", "--quick", "--out", str(tmp_path)],
-                            cwd=ROOT, env=env, capture_output=True, text=True, timeout=600)
+    result = subprocess.run(
+        [sys.executable, "-m", "benchmarks.bench_scaling", "--quick", "--out", str(tmp_path)],
+        cwd=ROOT,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert result.returncode == 0, result.stderr[-3000:]
     text = (tmp_path / "scaling-quick.md").read_text()
-    for heading in ("## (a) num_envs", "## (b) replay size", "## (c) sweep width K", "Largest num_envs that fits 24 GiB"):
+    for heading in (
+        "## (a) num_envs",
+        "## (b) replay size",
+        "## (c) sweep width K",
+        "Largest num_envs that fits 24 GiB",
+    ):
         assert heading in text
     data = json.loads((tmp_path / "scaling-quick.json").read_text())
     env_rows = sorted(data["env"], key=lambda r: r["num_envs"])
@@ -60,6 +71,8 @@ def test_quick_end_to_end(tmp_path):
     assert env_rows[-1]["env_state_bytes"] > env_rows[0]["env_state_bytes"]
     fit = data["fits"]["env step"]
     assert fit["b_bytes_per_env"] > 0 and fit["largest_num_envs_24GiB"] > fit["largest_num_envs_12GiB"] > 0
-    assert data["learner"][0]["status"] == "ok" and data["learner"][0]["carry_bytes"] > data["learner"][0]["replay_bytes"]
+    assert (
+        data["learner"][0]["status"] == "ok" and data["learner"][0]["carry_bytes"] > data["learner"][0]["replay_bytes"]
+    )
     assert data["replay"] and data["sweep"] and all(r["status"] == "ok" for r in data["sweep"])
     assert data["sweep"][0]["carry_bytes"] == data["sweep"][0]["k"] * data["sweep"][0]["carry_bytes_per_run"]

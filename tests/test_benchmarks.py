@@ -5,11 +5,12 @@ import json
 import pytest
 
 bench_main = pytest.importorskip("benchmarks.__main__")
+bench_report = pytest.importorskip("benchmarks.report")
 
 
 def test_markdown_tables_group_rows_by_columns():
     rows = {"a": {"x": 1.5, "y": 2}, "b": {"x": 12345.6, "y": 0.001}, "c": {"gflops": 99.0}}
-    text = bench_main.markdown_tables(rows)
+    text = bench_report.markdown_tables(rows)
     tables = text.split("\n\n")
     assert len(tables) == 2
     assert tables[0].splitlines()[0] == "| | x | y |" and "| b | 12,346 | 0.001 |" in tables[0]
@@ -17,22 +18,32 @@ def test_markdown_tables_group_rows_by_columns():
 
 
 def test_flatten_and_dynamics_rows():
-    nested = {"matmul_gflops": 100.0, "transformer_mflop_per_step": 25.5,
-              "transformer": {256: {"one_call": 900.0, "chunk_128": 1000.0}},
-              "transformer_best": {256: {"steps_per_s": 1000.0, "variant": "chunk_128", "roofline_fraction": 0.26}},
-              "mlp": {256: 5e4}, "kinematic": {256: 7e5}}
-    rows = bench_main.dynamics_rows(nested)
+    nested = {
+        "matmul_gflops": 100.0,
+        "transformer_mflop_per_step": 25.5,
+        "transformer": {256: {"one_call": 900.0, "chunk_128": 1000.0}},
+        "transformer_best": {256: {"steps_per_s": 1000.0, "variant": "chunk_128", "roofline_fraction": 0.26}},
+        "mlp": {256: 5e4},
+        "kinematic": {256: 7e5},
+    }
+    rows = bench_report.dynamics_rows(nested)
     assert rows["transformer, 256 envs"]["steps_per_s"] == 1000.0
     assert rows["transformer, 256 envs"]["steps_per_s (chunk_128)"] == 1000.0
-    assert rows["mlp, 256 envs"] == {"series": "mlp", "num_envs": 256, "steps_per_s": 5e4,
-                                     "steps_per_s_per_roofline_gflops": 500.0}
-    flat = bench_main.flatten({"a": 1, "b": {"c": 2}, "d": {"e": {"f": 3}}})
+    assert rows["mlp, 256 envs"] == {
+        "series": "mlp",
+        "num_envs": 256,
+        "steps_per_s": 5e4,
+        "steps_per_s_per_roofline_gflops": 500.0,
+    }
+    flat = bench_report.flatten({"a": 1, "b": {"c": 2}, "d": {"e": {"f": 3}}})
     assert flat == {"summary": {"a": 1}, "b": {"c": 2}, "d / e": {"f": 3}}
 
 
 def test_main_writes_the_report(tmp_path, monkeypatch):
-    fake = {"row 1": {"series": "kinematic", "num_envs": 256, "steps_per_s": 1e6},
-            "row 2": {"series": "kinematic", "num_envs": 4096, "steps_per_s": 2e6}}
+    fake = {
+        "row 1": {"series": "kinematic", "num_envs": 256, "steps_per_s": 1e6},
+        "row 2": {"series": "kinematic", "num_envs": 4096, "steps_per_s": 2e6},
+    }
     monkeypatch.setattr(bench_main, "REGISTRY", {"fake": lambda quick: fake, "broken": lambda quick: 1 / 0})
     assert bench_main.main(["--only", "fake", "--out", str(tmp_path)]) == 0
     report = json.loads((tmp_path / "report.json").read_text())
@@ -68,8 +79,9 @@ def test_gpu_check_without_a_gpu_says_so_and_exits_0():
 
     root = Path(__file__).resolve().parents[1]
     env = dict(os.environ, JAX_PLATFORMS="cpu", PYTHONPATH=str(root) + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    result = subprocess.run([sys.executable, "-m", "benchmarks.gpu"], cwd=root, env=env, capture_output=True,
-                            text=True, timeout=120)
+    result = subprocess.run(
+        [sys.executable, "-m", "benchmarks.gpu"], cwd=root, env=env, capture_output=True, text=True, timeout=120
+    )
     assert result.returncode == 0, result.stderr[-2000:]
     assert "no GPU found" in result.stdout
 

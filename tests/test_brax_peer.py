@@ -68,10 +68,15 @@ def test_shim_over_two_devices():
         np.testing.assert_array_equal(np.asarray(r), 2 * np.stack([x, x]))
         print("ok")
     """)
-    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2", JAX_PLATFORMS="cpu",
-               PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    result = subprocess.run([sys.executable, "-c", code], cwd=ROOT, env=env, capture_output=True, text=True,
-                            timeout=120)
+    env = dict(
+        os.environ,
+        XLA_FLAGS="--xla_force_host_platform_device_count=2",
+        JAX_PLATFORMS="cpu",
+        PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""),
+    )
+    result = subprocess.run(
+        [sys.executable, "-c", code], cwd=ROOT, env=env, capture_output=True, text=True, timeout=120
+    )
     assert result.returncode == 0 and "ok" in result.stdout, result.stderr[-2000:]
 
 
@@ -91,15 +96,18 @@ def test_wrap_for_brax_needs_the_envs_own_reset():
 
 
 def test_brax_sac_runs_and_our_evaluator_scores_its_policy():
-    config = peer.peer_config(True, total_steps=160, num_envs=4, batch_size=16, random_steps=64,
-                              hidden_sizes=(16,), buffer_capacity=1000)
+    config = peer.peer_config(
+        True, total_steps=160, num_envs=4, batch_size=16, random_steps=64, hidden_sizes=(16,), buffer_capacity=1000
+    )
     result = peer.run_brax_sac(config, segments=1, num_eval_envs=1)
     assert "device_put_replicated" not in vars(jax) or _reference() is None
     assert result["env_steps"] >= config.total_steps and result["prefill_env_steps"] == 64
     assert np.isfinite(result["clean_success_rate"]) and 0.0 <= result["clean_success_rate"] <= 1.0
     assert result["evaluation"]["tasks"] == 100 and np.isfinite(result["eval_return"])
     # the adapter gives the evaluator brax's deterministic action (to the atanh clip)
-    obs = jax.vmap(LimoEnv(dynamics="kinematic", fixed_duration=0.05).reset)(jax.random.split(jax.random.PRNGKey(1), 8)).obs
+    obs = jax.vmap(LimoEnv(dynamics="kinematic", fixed_duration=0.05).reset)(
+        jax.random.split(jax.random.PRNGKey(1), 8)
+    ).obs
     brax_action, _ = result["make_policy"](result["params"], deterministic=True)(obs, jax.random.PRNGKey(0))
     mean, _ = peer.PolicyActor(result["make_policy"]).apply(result["params"], obs)
     np.testing.assert_allclose(np.asarray(deterministic_action(mean)), np.asarray(brax_action), atol=2e-6)

@@ -81,12 +81,15 @@ def _inside(p, polygon):
 def test_summary_leads_with_clean_success_and_keeps_plain_beside_it():
     """Hand-built tasks: a success through a line is plain but not clean; one clean on its chord
     but not its arc is chord-clean only; energy and time are over the clean successes."""
-    per_task = {"success": np.array([1, 1, 1, 0, 1, 1, 1, 1], float),
-                "line_steps": np.array([0, 2, 0, 0, 0, 0, 0, 0], float),
-                "arc_line_steps": np.array([0, 2, 1, 0, 0, 0, 0, 0], float),
-                "steps": np.array([4, 3, 5, 500, 6, 7, 8, 9], float),
-                "time": np.array([2, 1, 2, 9, 3, 3, 4, 4], float), "return": np.zeros(8),
-                "goal_index": np.arange(8)}
+    per_task = {
+        "success": np.array([1, 1, 1, 0, 1, 1, 1, 1], float),
+        "line_steps": np.array([0, 2, 0, 0, 0, 0, 0, 0], float),
+        "arc_line_steps": np.array([0, 2, 1, 0, 0, 0, 0, 0], float),
+        "steps": np.array([4, 3, 5, 500, 6, 7, 8, 9], float),
+        "time": np.array([2, 1, 2, 9, 3, 3, 4, 4], float),
+        "return": np.zeros(8),
+        "goal_index": np.arange(8),
+    }
     s = summarize_evaluation(per_task)
     assert s["clean_success_rate"] == 5 / 8 and s["clean_min_goal_success"] == 0.0
     assert s["chord_clean_success_rate"] == 6 / 8 and s["plain_success_rate"] == 7 / 8

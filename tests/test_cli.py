@@ -15,8 +15,9 @@ def trained(monkeypatch):
 
     def fake_train(config, **kwargs):
         seen.append(config)
-        return RunResult(run_dir=kwargs.get("run_dir"), state=None, evaluation=None, interrupted=False,
-                         wall_seconds=0.0)
+        return RunResult(
+            run_dir=kwargs.get("run_dir"), state=None, evaluation=None, interrupted=False, wall_seconds=0.0
+        )
 
     monkeypatch.setattr(vtsrl.trainer, "train", fake_train)
 
@@ -63,6 +64,7 @@ def test_sweep_keeps_refusing_the_swept_field_as_a_flag(capsys):
 
 # --- experiments.paper.fidelity: where the report goes ----------------------------------------------------
 
+
 @pytest.fixture
 def fidelity_cli(monkeypatch):
     from experiments.paper import fidelity
@@ -97,6 +99,7 @@ def test_fidelity_keeps_an_earlier_report_unless_out_names_it(fidelity_cli, tmp_
 
 # --- python -m train export --policy best ----------------------------------------------------------------
 
+
 def _policy_file(path, seed=0):
     """A MOSEAC actor as the trainer saves it (random weights)."""
     import json
@@ -109,8 +112,17 @@ def _policy_file(path, seed=0):
     from vtsrl.networks import Actor
     from vtsrl.trainer import flatten_params
 
-    meta = {"algo": "moseac", "hidden_sizes": [16], "action_size": 3, "obs_size": 49, "d_min": 0.02, "d_max": 0.5,
-            "fixed_duration": None, "static_hash": "0123456789abcdef", "version": __version__}
+    meta = {
+        "algo": "moseac",
+        "hidden_sizes": [16],
+        "action_size": 3,
+        "obs_size": 49,
+        "d_min": 0.02,
+        "d_max": 0.5,
+        "fixed_duration": None,
+        "static_hash": "0123456789abcdef",
+        "version": __version__,
+    }
     params = Actor((16,), 3).init(jax.random.PRNGKey(seed), jnp.zeros((1, 49)))
     np.savez(path, __meta__=np.asarray(json.dumps(meta)), **flatten_params(params))
 
@@ -145,11 +157,13 @@ def test_export_policy_choice_is_checked(tmp_path, capsys):
 
 # --- python -m train dynamics: a new folder unless --replace-committed -------------------------------------
 
+
 @pytest.fixture
 def dynamics_cli(monkeypatch):
     from train import dynamics
 
     seen = {}
+
     def fake_bundle(rows, max_epochs, seed, outputs, *rest):
         seen["outputs"] = outputs
         return {}
@@ -172,8 +186,11 @@ def test_dynamics_replaces_the_bundled_models_only_on_request(dynamics_cli, tmp_
     dynamics, seen = dynamics_cli
     assert dynamics.main(["bundle", "--replace-committed"]) == 0
     out = seen["outputs"]
-    assert (out.transformer, out.mlp, out.results) == (dynamics.BUNDLED_TRANSFORMER, dynamics.BUNDLED_MLP,
-                                                       dynamics.RESULTS)
+    assert (out.transformer, out.mlp, out.results) == (
+        dynamics.BUNDLED_TRANSFORMER,
+        dynamics.BUNDLED_MLP,
+        dynamics.RESULTS,
+    )
 
 
 def test_dynamics_keeps_a_finished_model_in_the_out_folder(dynamics_cli, tmp_path, capsys):

@@ -19,9 +19,16 @@ ROOT = Path(__file__).resolve().parents[1]
 DOCS = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md")), *sorted((ROOT / "experiments").glob("*/README.md"))]
 
 # make target -> the command line it runs (Makefile), so the flags in ARGS='...' are checked there
-MAKE_COMMANDS = {"train": ["train", "train"], "sweep": ["train", "sweep"], "export": ["train", "export"],
-                 "demo": ["train", "demo"], "dynamics": ["train", "dynamics"], "bench": ["benchmarks"],
-                 "bench-gpu": ["benchmarks.gpu"], "paper": ["experiments.paper.run"]}
+MAKE_COMMANDS = {
+    "train": ["train", "train"],
+    "sweep": ["train", "sweep"],
+    "export": ["train", "export"],
+    "demo": ["train", "demo"],
+    "dynamics": ["train", "dynamics"],
+    "bench": ["benchmarks"],
+    "bench-gpu": ["benchmarks.gpu"],
+    "paper": ["experiments.paper.run"],
+}
 PLACEHOLDER_FLAGS = {"--field"}  # "ARGS='--field value'": any config field
 PACKAGES = {"train", "benchmarks", "experiments", "envs", "vtsrl"}  # `python -m venv` and the like are not ours
 
@@ -70,8 +77,9 @@ def doc_commands():
         name = doc.relative_to(ROOT).as_posix()
         for snippet in _snippets(doc.read_text()):
             line = _strip_comment(snippet)
-            for m in re.finditer(r"(?:^|[\s(;:])make ([a-z][\w-]*)((?:\s+\[?[A-Z_]+=(?:'[^']*'|\"[^\"]*\"|[^\s\]]+)\]?)*)",
-                                 line):
+            for m in re.finditer(
+                r"(?:^|[\s(;:])make ([a-z][\w-]*)((?:\s+\[?[A-Z_]+=(?:'[^']*'|\"[^\"]*\"|[^\s\]]+)\]?)*)", line
+            ):
                 target, assigns = m.group(1), m.group(2)
                 variables = dict(re.findall(r"([A-Z_]+)=('[^']*'|\"[^\"]*\"|[^\s\]]+)", assigns))
                 found.append((name, "make", (target, {k: v.strip("'\"") for k, v in variables.items()})))
@@ -96,6 +104,7 @@ def _makefile():
 def _main_of(module: str):
     if module == "train":
         from train.cli import main
+
         return main
     mod = importlib.import_module("benchmarks.__main__" if module == "benchmarks" else module)
     return getattr(mod, "main", None)
@@ -121,8 +130,11 @@ def help_text(module: str, head: list) -> str:
 def _check_flags(module: str, tokens: list, where: str):
     head = _head(tokens)
     text = help_text(module, head)
-    missing = [f for f in _flags(tokens) if f not in PLACEHOLDER_FLAGS
-               and not re.search(rf"(?<![\w-]){re.escape(f)}(?![\w-])", text)]
+    missing = [
+        f
+        for f in _flags(tokens)
+        if f not in PLACEHOLDER_FLAGS and not re.search(rf"(?<![\w-]){re.escape(f)}(?![\w-])", text)
+    ]
     assert not missing, f"{where}: `python -m {module} {' '.join(head)}` has no {missing}"
 
 
@@ -133,8 +145,9 @@ def test_the_docs_show_commands():
     assert any(c[0] == "docs/export.md" for c in COMMANDS)
 
 
-@pytest.mark.parametrize("doc,target,variables", [(d, *p) for d, _, p in MAKE],
-                         ids=[f"{d}:make {p[0]}" for d, _, p in MAKE])
+@pytest.mark.parametrize(
+    "doc,target,variables", [(d, *p) for d, _, p in MAKE], ids=[f"{d}:make {p[0]}" for d, _, p in MAKE]
+)
 def test_make_targets_and_variables_exist(doc, target, variables):
     targets, known = _makefile()
     assert target in targets, f"{doc}: `make {target}` is not a Makefile target ({sorted(targets)})"
@@ -145,8 +158,11 @@ def test_make_targets_and_variables_exist(doc, target, variables):
         _check_flags(module, head + _tokens(variables["ARGS"]), f"{doc}: make {target} ARGS={variables['ARGS']!r}")
 
 
-@pytest.mark.parametrize("doc,module,tokens", [(d, *p) for d, _, p in PYTHON],
-                         ids=[f"{d}:python -m {p[0]} {' '.join(p[1][:2])}" for d, _, p in PYTHON])
+@pytest.mark.parametrize(
+    "doc,module,tokens",
+    [(d, *p) for d, _, p in PYTHON],
+    ids=[f"{d}:python -m {p[0]} {' '.join(p[1][:2])}" for d, _, p in PYTHON],
+)
 def test_python_commands_accept_the_flags_shown(doc, module, tokens):
     _check_flags(module, tokens, doc)
 
@@ -165,8 +181,9 @@ def test_the_brax_block_of_docs_brax_runs_as_written():
     (block,) = re.findall(r"<!-- brax-example -->\n```python\n(.*?)^```", text, re.S | re.M)
     assert "wrap_env_fn=wrap_for_brax" in block and "device_put_replicated_shim()" in block
     env = dict(os.environ, JAX_PLATFORMS="cpu", PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    result = subprocess.run([sys.executable, "-c", block], cwd=ROOT, env=env, capture_output=True, text=True,
-                            timeout=600)
+    result = subprocess.run(
+        [sys.executable, "-c", block], cwd=ROOT, env=env, capture_output=True, text=True, timeout=600
+    )
     assert result.returncode == 0, result.stderr[-3000:]
     (value,) = re.findall(r"brax SAC on LimoEnv: eval return (\S+)", result.stdout)
     assert float(value) == float(value)  # a number, not NaN

@@ -52,9 +52,16 @@ def _good_rows(n=12):
     return [[0.01 * i, 0.0, 0.1, 0.0, 0.1, 0.2, 0.0, 0.01 * (i + 1), 0.0] for i in range(n)]
 
 
-@pytest.mark.parametrize("fault, line, column", [
-    ("nan", 5, "LinearSpeed"), ("text", 7, "PosY"), ("zero_duration", 9, "ControlDuration"),
-    ("negative_duration", 3, "ControlDuration"), ("short", 12, "NextPosY")])
+@pytest.mark.parametrize(
+    "fault, line, column",
+    [
+        ("nan", 5, "LinearSpeed"),
+        ("text", 7, "PosY"),
+        ("zero_duration", 9, "ControlDuration"),
+        ("negative_duration", 3, "ControlDuration"),
+        ("short", 12, "NextPosY"),
+    ],
+)
 def test_malformed_values_name_line_and_column(tmp_path, fault, line, column):
     rows = _good_rows()
     col = dd.ORIGINAL_COLUMNS.index(column)
@@ -93,8 +100,9 @@ def test_windows_hold_the_segment_history_like_the_env(data):
     w = dd.make_windows(data)
     seg = data.segment
     for i in [0, 1, 5, 9, 10, 57, 123, len(data) - 1] + list(np.flatnonzero(seg[1:] != seg[:-1])[:3] + 1):
-        expected_valid = [i - k >= 0 and seg[i - k] == seg[i] and (seg[i - k:i + 1] == seg[i]).all()
-                          for k in range(9, -1, -1)]
+        expected_valid = [
+            i - k >= 0 and seg[i - k] == seg[i] and (seg[i - k : i + 1] == seg[i]).all() for k in range(9, -1, -1)
+        ]
         np.testing.assert_array_equal(w.valid[i], expected_valid)
         for j, ok in enumerate(expected_valid):
             row = data.inputs[i - 9 + j] if ok else np.zeros(7)

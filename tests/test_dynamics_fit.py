@@ -21,8 +21,7 @@ def windows():
 
 
 def _mlp_variables(key, train):
-    v = mlp_dynamics.DynamicsMLP(hidden=(32, 32)).init(key, jnp.asarray(train.window[:1]),
-                                                       jnp.asarray(train.valid[:1]))
+    v = mlp_dynamics.DynamicsMLP(hidden=(32, 32)).init(key, jnp.asarray(train.window[:1]), jnp.asarray(train.valid[:1]))
     return {"params": v["params"], "norm": df.input_stats(train)}
 
 
@@ -84,8 +83,9 @@ def test_fit_lowers_the_loss_and_checkpoints_the_best_epoch(windows, tmp_path):
     train, val, _ = windows
     variables = _mlp_variables(jax.random.key(0), train)
     before = float(np.mean(df.evaluate(mlp_dynamics.MLP_APPLY, variables, val))) / 2
-    result = df.fit(mlp_dynamics.MLP_APPLY, variables, train, val, jax.random.key(1), SMALL,
-                    checkpoint_dir=tmp_path / "best")
+    result = df.fit(
+        mlp_dynamics.MLP_APPLY, variables, train, val, jax.random.key(1), SMALL, checkpoint_dir=tmp_path / "best"
+    )
     assert result.best_val_loss < 0.7 * before
     assert result.best_val_loss == min(v for _, v in result.history)
     restored = load_variables(tmp_path / "best")
@@ -100,7 +100,9 @@ def test_early_stopping_waits_patience_epochs():
     window[:, :, 4] = 0.1  # a valid duration
     w = dd.Windows(window, np.ones((256, 10), bool), rng.normal(size=(256, 2)).astype(np.float32) * 1e-3)
     fixed = lambda variables, window, valid, train=False, key=None: (
-        0.0 * variables["params"]["b"][0] + jnp.zeros(window.shape[0]), jnp.zeros(window.shape[0]))
+        0.0 * variables["params"]["b"][0] + jnp.zeros(window.shape[0]),
+        jnp.zeros(window.shape[0]),
+    )
     variables = {"params": {"b": jnp.zeros(1)}}
     result = df.fit(fixed, variables, w, w, jax.random.key(0), df.FitConfig(max_epochs=50, patience=4))
     assert result.epochs == 4
@@ -112,8 +114,13 @@ def test_frozen_groups_get_no_update_and_no_weight_decay(windows):
     trainable = {name: jax.tree.map(lambda _: name == "output", sub) for name, sub in variables["params"].items()}
     tx = df.make_optimizer(df.FitConfig(), trainable)
     epoch = df.make_epoch(mlp_dynamics.MLP_APPLY, tx, 64)
-    params, _, _ = epoch(variables["params"], tx.init(variables["params"]), {"norm": variables["norm"]},
-                         df.to_device(train), jax.random.key(3))
+    params, _, _ = epoch(
+        variables["params"],
+        tx.init(variables["params"]),
+        {"norm": variables["norm"]},
+        df.to_device(train),
+        jax.random.key(3),
+    )
     for name in ("hidden_0", "hidden_1"):
         for a, b in zip(jax.tree.leaves(params[name]), jax.tree.leaves(variables["params"][name])):
             np.testing.assert_array_equal(a, b)
@@ -122,13 +129,20 @@ def test_frozen_groups_get_no_update_and_no_weight_decay(windows):
 
 def test_fine_tune_unfreezes_one_group_per_stage_and_keeps_the_best(windows):
     train, val, _ = windows
-    base = df.fit(mlp_dynamics.MLP_APPLY, _mlp_variables(jax.random.key(4), train), train, val,
-                  jax.random.key(5), df.FitConfig(max_epochs=2)).variables
+    base = df.fit(
+        mlp_dynamics.MLP_APPLY,
+        _mlp_variables(jax.random.key(4), train),
+        train,
+        val,
+        jax.random.key(5),
+        df.FitConfig(max_epochs=2),
+    ).variables
     shifted = robot_sim.generate(1_500, seed=6, robot=robot_sim.SHIFTED_ROBOT, num_robots=8)
     s_train, s_val, _ = dd.split(dd.make_windows(shifted))
     before = float(np.mean(df.evaluate(mlp_dynamics.MLP_APPLY, base, s_val))) / 2
-    result, stages = df.fine_tune(mlp_dynamics.MLP_APPLY, base, s_train, s_val, jax.random.key(6), SMALL,
-                                  order=("output", "hidden_1", "hidden_0"))
+    result, stages = df.fine_tune(
+        mlp_dynamics.MLP_APPLY, base, s_train, s_val, jax.random.key(6), SMALL, order=("output", "hidden_1", "hidden_0")
+    )
     assert [g for g, _, _ in stages] == [("output",), ("output", "hidden_1"), ("output", "hidden_1", "hidden_0")]
     assert result.best_val_loss == min(loss for _, loss, _ in stages) < before
 
@@ -140,8 +154,13 @@ def test_distilled_mlp_tracks_the_teacher(windows):
     teacher = init_variables(jax.random.key(7))
     teacher["norm"] = df.input_stats(train)
     val = val.take(slice(0, 200))
-    result = distill.distill(teacher, train.take(slice(0, 640)), val, jax.random.key(8),
-                                  df.FitConfig(max_epochs=8, batch_size=64, patience=3))
+    result = distill.distill(
+        teacher,
+        train.take(slice(0, 640)),
+        val,
+        jax.random.key(8),
+        df.FitConfig(max_epochs=8, batch_size=64, patience=3),
+    )
     # Better than the best constant prediction of the teacher's outputs (their variance, in the
     # units of out_scale that the distillation loss uses).
     out = np.stack([np.asarray(o) for o in distill.batched_apply(df.TRANSFORMER_APPLY, teacher, val)], 1)

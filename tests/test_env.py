@@ -7,12 +7,12 @@ from types import SimpleNamespace
 import jax
 import jax.numpy as jnp
 import numpy as np
+import numpy_reference as ref
 import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 from jax.experimental import checkify
 
-import numpy_reference as ref
 from envs.limo import LimoEnv
 from envs.limo.kinematics import Pose
 
@@ -30,13 +30,21 @@ def tools(**config):
     def place(key, goal_index, pose, d0, d_prev):
         state = env.reset_to_goal(key, goal_index)
         limo = state.pipeline_state
-        limo = limo.replace(pose=Pose(x=pose[0], y=pose[1], v=pose[2], theta=pose[3]),
-                            start_distance=jnp.where(d0 < 0, limo.start_distance, d0),
-                            last_distance=jnp.where(d_prev < 0, limo.last_distance, d_prev))
+        limo = limo.replace(
+            pose=Pose(x=pose[0], y=pose[1], v=pose[2], theta=pose[3]),
+            start_distance=jnp.where(d0 < 0, limo.start_distance, d0),
+            last_distance=jnp.where(d_prev < 0, limo.last_distance, d_prev),
+        )
         return state.replace(pipeline_state=limo)
 
-    return SimpleNamespace(env=env, reset=jax.jit(env.reset), step=jax.jit(env.step), place=jax.jit(place),
-                           vplace=jax.jit(jax.vmap(place)), vstep=jax.jit(jax.vmap(env.step)))
+    return SimpleNamespace(
+        env=env,
+        reset=jax.jit(env.reset),
+        step=jax.jit(env.step),
+        place=jax.jit(place),
+        vplace=jax.jit(jax.vmap(place)),
+        vstep=jax.jit(jax.vmap(env.step)),
+    )
 
 
 def tools_for(progress):
@@ -44,8 +52,9 @@ def tools_for(progress):
 
 
 def placed(t, goal_index, x, y, theta=0.0, v=0.0, d0=-1.0, d_prev=-1.0, key=KEY):
-    return t.place(key, np.int32(goal_index), np.asarray([x, y, v, theta], np.float32), np.float32(d0),
-                   np.float32(d_prev))
+    return t.place(
+        key, np.int32(goal_index), np.asarray([x, y, v, theta], np.float32), np.float32(d0), np.float32(d_prev)
+    )
 
 
 def action(duration, v_target, delta):
@@ -60,9 +69,15 @@ def as_np(state):
 # --- against the NumPy reference ------------------------------------------------------------------
 @EXAMPLES
 @given(
-    x=st.floats(-1.4, 1.4), y=st.floats(-1.4, 1.4), v=st.floats(-1, 1), theta=st.floats(-math.pi, math.pi),
-    goal_index=st.integers(0, 7), d0=st.floats(0, 3), d_prev=st.floats(0, 3),
-    act=st.lists(st.floats(-1.5, 1.5), min_size=3, max_size=3), progress=st.sampled_from(["paper", "delta"]),
+    x=st.floats(-1.4, 1.4),
+    y=st.floats(-1.4, 1.4),
+    v=st.floats(-1, 1),
+    theta=st.floats(-math.pi, math.pi),
+    goal_index=st.integers(0, 7),
+    d0=st.floats(0, 3),
+    d_prev=st.floats(0, 3),
+    act=st.lists(st.floats(-1.5, 1.5), min_size=3, max_size=3),
+    progress=st.sampled_from(["paper", "delta"]),
 )
 def test_step_matches_reference(x, y, v, theta, goal_index, d0, d_prev, act, progress):
     """Kinematics, task reward, termination flags and the whole next observation of one step."""
@@ -93,9 +108,9 @@ def test_step_matches_reference(x, y, v, theta, goal_index, d0, d_prev, act, pro
     np.testing.assert_allclose(obs[6:9], want[6:9], atol=TOL)
     for k in range(ref.NUM_RAYS):
         angle = expected["obs"][5] * math.pi + 2 * math.pi * k / ref.NUM_RAYS
-        reach = np.linalg.norm(want[9 + 2 * k: 11 + 2 * k] * ref.SCALE - p1)
+        reach = np.linalg.norm(want[9 + 2 * k : 11 + 2 * k] * ref.SCALE - p1)
         if not ref.ray_is_degenerate(p1, angle, reach, TOL):
-            np.testing.assert_allclose(obs[9 + 2 * k: 11 + 2 * k], want[9 + 2 * k: 11 + 2 * k], atol=TOL)
+            np.testing.assert_allclose(obs[9 + 2 * k : 11 + 2 * k], want[9 + 2 * k : 11 + 2 * k], atol=TOL)
     if not expected["terminated"]:
         np.testing.assert_array_equal(got.obs, obs)  # no auto-reset on a step that goes on
 
@@ -230,6 +245,7 @@ def _stand_still(t, state, steps):
         def body(s, _):
             s = t.env.step(s, still)
             return s, (s.done, s.info["truncation"], s.info["terminated"], s.reward)
+
         return jax.lax.scan(body, state, None, length=steps)
 
     return run(state)
@@ -273,8 +289,9 @@ def test_auto_reset_after_termination():
     np.testing.assert_allclose(state.obs[2:4] * 1.5, limo.goal, atol=1e-6)
     np.testing.assert_array_equal(state.obs[4], 0.0)
     np.testing.assert_array_equal(state.obs[6:9], 0.0)
-    assert limo.start_distance == pytest.approx(np.linalg.norm(np.array([limo.pose.x, limo.pose.y]) - limo.goal),
-                                                abs=1e-5)
+    assert limo.start_distance == pytest.approx(
+        np.linalg.norm(np.array([limo.pose.x, limo.pose.y]) - limo.goal), abs=1e-5
+    )
 
 
 def test_auto_reset_draws_from_the_key_in_the_state():
@@ -288,6 +305,7 @@ def test_auto_reset_draws_from_the_key_in_the_state():
         def body(s, _):
             s = t.env.step(s, still)
             return s, (s.pipeline_state.pose.x, s.pipeline_state.pose.y, s.pipeline_state.goal_index, s.done)
+
         return jax.lax.scan(body, state, None, length=400)
 
     _, (xs, ys, goals, done) = run(t.reset(KEY))
@@ -332,8 +350,9 @@ def test_resets_cover_all_goals_and_the_start_square():
     assert np.abs(limo.pose.theta).max() <= 0.1 + 1e-6 and np.ptp(limo.pose.theta) > 0.18
     uniform = as_np(jax.jit(jax.vmap(tools(start_heading="uniform").env.reset))(keys)).pipeline_state
     assert uniform.pose.theta.min() < -3.0 and uniform.pose.theta.max() > 3.0
-    np.testing.assert_allclose(limo.start_distance, np.linalg.norm(
-        np.stack([limo.pose.x, limo.pose.y], 1) - limo.goal, axis=1), atol=1e-5)
+    np.testing.assert_allclose(
+        limo.start_distance, np.linalg.norm(np.stack([limo.pose.x, limo.pose.y], 1) - limo.goal, axis=1), atol=1e-5
+    )
     assert np.isfinite(states.obs).all()
 
 
@@ -343,13 +362,19 @@ def test_geodesic_distance_is_finite_at_least_euclidean_and_exact_when_in_sight(
     t = tools(distance="geodesic", progress="delta")
     rng = np.random.default_rng(2)
     points = rng.uniform(-1.4, 1.4, (3000, 2))
-    points = np.array([p for p in points if ref.inside_map(p) and not ref.in_any_region(p)
-                       and ref.distance_to_segments(p) > 1e-3])
+    points = np.array(
+        [p for p in points if ref.inside_map(p) and not ref.in_any_region(p) and ref.distance_to_segments(p) > 1e-3]
+    )
     n = len(points)
     goal_index = np.arange(n) % 8
     poses = np.concatenate([points, np.zeros((n, 2))], 1).astype(np.float32)
-    states = t.vplace(jax.random.split(KEY, n), goal_index.astype(np.int32), poses,
-                      np.full(n, -1, np.float32), np.zeros(n, np.float32))
+    states = t.vplace(
+        jax.random.split(KEY, n),
+        goal_index.astype(np.int32),
+        poses,
+        np.full(n, -1, np.float32),
+        np.zeros(n, np.float32),
+    )
     out = as_np(t.vstep(states, np.tile(action(0.1, 0.0, 0.0), (n, 1))))
     goals = ref.GOALS[goal_index]
     euclid = np.linalg.norm(points - goals, axis=1)
@@ -367,8 +392,11 @@ def test_geodesic_distance_is_finite_at_least_euclidean_and_exact_when_in_sight(
     np.testing.assert_allclose(geodesic[in_sight & clear], euclid[in_sight & clear], atol=2e-3)
     np.testing.assert_allclose(geodesic[in_sight], euclid[in_sight], atol=0.02)
     # Around the C from the start to (-1.2, 0): the detour through the mouth is far longer.
-    start = as_np(tools(distance="geodesic").place(KEY, np.int32(6), np.asarray([-0.2, -0.5, 0, 0], np.float32),
-                                                   np.float32(-1), np.float32(-1)))
+    start = as_np(
+        tools(distance="geodesic").place(
+            KEY, np.int32(6), np.asarray([-0.2, -0.5, 0, 0], np.float32), np.float32(-1), np.float32(-1)
+        )
+    )
     assert start.pipeline_state.start_distance > np.linalg.norm(ref.START - ref.GOALS[6]) + 0.3
     assert np.isfinite(start.pipeline_state.start_distance)
 
@@ -378,30 +406,45 @@ def test_geodesic_clearance_keeps_paths_off_the_lines():
     its straight-line distance; one whose sight line passes within c - 0.03 m of a line (but not
     through a region) is farther; no value falls below the clearance-free geodesic."""
     c = 0.12
-    plain, cleared = tools(distance="geodesic", progress="delta"), tools(
-        distance="geodesic", progress="delta", geodesic_clearance=c)
+    plain, cleared = (
+        tools(distance="geodesic", progress="delta"),
+        tools(distance="geodesic", progress="delta", geodesic_clearance=c),
+    )
     rng = np.random.default_rng(3)
     points = rng.uniform(-1.4, 1.4, (4000, 2))
     # away from the grown regions and, by more than a grid cell, from the boundary (cells outside
     # it hold filled values; see the plain geodesic test above)
-    points = np.array([p for p in points if ref.inside_map(p) and not ref.in_any_region(p)
-                       and ref.distance_to_segments(p, ref.INNER_SEGMENTS) > c + 0.03
-                       and ref.distance_to_segments(p) > 0.03])
+    points = np.array(
+        [
+            p
+            for p in points
+            if ref.inside_map(p)
+            and not ref.in_any_region(p)
+            and ref.distance_to_segments(p, ref.INNER_SEGMENTS) > c + 0.03
+            and ref.distance_to_segments(p) > 0.03
+        ]
+    )
     n = len(points)
     goal_index = np.arange(n) % 8
     goals = ref.GOALS[goal_index]
 
     def field(t):
         poses = np.concatenate([points, np.zeros((n, 2))], 1).astype(np.float32)
-        states = t.vplace(jax.random.split(KEY, n), goal_index.astype(np.int32), poses,
-                          np.full(n, -1, np.float32), np.zeros(n, np.float32))
+        states = t.vplace(
+            jax.random.split(KEY, n),
+            goal_index.astype(np.int32),
+            poses,
+            np.full(n, -1, np.float32),
+            np.zeros(n, np.float32),
+        )
         return -as_np(t.vstep(states, np.tile(action(0.1, 0.0, 0.0), (n, 1)))).reward
 
     d_plain, d_clear = field(plain), field(cleared)
     euclid = np.linalg.norm(points - goals, axis=1)
     far = euclid > ref.GOAL_RADIUS + 1e-3
-    lane = np.array([min(ref.segment_segment_distance(p, g, s) for s in ref.INNER_SEGMENTS)
-                     for p, g in zip(points, goals)])
+    lane = np.array(
+        [min(ref.segment_segment_distance(p, g, s) for s in ref.INNER_SEGMENTS) for p, g in zip(points, goals)]
+    )
     sight = np.array([ref.line_of_sight(p, g) for p, g in zip(points, goals)])
     wide = far & (lane > c + 0.03)
     narrow = far & sight & (lane < c - 0.03)
@@ -493,6 +536,7 @@ def test_random_actions_keep_observations_finite():
             s = jax.vmap(env.step)(s, a)
             finite &= jnp.isfinite(s.obs).all() & jnp.isfinite(s.info["final_obs"]).all() & jnp.isfinite(s.reward).all()
             return (s, finite, episodes + s.done.sum()), None
+
         (s, finite, episodes), _ = jax.lax.scan(body, (states, jnp.bool_(True), jnp.float32(0)), jnp.arange(steps))
         return finite, episodes
 
@@ -502,11 +546,22 @@ def test_random_actions_keep_observations_finite():
 
 
 # --- configuration ----------------------------------------------------------------------------
-@pytest.mark.parametrize("field, value", [
-    ("progress", "sometimes"), ("distance", "manhattan"), ("start_heading", "north"), ("d_min", 0.0),
-    ("d_max", 0.01), ("fixed_duration", -0.05), ("max_steps", 0), ("max_steps", 2.5), ("goal_radius", 0.0),
-    ("heading_noise", -0.1), ("lidar_max_range", 0.0),
-])
+@pytest.mark.parametrize(
+    "field, value",
+    [
+        ("progress", "sometimes"),
+        ("distance", "manhattan"),
+        ("start_heading", "north"),
+        ("d_min", 0.0),
+        ("d_max", 0.01),
+        ("fixed_duration", -0.05),
+        ("max_steps", 0),
+        ("max_steps", 2.5),
+        ("goal_radius", 0.0),
+        ("heading_noise", -0.1),
+        ("lidar_max_range", 0.0),
+    ],
+)
 def test_bad_config_values_raise_naming_the_field(field, value):
     with pytest.raises(ValueError, match=field):
         LimoEnv(**{field: value})
@@ -534,8 +589,16 @@ def test_render_writes_a_png_of_the_requested_size(tmp_path):
 
     trajectory = np.stack([np.linspace(-0.2, 1.1, 30), np.linspace(-0.5, -0.05, 30)], 1)
     _, rays = ref.lidar(trajectory[-1], 0.0)
-    drawn = render_rollout(tmp_path / "sub" / "rollout.png", trajectory, ref.GOALS[4], lidar_origin=trajectory[-1],
-                           lidar_points=rays, title="test", size_px=320, dpi=80)
+    drawn = render_rollout(
+        tmp_path / "sub" / "rollout.png",
+        trajectory,
+        ref.GOALS[4],
+        lidar_origin=trajectory[-1],
+        lidar_points=rays,
+        title="test",
+        size_px=320,
+        dpi=80,
+    )
     empty = render_rollout(tmp_path / "empty.png", np.zeros((0, 2)), ref.GOALS[4], size_px=320, dpi=80)
     assert drawn == str(tmp_path / "sub" / "rollout.png")
     assert _png_size(drawn) == (320, 320)

@@ -65,7 +65,7 @@ def test_the_window_holds_this_episodes_rows_in_order_and_restarts_at_a_reset():
             assert float(state.done) == 1.0  # the time limit: the next step starts a new episode
     assert len(model.calls) == 5
     for k, (window, valid) in enumerate(model.calls):
-        episode = rows[:k + 1] if k < 3 else rows[3:k + 1]  # steps 0-2, then 3-4 after the reset
+        episode = rows[: k + 1] if k < 3 else rows[3 : k + 1]  # steps 0-2, then 3-4 after the reset
         n = len(episode)
         np.testing.assert_allclose(window[-n:], np.stack(episode), rtol=1e-5, atol=1e-6)
         np.testing.assert_array_equal(window[:-n], 0.0)
@@ -131,7 +131,9 @@ def test_exploring_starts_share_place_and_heading():
     xy = np.stack([np.asarray(pose.x), np.asarray(pose.y)], 1).astype(np.float64)
     theta = np.asarray(pose.theta, np.float64)
     # the paper's start: its noise box and heading band (an exploring start lands there too, rarely)
-    at_start = np.all(np.abs(xy - map_data.START) <= map_data.START_NOISE + 1e-6, axis=1) & (np.abs(theta) <= 0.1 + 1e-6)
+    at_start = np.all(np.abs(xy - map_data.START) <= map_data.START_NOISE + 1e-6, axis=1) & (
+        np.abs(theta) <= 0.1 + 1e-6
+    )
     explored = ~at_start
     lo, hi = stats.binom.ppf([0.0005, 0.9995], n, 0.3)
     assert lo <= explored.sum() <= hi

@@ -20,8 +20,16 @@ from brax.envs.base import State
 from flax import struct
 
 from vtsrl import evaluation
-from vtsrl.evaluation import (advance_tasks, goal_paths, make_task_runner, start_tasks, step_tasks, summarize_evaluation,
-                              task_outcomes, task_results, task_set)
+from vtsrl.evaluation import (
+    advance_tasks,
+    goal_paths,
+    make_task_runner,
+    start_tasks,
+    step_tasks,
+    summarize_evaluation,
+    task_outcomes,
+    task_set,
+)
 
 END = np.array([2, 5, 3, 1])  # the step at which task i's episode ends
 DT = np.array([0.1, 0.2, 0.3, 0.4])  # step k of task i lasts DT[i] * k s
@@ -69,10 +77,18 @@ class Scripted:
         zero = jnp.zeros(())
         i = goal_index.astype(jnp.int32)
         pose = Pose(x=i + jax.random.uniform(key, ()), y=zero)
-        metrics = {n: zero for n in ("duration", "success", "crossed_line", "in_region", "arc_on_line",
-                                     "arc_out_of_map", "out_of_map")}
-        return State(pipeline_state=Robot(k=zero, i=i, pose=pose, x0=pose.x), obs=jnp.stack([zero, 1.0 * i]),
-                     reward=zero, done=zero, metrics=metrics, info={})
+        metrics = {
+            n: zero
+            for n in ("duration", "success", "crossed_line", "in_region", "arc_on_line", "arc_out_of_map", "out_of_map")
+        }
+        return State(
+            pipeline_state=Robot(k=zero, i=i, pose=pose, x0=pose.x),
+            obs=jnp.stack([zero, 1.0 * i]),
+            reward=zero,
+            done=zero,
+            metrics=metrics,
+            info={},
+        )
 
     def step(self, state, action):
         del action
@@ -82,14 +98,24 @@ class Scripted:
         success = at_end & jnp.asarray(GOAL_REACHED)[i]
         faulty = jnp.asarray(FAULTY)[i]
         f = lambda b: b.astype(jnp.float32)
-        metrics = dict(state.metrics, duration=jnp.asarray(DT, jnp.float32)[i] * k, success=f(success),
-                       crossed_line=f((k == 2) & faulty), in_region=f((k == 3) & faulty),
-                       arc_on_line=f((k == 1) & faulty), arc_out_of_map=f((k == 4) & faulty),
-                       out_of_map=f(at_end & ~success))
+        metrics = dict(
+            state.metrics,
+            duration=jnp.asarray(DT, jnp.float32)[i] * k,
+            success=f(success),
+            crossed_line=f((k == 2) & faulty),
+            in_region=f((k == 3) & faulty),
+            arc_on_line=f((k == 1) & faulty),
+            arc_out_of_map=f((k == 4) & faulty),
+            out_of_map=f(at_end & ~success),
+        )
         pose = Pose(x=p.x0 + k / 10, y=-k)
-        return state.replace(pipeline_state=p.replace(k=k, pose=pose), obs=jnp.stack([k, 1.0 * i]),
-                             reward=jnp.asarray(REWARD, jnp.float32)[i],
-                             done=f(k >= jnp.asarray(END, jnp.float32)[i]), metrics=metrics)
+        return state.replace(
+            pipeline_state=p.replace(k=k, pose=pose),
+            obs=jnp.stack([k, 1.0 * i]),
+            reward=jnp.asarray(REWARD, jnp.float32)[i],
+            done=f(k >= jnp.asarray(END, jnp.float32)[i]),
+            metrics=metrics,
+        )
 
 
 def _started(env, n=4):
@@ -153,7 +179,9 @@ def test_the_task_runner_stops_at_the_step_limit_and_reports_goals_in_task_order
     env = Scripted(max_steps=4)
     policy = lambda params, state: jnp.broadcast_to(params, (state.obs.shape[0], 3))
 
-    r = {k: np.asarray(v) for k, v in jax.jit(lambda p: make_task_runner(env, 3, 8)(policy, p))(jnp.float32(0.5)).items()}
+    r = {
+        k: np.asarray(v) for k, v in jax.jit(lambda p: make_task_runner(env, 3, 8)(policy, p))(jnp.float32(0.5)).items()
+    }
     _, goals = task_set(3, 8, 4)
     np.testing.assert_array_equal(r["goal_index"], np.asarray(goals))
     assert sorted(r["goal_index"].tolist()) == [0, 0, 1, 1, 2, 2, 3, 3]
@@ -219,8 +247,11 @@ def test_task_outcomes_judges_plain_chord_and_arc_and_reads_no_arc_as_clean():
     """success > 0.5 is plain success; chord-clean needs no line step; clean needs no arc fault too;
     without arc counts (older results) chord-clean is clean. Catches each mask's operator or
     threshold changed and the arc count's default lost."""
-    per_task = {"success": np.array([1.0, 1.0, 1.0, 0.0, 0.5, 0.6]), "line_steps": np.array([0, 1, 0, 0, 0, 0.0]),
-                "arc_line_steps": np.array([0, 0, 2, 0, 0, 1.0])}
+    per_task = {
+        "success": np.array([1.0, 1.0, 1.0, 0.0, 0.5, 0.6]),
+        "line_steps": np.array([0, 1, 0, 0, 0, 0.0]),
+        "arc_line_steps": np.array([0, 0, 2, 0, 0, 1.0]),
+    }
     out = task_outcomes(per_task)
     assert set(out) == {"clean", "chord_clean", "plain"}
     np.testing.assert_array_equal(out["plain"], [1, 1, 1, 0, 0, 1])
@@ -234,21 +265,41 @@ def test_the_summary_reports_every_figure_by_its_name():
     """Six hand-built tasks over two goals; the whole summary (every key, every value) written out by
     hand. Catches any entry renamed, any figure taken over the wrong tasks (clean, plain, all), a
     line-share threshold moved, a per-goal figure from the other goal, the SD's ddof."""
-    per_task = {"success": np.array([1, 1, 0, 1, 1, 0.4]), "line_steps": np.array([0, 1, 3, 0, 0, 0]),
-                "arc_line_steps": np.array([0, 0, 0, 3, 0, 0]), "steps": np.array([4, 6, 50, 8, 10, 50]),
-                "time": np.array([1.0, 2.0, 9.0, 3.0, 5.0, 9.0]), "return": np.array([10, 20, -5, 30, 40, -1.0]),
-                "goal_index": np.array([0, 0, 1, 1, 1, 1])}
+    per_task = {
+        "success": np.array([1, 1, 0, 1, 1, 0.4]),
+        "line_steps": np.array([0, 1, 3, 0, 0, 0]),
+        "arc_line_steps": np.array([0, 0, 0, 3, 0, 0]),
+        "steps": np.array([4, 6, 50, 8, 10, 50]),
+        "time": np.array([1.0, 2.0, 9.0, 3.0, 5.0, 9.0]),
+        "return": np.array([10, 20, -5, 30, 40, -1.0]),
+        "goal_index": np.array([0, 0, 1, 1, 1, 1]),
+    }
     # plain [1 1 0 1 1 0], chord-clean [1 0 0 1 1 0], clean [1 0 0 0 1 0]
     expected = {
-        "tasks": 6, "clean_success_rate": 2 / 6, "clean_min_goal_success": 1 / 4,
-        "per_goal": {"(1, 2)": {"tasks": 2, "clean_success": 1 / 2, "chord_clean_success": 1 / 2, "plain_success": 1.0},
-                     "(3, 4)": {"tasks": 4, "clean_success": 1 / 4, "chord_clean_success": 1 / 2, "plain_success": 1 / 2}},
-        "energy_mean": 7.0, "energy_std": math.sqrt(18), "time_mean": 3.0, "time_std": math.sqrt(8),
-        "chord_clean_success_rate": 3 / 6, "chord_clean_min_goal_success": 1 / 2,
-        "plain_success_rate": 4 / 6, "plain_min_goal_success": 1 / 2,
-        "plain_energy_mean": 7.0, "plain_energy_std": math.sqrt(20 / 3), "plain_time_mean": 2.75,
-        "plain_time_std": math.sqrt(8.75 / 3), "return_mean": 94 / 6, "steps_all_mean": 128 / 6,
-        "line_task_share": 2 / 6, "solved_line_task_share": 1 / 4}
+        "tasks": 6,
+        "clean_success_rate": 2 / 6,
+        "clean_min_goal_success": 1 / 4,
+        "per_goal": {
+            "(1, 2)": {"tasks": 2, "clean_success": 1 / 2, "chord_clean_success": 1 / 2, "plain_success": 1.0},
+            "(3, 4)": {"tasks": 4, "clean_success": 1 / 4, "chord_clean_success": 1 / 2, "plain_success": 1 / 2},
+        },
+        "energy_mean": 7.0,
+        "energy_std": math.sqrt(18),
+        "time_mean": 3.0,
+        "time_std": math.sqrt(8),
+        "chord_clean_success_rate": 3 / 6,
+        "chord_clean_min_goal_success": 1 / 2,
+        "plain_success_rate": 4 / 6,
+        "plain_min_goal_success": 1 / 2,
+        "plain_energy_mean": 7.0,
+        "plain_energy_std": math.sqrt(20 / 3),
+        "plain_time_mean": 2.75,
+        "plain_time_std": math.sqrt(8.75 / 3),
+        "return_mean": 94 / 6,
+        "steps_all_mean": 128 / 6,
+        "line_task_share": 2 / 6,
+        "solved_line_task_share": 1 / 4,
+    }
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # no NumPy warning (a mean of no values, an SD of one)
         got = summarize_evaluation(per_task, goals=((1.0, 2.0), (3.0, 4.0)))
@@ -264,8 +315,10 @@ def test_the_summary_reports_every_figure_by_its_name():
         warnings.simplefilter("error")
         none = summarize_evaluation({**per_task, "success": np.zeros(6)}, goals=((1.0, 2.0), (3.0, 4.0), (5.0, 6.0)))
         one = summarize_evaluation({**per_task, "success": np.eye(6)[4]}, goals=((1.0, 2.0), (3.0, 4.0)))
-    assert all(math.isnan(none[k]) for k in ("energy_mean", "energy_std", "plain_time_mean", "plain_time_std",
-                                             "solved_line_task_share"))
+    assert all(
+        math.isnan(none[k])
+        for k in ("energy_mean", "energy_std", "plain_time_mean", "plain_time_std", "solved_line_task_share")
+    )
     assert all(math.isnan(v) for k, v in none["per_goal"]["(5, 6)"].items() if k != "tasks")
     assert none["per_goal"]["(5, 6)"]["tasks"] == 0 and none["clean_min_goal_success"] == 0.0
     assert none["line_task_share"] == pytest.approx(2 / 6) and none["return_mean"] == pytest.approx(94 / 6)
@@ -278,9 +331,15 @@ def test_the_summarys_means_and_sds_are_taken_in_float64():
     than 1e-9 relative). Catches the float64 conversion dropped."""
     rng = np.random.default_rng(3)
     time = rng.uniform(0.5, 30.0, 1000).astype(np.float32)
-    per_task = {"success": np.ones(1000, np.float32), "line_steps": np.zeros(1000, np.float32),
-                "arc_line_steps": np.zeros(1000, np.float32), "steps": np.full(1000, 5.0, np.float32), "time": time,
-                "return": np.zeros(1000, np.float32), "goal_index": np.arange(1000) % 2}
+    per_task = {
+        "success": np.ones(1000, np.float32),
+        "line_steps": np.zeros(1000, np.float32),
+        "arc_line_steps": np.zeros(1000, np.float32),
+        "steps": np.full(1000, 5.0, np.float32),
+        "time": time,
+        "return": np.zeros(1000, np.float32),
+        "goal_index": np.arange(1000) % 2,
+    }
     s = summarize_evaluation(per_task, goals=((1.0, 2.0), (3.0, 4.0)))
     exact = time.astype(np.float64)
     assert abs(float(time.mean()) - exact.mean()) > 1e-9 * exact.mean()  # float32 would show

@@ -27,10 +27,21 @@ class ScriptedEnv:
         del key
         zero = jnp.zeros(())
         i = goal_index.astype(jnp.int32)
-        metrics = {name: zero for name in ("duration", "success", "crossed_line", "in_region", "arc_on_line",
-                                           "arc_out_of_map", "out_of_map")}
-        return State(pipeline_state={"k": zero, "i": i}, obs=jnp.zeros((2,)), reward=zero, done=zero,
-                     metrics=metrics, info={})
+        metrics = {
+            name: zero
+            for name in (
+                "duration",
+                "success",
+                "crossed_line",
+                "in_region",
+                "arc_on_line",
+                "arc_out_of_map",
+                "out_of_map",
+            )
+        }
+        return State(
+            pipeline_state={"k": zero, "i": i}, obs=jnp.zeros((2,)), reward=zero, done=zero, metrics=metrics, info={}
+        )
 
     def step(self, state, action):
         del action
@@ -38,10 +49,19 @@ class ScriptedEnv:
         end = jnp.asarray(END, jnp.float32)[i]
         at_end = k == end
         success = at_end & jnp.asarray(GOAL_REACHED)[i]
-        metrics = dict(state.metrics, duration=jnp.asarray(DT, jnp.float32)[i] * k, success=success.astype(jnp.float32),
-                       crossed_line=(k == 2).astype(jnp.float32), out_of_map=(at_end & ~success).astype(jnp.float32))
-        return state.replace(pipeline_state={"k": k, "i": i}, reward=jnp.asarray(REWARD, jnp.float32)[i],
-                             done=(k >= end).astype(jnp.float32), metrics=metrics)
+        metrics = dict(
+            state.metrics,
+            duration=jnp.asarray(DT, jnp.float32)[i] * k,
+            success=success.astype(jnp.float32),
+            crossed_line=(k == 2).astype(jnp.float32),
+            out_of_map=(at_end & ~success).astype(jnp.float32),
+        )
+        return state.replace(
+            pipeline_state={"k": k, "i": i},
+            reward=jnp.asarray(REWARD, jnp.float32)[i],
+            done=(k >= end).astype(jnp.float32),
+            metrics=metrics,
+        )
 
 
 def test_an_ended_task_keeps_its_steps_time_return_success_and_state():
@@ -73,8 +93,10 @@ def _pinned_actor(action, hidden=(8,)):
     mlp = params["params"]["MLP_0"]
     last = max((k for k in mlp if k.startswith("Dense_")), key=lambda k: int(k.split("_")[1]))
     mean = np.arctanh(np.asarray(action, np.float64))
-    mlp[last] = {"kernel": jnp.zeros_like(mlp[last]["kernel"]),
-                 "bias": jnp.asarray(np.concatenate([mean, np.zeros(len(action))]), jnp.float32)}
+    mlp[last] = {
+        "kernel": jnp.zeros_like(mlp[last]["kernel"]),
+        "bias": jnp.asarray(np.concatenate([mean, np.zeros(len(action))]), jnp.float32),
+    }
     return actor, params
 
 
@@ -104,9 +126,14 @@ def test_the_summary_reports_each_goals_own_success_and_task_count():
     from vtsrl.evaluation import summarize_evaluation
 
     goals = ((1.0, -2.0), (3.0, 4.0), (-0.5, 0.25))
-    per_task = {"success": np.array([1, 0, 1, 1, 0.5, 0, 1, 0], np.float32),
-                "goal_index": np.array([0, 0, 0, 1, 1, 1, 1, 1]), "steps": np.array([10, 500, 30, 7, 500, 500, 9, 500]),
-                "time": np.linspace(1, 8, 8), "return": np.zeros(8), "line_steps": np.zeros(8)}
+    per_task = {
+        "success": np.array([1, 0, 1, 1, 0.5, 0, 1, 0], np.float32),
+        "goal_index": np.array([0, 0, 0, 1, 1, 1, 1, 1]),
+        "steps": np.array([10, 500, 30, 7, 500, 500, 9, 500]),
+        "time": np.linspace(1, 8, 8),
+        "return": np.zeros(8),
+        "line_steps": np.zeros(8),
+    }
     s = summarize_evaluation(per_task, goals=goals)
     assert list(s["per_goal"]) == ["(1, -2)", "(3, 4)", "(-0.5, 0.25)"]
     first, second, third = s["per_goal"].values()

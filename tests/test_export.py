@@ -23,9 +23,20 @@ from vtsrl.networks import Actor
 from vtsrl.policy import decode_action, encode_action
 from vtsrl.trainer import flatten_params, train
 
-TINY = dict(dynamics="kinematic", demo_fraction=0.0, num_envs=8, updates_per_iteration=1, hidden_sizes=(32, 32), batch_size=32,
-            random_steps=64, chunk_iterations=20, eval_tasks=16, eval_every_chunks=100, checkpoint_every_chunks=100,
-            max_episode_steps=60)
+TINY = dict(
+    dynamics="kinematic",
+    demo_fraction=0.0,
+    num_envs=8,
+    updates_per_iteration=1,
+    hidden_sizes=(32, 32),
+    batch_size=32,
+    random_steps=64,
+    chunk_iterations=20,
+    eval_tasks=16,
+    eval_every_chunks=100,
+    checkpoint_every_chunks=100,
+    max_episode_steps=60,
+)
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -93,8 +104,17 @@ def test_a_transposed_square_layer_fails_verification(run, tmp_path, monkeypatch
 
 
 def test_fixed_rate_sac_converts_without_jax_and_has_two_outputs(tmp_path):
-    meta = {"algo": "sac", "hidden_sizes": [16, 16], "action_size": 2, "obs_size": 49, "d_min": 0.02, "d_max": 0.5,
-            "fixed_duration": 0.05, "static_hash": "0123456789abcdef", "version": __version__}
+    meta = {
+        "algo": "sac",
+        "hidden_sizes": [16, 16],
+        "action_size": 2,
+        "obs_size": 49,
+        "d_min": 0.02,
+        "d_max": 0.5,
+        "fixed_duration": 0.05,
+        "static_hash": "0123456789abcdef",
+        "version": __version__,
+    }
     params = Actor((16, 16), 2).init(jax.random.PRNGKey(3), jnp.zeros((1, 49)))
     np.savez(tmp_path / "policy.npz", __meta__=np.asarray(json.dumps(meta)), **flatten_params(params))
     # the conversion in a fresh interpreter: it must not need (or import) JAX
@@ -151,11 +171,17 @@ def _damage(kind, folder: Path):
         manifest.write_text(json.dumps({**json.loads(manifest.read_text()), "version": "0.0.1"}))
 
 
-@pytest.mark.parametrize("kind,message", [
-    ("missing_folder", "does not exist"), ("no_policy", "incomplete: no policy.npz"),
-    ("truncated", "incomplete or damaged"), ("missing_layer", "missing array params/MLP_0/Dense_1/kernel"),
-    ("policy_version", "written by vtsrl 0.0.1, this is vtsrl"),
-    ("checkpoint_version", "checkpoint in .* written by vtsrl 0.0.1")])
+@pytest.mark.parametrize(
+    "kind,message",
+    [
+        ("missing_folder", "does not exist"),
+        ("no_policy", "incomplete: no policy.npz"),
+        ("truncated", "incomplete or damaged"),
+        ("missing_layer", "missing array params/MLP_0/Dense_1/kernel"),
+        ("policy_version", "written by vtsrl 0.0.1, this is vtsrl"),
+        ("checkpoint_version", "checkpoint in .* written by vtsrl 0.0.1"),
+    ],
+)
 def test_bad_run_folders_are_refused_with_a_clear_message(kind, message, run, tmp_path, capsys):
     folder = tmp_path / "missing" if kind == "missing_folder" else _copy_run(run, tmp_path / "run")
     _damage(kind, folder)

@@ -34,13 +34,15 @@ def _directions(headings, num_rays=20):
 def test_line_families_match_pairwise_rays_on_random_segments(seed):
     """Random segments plus parallel and collinear ones (families, shared lines, a zero-length one)."""
     rng = np.random.default_rng(seed)
-    segments = np.concatenate([
-        rng.uniform(-1, 1, (10, 4)),
-        [[0.3, -1, 0.3, -0.2], [0.3, 0.1, 0.3, 0.9], [-0.4, -1, -0.4, 1]],  # two on x = 0.3, one parallel
-        [[-1, 0.5, -0.2, 0.5], [0.1, 0.5, 1, 0.5]],  # collinear horizontal
-        [[-0.5, -0.5, 0.5, 0.5], [-0.9, -0.6, -0.6, -0.3]],  # 45 degrees, two lines
-        [[0.2, 0.2, 0.2, 0.2]],  # zero length
-    ]).astype(np.float32)
+    segments = np.concatenate(
+        [
+            rng.uniform(-1, 1, (10, 4)),
+            [[0.3, -1, 0.3, -0.2], [0.3, 0.1, 0.3, 0.9], [-0.4, -1, -0.4, 1]],  # two on x = 0.3, one parallel
+            [[-1, 0.5, -0.2, 0.5], [0.1, 0.5, 1, 0.5]],  # collinear horizontal
+            [[-0.5, -0.5, 0.5, 0.5], [-0.9, -0.6, -0.6, -0.3]],  # 45 degrees, two lines
+            [[0.2, 0.2, 0.2, 0.2]],  # zero length
+        ]
+    ).astype(np.float32)
     segment_set = geometry.SegmentSet.from_segments(segments)
     assert len(segment_set.families) == 3
     origins = rng.uniform(-1.2, 1.2, (2000, 2)).astype(np.float32)
@@ -71,8 +73,10 @@ def _lidar_fast(mask, origin, heading):
     return geometry.lidar_points_where(mask, origin, heading, 20, segments, MAX_RANGE)
 
 
-@pytest.mark.parametrize("n, share", [(1, 1.0), (5, 0.5), (64, 0.0), (64, 0.03), (64, 0.2), (64, 0.9),
-                                      (4096, 0.02), (4096, 0.1), (4096, 0.6)])
+@pytest.mark.parametrize(
+    "n, share",
+    [(1, 1.0), (5, 0.5), (64, 0.0), (64, 0.03), (64, 0.2), (64, 0.9), (4096, 0.02), (4096, 0.1), (4096, 0.6)],
+)
 def test_compute_where_equals_where_for_every_tier(n, share):
     """Masked shares below 1/16, below 1/4 and above take the three branches; all agree exactly."""
     rng = np.random.default_rng(n)
@@ -91,14 +95,17 @@ def test_compute_where_unbatched_and_nested():
     origins = rng.uniform(-1.3, 1.3, (3, 200, 2)).astype(np.float32)
     headings = rng.uniform(-np.pi, np.pi, (3, 200)).astype(np.float32)
     for flag in (True, False):
-        assert_same(jax.jit(_lidar_fast)(flag, origins[0, 0], headings[0, 0]),
-                    jax.jit(_lidar_plain)(flag, origins[0, 0], headings[0, 0]))
+        assert_same(
+            jax.jit(_lidar_fast)(flag, origins[0, 0], headings[0, 0]),
+            jax.jit(_lidar_plain)(flag, origins[0, 0], headings[0, 0]),
+        )
     nested = lambda f, axes=(0, 0, 0): jax.jit(jax.vmap(jax.vmap(f), in_axes=axes))  # noqa: E731
     assert_same(nested(_lidar_fast)(mask, origins, headings), nested(_lidar_plain)(mask, origins, headings))
     # the mask shared by the outer axis, the origins by neither
     inner = lambda f: jax.jit(jax.vmap(jax.vmap(f, in_axes=(0, None, 0)), in_axes=(None, None, 0)))  # noqa: E731
-    assert_same(inner(_lidar_fast)(mask[0], origins[0, 0], headings),
-                inner(_lidar_plain)(mask[0], origins[0, 0], headings))
+    assert_same(
+        inner(_lidar_fast)(mask[0], origins[0, 0], headings), inner(_lidar_plain)(mask[0], origins[0, 0], headings)
+    )
 
 
 def test_compute_where_generic_pytree():
@@ -125,12 +132,15 @@ def test_auto_reset_step_equals_the_plain_version(monkeypatch):
             def body(s, a):
                 s = jax.vmap(env.step)(s, a)
                 return s, (s.obs, s.info["final_obs"], s.done)
+
             return jax.lax.scan(body, state, actions)[1]
+
         return run(jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(0), n)))
 
     fast = rollout()
-    monkeypatch.setattr(geometry, "lidar_points_where", lambda mask, *args: jnp.where(
-        mask, geometry.lidar_points(*args), 0.0))
+    monkeypatch.setattr(
+        geometry, "lidar_points_where", lambda mask, *args: jnp.where(mask, geometry.lidar_points(*args), 0.0)
+    )
     plain = rollout()
     assert float(fast[2].sum()) > n  # many resets happened
     obs, final_obs, done = fast
@@ -159,6 +169,11 @@ def test_compute_where_under_shard_map_on_two_devices():
         print("ok")
     """)
     env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2")
-    done = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True,
-                          cwd=os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    done = subprocess.run(
+        [sys.executable, "-c", script],
+        env=env,
+        capture_output=True,
+        text=True,
+        cwd=os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
+    )
     assert done.returncode == 0 and done.stdout.strip().endswith("ok"), done.stderr[-2000:]

@@ -5,11 +5,11 @@ import math
 import jax
 import jax.numpy as jnp
 import numpy as np
+import numpy_reference as ref
 import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-import numpy_reference as ref
 from envs.limo import geometry, kinematics, map_data
 
 EXAMPLES = settings(max_examples=75, deadline=None)
@@ -23,15 +23,24 @@ REGION_ONEHOT = jnp.asarray(np.eye(map_data.NUM_REGIONS, dtype=np.float32)[map_d
 OUTER_ONEHOT = jnp.ones((1, len(map_data.OUTER_SEGMENTS)), jnp.float32)
 
 # Jitted once here, so each hypothesis example is one compiled call.
-lidar_distances = jax.jit(lambda origin, heading: geometry.lidar_distances(
-    origin, geometry.ray_directions(heading, ref.NUM_RAYS), LIDAR_SEGMENTS, MAX_RANGE))
-lidar_points = jax.jit(jax.vmap(lambda origin, heading: geometry.lidar_points(
-    origin, heading, ref.NUM_RAYS, LIDAR_SEGMENTS, MAX_RANGE)))
+lidar_distances = jax.jit(
+    lambda origin, heading: geometry.lidar_distances(
+        origin, geometry.ray_directions(heading, ref.NUM_RAYS), LIDAR_SEGMENTS, MAX_RANGE
+    )
+)
+lidar_points = jax.jit(
+    jax.vmap(lambda origin, heading: geometry.lidar_points(origin, heading, ref.NUM_RAYS, LIDAR_SEGMENTS, MAX_RANGE))
+)
 crossings = jax.jit(lambda p0, p1: geometry.segment_crossings(p0, p1, jnp.asarray(map_data.ALL_SEGMENTS)))
-inside = jax.jit(lambda p: (geometry.inside_polygons(p, jnp.asarray(map_data.INNER_SEGMENTS), REGION_ONEHOT),
-                            geometry.inside_polygons(p, jnp.asarray(map_data.OUTER_SEGMENTS), OUTER_ONEHOT)[0]))
-ackermann = jax.jit(lambda x, y, v, th, dt, vt, de, mu, pw: kinematics.ackermann_step(
-    kinematics.Pose(x, y, v, th), dt, vt, de, mu, pw))
+inside = jax.jit(
+    lambda p: (
+        geometry.inside_polygons(p, jnp.asarray(map_data.INNER_SEGMENTS), REGION_ONEHOT),
+        geometry.inside_polygons(p, jnp.asarray(map_data.OUTER_SEGMENTS), OUTER_ONEHOT)[0],
+    )
+)
+ackermann = jax.jit(
+    lambda x, y, v, th, dt, vt, de, mu, pw: kinematics.ackermann_step(kinematics.Pose(x, y, v, th), dt, vt, de, mu, pw)
+)
 
 
 def f32(*values):
@@ -40,6 +49,7 @@ def f32(*values):
 
 def test_map_matches_reference():
     """The env's map arrays are the segments, goals and start of docs/reference.md."""
+
     def as_set(segments):
         # A segment and its reverse are the same line.
         rounded = np.round(np.asarray(segments, np.float64), 5)
@@ -98,8 +108,9 @@ def test_lidar_hits_lie_on_segments_and_nothing_closer_crosses():
             assert ref.distance_to_segments(hit) < TOL, "hit point is on no segment"
             short = origin + (distance - 10 * TOL) * direction
             if distance > 10 * TOL and not ref.ray_is_degenerate(origin, angle, distance, TOL):
-                assert not any(ref.segments_intersect(origin, short, s[:2], s[2:]) for s in ref.ALL_SEGMENTS), \
+                assert not any(ref.segments_intersect(origin, short, s[:2], s[2:]) for s in ref.ALL_SEGMENTS), (
                     "a closer segment crosses the ray"
+                )
     assert inside_count > 150
 
 
@@ -159,9 +170,15 @@ def test_point_in_polygon_hand_cases():
 
 @EXAMPLES
 @given(
-    x=st.floats(-1.4, 1.4), y=st.floats(-1.4, 1.4), v=st.floats(-1, 1), theta=st.floats(-math.pi, math.pi),
-    dt=st.floats(0.02, 0.5), v_target=st.floats(-1, 1), delta=st.floats(-1, 1),
-    mu_k=st.floats(0, 0.5), power=st.floats(-5, 5),
+    x=st.floats(-1.4, 1.4),
+    y=st.floats(-1.4, 1.4),
+    v=st.floats(-1, 1),
+    theta=st.floats(-math.pi, math.pi),
+    dt=st.floats(0.02, 0.5),
+    v_target=st.floats(-1, 1),
+    delta=st.floats(-1, 1),
+    mu_k=st.floats(0, 0.5),
+    power=st.floats(-5, 5),
 )
 def test_ackermann_step_matches_reference(x, y, v, theta, dt, v_target, delta, mu_k, power):
     got = ackermann(*(np.float32(a) for a in (x, y, v, theta, dt, v_target, delta, mu_k, power)))

@@ -15,7 +15,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from scipy import stats
 
 from envs.limo import LimoEnv
@@ -31,9 +32,21 @@ from vtsrl.scheduler import alpha_eps_of, init_scheduler, least_squares_slope, u
 from vtsrl.stopping import stop_on_signals
 from vtsrl.trainer import train
 
-TINY = dict(dynamics="kinematic", demo_fraction=0.0, num_envs=8, updates_per_iteration=1, hidden_sizes=(32, 32), batch_size=32,
-            random_steps=64, chunk_iterations=20, eval_tasks=16, eval_every_chunks=1, checkpoint_every_chunks=1,
-            k_update=4, max_episode_steps=60)
+TINY = dict(
+    dynamics="kinematic",
+    demo_fraction=0.0,
+    num_envs=8,
+    updates_per_iteration=1,
+    hidden_sizes=(32, 32),
+    batch_size=32,
+    random_steps=64,
+    chunk_iterations=20,
+    eval_tasks=16,
+    eval_every_chunks=1,
+    checkpoint_every_chunks=1,
+    k_update=4,
+    max_episode_steps=60,
+)
 
 _slope = jax.jit(least_squares_slope)
 
@@ -64,8 +77,9 @@ def _feed(scheduler, averages_per_episode, psi, alpha_max, k_update, num_envs=1)
     """Episodes of length 1 in one env: each reward is that episode's average."""
     update = jax.jit(partial(update_scheduler, k_update=k_update))
     for r in averages_per_episode:
-        scheduler = update(scheduler, jnp.full((num_envs,), r, jnp.float32), jnp.ones((num_envs,), bool),
-                           psi=psi, alpha_max=alpha_max)
+        scheduler = update(
+            scheduler, jnp.full((num_envs,), r, jnp.float32), jnp.ones((num_envs,), bool), psi=psi, alpha_max=alpha_max
+        )
     return scheduler
 
 
@@ -120,14 +134,27 @@ def test_squashed_density_integrates_to_one_monte_carlo():
 
 def test_log_one_minus_tanh_sq_is_stable():
     u = jnp.asarray([0.0, 1.0, 10.0, -30.0])
-    np.testing.assert_allclose(np.asarray(log_one_minus_tanh_sq(u))[:2], np.log(1 - np.tanh([0.0, 1.0]) ** 2), rtol=1e-5)
+    np.testing.assert_allclose(
+        np.asarray(log_one_minus_tanh_sq(u))[:2], np.log(1 - np.tanh([0.0, 1.0]) ** 2), rtol=1e-5
+    )
     assert np.all(np.isfinite(np.asarray(log_one_minus_tanh_sq(u))))
 
 
 def _transitions(start, rows):
     v = jnp.arange(start, start + rows, dtype=jnp.float32)
-    return Transition(obs=v[:, None], action=v[:, None], reward=v, task_reward=v, duration=v, next_obs=v[:, None],
-                      terminal=v, out_of_map=v, on_line=v, progress=v, charge=v)
+    return Transition(
+        obs=v[:, None],
+        action=v[:, None],
+        reward=v,
+        task_reward=v,
+        duration=v,
+        next_obs=v[:, None],
+        terminal=v,
+        out_of_map=v,
+        on_line=v,
+        progress=v,
+        charge=v,
+    )
 
 
 def test_replay_wraps_around_in_place():
@@ -153,10 +180,19 @@ def test_truncation_bootstraps_and_termination_does_not():
     learner = make_learner(config)
     hp = HParams.from_config(config)
     state = learner.init(jax.random.PRNGKey(0), hp)
-    batch = Transition(obs=jnp.zeros((2, 49)), action=jnp.zeros((2, 2)), reward=jnp.ones((2,)),
-                       task_reward=jnp.ones((2,)), duration=jnp.ones((2,)), next_obs=jnp.ones((2, 49)),
-                       terminal=jnp.asarray([0.0, 1.0]), out_of_map=jnp.zeros((2,)), on_line=jnp.zeros((2,)),
-                       progress=jnp.zeros((2,)), charge=jnp.zeros((2,)))
+    batch = Transition(
+        obs=jnp.zeros((2, 49)),
+        action=jnp.zeros((2, 2)),
+        reward=jnp.ones((2,)),
+        task_reward=jnp.ones((2,)),
+        duration=jnp.ones((2,)),
+        next_obs=jnp.ones((2, 49)),
+        terminal=jnp.asarray([0.0, 1.0]),
+        out_of_map=jnp.zeros((2,)),
+        on_line=jnp.zeros((2,)),
+        progress=jnp.zeros((2,)),
+        charge=jnp.zeros((2,)),
+    )
     # With critics that output the target exactly, the loss is zero; compare targets directly.
     key = jax.random.PRNGKey(3)
     mean, log_std = learner.sac.actor.apply(state.sac.actor_params, batch.next_obs)
@@ -209,10 +245,20 @@ def test_progress_shaping_pays_per_meter_whatever_the_step_length(algo):
     config = Config(algo=algo, progress="none", progress_shaping=50.0)
     hp = HParams.from_config(config)
     s = init_scheduler(1, 2, 1.0)
+
     def shaping(progress, duration):
-        total = learner_reward(config, jnp.asarray(0.0), jnp.asarray(progress), jnp.asarray(0.0),
-                               jnp.asarray(duration), s, hp, jnp.asarray(0.0))
+        total = learner_reward(
+            config,
+            jnp.asarray(0.0),
+            jnp.asarray(progress),
+            jnp.asarray(0.0),
+            jnp.asarray(duration),
+            s,
+            hp,
+            jnp.asarray(0.0),
+        )
         return float(total - shaped_reward(config, jnp.asarray(0.0), jnp.asarray(duration), s, hp))
+
     assert shaping(0.4, 0.4) == pytest.approx(4 * shaping(0.1, 0.1), rel=1e-6)
     assert shaping(0.4, 0.4) == pytest.approx(50.0 * 0.4, rel=1e-6)
     with pytest.raises(ValueError, match="progress_shaping"):
@@ -228,14 +274,31 @@ def test_flat_charges_cost_the_same_for_any_step_length(algo):
     for duration in (0.02, 0.5):
         d = jnp.asarray(duration)
         # a line step ends the episode by default: terminal, but charged, so no goal reward in it
-        got = learner_reward(flat, jnp.asarray(-30.0), jnp.asarray(0.0), jnp.asarray(-30.0), d, s,
-                             HParams.from_config(flat), jnp.asarray(1.0))
+        got = learner_reward(
+            flat,
+            jnp.asarray(-30.0),
+            jnp.asarray(0.0),
+            jnp.asarray(-30.0),
+            d,
+            s,
+            HParams.from_config(flat),
+            jnp.asarray(1.0),
+        )
         expected = float(shaped_reward(flat, jnp.asarray(0.0), d, s, HParams.from_config(flat))) - 30.0
         assert float(got) == pytest.approx(expected, rel=1e-6)
-        paper = learner_reward(scaled, jnp.asarray(-30.0), jnp.asarray(0.0), jnp.asarray(-30.0), d, s,
-                               HParams.from_config(scaled), jnp.asarray(1.0))
-        assert float(paper) == pytest.approx(float(shaped_reward(scaled, jnp.asarray(-30.0), d, s,
-                                                                  HParams.from_config(scaled))), rel=1e-6)
+        paper = learner_reward(
+            scaled,
+            jnp.asarray(-30.0),
+            jnp.asarray(0.0),
+            jnp.asarray(-30.0),
+            d,
+            s,
+            HParams.from_config(scaled),
+            jnp.asarray(1.0),
+        )
+        assert float(paper) == pytest.approx(
+            float(shaped_reward(scaled, jnp.asarray(-30.0), d, s, HParams.from_config(scaled))), rel=1e-6
+        )
     with pytest.raises(ValueError, match="charges"):
         Config(algo=algo, charges="none")
 
@@ -277,10 +340,19 @@ def test_checkpoint_of_another_config_is_refused(tmp_path):
         train(config, run_dir=tmp_path / "missing", resume=True, progress=False, tensorboard=False)
 
 
-@pytest.mark.parametrize("field,value,message", [
-    ("algo", "ppo", "moseac | seac | sac"), ("d_min", 0.0, "d_min"), ("d_max", 0.01, "d_max"),
-    ("psi", -1e-4, "psi"), ("k_update", 1, "k_update"), ("gamma", 1.0, "gamma"), ("num_envs", 0, "num_envs"),
-    ("actor_critics", "brax", "'actor_critics'.*updated \\| previous")])
+@pytest.mark.parametrize(
+    "field,value,message",
+    [
+        ("algo", "ppo", "moseac | seac | sac"),
+        ("d_min", 0.0, "d_min"),
+        ("d_max", 0.01, "d_max"),
+        ("psi", -1e-4, "psi"),
+        ("k_update", 1, "k_update"),
+        ("gamma", 1.0, "gamma"),
+        ("num_envs", 0, "num_envs"),
+        ("actor_critics", "brax", "'actor_critics'.*updated \\| previous"),
+    ],
+)
 def test_bad_config_values_name_the_field(field, value, message):
     with pytest.raises(ValueError, match=message):
         Config(**{field: value})
@@ -302,8 +374,14 @@ def test_evaluation_task_set_is_fixed_and_balanced():
 def test_evaluation_summary_counts_energy_and_time_over_solved_tasks_only():
     rng = np.random.default_rng(0)
     success = np.array([1, 0, 1, 1, 0, 0, 1, 0], np.float32)
-    per_task = {"success": success, "goal_index": np.arange(8) % 2, "steps": rng.integers(5, 500, 8),
-                "time": rng.uniform(1, 30, 8), "return": rng.normal(size=8), "line_steps": np.zeros(8)}
+    per_task = {
+        "success": success,
+        "goal_index": np.arange(8) % 2,
+        "steps": rng.integers(5, 500, 8),
+        "time": rng.uniform(1, 30, 8),
+        "return": rng.normal(size=8),
+        "line_steps": np.zeros(8),
+    }
     s = summarize_evaluation(per_task, goals=((1.0, 1.0), (2.0, 2.0)))
     solved = success > 0.5
     assert s["energy_mean"] == pytest.approx(np.mean(per_task["steps"][solved]))
@@ -319,8 +397,17 @@ def test_evaluation_summary_counts_energy_and_time_over_solved_tasks_only():
 
 def test_learns_an_easy_variant():
     """A goal just outside the start pocket, round the corner: SAC must solve it from scratch."""
-    config = Config(algo="sac", dynamics="kinematic", num_envs=16, updates_per_iteration=2, hidden_sizes=(64, 64),
-                    batch_size=128, random_steps=1000, chunk_iterations=200, max_episode_steps=100)
+    config = Config(
+        algo="sac",
+        dynamics="kinematic",
+        num_envs=16,
+        updates_per_iteration=2,
+        hidden_sizes=(64, 64),
+        batch_size=128,
+        random_steps=1000,
+        chunk_iterations=200,
+        max_episode_steps=100,
+    )
     env = LimoEnv(env_config(config, goals=((0.25, 0.0),)))
     learner = make_learner(config, env)
     hp = HParams.from_config(config)
@@ -350,8 +437,13 @@ def test_relabeled_task_reward_with_the_true_goal_reproduces_the_env_reward():
         p0 = state.pipeline_state.pose
         p1 = nxt.info["final_obs"][:, 0:2] * 1.5
         m = nxt.metrics
-        reward, terminated, progress = relabel(jnp.stack([p0.x, p0.y], -1), p1, state.pipeline_state.goal_index,
-                                            m["out_of_map"] > 0, jnp.maximum(m["in_region"], m["crossed_line"]) > 0)
+        reward, terminated, progress = relabel(
+            jnp.stack([p0.x, p0.y], -1),
+            p1,
+            state.pipeline_state.goal_index,
+            m["out_of_map"] > 0,
+            jnp.maximum(m["in_region"], m["crossed_line"]) > 0,
+        )
         np.testing.assert_allclose(np.asarray(reward), np.asarray(nxt.reward), atol=1e-4)
         np.testing.assert_allclose(np.asarray(progress), np.asarray(m["progress"]), atol=1e-5)
         np.testing.assert_array_equal(np.asarray(terminated), np.asarray(nxt.info["terminated"]) > 0)
@@ -378,10 +470,28 @@ def test_a_stop_signal_saves_the_run_like_ctrl_c(tmp_path, signum):
     by SIGTERM or SIGINT writes its checkpoint and policy and exits with 130."""
     run_dir = tmp_path / "run"
     flags = [f"--{k.replace('_', '-')}={v}" for k, v in TINY.items() if k != "hidden_sizes"]
-    command = [sys.executable, "-m", "train", "train", "--algo", "sac", "--hidden-sizes", "32 32",
-               "--steps", "100000000", "--run-dir", str(run_dir), *flags]
-    process = subprocess.Popen(command, cwd=Path(__file__).parents[1], stdout=subprocess.PIPE,
-                               stderr=subprocess.STDOUT, preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
+    command = [
+        sys.executable,
+        "-m",
+        "train",
+        "train",
+        "--algo",
+        "sac",
+        "--hidden-sizes",
+        "32 32",
+        "--steps",
+        "100000000",
+        "--run-dir",
+        str(run_dir),
+        *flags,
+    ]
+    process = subprocess.Popen(
+        command,
+        cwd=Path(__file__).parents[1],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN),
+    )
     try:
         deadline = time.monotonic() + 240
         while not (run_dir / "metrics.jsonl").exists() or not (run_dir / "metrics.jsonl").read_text().strip():

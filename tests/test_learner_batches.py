@@ -16,9 +16,19 @@ from vtsrl import checkpoint
 from vtsrl.config import PRESETS, Config, HParams, preset_config
 from vtsrl.learner import make_learner
 
-SMALL = dict(dynamics="kinematic", num_envs=8, updates_per_iteration=1, hidden_sizes=(16, 16), batch_size=64,
-             random_steps=160, chunk_iterations=10, max_episode_steps=60, demo_tasks_per_goal=2,
-             distance="euclidean", geodesic_clearance=0.0)
+SMALL = dict(
+    dynamics="kinematic",
+    num_envs=8,
+    updates_per_iteration=1,
+    hidden_sizes=(16, 16),
+    batch_size=64,
+    random_steps=160,
+    chunk_iterations=10,
+    max_episode_steps=60,
+    demo_tasks_per_goal=2,
+    distance="euclidean",
+    geodesic_clearance=0.0,
+)
 
 
 def _warm(config):
@@ -54,7 +64,9 @@ def test_half_of_each_batch_comes_from_the_demonstrations(moseac):
     half = learner.config.batch_size // 2
     assert _rows_in(jax.tree.map(lambda x: x[half:], batch), demos).all()
     assert _rows_in(jax.tree.map(lambda x: x[:half], batch), online).all()
-    assert not _rows_in(jax.tree.map(lambda x: x[:half], batch), demos).any()  # random warmup never drives the planner's path
+    assert not _rows_in(
+        jax.tree.map(lambda x: x[:half], batch), demos
+    ).any()  # random warmup never drives the planner's path
     assert (demos.terminal > 0).sum() >= 12  # most of the 2 drives per goal clean, one terminal row each
 
 
@@ -85,8 +97,12 @@ def test_seac_reward_and_the_collected_reward_of_the_replay():
     np.testing.assert_allclose(rows.reward, expected, rtol=1e-5, atol=1e-4)
     assert np.abs(rows.progress).max() > 0.01
     batch = _np(jax.jit(learner.draw_batch)(state, jax.random.PRNGKey(7), hp))
-    np.testing.assert_allclose(batch.reward, 3.0 * batch.task_reward - 0.1 - 0.11 * batch.duration
-                               + 50.0 * batch.progress, rtol=1e-5, atol=1e-4)
+    np.testing.assert_allclose(
+        batch.reward,
+        3.0 * batch.task_reward - 0.1 - 0.11 * batch.duration + 50.0 * batch.progress,
+        rtol=1e-5,
+        atol=1e-4,
+    )
 
 
 def test_relabeled_rows_carry_the_new_goal_and_its_reward():
@@ -121,16 +137,31 @@ def test_the_previous_default_is_a_preset_and_its_checkpoints_are_refused(tmp_pa
     no demonstrations); a checkpoint written by that default, whose config lacks the new fields, is
     refused on resume by the config hash, naming the fields that differ."""
     old = preset_config("shortcut")
-    assert (old.line_crossing, old.line_check, old.demo_fraction, old.critic_layer_norm) == ("continue", "chord", 0.0, False)
+    assert (old.line_crossing, old.line_check, old.demo_fraction, old.critic_layer_norm) == (
+        "continue",
+        "chord",
+        0.0,
+        False,
+    )
     assert preset_config("paper").line_crossing == "continue" and "shortcut" in PRESETS
-    new_fields = {"line_check", "demo_fraction", "demo_tasks_per_goal", "demo_explore_share", "demonstrations",
-                  "critic_layer_norm", "discount"}
+    new_fields = {
+        "line_check",
+        "demo_fraction",
+        "demo_tasks_per_goal",
+        "demo_explore_share",
+        "demonstrations",
+        "critic_layer_norm",
+        "discount",
+    }
     written = {k: v for k, v in old.to_dict().items() if k not in new_fields}
     ignored = {"total_steps", "eval_every_chunks", "checkpoint_every_chunks", "devices"}
     payload = {k: v for k, v in written.items() if k not in ignored and not (k == "actor_critics" and v == "updated")}
     old_hash = hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:16]
-    (tmp_path / checkpoint.MANIFEST).write_text(json.dumps(
-        {"version": checkpoint.__version__, "static_hash": old_hash, "config": written, "step": 1, "devices": 1}))
+    (tmp_path / checkpoint.MANIFEST).write_text(
+        json.dumps(
+            {"version": checkpoint.__version__, "static_hash": old_hash, "config": written, "step": 1, "devices": 1}
+        )
+    )
     with pytest.raises(checkpoint.CheckpointMismatch, match="critic_layer_norm"):
         checkpoint.check_compatible(tmp_path, Config())
     with pytest.raises(checkpoint.CheckpointMismatch, match="fields that differ"):
@@ -158,16 +189,27 @@ def test_per_second_discount_is_gamma_to_the_duration():
     rows = 4
     k = jax.random.split(jax.random.PRNGKey(2), 3)
     duration = jnp.asarray([0.02, 0.1, 0.3, 0.5])
-    batch = Transition(obs=jax.random.normal(k[0], (rows, 49)), action=jax.random.uniform(k[1], (rows, 3), minval=-1),
-                       reward=jnp.ones(rows), task_reward=jnp.zeros(rows), duration=duration,
-                       next_obs=jax.random.normal(k[2], (rows, 49)), terminal=jnp.zeros(rows), out_of_map=jnp.zeros(rows),
-                       on_line=jnp.zeros(rows), progress=jnp.zeros(rows), charge=jnp.zeros(rows))
+    batch = Transition(
+        obs=jax.random.normal(k[0], (rows, 49)),
+        action=jax.random.uniform(k[1], (rows, 3), minval=-1),
+        reward=jnp.ones(rows),
+        task_reward=jnp.zeros(rows),
+        duration=duration,
+        next_obs=jax.random.normal(k[2], (rows, 49)),
+        terminal=jnp.zeros(rows),
+        out_of_map=jnp.zeros(rows),
+        on_line=jnp.zeros(rows),
+        progress=jnp.zeros(rows),
+        charge=jnp.zeros(rows),
+    )
     key = jax.random.PRNGKey(3)
     loss, _ = critic_loss(state.critic_params, sac, state, batch, key, hp.gamma)
     mean, log_std = sac.actor.apply(state.actor_params, batch.next_obs)
     a, logp = sample_action(key, mean, log_std)
-    soft = np.asarray(jnp.min(sac.critic.apply(state.target_critic_params, batch.next_obs, a), -1)
-                      - jnp.exp(state.log_alpha) * logp, np.float64)
+    soft = np.asarray(
+        jnp.min(sac.critic.apply(state.target_critic_params, batch.next_obs, a), -1) - jnp.exp(state.log_alpha) * logp,
+        np.float64,
+    )
     target = 1.0 + 0.8 ** np.asarray(duration, np.float64) * soft
     q = np.asarray(sac.critic.apply(state.critic_params, batch.obs, batch.action), np.float64)
     assert float(loss) == pytest.approx(0.5 * np.mean(np.sum((q - target[:, None]) ** 2, axis=1)), rel=1e-4)
@@ -185,14 +227,18 @@ def test_moseac_goal_reward_with_and_without_the_duration_factor(goal_reward):
     from vtsrl.scheduler import init_scheduler
 
     config = Config(algo="moseac", goal_reward=goal_reward, progress_shaping=0.0)
-    scheduler = init_scheduler(4, config.k_update, jnp.float32(1.0)).replace(alpha_m=jnp.float32(2.0),
-                                                                           alpha_eps=jnp.float32(0.05))
+    scheduler = init_scheduler(4, config.k_update, jnp.float32(1.0)).replace(
+        alpha_m=jnp.float32(2.0), alpha_eps=jnp.float32(0.05)
+    )
     task_reward = jnp.asarray([500.0, 500.0, -30.0, 0.0])
     charge = jnp.asarray([0.0, 0.0, -30.0, 0.0])
     terminal = jnp.asarray([1.0, 1.0, 1.0, 0.0])
     duration = jnp.asarray([0.02, 0.5, 0.5, 0.1])
-    got = np.asarray(learner_reward(config, task_reward, jnp.zeros(4), charge, duration, scheduler,
-                                    HParams.from_config(config), terminal))
+    got = np.asarray(
+        learner_reward(
+            config, task_reward, jnp.zeros(4), charge, duration, scheduler, HParams.from_config(config), terminal
+        )
+    )
     goal = [1000.0, 1000.0] if goal_reward == "unscaled" else [1000.0, 1000.0 * 0.02 / 0.5]
     np.testing.assert_allclose(got, np.array(goal + [2.0 * -30.0 * 0.02 / 0.5, 0.0]) - 0.05, rtol=1e-6)
     with pytest.raises(ValueError, match="goal_reward"):

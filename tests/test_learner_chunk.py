@@ -20,10 +20,26 @@ from vtsrl.learner import make_learner
 N, T, MAX_STEPS = 8, 12, 5
 G = 2  # updates per iteration
 # small and plain (no LayerNorm, Euclidean distance): the two chunks' compiles are most of the time
-CONFIG = Config(algo="moseac", dynamics="kinematic", demo_fraction=0.0, relabel_fraction=0.0, num_envs=N,
-                batch_size=16, random_steps=16, hidden_sizes=(8,), critic_layer_norm=False, updates_per_iteration=G,
-                max_episode_steps=MAX_STEPS, chunk_iterations=2, k_update=4, progress="delta", distance="euclidean",
-                geodesic_clearance=0.0, random_start_fraction=1.0, buffer_capacity=204)
+CONFIG = Config(
+    algo="moseac",
+    dynamics="kinematic",
+    demo_fraction=0.0,
+    relabel_fraction=0.0,
+    num_envs=N,
+    batch_size=16,
+    random_steps=16,
+    hidden_sizes=(8,),
+    critic_layer_norm=False,
+    updates_per_iteration=G,
+    max_episode_steps=MAX_STEPS,
+    chunk_iterations=2,
+    k_update=4,
+    progress="delta",
+    distance="euclidean",
+    geodesic_clearance=0.0,
+    random_start_fraction=1.0,
+    buffer_capacity=204,
+)
 PINNED = np.array([0.5, -0.3, 0.8])  # the pinned actor's deterministic action
 
 
@@ -64,12 +80,19 @@ def test_the_chunks_sums_and_the_episode_trackers_match_the_rows_it_wrote(chunk)
     success = (rows.terminal > 0) & (rows.charge == 0)
     assert done.sum() >= N and success.any() and (rows.on_line > 0).any()  # the checks below have teeth
     expected = {
-        "episodes": done.sum(), "successes": success.sum(),
+        "episodes": done.sum(),
+        "successes": success.sum(),
         "clean_successes": (success & (running["lines"] == 0)).sum(),
-        "episode_task_return": running["ret"][done].sum(), "episode_steps": running["steps"][done].sum(),
-        "episode_time": running["time"][done].sum(), "out_of_map": rows.out_of_map.sum(),
-        "line_steps": rows.on_line.sum(), "task_reward": rows.task_reward.sum(), "shaped_reward": rows.reward.sum(),
-        "duration": rows.duration.sum(), "iterations": T}
+        "episode_task_return": running["ret"][done].sum(),
+        "episode_steps": running["steps"][done].sum(),
+        "episode_time": running["time"][done].sum(),
+        "out_of_map": rows.out_of_map.sum(),
+        "line_steps": rows.on_line.sum(),
+        "task_reward": rows.task_reward.sum(),
+        "shaped_reward": rows.reward.sum(),
+        "duration": rows.duration.sum(),
+        "iterations": T,
+    }
     for key, value in expected.items():
         assert float(m[key]) == pytest.approx(float(value), rel=1e-5, abs=1e-3), key
     for key in ("critic_loss", "actor_loss", "alpha_loss", "q_mean", "entropy", "alpha"):
@@ -91,14 +114,18 @@ def test_a_learning_chunk_acts_from_the_actor_and_counts_its_updates(chunk):
     mlp = params["params"]["MLP_0"]
     last = max((k for k in mlp if k.startswith("Dense_")), key=lambda k: int(k.split("_")[1]))
     # mean = arctanh(PINNED), raw log_std -3 (std ~ 0.007): the sampled action is PINNED within ~0.02
-    mlp[last] = {"kernel": jnp.zeros_like(mlp[last]["kernel"]),
-                 "bias": jnp.asarray(np.r_[np.arctanh(PINNED), [-3.0] * 3], jnp.float32)}
+    mlp[last] = {
+        "kernel": jnp.zeros_like(mlp[last]["kernel"]),
+        "bias": jnp.asarray(np.r_[np.arctanh(PINNED), [-3.0] * 3], jnp.float32),
+    }
     before = state.replace(sac=state.sac.replace(actor_params=params))
     after, m = jax.jit(partial(learner.run_chunk, learn=True))(before, hp)
-    actions = np.asarray(after.replay.data.action[T * N:(T + 2) * N])
+    actions = np.asarray(after.replay.data.action[T * N : (T + 2) * N])
     np.testing.assert_allclose(actions, np.broadcast_to(PINNED, actions.shape), atol=0.05)
     assert (int(after.iteration), int(after.updates)) == (T + 2, 2 * G)
     assert all(np.isfinite(float(m[k])) and float(m[k]) != 0.0 for k in ("critic_loss", "q_mean", "alpha"))
-    moved = [float(jnp.abs(a - b).max()) for a, b in zip(jax.tree.leaves(after.sac.critic_params),
-                                                         jax.tree.leaves(before.sac.critic_params))]
+    moved = [
+        float(jnp.abs(a - b).max())
+        for a, b in zip(jax.tree.leaves(after.sac.critic_params), jax.tree.leaves(before.sac.critic_params))
+    ]
     assert max(moved) > 0

@@ -100,18 +100,21 @@ def test_a_demonstrations_file_is_loaded_for_the_learners_env(tmp_path):
     """demo_fraction > 0 with a file: its rows (two hand-made ones here), checked to fit the env.
     Catches the file ignored (the planner run instead) and the env not passed to the check."""
     env = LimoEnv(dynamics="kinematic")
-    rows = Transition(**{n: np.arange(2, dtype=np.float32) + i for i, n in enumerate(SCALARS)},
-                      obs=np.full((2, env.observation_size), 0.25, np.float32),
-                      action=np.full((2, env.action_size), -0.5, np.float32),
-                      next_obs=np.full((2, env.observation_size), 0.75, np.float32))
+    rows = Transition(
+        **{n: np.arange(2, dtype=np.float32) + i for i, n in enumerate(SCALARS)},
+        obs=np.full((2, env.observation_size), 0.25, np.float32),
+        action=np.full((2, env.action_size), -0.5, np.float32),
+        next_obs=np.full((2, env.observation_size), 0.75, np.float32),
+    )
     path = tmp_path / "demos.npz"
     demonstrations.save(path, rows, env)
     got = demonstration_rows(Config(demo_fraction=0.25, demonstrations=str(path), demo_tasks_per_goal=1), env)
     np.testing.assert_array_equal(got.obs, rows.obs)
     np.testing.assert_array_equal(got.charge, [7.0, 8.0])
     with pytest.raises(demonstrations.DemonstrationError, match="'action_size'"):
-        demonstration_rows(Config(demo_fraction=0.25, demonstrations=str(path)), LimoEnv(dynamics="kinematic",
-                                                                                       fixed_duration=0.05))
+        demonstration_rows(
+            Config(demo_fraction=0.25, demonstrations=str(path)), LimoEnv(dynamics="kinematic", fixed_duration=0.05)
+        )
 
 
 def test_without_a_file_the_planner_generates_the_rows_with_the_configs_seed_and_counts(monkeypatch):
@@ -131,20 +134,37 @@ def test_without_a_file_the_planner_generates_the_rows_with_the_configs_seed_and
     one = jax.tree.map(lambda x: np.ones((1,) + np.shape(x), np.float32), learner._example_row(env))
     answer["rows"] = one
     assert demonstration_rows(config, env) is one
-    (got_env, key, tasks, share), = calls
+    ((got_env, key, tasks, share),) = calls
     assert got_env is env and (tasks, share) == (3, 0.25)
     np.testing.assert_array_equal(np.asarray(key), np.asarray(demonstrations.seed_key(7)))
     assert not np.array_equal(np.asarray(key), np.asarray(demonstrations.seed_key(8)))
     answer["rows"] = jax.tree.map(lambda x: x[:0], one)
-    with pytest.raises(ValueError, match="^the planner finished no demonstration cleanly in this env; set "
-                                         "demo_fraction to 0$"):
+    with pytest.raises(
+        ValueError, match="^the planner finished no demonstration cleanly in this env; set demo_fraction to 0$"
+    ):
         demonstration_rows(config, env)
 
 
-CHUNK = {"episodes": 4.0, "successes": 3.0, "clean_successes": 2.0, "episode_task_return": 100.0,
-         "episode_steps": 60.0, "episode_time": 9.0, "out_of_map": 1.0, "line_steps": 5.0, "task_reward": 40.0,
-         "shaped_reward": -20.0, "duration": 16.0, "iterations": 10.0, "critic_loss": 1.5, "actor_loss": -2.5,
-         "alpha_loss": 0.25, "q_mean": 7.0, "entropy": -1.0, "alpha": 0.1}
+CHUNK = {
+    "episodes": 4.0,
+    "successes": 3.0,
+    "clean_successes": 2.0,
+    "episode_task_return": 100.0,
+    "episode_steps": 60.0,
+    "episode_time": 9.0,
+    "out_of_map": 1.0,
+    "line_steps": 5.0,
+    "task_reward": 40.0,
+    "shaped_reward": -20.0,
+    "duration": 16.0,
+    "iterations": 10.0,
+    "critic_loss": 1.5,
+    "actor_loss": -2.5,
+    "alpha_loss": 0.25,
+    "q_mean": 7.0,
+    "entropy": -1.0,
+    "alpha": 0.1,
+}
 
 
 def test_the_chunk_summary_divides_episode_sums_by_episodes_and_step_sums_by_env_steps():
@@ -153,19 +173,37 @@ def test_the_chunk_summary_divides_episode_sums_by_episodes_and_step_sums_by_env
     Catches any entry renamed or read from the wrong sum, a multiplication for a division, the
     episode count's floor made 2, and the NaN rule dropped or always taken."""
     got = summarize_chunk(CHUNK, num_envs=8)
-    expected = {"episodes": 4.0, "train_clean_success": 0.5, "train_success": 0.75, "train_return": 25.0,
-                "train_episode_steps": 15.0, "mean_duration": 0.2, "mean_task_reward": 0.5, "mean_shaped_reward": -0.25,
-                "line_step_fraction": 5 / 80, "critic_loss": 1.5, "actor_loss": -2.5, "alpha_loss": 0.25, "q_mean": 7.0,
-                "entropy": -1.0, "alpha": 0.1}
+    expected = {
+        "episodes": 4.0,
+        "train_clean_success": 0.5,
+        "train_success": 0.75,
+        "train_return": 25.0,
+        "train_episode_steps": 15.0,
+        "mean_duration": 0.2,
+        "mean_task_reward": 0.5,
+        "mean_shaped_reward": -0.25,
+        "line_step_fraction": 5 / 80,
+        "critic_loss": 1.5,
+        "actor_loss": -2.5,
+        "alpha_loss": 0.25,
+        "q_mean": 7.0,
+        "entropy": -1.0,
+        "alpha": 0.1,
+    }
     assert list(got) == list(expected)
     for key, value in expected.items():
         assert got[key] == pytest.approx(value), key
     one = summarize_chunk({**CHUNK, "episodes": 1.0, "successes": 1.0, "clean_successes": 0.0}, num_envs=8)
-    assert (one["train_success"], one["train_clean_success"], one["train_return"], one["train_episode_steps"]) == \
-        (1.0, 0.0, 100.0, 60.0)
+    assert (one["train_success"], one["train_clean_success"], one["train_return"], one["train_episode_steps"]) == (
+        1.0,
+        0.0,
+        100.0,
+        60.0,
+    )
     none = summarize_chunk({**CHUNK, "episodes": 0.0}, num_envs=8)
-    assert all(math.isnan(none[k]) for k in ("train_clean_success", "train_success", "train_return",
-                                             "train_episode_steps"))
+    assert all(
+        math.isnan(none[k]) for k in ("train_clean_success", "train_success", "train_return", "train_episode_steps")
+    )
     assert none["mean_duration"] == pytest.approx(0.2) and none["episodes"] == 0.0
 
 
@@ -174,8 +212,15 @@ def test_warmup_and_total_iterations_cover_the_steps_in_whole_chunks():
     total steps are 37 iterations, 33 after warmup, in 4 chunks of 10: 44 in all; 8 steps need no
     chunk after warmup. A 3-action env for SAC (2 actions) is refused. Catches the warmup's terms
     or rounding changed, the chunk count's rounding, and the action-size check dropped."""
-    tiny = dict(dynamics="kinematic", demo_fraction=0.0, num_envs=8, batch_size=32, random_steps=20,
-                chunk_iterations=10, hidden_sizes=(8,))
+    tiny = dict(
+        dynamics="kinematic",
+        demo_fraction=0.0,
+        num_envs=8,
+        batch_size=32,
+        random_steps=20,
+        chunk_iterations=10,
+        hidden_sizes=(8,),
+    )
     built = make_learner(Config(algo="moseac", total_steps=296, **tiny))
     assert (built.warmup_iterations, built.total_iterations, built.devices, built.mesh) == (4, 44, 1, None)
     assert make_learner(Config(algo="moseac", total_steps=8, **tiny)).total_iterations == 4

@@ -29,8 +29,18 @@ def test_a_variable_rate_learner_solves_an_easy_variant(algo):
     tasks in one of the last three evaluations. Catches a reward that no longer pays for reaching
     the goal (its sign or its duration factor turned), and an update that does not learn (the
     critic target or the actor's gradient broken): either leaves the success near 0."""
-    config = Config(algo=algo, dynamics="kinematic", num_envs=16, updates_per_iteration=2, hidden_sizes=(64, 64),
-                    batch_size=128, random_steps=1000, chunk_iterations=200, max_episode_steps=100, **NO_DEMOS)
+    config = Config(
+        algo=algo,
+        dynamics="kinematic",
+        num_envs=16,
+        updates_per_iteration=2,
+        hidden_sizes=(64, 64),
+        batch_size=128,
+        random_steps=1000,
+        chunk_iterations=200,
+        max_episode_steps=100,
+        **NO_DEMOS,
+    )
     env = LimoEnv(env_config(config, goals=((0.25, 0.0),)))
     learner = make_learner(config, env)
     hp = HParams.from_config(config)

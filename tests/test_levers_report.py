@@ -11,8 +11,15 @@ def _run(folder, evaluations):
     rows = []
     for steps, clean, worst in evaluations:
         rows.append({"iteration": steps // 16, "env_steps": steps - 2000})  # a chunk row between evaluations
-        rows.append({"iteration": steps // 16, "env_steps": steps, "eval_clean_success": clean,
-                     "eval_clean_min_goal_success": worst, "eval_energy": 5.0})
+        rows.append(
+            {
+                "iteration": steps // 16,
+                "env_steps": steps,
+                "eval_clean_success": clean,
+                "eval_clean_min_goal_success": worst,
+                "eval_energy": 5.0,
+            }
+        )
     (folder / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
 
 

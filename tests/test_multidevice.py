@@ -30,10 +30,25 @@ NUM_DEVICES = 2
 # warmup 8 iterations (random_steps / num_envs) + 2 chunks of 5
 # LayerNorm off: XLA's CPU reductions in it round differently in a process that splits the host
 # into 2 devices, so the devices = 1 run could not be compared with the plain one bit for bit.
-CONFIG = dict(algo="moseac", dynamics="kinematic", num_envs=4, updates_per_iteration=1, hidden_sizes=(32, 32),
-              batch_size=32, buffer_capacity=256, random_steps=32, chunk_iterations=5, max_episode_steps=20,
-              k_update=4, eval_tasks=4, eval_every_chunks=10, checkpoint_every_chunks=10, total_steps=4 * 18,
-              demo_tasks_per_goal=2, critic_layer_norm=False)
+CONFIG = dict(
+    algo="moseac",
+    dynamics="kinematic",
+    num_envs=4,
+    updates_per_iteration=1,
+    hidden_sizes=(32, 32),
+    batch_size=32,
+    buffer_capacity=256,
+    random_steps=32,
+    chunk_iterations=5,
+    max_episode_steps=20,
+    k_update=4,
+    eval_tasks=4,
+    eval_every_chunks=10,
+    checkpoint_every_chunks=10,
+    total_steps=4 * 18,
+    demo_tasks_per_goal=2,
+    critic_layer_norm=False,
+)
 WARMUP, ITERATIONS = 8, 18
 
 
@@ -72,21 +87,34 @@ def child(out: Path) -> None:
     filled = [int(np.sum(np.asarray(s.data) > 0)) for s in replay.duration.addressable_shards]
     report = {
         "devices": len(state.env_state.obs.sharding.device_set),
-        "env_sharding": list(state.env_state.obs.sharding.spec), "replay_sharding": list(replay.obs.sharding.spec),
-        "identical": {name: _shards_identical(tree) for name, tree in (
-            ("actor", state.sac.actor_params), ("critic", state.sac.critic_params),
-            ("target_critic", state.sac.target_critic_params), ("log_alpha", state.sac.log_alpha),
-            ("optimizers", (state.sac.actor_opt, state.sac.critic_opt, state.sac.alpha_opt)),
-            ("scheduler", state.scheduler), ("counters", (state.key, state.iteration, state.updates)))},
-        "iteration": int(state.iteration), "updates": int(state.updates), "filled_rows_per_device": filled,
-        "rows": rows, "eval_tasks": result.evaluation["tasks"],
+        "env_sharding": list(state.env_state.obs.sharding.spec),
+        "replay_sharding": list(replay.obs.sharding.spec),
+        "identical": {
+            name: _shards_identical(tree)
+            for name, tree in (
+                ("actor", state.sac.actor_params),
+                ("critic", state.sac.critic_params),
+                ("target_critic", state.sac.target_critic_params),
+                ("log_alpha", state.sac.log_alpha),
+                ("optimizers", (state.sac.actor_opt, state.sac.critic_opt, state.sac.alpha_opt)),
+                ("scheduler", state.scheduler),
+                ("counters", (state.key, state.iteration, state.updates)),
+            )
+        },
+        "iteration": int(state.iteration),
+        "updates": int(state.updates),
+        "filled_rows_per_device": filled,
+        "rows": rows,
+        "eval_tasks": result.evaluation["tasks"],
     }
     # the saved carry restores exactly, with its sharding; another device count is refused
     restored, _ = checkpoint.restore(out / "run" / "checkpoints", state, config, devices=NUM_DEVICES)
-    report["restored_equal"] = all(np.array_equal(np.asarray(a), np.asarray(b))
-                                   for a, b in zip(jax.tree.leaves(state), jax.tree.leaves(restored)))
-    report["restored_sharding"] = all(a.sharding == b.sharding
-                                      for a, b in zip(jax.tree.leaves(state), jax.tree.leaves(restored)))
+    report["restored_equal"] = all(
+        np.array_equal(np.asarray(a), np.asarray(b)) for a, b in zip(jax.tree.leaves(state), jax.tree.leaves(restored))
+    )
+    report["restored_sharding"] = all(
+        a.sharding == b.sharding for a, b in zip(jax.tree.leaves(state), jax.tree.leaves(restored))
+    )
     try:
         checkpoint.check_compatible(out / "run" / "checkpoints", config, devices=1)
         report["other_count_refused"] = ""
@@ -97,11 +125,19 @@ def child(out: Path) -> None:
     np.savez(out / "one_device.npz", *[np.asarray(x) for x in jax.tree.leaves(one)])
     # the replay of the 2-device run in one device's row order (iteration-major, envs in order)
     per_device = config.num_envs // NUM_DEVICES
-    np.savez(out / "two_device_replay.npz", **{
-        name: np.concatenate([np.asarray(s.data).reshape((-1, per_device) + s.data.shape[1:])
-                              for s in getattr(replay, name).addressable_shards], axis=1).reshape(
-            (-1,) + getattr(replay, name).shape[1:])
-        for name in ("obs", "action", "reward", "task_reward", "duration", "next_obs", "terminal")})
+    np.savez(
+        out / "two_device_replay.npz",
+        **{
+            name: np.concatenate(
+                [
+                    np.asarray(s.data).reshape((-1, per_device) + s.data.shape[1:])
+                    for s in getattr(replay, name).addressable_shards
+                ],
+                axis=1,
+            ).reshape((-1,) + getattr(replay, name).shape[1:])
+            for name in ("obs", "action", "reward", "task_reward", "duration", "next_obs", "terminal")
+        },
+    )
     (out / "report.json").write_text(json.dumps(report))
 
 
@@ -109,11 +145,19 @@ def test_two_devices_match_and_devices_1_is_the_plain_program(tmp_path):
     env = dict(os.environ)
     # XLA's CPU collectives abort when one device reaches a rendezvous over 40 s (the default)
     # after another: on a loaded machine a starved device thread can, so the limit is raised.
-    env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "") + f" --xla_force_host_platform_device_count={NUM_DEVICES}"
-                        " --xla_cpu_collective_call_terminate_timeout_seconds=900").strip()
+    env["XLA_FLAGS"] = (
+        env.get("XLA_FLAGS", "") + f" --xla_force_host_platform_device_count={NUM_DEVICES}"
+        " --xla_cpu_collective_call_terminate_timeout_seconds=900"
+    ).strip()
     env["PYTHONPATH"] = os.pathsep.join([str(ROOT)] + ([env["PYTHONPATH"]] if env.get("PYTHONPATH") else []))
-    proc = subprocess.Popen([sys.executable, __file__, str(tmp_path)], env=env, cwd=ROOT,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [sys.executable, __file__, str(tmp_path)],
+        env=env,
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         plain = _direct_run(Config(**CONFIG, devices=1))  # in this one-device process, meanwhile
         stdout, stderr = proc.communicate(timeout=600)
@@ -127,13 +171,27 @@ def test_two_devices_match_and_devices_1_is_the_plain_program(tmp_path):
     assert report["env_sharding"] == report["replay_sharding"] == ["devices"]  # split over envs / rows
     assert all(report["identical"].values()), report["identical"]
     # every env of both devices stepped every iteration, and each step reached its device's replay
-    assert report["iteration"] == ITERATIONS and report["updates"] == (ITERATIONS - WARMUP) * CONFIG["updates_per_iteration"]
+    assert (
+        report["iteration"] == ITERATIONS
+        and report["updates"] == (ITERATIONS - WARMUP) * CONFIG["updates_per_iteration"]
+    )
     assert report["filled_rows_per_device"] == [ITERATIONS * CONFIG["num_envs"] // NUM_DEVICES] * NUM_DEVICES
     last = report["rows"][-1]
     assert last["env_steps"] == ITERATIONS * CONFIG["num_envs"] and report["eval_tasks"] == CONFIG["eval_tasks"]
     for row in report["rows"]:
-        assert all(math.isfinite(row[k]) for k in ("critic_loss", "actor_loss", "alpha_loss", "alpha", "q_mean",
-                                                   "entropy", "mean_task_reward", "alpha_m")), row
+        assert all(
+            math.isfinite(row[k])
+            for k in (
+                "critic_loss",
+                "actor_loss",
+                "alpha_loss",
+                "alpha",
+                "q_mean",
+                "entropy",
+                "mean_task_reward",
+                "alpha_m",
+            )
+        ), row
     assert report["restored_equal"] and report["restored_sharding"]
     assert "split over 2 device(s), this run has 1" in report["other_count_refused"]
 
@@ -148,8 +206,13 @@ def test_two_devices_match_and_devices_1_is_the_plain_program(tmp_path):
     rows = WARMUP * CONFIG["num_envs"]
     with np.load(tmp_path / "two_device_replay.npz") as two:
         for name in two.files:
-            np.testing.assert_allclose(two[name][:rows], np.asarray(getattr(plain.replay.data, name))[:rows],
-                                       rtol=1e-5, atol=1e-6, err_msg=name)
+            np.testing.assert_allclose(
+                two[name][:rows],
+                np.asarray(getattr(plain.replay.data, name))[:rows],
+                rtol=1e-5,
+                atol=1e-6,
+                err_msg=name,
+            )
 
 
 def test_device_count_is_validated():
@@ -185,12 +248,20 @@ def test_cli_initializes_jax_distributed_before_training(tmp_path, monkeypatch):
 
     calls = []
     monkeypatch.setattr(jax.distributed, "initialize", lambda **kw: calls.append(("initialize", kw)))
-    monkeypatch.setattr(vtsrl.trainer, "train", lambda config, **kw: calls.append(("train", config.devices)) or
-                        SimpleNamespace(evaluation=None, run_dir=kw["run_dir"], wall_seconds=0.0, interrupted=False))
+    monkeypatch.setattr(
+        vtsrl.trainer,
+        "train",
+        lambda config, **kw: (
+            calls.append(("train", config.devices))
+            or SimpleNamespace(evaluation=None, run_dir=kw["run_dir"], wall_seconds=0.0, interrupted=False)
+        ),
+    )
     argv = ["train", "--coordinator", "host0:1234", "--num-processes", "2", "--process-id", "1"]
     assert main(argv + ["--run-dir", str(tmp_path)]) == 0
-    assert calls == [("initialize", {"coordinator_address": "host0:1234", "num_processes": 2, "process_id": 1}),
-                     ("train", 0)]
+    assert calls == [
+        ("initialize", {"coordinator_address": "host0:1234", "num_processes": 2, "process_id": 1}),
+        ("train", 0),
+    ]
     assert main(argv) == 2  # no shared --run-dir: refused
     calls.clear()
     assert main(["train", "--run-dir", str(tmp_path), "--devices", "1"]) == 0  # one host: not called

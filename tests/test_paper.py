@@ -59,16 +59,25 @@ def test_shapiro_wilk_is_on_the_differences_and_paired_keeps_tasks_both_solved()
 
 
 def _fake_run(seed, success, steps, time, rate):
-    return (seed, {"clean_success_rate": rate, "clean_min_goal_success": 0.5,
-                   "per_task": {"success": success, "steps": steps, "time": time}}, "policies/x.npz", None)
+    return (
+        seed,
+        {
+            "clean_success_rate": rate,
+            "clean_min_goal_success": 0.5,
+            "per_task": {"success": success, "steps": steps, "time": time},
+        },
+        "policies/x.npz",
+        None,
+    )
 
 
 def test_tables_pool_seeds_and_pair_by_seed_and_task():
     rng = np.random.default_rng(3)
     arms = {}
     for arm, shift in (("moseac", 0.0), ("seac", 2.0)):
-        arms[arm] = [_fake_run(s, np.ones(10), rng.integers(5, 15, 10) + shift, rng.uniform(2, 6, 10), 1.0)
-                     for s in (0, 1)]
+        arms[arm] = [
+            _fake_run(s, np.ones(10), rng.integers(5, 15, 10) + shift, rng.uniform(2, 6, 10), 1.0) for s in (0, 1)
+        ]
     lines, data = report.tables(arms, run.LABELS)
     pooled_moseac = np.concatenate([r[1]["per_task"]["steps"] for r in arms["moseac"]])
     pooled_seac = np.concatenate([r[1]["per_task"]["steps"] for r in arms["seac"]])
@@ -82,9 +91,21 @@ def test_tables_pool_seeds_and_pair_by_seed_and_task():
 
 
 def test_tiny_moseac_sweep_gives_both_arms(tmp_path):
-    tiny = dict(dynamics="kinematic", num_envs=8, updates_per_iteration=1, hidden_sizes=(32, 32), batch_size=32,
-                random_steps=64, chunk_iterations=20, eval_tasks=16, eval_every_chunks=1, checkpoint_every_chunks=1,
-                k_update=4, max_episode_steps=60, total_steps=8 * 60)
+    tiny = dict(
+        dynamics="kinematic",
+        num_envs=8,
+        updates_per_iteration=1,
+        hidden_sizes=(32, 32),
+        batch_size=32,
+        random_steps=64,
+        chunk_iterations=20,
+        eval_tasks=16,
+        eval_every_chunks=1,
+        checkpoint_every_chunks=1,
+        k_update=4,
+        max_episode_steps=60,
+        total_steps=8 * 60,
+    )
     run.train_all("quick", tmp_path, only=["moseac"], extra=tiny, progress=False)
     arms = run.arm_runs(tmp_path)
     assert sorted(arms) == ["moseac", "moseac_no_alpha_max"]
@@ -100,24 +121,34 @@ def test_the_planner_stands_beside_the_learners_in_the_tables_unpaired():
     and descriptive tables, and left out of the paired tests (it has no seeds to pair by)."""
     from vtsrl.config import Config
 
-    config = {**Config(dynamics="kinematic", eval_tasks=16).to_dict(), "swept": "alpha_max", "values": [3.0],
-              "seeds": [0]}
+    config = {
+        **Config(dynamics="kinematic", eval_tasks=16).to_dict(),
+        "swept": "alpha_max",
+        "values": [3.0],
+        "seeds": [0],
+    }
     planners, labels, _ = report.planner_arms({"moseac": config})
     assert list(planners) == ["planner"]
-    (seed, evaluation, _, _), = planners["planner"]
+    ((seed, evaluation, _, _),) = planners["planner"]
     per_task = evaluation["per_task"]
-    clean = (np.asarray(per_task["plain_success"]) > 0) & (np.asarray(per_task["line_steps"]) == 0) & (
-        np.asarray(per_task["arc_line_steps"]) == 0)
+    clean = (
+        (np.asarray(per_task["plain_success"]) > 0)
+        & (np.asarray(per_task["line_steps"]) == 0)
+        & (np.asarray(per_task["arc_line_steps"]) == 0)
+    )
     np.testing.assert_array_equal(np.asarray(per_task["success"]) > 0, clean)
     assert len(per_task["success"]) == 16 and evaluation["clean_success_rate"] == pytest.approx(clean.mean())
     assert evaluation["clean_success_rate"] >= 0.9  # it knows the map: a broken score or judge fails here
     rng = np.random.default_rng(4)
-    arms = {"moseac": [_fake_run(s, np.ones(16), rng.integers(3, 9, 16), rng.uniform(1, 3, 16), 1.0) for s in (0, 1)],
-            **planners}
+    arms = {
+        "moseac": [_fake_run(s, np.ones(16), rng.integers(3, 9, 16), rng.uniform(1, 3, 16), 1.0) for s in (0, 1)],
+        **planners,
+    }
     lines, data = report.tables(arms, {**run.LABELS, **labels})
     assert data["descriptives"]["planner_energy"]["N"] == int(clean.sum())
     assert data["descriptives"]["planner_energy"]["mean"] == pytest.approx(
-        np.asarray(per_task["steps"], float)[clean].mean())
+        np.asarray(per_task["steps"], float)[clean].mean()
+    )
     assert not any("planner" in name for name in data["tests"])
     assert any(line.startswith("| map-aware planner (variable-time) |") for line in lines)
 
@@ -145,8 +176,17 @@ def test_per_goal_table_counts_clean_tasks_per_goal_over_seeds():
         goal_index = np.array([0, 0, 1, 1, 1])
         success = np.array([1, 0, 1, 1, 0]) if seed == 0 else np.array([1, 1, 0, 0, 0])
         steps = np.arange(5) + 10 * seed
-        runs.append((seed, {"per_goal": goals, "per_task": {"goal_index": goal_index, "success": success,
-                                                             "steps": steps, "time": steps / 4}}, None, None))
+        runs.append(
+            (
+                seed,
+                {
+                    "per_goal": goals,
+                    "per_task": {"goal_index": goal_index, "success": success, "steps": steps, "time": steps / 4},
+                },
+                None,
+                None,
+            )
+        )
     _, data = report.per_goal_table({"moseac": runs}, run.LABELS)
     g0, g1 = data["moseac"]["(1, 1)"], data["moseac"]["(2, 2)"]
     assert g0["tasks"] == 4 and g0["clean_success"] == pytest.approx(3 / 4)

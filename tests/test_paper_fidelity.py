@@ -14,8 +14,10 @@ from experiments.paper import compute, fidelity
 
 # DTW ---------------------------------------------------------------------------------------------
 
+
 def _dtw_recursive(a, b):
     """(total, path length) by the textbook recursion, same tie order (diagonal, up, left)."""
+
     @functools.cache
     def best(i, j):
         local = float(np.linalg.norm(a[i] - b[j]))
@@ -57,6 +59,7 @@ def test_dtw_refuses_bad_input_naming_it():
 
 
 # ATE and time matching --------------------------------------------------------------------------
+
 
 def _line(times, speed=0.5, offset=(0.0, 0.0)):
     times = np.asarray(times, float)
@@ -110,6 +113,7 @@ def test_bad_paths_are_refused_naming_the_field():
 
 # control errors ---------------------------------------------------------------------------------
 
+
 def test_control_errors_over_the_common_prefix_against_numpy():
     rng = np.random.default_rng(3)
     sim = [rng.normal(size=(5, 3)), rng.normal(size=(2, 3))]
@@ -125,6 +129,7 @@ def test_control_errors_over_the_common_prefix_against_numpy():
 
 
 # compute ----------------------------------------------------------------------------------------
+
 
 def test_actions_per_second_counts_solved_tasks_only():
     got = compute.actions_per_second(steps=[4, 10, 6], time_s=[2.0, 9.0, 1.0], success=[1, 0, 1])
@@ -178,9 +183,20 @@ def test_mean_sd_se_against_statistics():
 
 # end to end on a tiny run -----------------------------------------------------------------------
 
-TINY = {"dynamics": "kinematic", "demo_fraction": 0.0, "num_envs": 8, "updates_per_iteration": 1, "hidden_sizes": (32, 32),
-        "batch_size": 32, "random_steps": 64, "chunk_iterations": 20, "eval_tasks": 16, "eval_every_chunks": 100,
-        "checkpoint_every_chunks": 100, "max_episode_steps": 40}
+TINY = {
+    "dynamics": "kinematic",
+    "demo_fraction": 0.0,
+    "num_envs": 8,
+    "updates_per_iteration": 1,
+    "hidden_sizes": (32, 32),
+    "batch_size": 32,
+    "random_steps": 64,
+    "chunk_iterations": 20,
+    "eval_tasks": 16,
+    "eval_every_chunks": 100,
+    "checkpoint_every_chunks": 100,
+    "max_episode_steps": 40,
+}
 
 
 @pytest.fixture(scope="module")
@@ -199,15 +215,24 @@ def test_a_nominal_robot_reproduces_the_kinematic_env_and_the_default_robot_does
     from vtsrl.evaluation import task_set
 
     # no friction, an instant motor of gain 1, no dead time, no noise: V_new = V_target, the nominal model
-    nominal = RobotParams(base_friction=0.0, patches=(), motor_tau=1e-6, motor_gain=1.0, dead_time=0.0,
-                          position_noise=0.0, heading_noise=0.0, speed_noise=0.0)
+    nominal = RobotParams(
+        base_friction=0.0,
+        patches=(),
+        motor_tau=1e-6,
+        motor_gain=1.0,
+        dead_time=0.0,
+        position_noise=0.0,
+        heading_noise=0.0,
+        speed_noise=0.0,
+    )
     config, env, meta, act = fidelity.load_policy(tiny_run)
     keys, goals = task_set(config.eval_seed, 8, env.num_goals)
     # A smooth policy of small gain for the equivalence: a trained net can amplify the float32 vs
     # float64 rounding of the two simulators (1e-7 m a step) into millimetres over 40 closed-loop
     # steps, which says nothing about the robot model.
-    gentle = lambda obs: np.stack([0.3 * np.tanh(obs[:, 0]), 0.4 + 0.1 * np.tanh(obs[:, 1]),
-                                   0.3 * np.sin(obs[:, 5] * np.pi)], axis=1).astype(np.float32)
+    gentle = lambda obs: np.stack(
+        [0.3 * np.tanh(obs[:, 0]), 0.4 + 0.1 * np.tanh(obs[:, 1]), 0.3 * np.sin(obs[:, 5] * np.pi)], axis=1
+    ).astype(np.float32)
     sim = fidelity.drive_env(env, meta, gentle, keys, goals)
     same = fidelity.drive_robot(env, meta, gentle, keys, goals, robot=nominal)
     assert max(e["steps"] for e in sim) >= 5  # the drives are long enough to show a drift

@@ -50,13 +50,18 @@ def test_writes_land_at_the_pointer_along_rows_and_wrap():
     pointer moved backward or by division, the fill count subtracted or unbounded, the write at the
     wrong axis or position."""
     buffer = init_replay(Row(obs=jnp.zeros((3,)), count=jnp.zeros((), jnp.int32)), capacity=6)
-    expected = [([1, 2, 0, 0, 0, 0], 2, 2), ([1, 2, 3, 4, 0, 0], 4, 4), ([1, 2, 3, 4, 5, 6], 0, 6),
-                ([7, 8, 3, 4, 5, 6], 2, 6)]
+    expected = [
+        ([1, 2, 0, 0, 0, 0], 2, 2),
+        ([1, 2, 3, 4, 0, 0], 4, 4),
+        ([1, 2, 3, 4, 5, 6], 0, 6),
+        ([7, 8, 3, 4, 5, 6], 2, 6),
+    ]
     for (a, b), (count, insert_at, size) in zip(((1, 2), (3, 4), (5, 6), (7, 8)), expected):
         buffer = jax.jit(add_batch)(buffer, _rows([a, b]))
         np.testing.assert_array_equal(np.asarray(buffer.data.count), count)
-        np.testing.assert_array_equal(np.asarray(buffer.data.obs), np.stack([count, np.multiply(10, count),
-                                                                             np.multiply(100, count)], 1))
+        np.testing.assert_array_equal(
+            np.asarray(buffer.data.obs), np.stack([count, np.multiply(10, count), np.multiply(100, count)], 1)
+        )
         assert (int(buffer.insert_at), int(buffer.size)) == (insert_at, size)
         assert buffer.insert_at.dtype == jnp.int32 and buffer.size.dtype == jnp.int32
     assert buffer.data.count.dtype == jnp.int32

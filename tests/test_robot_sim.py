@@ -12,8 +12,13 @@ ROBOT = robot_sim.DEFAULT_ROBOT
 
 
 def _state(n, v=0.0, prev_cmd=0.0, x=0.0, y=0.0):
-    return {"x": np.full(n, x), "y": np.full(n, y), "theta": np.zeros(n), "v": np.full(n, v),
-            "prev_cmd": np.full(n, prev_cmd)}
+    return {
+        "x": np.full(n, x),
+        "y": np.full(n, y),
+        "theta": np.zeros(n),
+        "v": np.full(n, v),
+        "prev_cmd": np.full(n, prev_cmd),
+    }
 
 
 def test_friction_map_patches_and_soft_edges():
@@ -49,16 +54,22 @@ def test_response_depends_on_duration_and_dead_time():
     mu = ROBOT.friction(np.array([0.1]), np.array([0.1]))[0]
     assert abs(out["v"][-1] - (ROBOT.motor_gain - ROBOT.motor_tau * mu * GRAVITY)) < 1e-4  # steady state
     # Within the dead time the previous command still drives.
-    carried = robot_sim.robot_step(_state(1, prev_cmd=1.0, x=0.1, y=0.1), np.array([0.01]), np.array([0.0]),
-                                   np.zeros(1), ROBOT)["v"][0]
+    carried = robot_sim.robot_step(
+        _state(1, prev_cmd=1.0, x=0.1, y=0.1), np.array([0.01]), np.array([0.0]), np.zeros(1), ROBOT
+    )["v"][0]
     assert carried > 0.01
 
 
 def test_pose_is_the_ackermann_update_with_the_true_end_speed():
     rng = np.random.default_rng(0)
     n = 50
-    state = {"x": rng.uniform(-1, 1, n), "y": rng.uniform(-1, 1, n), "theta": rng.uniform(-3, 3, n),
-             "v": rng.uniform(-1, 1, n), "prev_cmd": rng.uniform(-1, 1, n)}
+    state = {
+        "x": rng.uniform(-1, 1, n),
+        "y": rng.uniform(-1, 1, n),
+        "theta": rng.uniform(-3, 3, n),
+        "v": rng.uniform(-1, 1, n),
+        "prev_cmd": rng.uniform(-1, 1, n),
+    }
     dt, cmd, delta = rng.uniform(0.02, 0.5, n), rng.uniform(-1, 1, n), rng.uniform(-1, 1, n)
     out = robot_sim.robot_step(state, dt, cmd, delta, ROBOT)
     theta = state["theta"] + out["v"] / WHEELBASE_M * np.tan(delta) * dt
@@ -82,7 +93,7 @@ def test_dataset_size_continuity_noise_and_gap_to_nominal():
     theta = row[:, 3] + v_end / WHEELBASE_M * np.tan(row[:, 6]) * row[:, 4]
     pred = row[:, :2] + (v_end * row[:, 4])[:, None] * np.stack([np.cos(theta), np.sin(theta)], 1)
     residual = np.linalg.norm(pred - data.next_pos[:-1][same], axis=1)
-    assert np.sqrt(np.mean(residual ** 2)) < 1.5e-3
+    assert np.sqrt(np.mean(residual**2)) < 1.5e-3
     # The nominal model (V_new = V_target) misses by centimetres.
     theta_n = row[:, 3] + row[:, 5] / WHEELBASE_M * np.tan(row[:, 6]) * row[:, 4]
     nominal = row[:, :2] + (row[:, 5] * row[:, 4])[:, None] * np.stack([np.cos(theta_n), np.sin(theta_n)], 1)
@@ -98,6 +109,9 @@ def test_tracking_noise_level_and_shifted_variant():
     diff = (a.inputs[:, :2] - b.inputs[:, :2]).ravel()
     assert 0.2e-3 < diff.std() < 0.5e-3
     shifted = robot_sim.SHIFTED_ROBOT
-    assert (shifted.motor_tau, shifted.motor_gain, shifted.dead_time) != (ROBOT.motor_tau, ROBOT.motor_gain,
-                                                                          ROBOT.dead_time)
+    assert (shifted.motor_tau, shifted.motor_gain, shifted.dead_time) != (
+        ROBOT.motor_tau,
+        ROBOT.motor_gain,
+        ROBOT.dead_time,
+    )
     assert math.isclose(ROBOT.position_noise, 0.0003)

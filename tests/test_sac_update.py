@@ -26,10 +26,13 @@ LOG_STD_MIN, LOG_STD_MAX = -5.0, 2.0  # the actor's log_std range (documented in
 def _batch(action_size, seed=0, **given):
     """A Transition of ROWS random rows; fields not given (or added later) are zeros per row."""
     k = jax.random.split(jax.random.PRNGKey(seed), 4)
-    rows = dict(obs=jax.random.normal(k[0], (ROWS, OBS)),
-                action=jax.random.uniform(k[1], (ROWS, action_size), minval=-1, maxval=1),
-                reward=jax.random.normal(k[2], (ROWS,)), next_obs=jax.random.normal(k[3], (ROWS, OBS)),
-                duration=jnp.full((ROWS,), 0.05))
+    rows = dict(
+        obs=jax.random.normal(k[0], (ROWS, OBS)),
+        action=jax.random.uniform(k[1], (ROWS, action_size), minval=-1, maxval=1),
+        reward=jax.random.normal(k[2], (ROWS,)),
+        next_obs=jax.random.normal(k[3], (ROWS, OBS)),
+        duration=jnp.full((ROWS,), 0.05),
+    )
     rows.update(given)
     for field in dataclasses.fields(Transition):
         rows.setdefault(field.name, jnp.zeros((ROWS,)))
@@ -45,8 +48,10 @@ def _pin_output(params, bias):
     params = jax.tree.map(lambda x: x, params)  # a copy
     for mlp in params["params"].values():
         last = _last_dense(mlp)
-        mlp[last] = {"kernel": jnp.zeros_like(mlp[last]["kernel"]),
-                     "bias": jnp.broadcast_to(jnp.asarray(bias, jnp.float32), mlp[last]["bias"].shape)}
+        mlp[last] = {
+            "kernel": jnp.zeros_like(mlp[last]["kernel"]),
+            "bias": jnp.broadcast_to(jnp.asarray(bias, jnp.float32), mlp[last]["bias"].shape),
+        }
     return params
 
 
@@ -56,8 +61,17 @@ def _raw_log_std(log_std):
 
 
 def _setup(tau=0.005, gamma=0.95, reward_scale=1.0, init_alpha=0.12, algo="sac", critic_lr=3e-4, **fields):
-    config = Config(algo=algo, hidden_sizes=(16, 16), batch_size=ROWS, tau=tau, gamma=gamma,
-                    reward_scale=reward_scale, init_alpha=init_alpha, critic_lr=critic_lr, **fields)
+    config = Config(
+        algo=algo,
+        hidden_sizes=(16, 16),
+        batch_size=ROWS,
+        tau=tau,
+        gamma=gamma,
+        reward_scale=reward_scale,
+        init_alpha=init_alpha,
+        critic_lr=critic_lr,
+        **fields,
+    )
     # one SAC per algo: the fields varied here are traced hyperparameters, so one program serves all
     sac, hp = _SACS.setdefault(algo, make_sac(config)), HParams.from_config(config)
     state = init_sac(sac, jax.random.PRNGKey(1), OBS, config.action_size, hp)
@@ -153,8 +167,10 @@ def test_sampled_log_prob_is_the_density_of_the_squashed_sample():
     a = np.asarray(action, np.float64)
     assert np.abs(a).max() < 0.999  # atanh stays accurate in float32
     u = np.arctanh(a)
-    expected = np.sum(stats.norm.logpdf(u, np.asarray(mean, np.float64), np.exp(np.asarray(log_std, np.float64)))
-                      - np.log(1 - a**2), axis=-1)
+    expected = np.sum(
+        stats.norm.logpdf(u, np.asarray(mean, np.float64), np.exp(np.asarray(log_std, np.float64))) - np.log(1 - a**2),
+        axis=-1,
+    )
     np.testing.assert_allclose(np.asarray(log_prob), expected, rtol=1e-3, atol=2e-3)
     # the samples are spread: a wrong point of evaluation could not agree by accident
     assert np.std(u - np.asarray(mean)) > 0.1

@@ -16,14 +16,35 @@ import pytest
 from train.sweep import main as sweep_main
 from vtsrl import checkpoint
 from vtsrl.config import SWEEPABLE, Config
-from vtsrl.sweep import (CARRIES_ALIVE, Sweep, available_memory, plan_groups, programs, run_configs, run_sweep,
-                         static_config)
+from vtsrl.sweep import (
+    CARRIES_ALIVE,
+    Sweep,
+    available_memory,
+    plan_groups,
+    programs,
+    run_configs,
+    run_sweep,
+    static_config,
+)
 from vtsrl.trainer import train
 
 # Short episodes and k_update=2 so that MOSEAC's scheduler acts within the budget and psi matters.
-TINY = dict(dynamics="kinematic", demo_fraction=0.0, num_envs=8, updates_per_iteration=1, hidden_sizes=(32, 32), batch_size=32,
-            random_steps=64, chunk_iterations=20, eval_tasks=16, eval_every_chunks=1, checkpoint_every_chunks=1,
-            k_update=2, max_episode_steps=10, buffer_capacity=2048)
+TINY = dict(
+    dynamics="kinematic",
+    demo_fraction=0.0,
+    num_envs=8,
+    updates_per_iteration=1,
+    hidden_sizes=(32, 32),
+    batch_size=32,
+    random_steps=64,
+    chunk_iterations=20,
+    eval_tasks=16,
+    eval_every_chunks=1,
+    checkpoint_every_chunks=1,
+    k_update=2,
+    max_episode_steps=10,
+    buffer_capacity=2048,
+)
 CONFIG = Config(algo="moseac", total_steps=8 * (8 + 40), **TINY)  # warmup 8 + 2 chunks
 PSIS = (1e-4, 0.05)
 SWEEP = Sweep("psi", PSIS, (0, 1))
@@ -61,8 +82,9 @@ def test_sweep_runs_equal_single_runs(straight, tmp_path):
     alpha_m = [e["alpha_m"] for e in straight.evaluations]
     assert min(alpha_m[2:]) > max(alpha_m[:2]) + 0.04
     # run 3 = (psi 0.05, seed 1), trained alone by the single-run host loop
-    single = train(dataclasses.replace(CONFIG, psi=0.05, seed=1), run_dir=tmp_path / "single", progress=False,
-                   tensorboard=False)
+    single = train(
+        dataclasses.replace(CONFIG, psi=0.05, seed=1), run_dir=tmp_path / "single", progress=False, tensorboard=False
+    )
     _assert_close_rows(_run_rows(rows, 3), _rows(tmp_path / "single"))
     ours = straight.evaluations[3]
     for key in ("clean_success_rate", "energy_mean", "time_mean", "return_mean"):
@@ -96,8 +118,9 @@ def test_memory_estimate_is_the_carry_and_outputs_are_complete(straight):
     evaluation = json.loads((d / "evals" / "run-000.json").read_text())
     assert evaluation["tasks"] == 16 and len(evaluation["per_task"]["success"]) == 16
     # every run met the same tasks
-    goals = {tuple(json.loads((d / "evals" / f"run-{r:03d}.json").read_text())["per_task"]["goal_index"])
-             for r in range(4)}
+    goals = {
+        tuple(json.loads((d / "evals" / f"run-{r:03d}.json").read_text())["per_task"]["goal_index"]) for r in range(4)
+    }
     assert len(goals) == 1
 
 
@@ -109,8 +132,12 @@ def _cache_sizes():
 def test_other_values_do_not_recompile(straight, tmp_path):
     before = _cache_sizes()
     assert before == {"init": 1, "warmup": 1, "chunk": 1, "evaluate": 1}
-    other = run_sweep(dataclasses.replace(CONFIG, gamma=0.9), Sweep("psi", (3e-3, 0.2), (5, 6)),
-                      run_dir=tmp_path / "other", progress=False)
+    other = run_sweep(
+        dataclasses.replace(CONFIG, gamma=0.9),
+        Sweep("psi", (3e-3, 0.2), (5, 6)),
+        run_dir=tmp_path / "other",
+        progress=False,
+    )
     assert _cache_sizes() == before
     assert other.evaluations[2]["alpha_m"] > other.evaluations[0]["alpha_m"]
 
@@ -119,8 +146,13 @@ def test_grouped_sweep_equals_one_group(straight, tmp_path):
     """7 runs with room for 4 per group: 2 groups of 4, the second padded; same program, same results."""
     values = (0.05, 3e-4, 1e-3, 3e-3, 1e-2, 2e-2, 1e-4)
     per_run = straight.memory["bytes_per_run"]
-    grouped = run_sweep(CONFIG, Sweep("psi", values, (0,)), run_dir=tmp_path / "grouped", progress=False,
-                        memory_budget=4 * CARRIES_ALIVE * per_run + 1)
+    grouped = run_sweep(
+        CONFIG,
+        Sweep("psi", values, (0,)),
+        run_dir=tmp_path / "grouped",
+        progress=False,
+        memory_budget=4 * CARRIES_ALIVE * per_run + 1,
+    )
     assert (grouped.memory["groups"], grouped.memory["group_size"]) == (2, 4)
     assert _cache_sizes()["chunk"] == 1
     rows = _rows(grouped.run_dir)
@@ -146,8 +178,7 @@ def test_resume_is_bit_exact(straight, tmp_path):
     strip = lambda rows: [{k: v for k, v in r.items() if k not in TIMING} for r in rows]
     assert json.dumps(strip(_rows(resumed.run_dir))) == json.dumps(strip(_rows(straight.run_dir)))
     with pytest.raises(checkpoint.CheckpointMismatch, match="values"):
-        run_sweep(CONFIG, Sweep("psi", (1e-4, 0.07), (0, 1)), run_dir=tmp_path / "resumed", resume=True,
-                  progress=False)
+        run_sweep(CONFIG, Sweep("psi", (1e-4, 0.07), (0, 1)), run_dir=tmp_path / "resumed", resume=True, progress=False)
     with pytest.raises(FileExistsError):
         run_sweep(CONFIG, SWEEP, run_dir=tmp_path / "resumed", progress=False)
 
@@ -166,8 +197,25 @@ def test_cli_sweeps_alpha_max_with_no_cap(straight, tmp_path, capsys):
     flags = ["--algo", "moseac", "--steps", str(CONFIG.total_steps)]
     for name, value in TINY.items():
         flags += [f"--{name.replace('_', '-')}", ",".join(map(str, value)) if isinstance(value, tuple) else str(value)]
-    assert sweep_main(["--field", "alpha_max", "--values", "1.02", "none", "--seeds", "2",
-                       "--psi", "0.05", "--run-dir", str(tmp_path / "cli"), *flags]) == 0
+    assert (
+        sweep_main(
+            [
+                "--field",
+                "alpha_max",
+                "--values",
+                "1.02",
+                "none",
+                "--seeds",
+                "2",
+                "--psi",
+                "0.05",
+                "--run-dir",
+                str(tmp_path / "cli"),
+                *flags,
+            ]
+        )
+        == 0
+    )
     out = capsys.readouterr().out
     assert "stacked carries need" in out and "best alpha_max:" in out
     assert _cache_sizes()["chunk"] == 1  # flags gave the same static config as the other sweeps

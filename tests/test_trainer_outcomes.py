@@ -16,9 +16,20 @@ import pytest
 from vtsrl import checkpoint, trainer
 from vtsrl.config import Config
 
-TINY = dict(dynamics="kinematic", num_envs=8, updates_per_iteration=1, hidden_sizes=(16, 16), batch_size=32,
-            random_steps=64, chunk_iterations=10, eval_tasks=8, eval_every_chunks=1, checkpoint_every_chunks=1,
-            k_update=4, max_episode_steps=40)
+TINY = dict(
+    dynamics="kinematic",
+    num_envs=8,
+    updates_per_iteration=1,
+    hidden_sizes=(16, 16),
+    batch_size=32,
+    random_steps=64,
+    chunk_iterations=10,
+    eval_tasks=8,
+    eval_every_chunks=1,
+    checkpoint_every_chunks=1,
+    k_update=4,
+    max_episode_steps=40,
+)
 # Planner demonstrations (where Config has them) would only slow these runs: the decisions under
 # test do not depend on what the batches hold.
 TINY.update({"demo_fraction": 0.0} if "demo_fraction" in {f.name for f in dataclasses.fields(Config)} else {})
@@ -39,8 +50,10 @@ def _flatten(tree, prefix=""):
 def _scripted(summary: dict, success: float, min_goal: float) -> dict:
     """The summary with every success-rate figure set to `success` and every worst-goal figure to
     `min_goal` (whichever of them, plain or clean, the trainer ranks by)."""
-    return {k: success if k.endswith("success_rate") else min_goal if k.endswith("min_goal_success") else v
-            for k, v in summary.items()}
+    return {
+        k: success if k.endswith("success_rate") else min_goal if k.endswith("min_goal_success") else v
+        for k, v in summary.items()
+    }
 
 
 @pytest.fixture(scope="module")
@@ -64,8 +77,14 @@ def runs(tmp_path_factory):
     with pytest.MonkeyPatch.context() as mp:
         mp.setattr(trainer, "make_evaluator", make_evaluator)
         mp.setattr(trainer, "summarize_evaluation", summarize)
-        first = trainer.train(config, run_dir=run_dir, progress=False, tensorboard=False,
-                              target_success=TARGET_SUCCESS, target_min_goal=TARGET_MIN_GOAL)
+        first = trainer.train(
+            config,
+            run_dir=run_dir,
+            progress=False,
+            tensorboard=False,
+            target_success=TARGET_SUCCESS,
+            target_min_goal=TARGET_MIN_GOAL,
+        )
         rows_before = (run_dir / "metrics.jsonl").read_text().splitlines()
         best_before = json.loads((run_dir / "eval_best.json").read_text())
         with np.load(run_dir / "policy_best.npz") as saved:
@@ -73,8 +92,16 @@ def runs(tmp_path_factory):
         latest = checkpoint.latest_step(run_dir / "checkpoints")
         longer = Config(algo="sac", total_steps=8 * (WARMUP + 8 * 10), **TINY)  # 8 chunks in all
         resumed = trainer.train(longer, run_dir=run_dir, resume=True, progress=False, tensorboard=False)
-    return dict(run_dir=run_dir, seen=seen, first=first, rows_before=rows_before, latest=latest, resumed=resumed,
-                best_before=best_before, policy_best_before=policy_best_before)
+    return dict(
+        run_dir=run_dir,
+        seen=seen,
+        first=first,
+        rows_before=rows_before,
+        latest=latest,
+        resumed=resumed,
+        best_before=best_before,
+        policy_best_before=policy_best_before,
+    )
 
 
 def _env_steps(evaluation: int) -> int:

@@ -7,8 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from envs.limo.transformer import (DynamicsTransformer, TransformerDynamics, apply_chunked, forward_flops,
-                                   init_variables)
+from envs.limo.transformer import DynamicsTransformer, TransformerDynamics, apply_chunked, forward_flops, init_variables
 
 
 def _apply(last_query_only=True):
@@ -20,9 +19,11 @@ def _random_variables(seed=0):
     """Random weights and non-trivial normalisation, so every path of the arithmetic is exercised."""
     variables = init_variables(jax.random.key(seed))
     k1, k2 = jax.random.split(jax.random.key(seed + 1))
-    variables["norm"] = {"mean": jax.random.normal(k1, (7,)) * 0.3,
-                         "std": jnp.exp(jax.random.normal(k2, (7,)) * 0.3),
-                         "out_scale": jnp.array([0.1, 3.0])}
+    variables["norm"] = {
+        "mean": jax.random.normal(k1, (7,)) * 0.3,
+        "std": jnp.exp(jax.random.normal(k2, (7,)) * 0.3),
+        "out_scale": jnp.array([0.1, 3.0]),
+    }
     return variables
 
 
@@ -62,6 +63,7 @@ def test_padded_rows_are_ignored_and_valid_rows_are_not():
 def _matmul_flops(fn, *args) -> int:
     """2 x multiply-adds of every dot_general in fn's traced program (nested jaxprs included): what
     the model really computes, read from its shapes rather than from a formula."""
+
     def walk(jaxpr):
         total = 0
         for eqn in jaxpr.eqns:
@@ -86,8 +88,12 @@ def test_flop_count_matches_the_traced_program_and_the_issue():
     variables = init_variables(jax.random.key(0))
     window, valid = jnp.zeros((1, 10, 7)), jnp.ones((1, 10), bool)
     for last_query_only in (True, False):
-        traced = _matmul_flops(lambda v, w, m: DynamicsTransformer(last_query_only=last_query_only).apply(v, w, m),
-                               variables, window, valid)
+        traced = _matmul_flops(
+            lambda v, w, m: DynamicsTransformer(last_query_only=last_query_only).apply(v, w, m),
+            variables,
+            window,
+            valid,
+        )
         assert forward_flops(last_query_only=last_query_only) == traced
     assert forward_flops() == pytest.approx(25.5e6, rel=0.005)  # the issue's figures
     assert forward_flops(last_query_only=False) == pytest.approx(35.6e6, rel=0.005)
@@ -104,7 +110,8 @@ def test_per_env_call_under_vmap_matches_one_batched_forward():
     mu_1, p_1 = jax.jit(lambda m, w, v: m(w, v))(model, window[7], valid[7])  # one window, no vmap
     np.testing.assert_allclose(p_1, p_b[7], rtol=1e-5, atol=1e-5)
     chunked = jax.jit(lambda v, w, m: apply_chunked(DynamicsTransformer().apply, v, w, m, 128))(
-        variables, window, valid)
+        variables, window, valid
+    )
     np.testing.assert_allclose(chunked[1], p_b, rtol=1e-5, atol=1e-5)
 
 
@@ -128,8 +135,7 @@ def _authors_module(torch):
             super().__init__()
             self.input_fc = nn.Linear(7, 128)
             self.transformer_block = nn.TransformerEncoderLayer(128, 8, 2048, 0.1, batch_first=True)
-            self.transformer_encoder = nn.TransformerEncoder(self.transformer_block, 3,
-                                                             enable_nested_tensor=False)
+            self.transformer_encoder = nn.TransformerEncoder(self.transformer_block, 3, enable_nested_tensor=False)
             self.output_fc = nn.Linear(128, 2)
 
         def forward(self, x, key_padding_mask=None):
@@ -152,8 +158,7 @@ def test_torch_import_matches_the_authors_module():
     variables = convert_state_dict(module.state_dict())
     window, valid = _windows(5, 32)
     with torch.no_grad():
-        mu_t, p_t = module(torch.from_numpy(np.asarray(window)),
-                           key_padding_mask=torch.from_numpy(~np.asarray(valid)))
+        mu_t, p_t = module(torch.from_numpy(np.asarray(window)), key_padding_mask=torch.from_numpy(~np.asarray(valid)))
     mu_j, p_j = _apply()(variables, window, valid)
     assert np.abs(p_t.numpy()).max() > 0.05
     np.testing.assert_allclose(p_j, p_t.numpy(), atol=1e-5)
@@ -172,12 +177,14 @@ def test_checkpoint_path_and_registered_names_reach_the_env(tmp_path):
     model = make_dynamics(str(path))
     window, valid = _windows(6, 4)
     one = jax.jit(lambda m, w, v: m(w, v))  # the model is a pytree: one compile serves both loads
-    np.testing.assert_allclose(one(model, window[2], valid[2])[1],
-                               _apply()(variables, window, valid)[1][2], rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(
+        one(model, window[2], valid[2])[1], _apply()(variables, window, valid)[1][2], rtol=1e-5, atol=1e-5
+    )
     orbax_dir = tmp_path / "ckpt"
     save_variables(orbax_dir, variables)
-    np.testing.assert_allclose(one(make_dynamics(orbax_dir), window[2], valid[2])[1],
-                               one(model, window[2], valid[2])[1], rtol=1e-6, atol=1e-6)
+    np.testing.assert_allclose(
+        one(make_dynamics(orbax_dir), window[2], valid[2])[1], one(model, window[2], valid[2])[1], rtol=1e-6, atol=1e-6
+    )
 
     env = LimoEnv(dynamics=str(path))
     keys = jax.random.split(jax.random.key(0), 3)

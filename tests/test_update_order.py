@@ -18,8 +18,13 @@ ROWS, OBS = 32, 49
 
 def _batch(reward):
     k = jax.random.split(jax.random.PRNGKey(3), 3)
-    rows = dict(obs=jax.random.normal(k[0], (ROWS, OBS)), action=jax.random.uniform(k[1], (ROWS, 2), minval=-1),
-                reward=reward, next_obs=jax.random.normal(k[2], (ROWS, OBS)), duration=jnp.full(ROWS, 0.05))
+    rows = dict(
+        obs=jax.random.normal(k[0], (ROWS, OBS)),
+        action=jax.random.uniform(k[1], (ROWS, 2), minval=-1),
+        reward=reward,
+        next_obs=jax.random.normal(k[2], (ROWS, OBS)),
+        duration=jnp.full(ROWS, 0.05),
+    )
     for field in dataclasses.fields(Transition):  # fields this test does not use: zeros
         rows.setdefault(field.name, jnp.zeros(ROWS))
     return Transition(**rows)
@@ -72,14 +77,21 @@ def test_the_updated_order_steps_the_actor_against_the_critics_just_stepped(step
 # What runs before `actor_critics` ran with, for fields that now exist with another default or were
 # added since (those absent from this Config are skipped): a field added later keeps old runs'
 # hash only at these values, through ADDED_LATER.
-EARLIER_BEHAVIOUR = dict(line_crossing="continue", line_check="chord", demo_fraction=0.0, critic_layer_norm=False,
-                         discount="per_step", goal_reward="scaled")
+EARLIER_BEHAVIOUR = dict(
+    line_crossing="continue",
+    line_check="chord",
+    demo_fraction=0.0,
+    critic_layer_norm=False,
+    discount="per_step",
+    goal_reward="scaled",
+)
 
 
 def _earlier_config(**fields):
     known = {f.name for f in dataclasses.fields(Config)}
-    return Config(algo="sac", hidden_sizes=(16, 16), **{k: v for k, v in EARLIER_BEHAVIOUR.items() if k in known},
-                  **fields)
+    return Config(
+        algo="sac", hidden_sizes=(16, 16), **{k: v for k, v in EARLIER_BEHAVIOUR.items() if k in known}, **fields
+    )
 
 
 def test_a_field_added_later_keeps_the_hash_earlier_runs_recorded():

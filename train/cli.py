@@ -1,11 +1,11 @@
 """`python -m train <command>`: the command line of vtsrl.
 
-  train      train MOSEAC, SEAC or SAC (every Config field is a flag; see `train --help`)
-  demo       draw the map-aware planner (or a run's policy) driving to all 8 goals
-  demos      save the planner's demonstrations (or --evaluate the planner beside the learners)
-  dynamics   generate robot data, fit / fine-tune / import the Transformer dynamics model
-  sweep      many (psi, seed) runs as one compiled, vmapped program
-  export     the trained policy to ONNX, verified against JAX
+train      train MOSEAC, SEAC or SAC (every Config field is a flag; see `train --help`)
+demo       draw the map-aware planner (or a run's policy) driving to all 8 goals
+demos      save the planner's demonstrations (or --evaluate the planner beside the learners)
+dynamics   generate robot data, fit / fine-tune / import the Transformer dynamics model
+sweep      many (psi, seed) runs as one compiled, vmapped program
+export     the trained policy to ONNX, verified against JAX
 """
 
 import argparse
@@ -47,9 +47,13 @@ def add_config_flags(parser: argparse.ArgumentParser) -> None:
     """One flag per Config field, typed from the field's default, defaulting to 'not given'."""
     from vtsrl.config import PRESETS
 
-    parser.add_argument("--preset", default="default", choices=sorted(PRESETS),
-                        help="field values applied before the flags: 'paper' is the MOSEAC paper's literal reward "
-                             "and 256x3 networks (default: default, the issue-5 learnable config)")
+    parser.add_argument(
+        "--preset",
+        default="default",
+        choices=sorted(PRESETS),
+        help="field values applied before the flags: 'paper' is the MOSEAC paper's literal reward "
+        "and 256x3 networks (default: default, the issue-5 learnable config)",
+    )
     defaults = Config()
     hints = typing.get_type_hints(Config)
     for field in dataclasses.fields(Config):
@@ -63,9 +67,15 @@ def add_config_flags(parser: argparse.ArgumentParser) -> None:
             kind, shown = (lambda t: t.lower() in ("1", "true", "yes")), default
         else:
             kind, shown = type(default), default
-        parser.add_argument(_flag(field.name), *_ALIASES.get(field.name, []), dest=field.name, type=kind,
-                            default=None, metavar=field.type if isinstance(field.type, str) else None,
-                            help=f"(default: {shown})")
+        parser.add_argument(
+            _flag(field.name),
+            *_ALIASES.get(field.name, []),
+            dest=field.name,
+            type=kind,
+            default=None,
+            metavar=field.type if isinstance(field.type, str) else None,
+            help=f"(default: {shown})",
+        )
 
 
 def config_from_args(args: argparse.Namespace, run_config: Optional[dict] = None) -> Config:
@@ -91,8 +101,11 @@ def resumed_run_config(run_dir) -> dict:
 def init_distributed(args) -> bool:
     """jax.distributed.initialize() before any learner is built, when a multi-host flag was given
     (--distributed alone: auto-detected cluster, e.g. SLURM, Open MPI, Cloud TPU). True if called."""
-    explicit = {"coordinator_address": args.coordinator, "num_processes": args.num_processes,
-                "process_id": args.process_id}
+    explicit = {
+        "coordinator_address": args.coordinator,
+        "num_processes": args.num_processes,
+        "process_id": args.process_id,
+    }
     if not (args.distributed or any(v is not None for v in explicit.values())):
         return False
     import jax
@@ -113,8 +126,11 @@ def _train(args) -> int:
         print(f"error: {error}", file=sys.stderr)
         return 2
     if init_distributed(args) and not args.run_dir:
-        print("error: on several hosts give --run-dir, a folder every host sees (the default name has the time "
-              "in it, which differs between hosts)", file=sys.stderr)
+        print(
+            "error: on several hosts give --run-dir, a folder every host sees (the default name has the time "
+            "in it, which differs between hosts)",
+            file=sys.stderr,
+        )
         return 2
     max_seconds = args.minutes * 60 if args.minutes else None
     from vtsrl.checkpoint import CheckpointMismatch
@@ -122,8 +138,13 @@ def _train(args) -> int:
     from vtsrl.trainer import RunExists
 
     try:
-        result = train(config, run_dir=args.run_dir, resume=args.resume, max_seconds=max_seconds,
-                       target_success=args.target_success)
+        result = train(
+            config,
+            run_dir=args.run_dir,
+            resume=args.resume,
+            max_seconds=max_seconds,
+            target_success=args.target_success,
+        )
     except (DemonstrationError, RunExists, CheckpointMismatch, FileNotFoundError) as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
@@ -131,9 +152,11 @@ def _train(args) -> int:
     print(f"run folder: {result.run_dir}")
     if ev:
         per_goal = ", ".join(f"{g}: {v['clean_success']:.2f}" for g, v in ev["per_goal"].items())
-        print(f"evaluation on {ev['tasks']} tasks: clean success {ev['clean_success_rate']:.2%} (plain success "
-              f"{ev['plain_success_rate']:.2%}), energy {ev['energy_mean']:.2f} actions/task, time "
-              f"{ev['time_mean']:.3f} s/task over the clean successes, return {ev['return_mean']:.1f}")
+        print(
+            f"evaluation on {ev['tasks']} tasks: clean success {ev['clean_success_rate']:.2%} (plain success "
+            f"{ev['plain_success_rate']:.2%}), energy {ev['energy_mean']:.2f} actions/task, time "
+            f"{ev['time_mean']:.3f} s/task over the clean successes, return {ev['return_mean']:.1f}"
+        )
         print(f"per-goal clean success: {per_goal}")
     print(f"wall-clock: {result.wall_seconds:.0f} s")
     return 130 if result.interrupted else 0
@@ -144,8 +167,10 @@ def _demo(args) -> int:
 
     path, paths = run_demo(args.out, args.run, args.policy_file, args.seed)
     for p in paths:
-        print(f"goal {tuple(float(v) for v in p['goal'])}: clean {p['clean']}, reached {p['success']}, "
-              f"{len(p['durations'])} actions, {p['durations'].sum():.2f} s")
+        print(
+            f"goal {tuple(float(v) for v in p['goal'])}: clean {p['clean']}, reached {p['success']}, "
+            f"{len(p['durations'])} actions, {p['durations'].sum():.2f} s"
+        )
     print(f"wrote {path}")
     return 0
 
@@ -167,32 +192,40 @@ def _demos(args) -> int:
         from vtsrl.planner import evaluate_planner
 
         ev = evaluate_planner(env, config.eval_seed, config.eval_tasks)
-        print(f"map-aware planner on {ev['tasks']} evaluation tasks: clean success {ev['clean_success_rate']:.2%} "
-              f"(plain {ev['plain_success_rate']:.2%}), energy {ev['energy_mean']:.2f} ± {ev['energy_std']:.2f} "
-              f"actions/task, time {ev['time_mean']:.3f} ± {ev['time_std']:.3f} s/task")
+        print(
+            f"map-aware planner on {ev['tasks']} evaluation tasks: clean success {ev['clean_success_rate']:.2%} "
+            f"(plain {ev['plain_success_rate']:.2%}), energy {ev['energy_mean']:.2f} ± {ev['energy_std']:.2f} "
+            f"actions/task, time {ev['time_mean']:.3f} ± {ev['time_std']:.3f} s/task"
+        )
         return 0
     if args.out.exists():
         print(f"error: {args.out} exists; give another --out (a finished file is never replaced)", file=sys.stderr)
         return 2
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    rows = demonstrations.generate(env, demonstrations.seed_key(config.seed), config.demo_tasks_per_goal,
-                                   config.demo_explore_share)
+    rows = demonstrations.generate(
+        env, demonstrations.seed_key(config.seed), config.demo_tasks_per_goal, config.demo_explore_share
+    )
     demonstrations.save(args.out, rows, env)
     ends = int((rows.terminal > 0).sum())
-    print(f"wrote {args.out}: {rows.obs.shape[0]} rows from {ends} clean drives "
-          f"({config.demo_tasks_per_goal} tried per goal); use it with --demonstrations {args.out}")
+    print(
+        f"wrote {args.out}: {rows.obs.shape[0]} rows from {ends} clean drives "
+        f"({config.demo_tasks_per_goal} tried per goal); use it with --demonstrations {args.out}"
+    )
     return 0
 
 
 # Subcommands with their own parsers: everything after the name goes to their main(argv).
-DELEGATED = {"dynamics": ("train.dynamics", "robot data, Transformer fitting, fine-tuning, torch import"),
-             "sweep": ("train.sweep", "train many (value, seed) pairs as one compiled, vmapped program"),
-             "export": ("train.export", "export a run's policy to ONNX and verify it")}
+DELEGATED = {
+    "dynamics": ("train.dynamics", "robot data, Transformer fitting, fine-tuning, torch import"),
+    "sweep": ("train.sweep", "train many (value, seed) pairs as one compiled, vmapped program"),
+    "export": ("train.export", "export a run's policy to ONNX and verify it"),
+}
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="python -m train", description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        prog="python -m train", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     sub = parser.add_subparsers(dest="command", required=True)
 
     train = sub.add_parser("train", help="train MOSEAC, SEAC or SAC")
@@ -200,13 +233,24 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--run-dir", type=Path, default=None, help="run folder (default: runs/<algo>-<time>)")
     train.add_argument("--resume", action="store_true", help="continue the run in --run-dir from its checkpoint")
     train.add_argument("--minutes", type=float, default=None, help="stop after this much wall-clock (checkpointed)")
-    train.add_argument("--target-success", type=float, default=None,
-                       help="stop once an evaluation reaches this success rate with every goal >= 0.75")
+    train.add_argument(
+        "--target-success",
+        type=float,
+        default=None,
+        help="stop once an evaluation reaches this success rate with every goal >= 0.75",
+    )
     multihost = train.add_argument_group("several hosts (run the same command on each; see README, Many devices)")
-    multihost.add_argument("--distributed", action="store_true",
-                           help="call jax.distributed.initialize() first (auto-detects SLURM, Open MPI, Cloud TPU)")
-    multihost.add_argument("--coordinator", default=None, metavar="HOST:PORT",
-                           help="address of process 0's coordinator (implies --distributed)")
+    multihost.add_argument(
+        "--distributed",
+        action="store_true",
+        help="call jax.distributed.initialize() first (auto-detects SLURM, Open MPI, Cloud TPU)",
+    )
+    multihost.add_argument(
+        "--coordinator",
+        default=None,
+        metavar="HOST:PORT",
+        help="address of process 0's coordinator (implies --distributed)",
+    )
     multihost.add_argument("--num-processes", type=int, default=None, help="processes in all (implies --distributed)")
     multihost.add_argument("--process-id", type=int, default=None, help="this process, 0..N-1 (implies --distributed)")
     train.set_defaults(handler=_train)
@@ -214,17 +258,25 @@ def build_parser() -> argparse.ArgumentParser:
     demo = sub.add_parser("demo", help="draw the map-aware planner (or a run's policy) driving to all 8 goals to a PNG")
     demo.add_argument("--out", default="runs/demo.png")
     demo.add_argument("--run", type=Path, default=None, help="a run folder: draw its policy instead of the planner")
-    demo.add_argument("--policy-file", default="policy_best.npz",
-                      help="the run's policy file (default: policy_best.npz, else policy.npz)")
+    demo.add_argument(
+        "--policy-file",
+        default="policy_best.npz",
+        help="the run's policy file (default: policy_best.npz, else policy.npz)",
+    )
     demo.add_argument("--seed", type=int, default=0, help="start noise of the drives")
     demo.set_defaults(handler=_demo)
 
-    demos = sub.add_parser("demos", help="save the map-aware planner's demonstrations for a config's env, "
-                                         "or evaluate the planner (--evaluate)")
+    demos = sub.add_parser(
+        "demos",
+        help="save the map-aware planner's demonstrations for a config's env, or evaluate the planner (--evaluate)",
+    )
     add_config_flags(demos)
     demos.add_argument("--out", type=Path, default=Path("runs/demonstrations.npz"))
-    demos.add_argument("--evaluate", action="store_true",
-                       help="instead: the planner on the evaluation tasks (clean success, energy, time)")
+    demos.add_argument(
+        "--evaluate",
+        action="store_true",
+        help="instead: the planner on the evaluation tasks (clean success, energy, time)",
+    )
     demos.set_defaults(handler=_demos)
 
     for name, (_, help_text) in DELEGATED.items():

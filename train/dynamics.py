@@ -39,6 +39,7 @@ ROBOTS = {"default": robot_sim.DEFAULT_ROBOT, "shifted": robot_sim.SHIFTED_ROBOT
 
 # Pieces ------------------------------------------------------------------------------------------
 
+
 def generate_data(rows: int, seed: int, robot: str = "default", out=None, fmt: str = "ours"):
     data = robot_sim.generate(rows, seed, ROBOTS[robot])
     if out is not None:
@@ -73,16 +74,17 @@ def nominal_rmse(windows) -> float:
     return dynamics_fit.rmse_mm(dynamics_fit.evaluate(dynamics_fit.nominal_apply, None, windows))
 
 
-def fit_transformer(data, out_dir, max_epochs: int = 200, seed: int = 0, cfg=None, desc="fit",
-                    max_minutes=None):
+def fit_transformer(data, out_dir, max_epochs: int = 200, seed: int = 0, cfg=None, desc="fit", max_minutes=None):
     """From scratch on `data` (a CSV path or DynamicsData): returns (FitResult, test windows)."""
     train, val, test = splits(_data(data))
-    cfg = cfg or dynamics_fit.FitConfig(max_epochs=max_epochs,
-                                        max_seconds=None if max_minutes is None else 60.0 * max_minutes)
+    cfg = cfg or dynamics_fit.FitConfig(
+        max_epochs=max_epochs, max_seconds=None if max_minutes is None else 60.0 * max_minutes
+    )
     key_init, key_fit = jax.random.split(jax.random.key(seed))
     variables = dynamics_fit.init_transformer(key_init, dynamics_fit.input_stats(train))
-    result = dynamics_fit.fit(dynamics_fit.TRANSFORMER_APPLY, variables, train, val, key_fit, cfg,
-                              checkpoint_dir=out_dir, desc=desc)
+    result = dynamics_fit.fit(
+        dynamics_fit.TRANSFORMER_APPLY, variables, train, val, key_fit, cfg, checkpoint_dir=out_dir, desc=desc
+    )
     return result, test
 
 
@@ -90,16 +92,18 @@ def fine_tune_transformer(init, data, out_dir, max_epochs_per_stage: int = 200, 
     train, val, test = splits(_data(data))
     variables = load_variables(init) if not isinstance(init, dict) else init
     cfg = dynamics_fit.FitConfig(max_epochs=max_epochs_per_stage)
-    result, stages = dynamics_fit.fine_tune(dynamics_fit.TRANSFORMER_APPLY, variables, train, val,
-                                            jax.random.key(seed), cfg, checkpoint_dir=out_dir)
+    result, stages = dynamics_fit.fine_tune(
+        dynamics_fit.TRANSFORMER_APPLY, variables, train, val, jax.random.key(seed), cfg, checkpoint_dir=out_dir
+    )
     return result, stages, test
 
 
 def distill_mlp(teacher, data, out, max_epochs: int = 200, seed: int = 0):
     train, val, test = splits(_data(data))
     teacher_vars = load_variables(teacher) if not isinstance(teacher, dict) else teacher
-    result = distill.distill(teacher_vars, train, val, jax.random.key(seed),
-                             dynamics_fit.FitConfig(max_epochs=max_epochs, batch_size=256))
+    result = distill.distill(
+        teacher_vars, train, val, jax.random.key(seed), dynamics_fit.FitConfig(max_epochs=max_epochs, batch_size=256)
+    )
     if out is not None:
         save_variables(out, result.variables)
     return result, test
@@ -126,9 +130,11 @@ def record(section: str, payload: dict, path: Path) -> None:
 
 # Recipes -----------------------------------------------------------------------------------------
 
+
 @dataclass(frozen=True)
 class Outputs:
     """Where a recipe writes: the two models, the results JSON and its working files (data, checkpoints)."""
+
     transformer: Path
     mlp: Path
     results: Path
@@ -137,8 +143,12 @@ class Outputs:
     @classmethod
     def fresh(cls, out: Path, workdir=None) -> "Outputs":
         out = Path(out)
-        return cls(out / BUNDLED_TRANSFORMER.name, out / BUNDLED_MLP.name, out / RESULTS_FILE,
-                   Path(workdir) if workdir else out / "work")
+        return cls(
+            out / BUNDLED_TRANSFORMER.name,
+            out / BUNDLED_MLP.name,
+            out / RESULTS_FILE,
+            Path(workdir) if workdir else out / "work",
+        )
 
     @classmethod
     def committed(cls, workdir) -> "Outputs":
@@ -149,27 +159,33 @@ def default_out() -> Path:
     return Path("runs") / f"dynamics-{time.strftime('%Y%m%d-%H%M%S')}"
 
 
-def bundle(rows: int, max_epochs: int, seed: int, outputs: Outputs, skip_mlp: bool = False,
-           max_minutes=None) -> dict:
+def bundle(rows: int, max_epochs: int, seed: int, outputs: Outputs, skip_mlp: bool = False, max_minutes=None) -> dict:
     workdir = outputs.workdir
     t0 = time.time()
     data = generate_data(rows, seed, "default", workdir / "default.csv")
-    result, test = fit_transformer(data, workdir / "transformer_best", max_epochs, seed, desc="bundle",
-                                   max_minutes=max_minutes)
+    result, test = fit_transformer(
+        data, workdir / "transformer_best", max_epochs, seed, desc="bundle", max_minutes=max_minutes
+    )
     fit_s = time.time() - t0
     outputs.transformer.parent.mkdir(parents=True, exist_ok=True)
     save_variables(outputs.transformer, result.variables, float16=True)
     shipped = load_variables(outputs.transformer)
     out = {
-        "rows": rows, "seed": seed, "max_epochs": max_epochs, "max_minutes": max_minutes,
+        "rows": rows,
+        "seed": seed,
+        "max_epochs": max_epochs,
+        "max_minutes": max_minutes,
         "epochs_run": result.epochs,
-        "wall_s_generate_and_fit": round(fit_s, 1), "test_windows": len(test),
+        "wall_s_generate_and_fit": round(fit_s, 1),
+        "test_windows": len(test),
         "nominal_rmse_mm": nominal_rmse(test),
         "transformer_float32_rmse_mm": rmse_of(result.variables, test),
         "transformer_bundled_float16_rmse_mm": rmse_of(shipped, test),
-        "history_rmse_mm": [[round(float(np.sqrt(2 * a) * 1e3), 3), round(float(np.sqrt(2 * b) * 1e3), 3)]
-                            for a, b in result.history],
-        "asset_bytes": outputs.transformer.stat().st_size, "transformer": str(outputs.transformer),
+        "history_rmse_mm": [
+            [round(float(np.sqrt(2 * a) * 1e3), 3), round(float(np.sqrt(2 * b) * 1e3), 3)] for a, b in result.history
+        ],
+        "asset_bytes": outputs.transformer.stat().st_size,
+        "transformer": str(outputs.transformer),
     }
     record("bundle", out, outputs.results)
     if not skip_mlp:
@@ -177,38 +193,52 @@ def bundle(rows: int, max_epochs: int, seed: int, outputs: Outputs, skip_mlp: bo
     return out
 
 
-def distill_recipe(data, seed: int, max_epochs: int = 200, outputs: Outputs = None, teacher=BUNDLED_TRANSFORMER) -> dict:
+def distill_recipe(
+    data, seed: int, max_epochs: int = 200, outputs: Outputs = None, teacher=BUNDLED_TRANSFORMER
+) -> dict:
     t0 = time.time()
     teacher = load_variables(teacher)
     result, test = distill_mlp(teacher, data, None, max_epochs, seed)
     outputs.mlp.parent.mkdir(parents=True, exist_ok=True)
     save_variables(outputs.mlp, result.variables, float16=True)
     shipped = load_variables(outputs.mlp)
-    out = {"epochs_run": result.epochs, "wall_s": round(time.time() - t0, 1),
-           "mlp_bundled_float16_rmse_mm": rmse_of(shipped, test),
-           "transformer_bundled_float16_rmse_mm": rmse_of(teacher, test),
-           "nominal_rmse_mm": nominal_rmse(test), "asset_bytes": outputs.mlp.stat().st_size, "mlp": str(outputs.mlp)}
+    out = {
+        "epochs_run": result.epochs,
+        "wall_s": round(time.time() - t0, 1),
+        "mlp_bundled_float16_rmse_mm": rmse_of(shipped, test),
+        "transformer_bundled_float16_rmse_mm": rmse_of(teacher, test),
+        "nominal_rmse_mm": nominal_rmse(test),
+        "asset_bytes": outputs.mlp.stat().st_size,
+        "mlp": str(outputs.mlp),
+    }
     record("distill", out, outputs.results)
     return out
 
 
-def shift_study(base, small_rows: int, test_rows: int, max_epochs_per_stage: int, scratch_epochs: int,
-                seed: int, outputs: Outputs) -> dict:
+def shift_study(
+    base, small_rows: int, test_rows: int, max_epochs_per_stage: int, scratch_epochs: int, seed: int, outputs: Outputs
+) -> dict:
     """(a) the base model, (b) it fine-tuned, (c) a model from scratch on the same small shifted set,
     all on a separate held-out shifted set."""
     workdir = outputs.workdir
     small = generate_data(small_rows, seed + 1, "shifted", workdir / "shifted_small.csv")
-    held_out = dynamics_data.make_windows(generate_data(test_rows, seed + 2, "shifted",
-                                                        workdir / "shifted_test.csv"))
+    held_out = dynamics_data.make_windows(generate_data(test_rows, seed + 2, "shifted", workdir / "shifted_test.csv"))
     base_vars = load_variables(base)
-    out = {"small_rows": small_rows, "test_rows": test_rows, "base": str(base),
-           "nominal_rmse_mm": nominal_rmse(held_out), "a_no_fine_tune_rmse_mm": rmse_of(base_vars, held_out)}
+    out = {
+        "small_rows": small_rows,
+        "test_rows": test_rows,
+        "base": str(base),
+        "nominal_rmse_mm": nominal_rmse(held_out),
+        "a_no_fine_tune_rmse_mm": rmse_of(base_vars, held_out),
+    }
     t0 = time.time()
-    tuned, stages, _ = fine_tune_transformer(base_vars, small, workdir / "shifted_fine_tuned",
-                                             max_epochs_per_stage, seed)
+    tuned, stages, _ = fine_tune_transformer(
+        base_vars, small, workdir / "shifted_fine_tuned", max_epochs_per_stage, seed
+    )
     out["b_fine_tuned_rmse_mm"] = rmse_of(tuned.variables, held_out)
-    out["b_stages"] = [{"trainable": list(g), "best_val_rmse_mm": float(np.sqrt(2 * loss) * 1e3), "epochs": e}
-                       for g, loss, e in stages]
+    out["b_stages"] = [
+        {"trainable": list(g), "best_val_rmse_mm": float(np.sqrt(2 * loss) * 1e3), "epochs": e} for g, loss, e in stages
+    ]
     out["b_wall_s"] = round(time.time() - t0, 1)
     t0 = time.time()
     scratch, _ = fit_transformer(small, workdir / "shifted_scratch", scratch_epochs, seed, desc="scratch")
@@ -222,9 +252,11 @@ def shift_study(base, small_rows: int, test_rows: int, max_epochs_per_stage: int
 # Command line ------------------------------------------------------------------------------------
 
 # recipe -> (results.json sections it records, model files it writes)
-RECIPE_WRITES = {"bundle": (("bundle", "distill"), ("transformer", "mlp")),
-                 "distill-bundled": (("distill",), ("mlp",)),
-                 "shift-study": (("shift_study",), ())}
+RECIPE_WRITES = {
+    "bundle": (("bundle", "distill"), ("transformer", "mlp")),
+    "distill-bundled": (("distill",), ("mlp",)),
+    "shift-study": (("shift_study",), ()),
+}
 
 
 def _shown(path: Path) -> str:
@@ -250,13 +282,17 @@ def recipe_outputs(args) -> Outputs:
         recorded = json.loads(outputs.results.read_text())
         existing += [f"{outputs.results} [{s}]" for s in sections if s in recorded]
     if existing:
-        raise FileExistsError(f"{', '.join(existing)} already exist(s): give --out a new folder "
-                              f"(or --replace-committed for the bundled models)")
+        raise FileExistsError(
+            f"{', '.join(existing)} already exist(s): give --out a new folder "
+            f"(or --replace-committed for the bundled models)"
+        )
     return outputs
 
+
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m train dynamics", description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        prog="python -m train dynamics", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     sub = parser.add_subparsers(dest="command", required=True)
 
     p = sub.add_parser("generate", help="simulated robot data to CSV")
@@ -296,18 +332,26 @@ def main(argv=None) -> int:
     p.add_argument("--split", choices=("all", "test"), default="test")
 
     def outputs_flags(p):
-        p.add_argument("--out", type=Path, default=None,
-                       help="new folder for the models and results.json (default: runs/dynamics-<time>/)")
-        p.add_argument("--replace-committed", action="store_true",
-                       help=f"write the bundled models every default run uses ({_shown(BUNDLED_TRANSFORMER.parent)}/) "
-                            f"and the committed {_shown(RESULTS)} instead of a new folder")
+        p.add_argument(
+            "--out",
+            type=Path,
+            default=None,
+            help="new folder for the models and results.json (default: runs/dynamics-<time>/)",
+        )
+        p.add_argument(
+            "--replace-committed",
+            action="store_true",
+            help=f"write the bundled models every default run uses ({_shown(BUNDLED_TRANSFORMER.parent)}/) "
+            f"and the committed {_shown(RESULTS)} instead of a new folder",
+        )
         p.add_argument("--workdir", type=Path, default=None, help="data and checkpoints (default: OUT/work)")
 
     p = sub.add_parser("bundle", help="build the shipped models (see experiments/dynamics/README.md)")
     p.add_argument("--rows", type=int, default=50_000)
     p.add_argument("--max-epochs", type=int, default=15)
-    p.add_argument("--max-minutes", type=float, default=20.0,
-                   help="wall-clock budget of the fit: no epoch starts after it")
+    p.add_argument(
+        "--max-minutes", type=float, default=20.0, help="wall-clock budget of the fit: no epoch starts after it"
+    )
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--skip-mlp", action="store_true")
     outputs_flags(p)
@@ -334,20 +378,34 @@ def main(argv=None) -> int:
             outputs = recipe_outputs(args)
         except FileExistsError as error:
             parser.error(str(error))
-        print(f"writing to {outputs.results.parent}" + (" (the committed files)" if args.replace_committed else ""),
-              file=sys.stderr)
+        print(
+            f"writing to {outputs.results.parent}" + (" (the committed files)" if args.replace_committed else ""),
+            file=sys.stderr,
+        )
     if args.command == "generate":
         data = generate_data(args.rows, args.seed, args.robot, args.out, args.format)
         print(f"wrote {len(data)} rows to {args.out}")
     elif args.command == "fit":
         result, test = fit_transformer(args.data, args.out, args.max_epochs, args.seed)
-        print(json.dumps({"epochs": result.epochs, "test_rmse_mm": rmse_of(result.variables, test),
-                          "nominal_rmse_mm": nominal_rmse(test), "checkpoint": args.out}))
+        print(
+            json.dumps(
+                {
+                    "epochs": result.epochs,
+                    "test_rmse_mm": rmse_of(result.variables, test),
+                    "nominal_rmse_mm": nominal_rmse(test),
+                    "checkpoint": args.out,
+                }
+            )
+        )
     elif args.command == "fine-tune":
-        result, stages, test = fine_tune_transformer(args.init, args.data, args.out, args.max_epochs_per_stage,
-                                                     args.seed)
-        print(json.dumps({"epochs": result.epochs, "test_rmse_mm": rmse_of(result.variables, test),
-                          "checkpoint": args.out}))
+        result, stages, test = fine_tune_transformer(
+            args.init, args.data, args.out, args.max_epochs_per_stage, args.seed
+        )
+        print(
+            json.dumps(
+                {"epochs": result.epochs, "test_rmse_mm": rmse_of(result.variables, test), "checkpoint": args.out}
+            )
+        )
     elif args.command == "distill":
         result, test = distill_mlp(args.teacher, args.data, args.out, args.max_epochs, args.seed)
         print(json.dumps({"epochs": result.epochs, "test_rmse_mm": rmse_of(result.variables, test)}))
@@ -358,17 +416,39 @@ def main(argv=None) -> int:
         spec = {"transformer": BUNDLED_TRANSFORMER, "mlp": BUNDLED_MLP}.get(args.model, args.model)
         data = dynamics_data.read_csv(args.data)
         windows = splits(data)[2] if args.split == "test" else dynamics_data.make_windows(data)
-        print(json.dumps({"model_rmse_mm": rmse_of(load_variables(spec), windows),
-                          "nominal_rmse_mm": nominal_rmse(windows), "windows": len(windows)}))
+        print(
+            json.dumps(
+                {
+                    "model_rmse_mm": rmse_of(load_variables(spec), windows),
+                    "nominal_rmse_mm": nominal_rmse(windows),
+                    "windows": len(windows),
+                }
+            )
+        )
     elif args.command == "bundle":
-        print(json.dumps(bundle(args.rows, args.max_epochs, args.seed, outputs, args.skip_mlp, args.max_minutes),
-                         indent=2))
+        print(
+            json.dumps(
+                bundle(args.rows, args.max_epochs, args.seed, outputs, args.skip_mlp, args.max_minutes), indent=2
+            )
+        )
     elif args.command == "distill-bundled":
         data = generate_data(args.rows, args.seed, "default")
         print(json.dumps(distill_recipe(data, args.seed, args.max_epochs, outputs, args.teacher), indent=2))
     elif args.command == "shift-study":
-        print(json.dumps(shift_study(args.base, args.small_rows, args.test_rows, args.max_epochs_per_stage,
-                                     args.scratch_epochs, args.seed, outputs), indent=2))
+        print(
+            json.dumps(
+                shift_study(
+                    args.base,
+                    args.small_rows,
+                    args.test_rows,
+                    args.max_epochs_per_stage,
+                    args.scratch_epochs,
+                    args.seed,
+                    outputs,
+                ),
+                indent=2,
+            )
+        )
     return 0
 
 

@@ -42,13 +42,22 @@ OBS_LAYOUT = (
     {"slice": [2, 4], "name": "goal", "meaning": "goal x, y in the map frame (m) / 1.5"},
     {"slice": [4, 5], "name": "velocity", "meaning": "linear velocity (m/s)"},
     {"slice": [5, 6], "name": "heading", "meaning": "heading (rad) wrapped to [-pi, pi), / pi"},
-    {"slice": [6, 7], "name": "last_duration",
-     "meaning": "duration of the previous command (s), (D - d_min) / (d_max - d_min); 0 at the episode start"},
-    {"slice": [7, 9], "name": "last_command",
-     "meaning": "previous command as executed, clipped to [-1, 1]: V_target (m/s), steering (rad); 0 at the start"},
-    {"slice": [9, 49], "name": "lidar",
-     "meaning": "20 lidar hit points x0, y0, x1, y1, ... in the map frame (m) / 1.5; ray k at heading + k * 18 deg "
-                "(counter-clockwise); a ray with no return reports the point at 4 m"},
+    {
+        "slice": [6, 7],
+        "name": "last_duration",
+        "meaning": "duration of the previous command (s), (D - d_min) / (d_max - d_min); 0 at the episode start",
+    },
+    {
+        "slice": [7, 9],
+        "name": "last_command",
+        "meaning": "previous command as executed, clipped to [-1, 1]: V_target (m/s), steering (rad); 0 at the start",
+    },
+    {
+        "slice": [9, 49],
+        "name": "lidar",
+        "meaning": "20 lidar hit points x0, y0, x1, y1, ... in the map frame (m) / 1.5; ray k at heading + k * 18 deg "
+        "(counter-clockwise); a ray with no return reports the point at 4 m",
+    },
 )
 
 
@@ -88,11 +97,13 @@ def _need(module: str):
     try:
         return __import__(module)
     except ImportError as error:
-        raise ExportError(f"{module} is not installed ({error}); the export needs the 'export' extra: "
-                          f"{INSTALL_HINT}") from error
+        raise ExportError(
+            f"{module} is not installed ({error}); the export needs the 'export' extra: {INSTALL_HINT}"
+        ) from error
 
 
 # run folder -------------------------------------------------------------------------------------
+
 
 def load_run(run_dir, policy_file: str = POLICY_FILE) -> tuple[dict, dict]:
     """-> (flat actor arrays, metadata) of a run folder's policy_file (policy.npz, or the trainer's
@@ -102,29 +113,38 @@ def load_run(run_dir, policy_file: str = POLICY_FILE) -> tuple[dict, dict]:
         raise ExportError(f"run folder {run_dir} does not exist (pass --run runs/<algo>-<time>)")
     path = run_dir / policy_file
     if not path.exists():
-        raise ExportError(f"run folder {run_dir} is incomplete: no {policy_file}. The trainer writes it when a run "
-                          f"ends or is interrupted; if training is still going, wait for it, and if it was killed, "
-                          f"finish it with `python -m train train --resume --run-dir {run_dir}`")
+        raise ExportError(
+            f"run folder {run_dir} is incomplete: no {policy_file}. The trainer writes it when a run "
+            f"ends or is interrupted; if training is still going, wait for it, and if it was killed, "
+            f"finish it with `python -m train train --resume --run-dir {run_dir}`"
+        )
     try:
         flat, meta = read_policy(path)
     except PolicyFileError as error:
         raise ExportError(f"run folder {run_dir} is incomplete or damaged: {error}") from error
     if meta["version"] != __version__:
-        raise ExportError(f"{path} was written by vtsrl {meta['version']}, this is vtsrl {__version__}: export it "
-                          f"with that version, or retrain")
+        raise ExportError(
+            f"{path} was written by vtsrl {meta['version']}, this is vtsrl {__version__}: export it "
+            f"with that version, or retrain"
+        )
     manifest = run_dir / "checkpoints" / "manifest.json"
     if manifest.exists():
         m = json.loads(manifest.read_text())
         if m.get("version") != __version__:
-            raise ExportError(f"checkpoint in {manifest.parent} was written by vtsrl {m.get('version')}, this is "
-                              f"vtsrl {__version__}: export it with that version, or retrain")
+            raise ExportError(
+                f"checkpoint in {manifest.parent} was written by vtsrl {m.get('version')}, this is "
+                f"vtsrl {__version__}: export it with that version, or retrain"
+            )
         if m.get("static_hash") != meta["static_hash"]:
-            raise ExportError(f"{path} (config {meta['static_hash']}) and the checkpoint in {manifest.parent} "
-                              f"(config {m.get('static_hash')}) are of different runs")
+            raise ExportError(
+                f"{path} (config {meta['static_hash']}) and the checkpoint in {manifest.parent} "
+                f"(config {m.get('static_hash')}) are of different runs"
+            )
     return flat, meta
 
 
 # torch ------------------------------------------------------------------------------------------
+
 
 def build_module(meta: dict):
     """The actor as a torch module: obs (B, obs_size) -> action (B, 3 or 2) in robot units."""
@@ -182,16 +202,25 @@ def to_onnx(module, meta: dict):
             warnings.simplefilter("ignore", FutureWarning)
             warnings.simplefilter("ignore", DeprecationWarning)
             program = torch.onnx.export(
-                module, (example,), dynamo=True, opset_version=OPSET, input_names=["obs"],
-                output_names=["action"], dynamic_shapes={"obs": {0: torch.export.Dim("batch")}},
-                external_data=False, verbose=False)
+                module,
+                (example,),
+                dynamo=True,
+                opset_version=OPSET,
+                input_names=["obs"],
+                output_names=["action"],
+                dynamic_shapes={"obs": {0: torch.export.Dim("batch")}},
+                external_data=False,
+                verbose=False,
+            )
     finally:
         quiet.setLevel(level)
     # the proto in memory: we write the bytes ourselves, so nothing can go to a sidecar file
     model = program.model_proto
     model.producer_name, model.producer_version = "vtsrl", __version__
-    model.doc_string = ("Deterministic policy of a vtsrl run: obs (batch, 49) float32 -> action in robot units; "
-                        "see the metadata for the layout and units.")
+    model.doc_string = (
+        "Deterministic policy of a vtsrl run: obs (batch, 49) float32 -> action in robot units; "
+        "see the metadata for the layout and units."
+    )
     onnx.helper.set_model_props(model, metadata_props(meta))
     external = [t.name for t in model.graph.initializer if t.data_location == onnx.TensorProto.EXTERNAL]
     if external:
@@ -201,6 +230,7 @@ def to_onnx(module, meta: dict):
 
 # verification -----------------------------------------------------------------------------------
 
+
 def rollout_observations(flat: dict, meta: dict, count: int = 1024, seed: int = 0, num_envs: int = 16) -> np.ndarray:
     """(>= count, obs_size) observations from kinematic-env rollouts of the policy's own stochastic
     actions, so the check sees the states the robot will meet (not random noise)."""
@@ -208,8 +238,15 @@ def rollout_observations(flat: dict, meta: dict, count: int = 1024, seed: int = 
 
     from vtsrl.policy import unflatten
 
-    collect = _rollout_program(tuple(meta["hidden_sizes"]), int(meta["action_size"]), meta["fixed_duration"],
-                               float(meta["d_min"]), float(meta["d_max"]), math.ceil(count / num_envs), num_envs)
+    collect = _rollout_program(
+        tuple(meta["hidden_sizes"]),
+        int(meta["action_size"]),
+        meta["fixed_duration"],
+        float(meta["d_min"]),
+        float(meta["d_max"]),
+        math.ceil(count / num_envs),
+        num_envs,
+    )
     params = jax.tree.map(jax.numpy.asarray, unflatten(flat))
     return np.asarray(collect(params, jax.random.PRNGKey(seed)), np.float32)
 
@@ -253,8 +290,7 @@ def robot_session(source):
     return ort.InferenceSession(source, options, providers=["CPUExecutionProvider"])
 
 
-def verify(onnx_path, flat: dict, meta: dict, num_obs: int = 1024, tolerance: float = TOLERANCE,
-           seed: int = 0) -> dict:
+def verify(onnx_path, flat: dict, meta: dict, num_obs: int = 1024, tolerance: float = TOLERANCE, seed: int = 0) -> dict:
     """Full onnx check, then onnxruntime vs the JAX policy; raises VerificationError on any mismatch."""
     onnx = _need("onnx")
     from vtsrl.policy import reference_action
@@ -282,7 +318,8 @@ def verify(onnx_path, flat: dict, meta: dict, num_obs: int = 1024, tolerance: fl
         row, col = np.unravel_index(int(np.nanargmax(diff)), diff.shape) if np.isfinite(diff).any() else (0, 0)
         raise VerificationError(
             f"onnxruntime and the JAX policy differ by {max_diff:.3g} (> {tolerance:g}) on {len(obs)} rollout "
-            f"observations; worst: observation {row}, output {col}: onnx {got[row, col]:.7g}, jax {want[row, col]:.7g}")
+            f"observations; worst: observation {row}, output {col}: onnx {got[row, col]:.7g}, jax {want[row, col]:.7g}"
+        )
     # batch 1 must work too: the robot feeds one observation at a time
     (single,) = session.run(["action"], {"obs": obs[:1]})
     if not np.abs(single - want[:1]).max() <= tolerance:
@@ -306,9 +343,18 @@ def latency(onnx_path, obs_size: int = 49, calls: int = 1000) -> float:
 
 # pipeline ---------------------------------------------------------------------------------------
 
-def export_run(run_dir, output=None, verify_only: bool = False, num_obs: int = 1024,
-               tolerance: float = TOLERANCE, latency_calls: int = 1000, seed: int = 0, log=print,
-               policy_file: str = POLICY_FILE) -> dict:
+
+def export_run(
+    run_dir,
+    output=None,
+    verify_only: bool = False,
+    num_obs: int = 1024,
+    tolerance: float = TOLERANCE,
+    latency_calls: int = 1000,
+    seed: int = 0,
+    log=print,
+    policy_file: str = POLICY_FILE,
+) -> dict:
     """Convert, verify, then rename into place; -> report. Raises ExportError (VerificationError)."""
     run_dir = Path(run_dir)
     default_name = next((onnx for npz, onnx in POLICIES.values() if npz == policy_file), ONNX_FILE)
@@ -337,25 +383,37 @@ def export_run(run_dir, output=None, verify_only: bool = False, num_obs: int = 1
             tmp.unlink(missing_ok=True)
     report["latency_s"] = latency(output, int(meta["obs_size"]), latency_calls) if latency_calls else float("nan")
     report.update(path=str(output), algorithm=meta["algo"], outputs=len(action_units(meta)))
-    log(f"{'verified' if verify_only else 'wrote'} {output} ({meta['algo']}, {report['outputs']} outputs"
-        f"{'' if meta['fixed_duration'] is None else ', fixed duration ' + str(meta['fixed_duration']) + ' s'})")
-    log(f"onnxruntime vs JAX on {report['observations']} rollout observations: max abs diff "
-        f"{report['max_abs_diff']:.3g} (tolerance {tolerance:g})")
+    log(
+        f"{'verified' if verify_only else 'wrote'} {output} ({meta['algo']}, {report['outputs']} outputs"
+        f"{'' if meta['fixed_duration'] is None else ', fixed duration ' + str(meta['fixed_duration']) + ' s'})"
+    )
+    log(
+        f"onnxruntime vs JAX on {report['observations']} rollout observations: max abs diff "
+        f"{report['max_abs_diff']:.3g} (tolerance {tolerance:g})"
+    )
     if latency_calls:
         log(f"onnxruntime latency at batch 1: median {report['latency_s'] * 1e6:.1f} us over {latency_calls} calls")
     return report
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m train export", description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        prog="python -m train export", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--run", type=Path, required=True, help="run folder, runs/<algo>-<time>")
-    parser.add_argument("--policy", choices=sorted(POLICIES), default="final",
-                        help=f"which policy: final ({POLICIES['final'][0]}, the end of training) or best "
-                             f"({POLICIES['best'][0]}, the best evaluation so far) (default: final)")
-    parser.add_argument("--out", type=Path, default=None,
-                        help=f"output file (default: RUN/{POLICIES['final'][1]}, or RUN/{POLICIES['best'][1]} "
-                             "with --policy best)")
+    parser.add_argument(
+        "--policy",
+        choices=sorted(POLICIES),
+        default="final",
+        help=f"which policy: final ({POLICIES['final'][0]}, the end of training) or best "
+        f"({POLICIES['best'][0]}, the best evaluation so far) (default: final)",
+    )
+    parser.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        help=f"output file (default: RUN/{POLICIES['final'][1]}, or RUN/{POLICIES['best'][1]} with --policy best)",
+    )
     parser.add_argument("--verify-only", action="store_true", help="verify an existing export, write nothing")
     parser.add_argument("--observations", type=int, default=1024, help="rollout observations to compare on")
     parser.add_argument("--tolerance", type=float, default=TOLERANCE, help="max abs difference allowed")
@@ -365,8 +423,16 @@ def main(argv=None) -> int:
     if args.observations < 1000:
         parser.error("--observations must be >= 1000")
     try:
-        export_run(args.run, args.out, args.verify_only, args.observations, args.tolerance, args.latency_calls,
-                   args.seed, policy_file=POLICIES[args.policy][0])
+        export_run(
+            args.run,
+            args.out,
+            args.verify_only,
+            args.observations,
+            args.tolerance,
+            args.latency_calls,
+            args.seed,
+            policy_file=POLICIES[args.policy][0],
+        )
     except VerificationError as error:
         print(f"export FAILED verification: {error}", file=sys.stderr)
         return 1

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from train.export import ONNX_FILE, ExportError, robot_session, load_run
+from train.export import ONNX_FILE, ExportError, load_run, robot_session
 from vtsrl.policy import POLICY_FILE, encode_action, unflatten
 
 TIME_TOLERANCE_S = 1e-4  # float32 sums of up to 500 durations, in two different orders of rounding
@@ -80,8 +80,12 @@ def run_jax(run_dir, num_tasks=None, eval_seed=None, policy_file: str = POLICY_F
     flat, meta = load_run(run_dir, policy_file)
     config = run_config(run_dir)
     env = run_eval_env(config)
-    evaluate = make_evaluator(env, Actor(tuple(meta["hidden_sizes"]), int(meta["action_size"])),
-                              config.eval_seed if eval_seed is None else eval_seed, num_tasks or config.eval_tasks)
+    evaluate = make_evaluator(
+        env,
+        Actor(tuple(meta["hidden_sizes"]), int(meta["action_size"])),
+        config.eval_seed if eval_seed is None else eval_seed,
+        num_tasks or config.eval_tasks,
+    )
     return {k: np.asarray(v) for k, v in jax.jit(evaluate)(unflatten(flat)).items()}
 
 
@@ -90,19 +94,25 @@ def compare(onnx_tasks: dict, jax_tasks: dict) -> list:
     problems = []
     for i in range(len(jax_tasks["success"])):
         o, j = {k: v[i] for k, v in onnx_tasks.items()}, {k: v[i] for k, v in jax_tasks.items()}
-        if (o["success"] > 0.5) != (j["success"] > 0.5) or o["steps"] != j["steps"] or \
-                not abs(o["time"] - j["time"]) <= TIME_TOLERANCE_S:
-            problems.append(f"task {i} (goal {int(j['goal_index'])}): onnx success {o['success']:.0f}, "
-                            f"{o['steps']:.0f} steps, {o['time']:.4f} s; jax {j['success']:.0f}, "
-                            f"{j['steps']:.0f} steps, {j['time']:.4f} s")
+        if (
+            (o["success"] > 0.5) != (j["success"] > 0.5)
+            or o["steps"] != j["steps"]
+            or not abs(o["time"] - j["time"]) <= TIME_TOLERANCE_S
+        ):
+            problems.append(
+                f"task {i} (goal {int(j['goal_index'])}): onnx success {o['success']:.0f}, "
+                f"{o['steps']:.0f} steps, {o['time']:.4f} s; jax {j['success']:.0f}, "
+                f"{j['steps']:.0f} steps, {j['time']:.4f} s"
+            )
     return problems
 
 
 def main(argv=None) -> int:
     from vtsrl.evaluation import summarize_evaluation
 
-    parser = argparse.ArgumentParser(prog="python -m train.onnx_runner", description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        prog="python -m train.onnx_runner", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--run", type=Path, required=True, help="run folder, runs/<algo>-<time>")
     parser.add_argument("--onnx", type=Path, default=None, help=f"exported policy (default: RUN/{ONNX_FILE})")
     parser.add_argument("--tasks", type=int, default=None, help="evaluation tasks (default: the run's eval_tasks)")
@@ -119,9 +129,11 @@ def main(argv=None) -> int:
     if jax_tasks is not None:
         rows.append(("jax", summarize_evaluation(jax_tasks, goals)))
     for name, s in rows:
-        print(f"{name:>4}: {s['tasks']} tasks, clean success {s['clean_success_rate']:.2%} (plain "
-              f"{s['plain_success_rate']:.2%}), energy {s['energy_mean']:.2f} actions/task, time {s['time_mean']:.3f} "
-              "s/task (over the clean successes; nan when none is)")
+        print(
+            f"{name:>4}: {s['tasks']} tasks, clean success {s['clean_success_rate']:.2%} (plain "
+            f"{s['plain_success_rate']:.2%}), energy {s['energy_mean']:.2f} actions/task, time {s['time_mean']:.3f} "
+            "s/task (over the clean successes; nan when none is)"
+        )
     if jax_tasks is None:
         return 0
     problems = compare(onnx_tasks, jax_tasks)

@@ -15,17 +15,23 @@ from vtsrl.config import SWEEPABLE
 
 
 def _parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="python -m train sweep", description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        prog="python -m train sweep", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--field", required=True, help=f"the hyperparameter to sweep: {', '.join(SWEEPABLE)}")
-    parser.add_argument("--values", nargs="+", required=True, metavar="V",
-                        help="its values (alpha_max also takes none: no cap)")
+    parser.add_argument(
+        "--values", nargs="+", required=True, metavar="V", help="its values (alpha_max also takes none: no cap)"
+    )
     parser.add_argument("--seeds", type=int, default=1, help="seeds per value, from --seed on (default: 1)")
     parser.add_argument("--run-dir", type=Path, default=None, help="sweep folder (default: runs/sweep-<time>)")
     parser.add_argument("--resume", action="store_true", help="continue the sweep in --run-dir from its checkpoint")
     parser.add_argument("--minutes", type=float, default=None, help="stop after this much wall-clock (checkpointed)")
-    parser.add_argument("--memory-mib", type=float, default=None,
-                        help="memory the stacked carries may use (default: what the device has free)")
+    parser.add_argument(
+        "--memory-mib",
+        type=float,
+        default=None,
+        help="memory the stacked carries may use (default: what the device has free)",
+    )
     add_config_flags(parser)
     return parser
 
@@ -49,15 +55,22 @@ def main(argv=None) -> int:
         if args.resume and not args.run_dir:
             return fail("--resume needs --run-dir (the sweep folder to continue)")
         config = config_from_args(args)
-        sweep = Sweep(args.field, [parse_value(args.field, v) for v in args.values],
-                      range(config.seed, config.seed + args.seeds))
+        sweep = Sweep(
+            args.field, [parse_value(args.field, v) for v in args.values], range(config.seed, config.seed + args.seeds)
+        )
         run_configs(config, sweep)  # every value valid for its field
     except ValueError as error:
         return fail(error)
     budget = int(args.memory_mib * 2**20) if args.memory_mib else None
     try:
-        result = run_sweep(config, sweep, run_dir=args.run_dir, resume=args.resume,
-                           max_seconds=args.minutes * 60 if args.minutes else None, memory_budget=budget)
+        result = run_sweep(
+            config,
+            sweep,
+            run_dir=args.run_dir,
+            resume=args.resume,
+            max_seconds=args.minutes * 60 if args.minutes else None,
+            memory_budget=budget,
+        )
     except (CheckpointMismatch, MemoryError, FileExistsError, FileNotFoundError) as error:
         return fail(error)
     print(f"sweep folder: {result.run_dir}")

@@ -24,8 +24,9 @@ def goal_part(task_reward, charge, terminal):
     return jnp.where((terminal > 0) & (charge == 0), task_reward, 0.0)
 
 
-def learner_reward(config: Config, task_reward, progress, charge, duration, scheduler: SchedulerState,
-                   hp: HParams, terminal=None):
+def learner_reward(
+    config: Config, task_reward, progress, charge, duration, scheduler: SchedulerState, hp: HParams, terminal=None
+):
     """What the learner optimises: the algorithm's reward of R_t plus progress_shaping * (d_prev - d);
     with charges="flat", the line/boundary charge taken out of R_t and paid as it is; with
     goal_reward="unscaled", MOSEAC's goal reward alpha_m * 500 without the D_min/D factor (then
@@ -54,10 +55,18 @@ def env_config(config: Config, **overrides) -> LimoConfig:
 
     values = dict(
         dynamics=DEFAULT_DYNAMICS if config.dynamics == "default" else config.dynamics,
-        fixed_duration=config.fixed_duration, d_min=config.d_min, d_max=config.d_max,
-        max_steps=config.max_episode_steps, progress=config.progress, progress_scale=config.progress_scale,
-        distance=config.distance, geodesic_clearance=config.geodesic_clearance,
-        start_heading=config.start_heading, line_crossing=config.line_crossing, line_check=config.line_check,
-        random_start_fraction=config.random_start_fraction)
+        fixed_duration=config.fixed_duration,
+        d_min=config.d_min,
+        d_max=config.d_max,
+        max_steps=config.max_episode_steps,
+        progress=config.progress,
+        progress_scale=config.progress_scale,
+        distance=config.distance,
+        geodesic_clearance=config.geodesic_clearance,
+        start_heading=config.start_heading,
+        line_crossing=config.line_crossing,
+        line_check=config.line_check,
+        random_start_fraction=config.random_start_fraction,
+    )
     values.update(overrides)
     return LimoConfig(**values)

@@ -50,9 +50,16 @@ def save(directory: Path, step: int, state, config: Config, devices: int = 1) ->
         manager.wait_until_finished()
     manager.close()
     if jax.process_index() == 0:  # on several hosts every process saves its shards, one the manifest
-        write_json_atomic(directory / MANIFEST, {
-            "version": __version__, "static_hash": config.static_hash(), "config": config.to_dict(), "step": step,
-            "devices": devices})
+        write_json_atomic(
+            directory / MANIFEST,
+            {
+                "version": __version__,
+                "static_hash": config.static_hash(),
+                "config": config.to_dict(),
+                "step": step,
+                "devices": devices,
+            },
+        )
 
 
 def latest_step(directory: Path):
@@ -73,19 +80,23 @@ def check_compatible(directory: Path, config: Config, devices: int | None = None
     manifest = json.loads(manifest_path.read_text())
     if manifest.get("version") != __version__:
         raise CheckpointMismatch(
-            f"checkpoint in {directory} was written by vtsrl {manifest.get('version')}, this is {__version__}")
+            f"checkpoint in {directory} was written by vtsrl {manifest.get('version')}, this is {__version__}"
+        )
     if manifest.get("static_hash") != config.static_hash():
         theirs = manifest.get("config", {})
-        differing = sorted(k for k, v in config.to_dict().items()
-                           if theirs.get(k) != v and k not in ("total_steps", "eval_every_chunks",
-                                                               "checkpoint_every_chunks", "devices"))
-        raise CheckpointMismatch(
-            f"checkpoint in {directory} is of another config; fields that differ: {differing}")
+        differing = sorted(
+            k
+            for k, v in config.to_dict().items()
+            if theirs.get(k) != v
+            and k not in ("total_steps", "eval_every_chunks", "checkpoint_every_chunks", "devices")
+        )
+        raise CheckpointMismatch(f"checkpoint in {directory} is of another config; fields that differ: {differing}")
     written_on = manifest.get("devices", 1)  # manifests from before Config.devices: one device
     if devices is not None and written_on != devices:
         raise CheckpointMismatch(
             f"checkpoint in {directory} holds a carry split over {written_on} device(s), this run has {devices}; "
-            f"resume with devices = {written_on}")
+            f"resume with devices = {written_on}"
+        )
     return manifest
 
 
@@ -94,8 +105,14 @@ def restore(directory: Path, like, config: Config, step=None, devices: int | Non
     check_compatible(directory, config, devices)
     manager = _manager(directory)
     step = manager.latest_step() if step is None else step
-    abstract = jax.tree.map(lambda x: jax.ShapeDtypeStruct(np.shape(x), np.asarray(x).dtype)
-                            if not hasattr(x, "sharding") else ocp.utils.to_shape_dtype_struct(x), like)
+    abstract = jax.tree.map(
+        lambda x: (
+            jax.ShapeDtypeStruct(np.shape(x), np.asarray(x).dtype)
+            if not hasattr(x, "sharding")
+            else ocp.utils.to_shape_dtype_struct(x)
+        ),
+        like,
+    )
     state = manager.restore(step, args=ocp.args.StandardRestore(abstract))
     manager.close()
     return state, step

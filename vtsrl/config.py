@@ -119,8 +119,11 @@ class Config:
         """Hash of what fixes the compiled program and the carry's shapes (not run length or logging)."""
         # devices: the carry's (global) shapes do not depend on it; checkpoints record the count used
         ignored = {"total_steps", "eval_every_chunks", "checkpoint_every_chunks", "devices"}
-        payload = {k: v for k, v in self.to_dict().items()
-                   if k not in ignored and not (k in ADDED_LATER and v == ADDED_LATER[k])}
+        payload = {
+            k: v
+            for k, v in self.to_dict().items()
+            if k not in ignored and not (k in ADDED_LATER and v == ADDED_LATER[k])
+        }
         return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:16]
 
 
@@ -132,13 +135,22 @@ ADDED_LATER = {"actor_critics": "updated"}
 # reward and networks (the default before issue 5, kept for the reproduction), "default" is Config().
 # "shortcut" is the default before clean success was the measure (it reaches every goal through
 # the enclosed regions).
-SHORTCUT = dict(line_crossing="continue", line_check="chord", demo_fraction=0.0, critic_layer_norm=False,
-                goal_reward="scaled")
+SHORTCUT = dict(
+    line_crossing="continue", line_check="chord", demo_fraction=0.0, critic_layer_norm=False, goal_reward="scaled"
+)
 PRESETS = {
     "default": {},
     "shortcut": SHORTCUT,
-    "paper": dict(progress="paper", distance="euclidean", geodesic_clearance=0.0, progress_shaping=0.0,
-                  relabel_fraction=0.0, random_start_fraction=0.0, hidden_sizes=(256, 256, 256), **SHORTCUT),
+    "paper": dict(
+        progress="paper",
+        distance="euclidean",
+        geodesic_clearance=0.0,
+        progress_shaping=0.0,
+        relabel_fraction=0.0,
+        random_start_fraction=0.0,
+        hidden_sizes=(256, 256, 256),
+        **SHORTCUT,
+    ),
 }
 
 
@@ -192,13 +204,20 @@ def validate(c: Config) -> None:
         ("init_alpha", c.init_alpha > 0, "> 0"),
         ("reward_scale", c.reward_scale > 0, "> 0"),
         ("actor_critics", c.actor_critics in ("updated", "previous"), "updated | previous"),
-        ("relabel_fraction", 0.0 <= c.relabel_fraction <= 1.0 and (c.relabel_fraction == 0 or c.progress != "paper"),
-         "[0, 1], and 0 when progress = paper"),
+        (
+            "relabel_fraction",
+            0.0 <= c.relabel_fraction <= 1.0 and (c.relabel_fraction == 0 or c.progress != "paper"),
+            "[0, 1], and 0 when progress = paper",
+        ),
         ("alpha_task", c.alpha_task >= 0, ">= 0"),
         ("seac_alpha_eps", c.seac_alpha_eps >= 0, ">= 0"),
         ("alpha_tau", c.alpha_tau >= 0, ">= 0"),
         ("psi", c.psi >= 0, ">= 0"),
-        ("alpha_max", c.alpha_max is None or c.alpha_max >= c.init_alpha_m, f"None or >= init_alpha_m = {c.init_alpha_m}"),
+        (
+            "alpha_max",
+            c.alpha_max is None or c.alpha_max >= c.init_alpha_m,
+            f"None or >= init_alpha_m = {c.init_alpha_m}",
+        ),
         ("k_update", c.k_update >= 2, ">= 2 (a slope needs two episodes)"),
         ("init_alpha_m", c.init_alpha_m > 0, "> 0"),
         ("chunk_iterations", c.chunk_iterations >= 1, ">= 1"),
@@ -220,8 +239,22 @@ def config_from_dict(values: dict) -> Config:
 
 
 # Scalars that the compiled program takes as traced inputs: a sweep may vary these.
-SWEEPABLE = ("psi", "alpha_max", "gamma", "tau", "actor_lr", "critic_lr", "alpha_lr", "init_alpha", "reward_scale",
-             "alpha_task", "seac_alpha_eps", "alpha_tau", "init_alpha_m", "progress_shaping")
+SWEEPABLE = (
+    "psi",
+    "alpha_max",
+    "gamma",
+    "tau",
+    "actor_lr",
+    "critic_lr",
+    "alpha_lr",
+    "init_alpha",
+    "reward_scale",
+    "alpha_task",
+    "seac_alpha_eps",
+    "alpha_tau",
+    "init_alpha_m",
+    "progress_shaping",
+)
 
 
 @struct.dataclass

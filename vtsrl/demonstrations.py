@@ -40,19 +40,28 @@ def seed_key(seed: int):
 def env_signature(env: LimoEnv) -> dict:
     """What a demonstration set must share with the env it is used in."""
     c = env.config
-    return {"goals": np.round(env.goals.astype(np.float64), 6).tolist(), "action_size": env.action_size,
-            "fixed_duration": c.fixed_duration, "d_min": c.d_min, "d_max": c.d_max}
+    return {
+        "goals": np.round(env.goals.astype(np.float64), 6).tolist(),
+        "action_size": env.action_size,
+        "fixed_duration": c.fixed_duration,
+        "d_min": c.d_min,
+        "d_max": c.d_max,
+    }
 
 
 def check_fits(signature: dict, env: LimoEnv) -> None:
     want = env_signature(env)
     for field, value in want.items():
         got = signature.get(field)
-        same = (np.allclose(got, value) if field == "goals" and got is not None and np.shape(got) == np.shape(value)
-                else got == value)
+        same = (
+            np.allclose(got, value)
+            if field == "goals" and got is not None and np.shape(got) == np.shape(value)
+            else got == value
+        )
         if not same:
-            raise DemonstrationError(f"demonstrations field {field!r} = {got!r} does not fit this env; "
-                                     f"allowed: {value!r}")
+            raise DemonstrationError(
+                f"demonstrations field {field!r} = {got!r} does not fit this env; allowed: {value!r}"
+            )
 
 
 def generate(env: LimoEnv, key, tasks_per_goal: int = 32, explore_share: float = 0.5) -> Transition:
@@ -61,8 +70,9 @@ def generate(env: LimoEnv, key, tasks_per_goal: int = 32, explore_share: float =
     # The drives may outlast a short training episode: a transition does not depend on the time
     # limit (truncation is not terminal), so the demonstrations get the paper's 500 steps.
     horizon = max(env.config.max_steps, DRIVE_STEPS)
-    demo_env = LimoEnv(dataclasses.replace(evaluation_env(env).config, random_start_fraction=explore_share,
-                                           max_steps=horizon))
+    demo_env = LimoEnv(
+        dataclasses.replace(evaluation_env(env).config, random_start_fraction=explore_share, max_steps=horizon)
+    )
     planner = make_planner(env)
     goals = jnp.repeat(jnp.arange(env.num_goals, dtype=jnp.int32), tasks_per_goal)
     n = goals.shape[0]
@@ -95,10 +105,18 @@ def generate(env: LimoEnv, key, tasks_per_goal: int = 32, explore_share: float =
 def _row(state, nxt, action) -> Transition:
     m = nxt.metrics
     return Transition(
-        obs=state.obs, action=action, reward=jnp.zeros_like(nxt.reward), task_reward=nxt.reward,
-        duration=m["duration"], next_obs=nxt.info["final_obs"], terminal=nxt.info["terminated"],
-        out_of_map=m["out_of_map"], on_line=jnp.maximum(m["in_region"], m["crossed_line"]),
-        progress=m["progress"], charge=m["charge"])
+        obs=state.obs,
+        action=action,
+        reward=jnp.zeros_like(nxt.reward),
+        task_reward=nxt.reward,
+        duration=m["duration"],
+        next_obs=nxt.info["final_obs"],
+        terminal=nxt.info["terminated"],
+        out_of_map=m["out_of_map"],
+        on_line=jnp.maximum(m["in_region"], m["crossed_line"]),
+        progress=m["progress"],
+        charge=m["charge"],
+    )
 
 
 def save(path: Path, rows: Transition, env: LimoEnv) -> None:
@@ -111,12 +129,15 @@ def save(path: Path, rows: Transition, env: LimoEnv) -> None:
 
 def load(path: Path, env: LimoEnv) -> Transition:
     if not Path(path).is_file():
-        raise DemonstrationError(f"config field 'demonstrations' = {str(path)!r}: no such file; make one with "
-                                 "`python -m train demos --out FILE`, or leave it empty to generate them at start")
+        raise DemonstrationError(
+            f"config field 'demonstrations' = {str(path)!r}: no such file; make one with "
+            "`python -m train demos --out FILE`, or leave it empty to generate them at start"
+        )
     with np.load(Path(path)) as f:
         if "__signature__" not in f.files:
-            raise DemonstrationError(f"{path}: not a demonstration set (no signature); make one with "
-                                     "`python -m train demos --out FILE`")
+            raise DemonstrationError(
+                f"{path}: not a demonstration set (no signature); make one with `python -m train demos --out FILE`"
+            )
         check_fits(json.loads(str(f["__signature__"])), env)
         names = [field.name for field in dataclasses.fields(Transition)]
         missing = [n for n in names if n not in f.files]

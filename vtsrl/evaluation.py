@@ -56,8 +56,16 @@ class Tasks(NamedTuple):
 
 def start_tasks(eval_env: LimoEnv, keys, goals) -> Tasks:
     zeros = jnp.zeros((goals.shape[0],))
-    return Tasks(jax.vmap(eval_env.reset_to_goal)(keys, goals), jnp.zeros(goals.shape, bool), zeros, zeros,
-                 zeros, zeros, zeros, zeros)
+    return Tasks(
+        jax.vmap(eval_env.reset_to_goal)(keys, goals),
+        jnp.zeros(goals.shape, bool),
+        zeros,
+        zeros,
+        zeros,
+        zeros,
+        zeros,
+        zeros,
+    )
 
 
 def advance_tasks(eval_env: LimoEnv, tasks: Tasks, action) -> Tasks:
@@ -75,19 +83,28 @@ def step_tasks(eval_env: LimoEnv, tasks: Tasks, action):
     arc_bad = jnp.maximum(nxt.metrics["arc_on_line"], nxt.metrics["arc_out_of_map"])
     return Tasks(
         state=jax.tree.map(lambda a, b: jnp.where(_expand(live, a), a, b), nxt, tasks.state),
-        ended=tasks.ended | (nxt.done > 0), steps=tasks.steps + live,
+        ended=tasks.ended | (nxt.done > 0),
+        steps=tasks.steps + live,
         time=tasks.time + jnp.where(live, nxt.metrics["duration"], 0.0),
         ret=tasks.ret + jnp.where(live, nxt.reward, 0.0),
         success=jnp.where(live, nxt.metrics["success"], tasks.success),
         line_steps=tasks.line_steps + jnp.where(live, on_line, 0.0),
-        arc_line_steps=tasks.arc_line_steps + jnp.where(live, arc_bad, 0.0)), nxt
+        arc_line_steps=tasks.arc_line_steps + jnp.where(live, arc_bad, 0.0),
+    ), nxt
 
 
 def task_results(tasks: Tasks, goals) -> dict:
     """Per-task arrays (success, steps, time, return, goal_index, line_steps, arc_line_steps), as
     summarize_evaluation reads them."""
-    return {"success": tasks.success, "steps": tasks.steps, "time": tasks.time, "return": tasks.ret,
-            "goal_index": goals, "line_steps": tasks.line_steps, "arc_line_steps": tasks.arc_line_steps}
+    return {
+        "success": tasks.success,
+        "steps": tasks.steps,
+        "time": tasks.time,
+        "return": tasks.ret,
+        "goal_index": goals,
+        "line_steps": tasks.line_steps,
+        "arc_line_steps": tasks.arc_line_steps,
+    }
 
 
 def make_task_runner(env: LimoEnv, eval_seed: int, num_tasks: int) -> Callable:
@@ -109,8 +126,9 @@ def make_task_runner(env: LimoEnv, eval_seed: int, num_tasks: int) -> Callable:
         # Behind the barrier the task set is not a compile-time constant: XLA would otherwise fold each
         # task's start (a gather of its goal's geodesic field) into the program at compile time.
         task_keys, task_goals = jax.lax.optimization_barrier((keys, goals))
-        tasks, _ = jax.lax.while_loop(running, body, (start_tasks(eval_env, task_keys, task_goals),
-                                                      jnp.zeros((), jnp.int32)))
+        tasks, _ = jax.lax.while_loop(
+            running, body, (start_tasks(eval_env, task_keys, task_goals), jnp.zeros((), jnp.int32))
+        )
         return task_results(tasks, task_goals)
 
     return run
@@ -134,8 +152,10 @@ def _expand(mask, like):
 def _solved_stats(name: str, values) -> dict:
     """{name_mean, name_std (ddof 1)} of the solved tasks' values; NaN where too few to define them."""
     values = np.asarray(values, np.float64)
-    return {f"{name}_mean": float(values.mean()) if values.size else float("nan"),
-            f"{name}_std": float(values.std(ddof=1)) if values.size > 1 else float("nan")}
+    return {
+        f"{name}_mean": float(values.mean()) if values.size else float("nan"),
+        f"{name}_std": float(values.std(ddof=1)) if values.size > 1 else float("nan"),
+    }
 
 
 def task_outcomes(per_task: dict) -> dict:
@@ -152,7 +172,9 @@ def _rates(mask, goal_index, goals):
     per_goal = {}
     for g in range(len(goals)):
         where = goal_index == g
-        per_goal[f"({float(goals[g][0]):g}, {float(goals[g][1]):g})"] = float(mask[where].mean()) if where.any() else float("nan")
+        per_goal[f"({float(goals[g][0]):g}, {float(goals[g][1]):g})"] = (
+            float(mask[where].mean()) if where.any() else float("nan")
+        )
     return float(mask.mean()), float(np.nanmin(list(per_goal.values()))), per_goal
 
 
@@ -166,9 +188,15 @@ def summarize_evaluation(per_task: dict, goals=map_data.GOALS) -> dict:
     clean_rate, clean_min, clean_goal = _rates(clean, r["goal_index"], goals)
     chord_rate, chord_min, chord_goal = _rates(outcome["chord_clean"], r["goal_index"], goals)
     plain_rate, plain_min, plain_goal = _rates(plain, r["goal_index"], goals)
-    per_goal = {name: {"tasks": int((r["goal_index"] == g).sum()), "clean_success": clean_goal[name],
-                       "chord_clean_success": chord_goal[name], "plain_success": plain_goal[name]}
-                for g, name in enumerate(clean_goal)}
+    per_goal = {
+        name: {
+            "tasks": int((r["goal_index"] == g).sum()),
+            "clean_success": clean_goal[name],
+            "chord_clean_success": chord_goal[name],
+            "plain_success": plain_goal[name],
+        }
+        for g, name in enumerate(clean_goal)
+    }
     return {
         "tasks": int(clean.size),
         "clean_success_rate": clean_rate,
@@ -176,12 +204,14 @@ def summarize_evaluation(per_task: dict, goals=map_data.GOALS) -> dict:
         "per_goal": per_goal,
         # energy and time over the clean successes, as the paper counts a task done (a failed task
         # has no completion time); NaN when none is, since the timeout's step count is no energy figure
-        **_solved_stats("energy", r["steps"][clean]), **_solved_stats("time", r["time"][clean]),
+        **_solved_stats("energy", r["steps"][clean]),
+        **_solved_stats("time", r["time"][clean]),
         "chord_clean_success_rate": chord_rate,
         "chord_clean_min_goal_success": chord_min,
         "plain_success_rate": plain_rate,
         "plain_min_goal_success": plain_min,
-        **_solved_stats("plain_energy", r["steps"][plain]), **_solved_stats("plain_time", r["time"][plain]),
+        **_solved_stats("plain_energy", r["steps"][plain]),
+        **_solved_stats("plain_time", r["time"][plain]),
         "return_mean": float(r["return"].mean()),
         "steps_all_mean": float(r["steps"].mean()),
         # tasks with a step whose chord crossed a line or ended inside a region
@@ -214,8 +244,15 @@ def goal_paths(env: LimoEnv, policy: Callable, params, seed: int = 0) -> list:
     paths = []
     for g in range(env.num_goals):
         n = int(tasks.steps[g])  # a task's figures stop changing once it has ended
-        paths.append({"goal": env.goals[g], "xy": np.stack([np.r_[start.x[g], x[:n, g]], np.r_[start.y[g], y[:n, g]]], 1),
-                      "durations": np.diff(np.r_[0.0, time[:n, g]]), "clean": bool(outcome["clean"][g]),
-                      "success": bool(outcome["plain"][g]), "line_steps": int(tasks.line_steps[g]),
-                      "arc_line_steps": int(tasks.arc_line_steps[g])})
+        paths.append(
+            {
+                "goal": env.goals[g],
+                "xy": np.stack([np.r_[start.x[g], x[:n, g]], np.r_[start.y[g], y[:n, g]]], 1),
+                "durations": np.diff(np.r_[0.0, time[:n, g]]),
+                "clean": bool(outcome["clean"][g]),
+                "success": bool(outcome["plain"][g]),
+                "line_steps": int(tasks.line_steps[g]),
+                "arc_line_steps": int(tasks.arc_line_steps[g]),
+            }
+        )
     return paths

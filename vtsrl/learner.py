@@ -20,7 +20,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from flax import struct
-from jax.sharding import Mesh, PartitionSpec as P
+from jax.sharding import Mesh
+from jax.sharding import PartitionSpec as P
 
 from envs.limo import LimoEnv
 from envs.limo.env import POSITION_SCALE
@@ -54,8 +55,19 @@ class TrainState:
     updates: jnp.ndarray  # int32: gradient updates done
 
 
-CHUNK_METRICS = ("episodes", "successes", "clean_successes", "episode_task_return", "episode_steps", "episode_time",
-                 "out_of_map", "line_steps", "task_reward", "shaped_reward", "duration")
+CHUNK_METRICS = (
+    "episodes",
+    "successes",
+    "clean_successes",
+    "episode_task_return",
+    "episode_steps",
+    "episode_time",
+    "out_of_map",
+    "line_steps",
+    "task_reward",
+    "shaped_reward",
+    "duration",
+)
 UPDATE_METRICS = ("critic_loss", "actor_loss", "alpha_loss", "q_mean", "entropy", "alpha")
 
 
@@ -82,15 +94,21 @@ def resolve_devices(config: Config) -> int:
     available = jax.device_count()
     n = config.devices or available
     if n > available:
-        raise ValueError(f"config field 'devices' = {config.devices!r} is out of range; allowed: 0 (all) or "
-                         f"1..{available} (the devices JAX sees: {available} {jax.devices()[0].platform})")
+        raise ValueError(
+            f"config field 'devices' = {config.devices!r} is out of range; allowed: 0 (all) or "
+            f"1..{available} (the devices JAX sees: {available} {jax.devices()[0].platform})"
+        )
     if jax.process_count() > 1 and n != available:
-        raise ValueError(f"config field 'devices' = {config.devices!r}: on several hosts ({jax.process_count()} "
-                         f"processes) allowed: 0 or {available} (every host's devices)")
+        raise ValueError(
+            f"config field 'devices' = {config.devices!r}: on several hosts ({jax.process_count()} "
+            f"processes) allowed: 0 or {available} (every host's devices)"
+        )
     for field in ("num_envs", "batch_size"):
         if getattr(config, field) % n:
-            raise ValueError(f"config field {field!r} = {getattr(config, field)!r} does not divide over {n} devices; "
-                             f"allowed: a multiple of {n}, or set devices to a divisor of it (devices = 1: one device)")
+            raise ValueError(
+                f"config field {field!r} = {getattr(config, field)!r} does not divide over {n} devices; "
+                f"allowed: a multiple of {n}, or set devices to a divisor of it (devices = 1: one device)"
+            )
     return n
 
 
@@ -98,8 +116,17 @@ def state_specs() -> TrainState:
     """shard_map specs (pytree prefixes) of the carry: per-env state and replay rows split over the
     devices, everything else replicated."""
     split, same = P(DEVICE_AXIS), P()
-    return TrainState(sac=same, replay=ReplayBuffer(data=split, insert_at=same, size=same), scheduler=same,
-                      env_state=split, episodes=split, demos=same, key=same, iteration=same, updates=same)
+    return TrainState(
+        sac=same,
+        replay=ReplayBuffer(data=split, insert_at=same, size=same),
+        scheduler=same,
+        env_state=split,
+        episodes=split,
+        demos=same,
+        key=same,
+        iteration=same,
+        updates=same,
+    )
 
 
 def demonstration_rows(config: Config, env: LimoEnv) -> Transition:
@@ -110,8 +137,9 @@ def demonstration_rows(config: Config, env: LimoEnv) -> Transition:
     if config.demo_fraction > 0 and config.demonstrations:
         return demonstrations.load(config.demonstrations, env)
     if config.demo_fraction > 0:
-        rows = demonstrations.generate(env, demonstrations.seed_key(config.seed), config.demo_tasks_per_goal,
-                                       config.demo_explore_share)
+        rows = demonstrations.generate(
+            env, demonstrations.seed_key(config.seed), config.demo_tasks_per_goal, config.demo_explore_share
+        )
         if jax.tree.leaves(rows)[0].shape[0] == 0:
             raise ValueError("the planner finished no demonstration cleanly in this env; set demo_fraction to 0")
         return rows
@@ -120,9 +148,19 @@ def demonstration_rows(config: Config, env: LimoEnv) -> Transition:
 
 def _example_row(env: LimoEnv) -> Transition:
     z = jnp.zeros(())
-    return Transition(obs=jnp.zeros((env.observation_size,)), action=jnp.zeros((env.action_size,)), reward=z,
-                      task_reward=z, duration=z, next_obs=jnp.zeros((env.observation_size,)), terminal=z,
-                      out_of_map=z, on_line=z, progress=z, charge=z)
+    return Transition(
+        obs=jnp.zeros((env.observation_size,)),
+        action=jnp.zeros((env.action_size,)),
+        reward=z,
+        task_reward=z,
+        duration=z,
+        next_obs=jnp.zeros((env.observation_size,)),
+        terminal=z,
+        out_of_map=z,
+        on_line=z,
+        progress=z,
+        charge=z,
+    )
 
 
 def make_learner(config: Config, env: LimoEnv | None = None) -> Learner:
@@ -172,12 +210,19 @@ def make_learner(config: Config, env: LimoEnv | None = None) -> Learner:
         example = _example_row(env)
         zero_i = jnp.zeros((), jnp.int32)
         return TrainState(
-            sac=init_sac(sac, k_sac, obs_size, action_size, hp), replay=init_replay(example, local_capacity),
+            sac=init_sac(sac, k_sac, obs_size, action_size, hp),
+            replay=init_replay(example, local_capacity),
             # the scheduler is replicated, over all envs: it sees every episode as on one device
-            scheduler=init_scheduler(n, config.k_update, hp.init_alpha_m), env_state=env_state,
-            episodes=EpisodeTracker(task_return=jnp.zeros((local_n,)), steps=jnp.zeros((local_n,)),
-                                    line_steps=jnp.zeros((local_n,))),
-            demos=jax.tree.map(jnp.asarray, demo_rows), key=k_run, iteration=zero_i, updates=zero_i)
+            scheduler=init_scheduler(n, config.k_update, hp.init_alpha_m),
+            env_state=env_state,
+            episodes=EpisodeTracker(
+                task_return=jnp.zeros((local_n,)), steps=jnp.zeros((local_n,)), line_steps=jnp.zeros((local_n,))
+            ),
+            demos=jax.tree.map(jnp.asarray, demo_rows),
+            key=k_run,
+            iteration=zero_i,
+            updates=zero_i,
+        )
 
     def draw_batch(state: TrainState, replay: ReplayBuffer, key, hp: HParams) -> Transition:
         """online_batch replay rows and demo_batch demonstration rows, every row's reward computed
@@ -187,8 +232,18 @@ def make_learner(config: Config, env: LimoEnv | None = None) -> Learner:
         if demo_batch:
             demos = sample_rows(state.demos, device_key(jax.random.fold_in(key, 3)), demo_batch)
             batch = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), batch, demos)
-        batch = batch.replace(reward=learner_reward(config, batch.task_reward, batch.progress, batch.charge,
-                                                    batch.duration, state.scheduler, hp, batch.terminal))
+        batch = batch.replace(
+            reward=learner_reward(
+                config,
+                batch.task_reward,
+                batch.progress,
+                batch.charge,
+                batch.duration,
+                state.scheduler,
+                hp,
+                batch.terminal,
+            )
+        )
         if config.relabel_fraction > 0:
             batch = relabel_goals(batch, device_key(jax.random.fold_in(key, 2)), state.scheduler, hp)
         return batch
@@ -202,17 +257,21 @@ def make_learner(config: Config, env: LimoEnv | None = None) -> Learner:
         p0 = batch.obs[:, 0:2] * POSITION_SCALE
         p1 = batch.next_obs[:, 0:2] * POSITION_SCALE
         task_reward, terminated, progress = jax.vmap(env.relabeled_task_reward)(
-            p0, p1, goal_index, batch.out_of_map > 0, batch.on_line > 0)
-        reward = learner_reward(config, task_reward, progress, batch.charge, batch.duration, scheduler, hp,
-                                terminated.astype(jnp.float32))
+            p0, p1, goal_index, batch.out_of_map > 0, batch.on_line > 0
+        )
+        reward = learner_reward(
+            config, task_reward, progress, batch.charge, batch.duration, scheduler, hp, terminated.astype(jnp.float32)
+        )
         goal_obs = jnp.asarray(env.goals)[goal_index] / POSITION_SCALE
         swap = lambda new, old: jnp.where(pick[:, None], new, old)
         return batch.replace(
             obs=batch.obs.at[:, 2:4].set(swap(goal_obs, batch.obs[:, 2:4])),
             next_obs=batch.next_obs.at[:, 2:4].set(swap(goal_obs, batch.next_obs[:, 2:4])),
-            reward=jnp.where(pick, reward, batch.reward), task_reward=jnp.where(pick, task_reward, batch.task_reward),
+            reward=jnp.where(pick, reward, batch.reward),
+            task_reward=jnp.where(pick, task_reward, batch.task_reward),
             progress=jnp.where(pick, progress, batch.progress),
-            terminal=jnp.where(pick, terminated.astype(jnp.float32), batch.terminal))
+            terminal=jnp.where(pick, terminated.astype(jnp.float32), batch.terminal),
+        )
 
     def iteration(state: TrainState, hp: HParams, learn: bool):
         key, k_act, k_upd = jax.random.split(state.key, 3)
@@ -224,30 +283,51 @@ def make_learner(config: Config, env: LimoEnv | None = None) -> Learner:
             action = local_rows(jax.random.uniform(k_act, (n, action_size), minval=-1.0, maxval=1.0))
         env_state = step_envs(state.env_state, action)
         task_reward, duration = env_state.reward, env_state.metrics["duration"]
-        reward = learner_reward(config, task_reward, env_state.metrics["progress"], env_state.metrics["charge"],
-                                duration, state.scheduler, hp, env_state.info["terminated"])
-        replay = add_batch(state.replay, Transition(
-            obs=obs, action=action, reward=reward, task_reward=task_reward, duration=duration,
-            next_obs=env_state.info["final_obs"], terminal=env_state.info["terminated"],
-            out_of_map=env_state.metrics["out_of_map"],
-            on_line=jnp.maximum(env_state.metrics["in_region"], env_state.metrics["crossed_line"]),
-            progress=env_state.metrics["progress"], charge=env_state.metrics["charge"]))
+        reward = learner_reward(
+            config,
+            task_reward,
+            env_state.metrics["progress"],
+            env_state.metrics["charge"],
+            duration,
+            state.scheduler,
+            hp,
+            env_state.info["terminated"],
+        )
+        replay = add_batch(
+            state.replay,
+            Transition(
+                obs=obs,
+                action=action,
+                reward=reward,
+                task_reward=task_reward,
+                duration=duration,
+                next_obs=env_state.info["final_obs"],
+                terminal=env_state.info["terminated"],
+                out_of_map=env_state.metrics["out_of_map"],
+                on_line=jnp.maximum(env_state.metrics["in_region"], env_state.metrics["crossed_line"]),
+                progress=env_state.metrics["progress"],
+                charge=env_state.metrics["charge"],
+            ),
+        )
 
         sac_state, update_metrics = state.sac, {name: jnp.zeros(()) for name in UPDATE_METRICS}
         if learn:
+
             def one_update(s, k):
                 batch = draw_batch(state, replay, k, hp)
                 return update(sac, s, batch, device_key(jax.random.fold_in(k, 1)), hp, axis_name=axis)
 
             sac_state, per_update = jax.lax.scan(
-                one_update, state.sac, jax.random.split(k_upd, config.updates_per_iteration))
+                one_update, state.sac, jax.random.split(k_upd, config.updates_per_iteration)
+            )
             update_metrics = jax.tree.map(jnp.mean, per_update)
 
         done = env_state.done > 0
         scheduler = state.scheduler
         if config.algo == "moseac":
-            scheduler = update_scheduler(scheduler, all_envs(reward), all_envs(done), config.k_update, hp.psi,
-                                         hp.alpha_max)
+            scheduler = update_scheduler(
+                scheduler, all_envs(reward), all_envs(done), config.k_update, hp.psi, hp.alpha_max
+            )
 
         task_return = state.episodes.task_return + task_reward
         steps = state.episodes.steps + 1.0
@@ -255,19 +335,33 @@ def make_learner(config: Config, env: LimoEnv | None = None) -> Learner:
         line_steps = state.episodes.line_steps + jnp.maximum(m["in_region"], m["crossed_line"])
         f = done.astype(jnp.float32)
         chunk_metrics = {
-            "episodes": jnp.sum(f), "successes": jnp.sum(m["success"]),
+            "episodes": jnp.sum(f),
+            "successes": jnp.sum(m["success"]),
             "clean_successes": jnp.sum(m["success"] * (line_steps == 0)),
-            "episode_task_return": jnp.sum(f * task_return), "episode_steps": jnp.sum(f * steps),
-            "episode_time": jnp.sum(f * m["episode_time"]), "out_of_map": jnp.sum(m["out_of_map"]),
+            "episode_task_return": jnp.sum(f * task_return),
+            "episode_steps": jnp.sum(f * steps),
+            "episode_time": jnp.sum(f * m["episode_time"]),
+            "out_of_map": jnp.sum(m["out_of_map"]),
             "line_steps": jnp.sum(jnp.maximum(m["in_region"], m["crossed_line"])),
-            "task_reward": jnp.sum(task_reward), "shaped_reward": jnp.sum(reward), "duration": jnp.sum(duration),
-            **update_metrics}
+            "task_reward": jnp.sum(task_reward),
+            "shaped_reward": jnp.sum(reward),
+            "duration": jnp.sum(duration),
+            **update_metrics,
+        }
         new_state = state.replace(
-            sac=sac_state, replay=replay, scheduler=scheduler, env_state=env_state,
-            episodes=EpisodeTracker(task_return=jnp.where(done, 0.0, task_return), steps=jnp.where(done, 0.0, steps),
-                                    line_steps=jnp.where(done, 0.0, line_steps)),
-            key=key, iteration=state.iteration + 1,
-            updates=state.updates + (config.updates_per_iteration if learn else 0))
+            sac=sac_state,
+            replay=replay,
+            scheduler=scheduler,
+            env_state=env_state,
+            episodes=EpisodeTracker(
+                task_return=jnp.where(done, 0.0, task_return),
+                steps=jnp.where(done, 0.0, steps),
+                line_steps=jnp.where(done, 0.0, line_steps),
+            ),
+            key=key,
+            iteration=state.iteration + 1,
+            updates=state.updates + (config.updates_per_iteration if learn else 0),
+        )
         return new_state, chunk_metrics
 
     def run_chunk(state: TrainState, hp: HParams, learn: bool = True, iterations: int | None = None):
@@ -289,16 +383,26 @@ def make_learner(config: Config, env: LimoEnv | None = None) -> Learner:
 
         def run_chunk(state: TrainState, hp: HParams, learn: bool = True, iterations: int | None = None):
             body = lambda s, h: local_chunk(s, h, learn, iterations)
-            return jax.shard_map(body, mesh=mesh, in_specs=(specs, P()), out_specs=(specs, P()),
-                                 check_vma=False)(state, hp)
+            return jax.shard_map(body, mesh=mesh, in_specs=(specs, P()), out_specs=(specs, P()), check_vma=False)(
+                state, hp
+            )
 
     warmup = max(math.ceil(config.random_steps / n), math.ceil(config.batch_size / n))
     # Rounded up to whole chunks, so every chunk runs the one compiled program.
     chunks = math.ceil(max(0, math.ceil(config.total_steps / n) - warmup) / config.chunk_iterations)
     total = warmup + chunks * config.chunk_iterations
-    return Learner(config=config, env=env, sac=sac, init=init, run_chunk=run_chunk, warmup_iterations=warmup,
-                   total_iterations=total, draw_batch=lambda state, key, hp: draw_batch(state, state.replay, key, hp),
-                   devices=devices, mesh=mesh)
+    return Learner(
+        config=config,
+        env=env,
+        sac=sac,
+        init=init,
+        run_chunk=run_chunk,
+        warmup_iterations=warmup,
+        total_iterations=total,
+        draw_batch=lambda state, key, hp: draw_batch(state, state.replay, key, hp),
+        devices=devices,
+        mesh=mesh,
+    )
 
 
 def summarize_chunk(metrics: dict, num_envs: int) -> dict:

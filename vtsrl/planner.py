@@ -89,4 +89,3 @@ def evaluate_planner(env: LimoEnv, eval_seed: int, num_tasks: int) -> dict:
     """The planner on the evaluation tasks: summarize_evaluation's report, same tasks and measures
     as a learner's."""
     return summarize_evaluation(planner_tasks(env, eval_seed, num_tasks), env.goals)
-

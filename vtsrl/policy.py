@@ -12,8 +12,17 @@ from pathlib import Path
 import numpy as np
 
 POLICY_FILE = "policy.npz"
-META_KEYS = ("algo", "hidden_sizes", "action_size", "obs_size", "d_min", "d_max", "fixed_duration",
-             "static_hash", "version")
+META_KEYS = (
+    "algo",
+    "hidden_sizes",
+    "action_size",
+    "obs_size",
+    "d_min",
+    "d_max",
+    "fixed_duration",
+    "static_hash",
+    "version",
+)
 
 
 class PolicyFileError(ValueError):
@@ -89,8 +98,9 @@ def reference_action(flat: dict, meta: dict):
     """-> obs (B, obs_size) -> robot-unit action, through the training code's own Actor."""
     import jax
 
-    act = _reference_program(tuple(meta["hidden_sizes"]), int(meta["action_size"]), meta["fixed_duration"],
-                             meta["d_min"], meta["d_max"])
+    act = _reference_program(
+        tuple(meta["hidden_sizes"]), int(meta["action_size"]), meta["fixed_duration"], meta["d_min"], meta["d_max"]
+    )
     params = jax.tree.map(jax.numpy.asarray, unflatten(flat))
     return lambda obs: act(params, obs)
 

@@ -51,9 +51,12 @@ def add_batch(buffer: ReplayBuffer, batch: Transition) -> ReplayBuffer:
     capacity = jax.tree.leaves(buffer.data)[0].shape[0]
     data = jax.tree.map(
         lambda store, new: jax.lax.dynamic_update_slice_in_dim(store, new.astype(store.dtype), buffer.insert_at, 0),
-        buffer.data, batch)
-    return ReplayBuffer(data=data, insert_at=(buffer.insert_at + rows) % capacity,
-                        size=jnp.minimum(buffer.size + rows, capacity))
+        buffer.data,
+        batch,
+    )
+    return ReplayBuffer(
+        data=data, insert_at=(buffer.insert_at + rows) % capacity, size=jnp.minimum(buffer.size + rows, capacity)
+    )
 
 
 def sample(buffer: ReplayBuffer, key, batch_size: int) -> Transition:

@@ -46,10 +46,13 @@ def make_sac(config: Config) -> SAC:
     return SAC(
         actor=Actor(config.hidden_sizes, config.action_size),
         critic=TwinCritic(config.hidden_sizes, config.critic_layer_norm),
-        actor_optimizer=adam(learning_rate=0.0), critic_optimizer=adam(learning_rate=0.0),
-        alpha_optimizer=adam(learning_rate=0.0), target_entropy=-float(config.action_size),
+        actor_optimizer=adam(learning_rate=0.0),
+        critic_optimizer=adam(learning_rate=0.0),
+        alpha_optimizer=adam(learning_rate=0.0),
+        target_entropy=-float(config.action_size),
         actor_against_previous_critics=config.actor_critics == "previous",
-        discount_per_second=config.discount == "per_second")
+        discount_per_second=config.discount == "per_second",
+    )
 
 
 def _with_lr(opt_state, lr):
@@ -65,11 +68,14 @@ def init_sac(sac: SAC, key, obs_size: int, action_size: int, hp: HParams) -> SAC
     critic_params = sac.critic.init(k_critic, obs, action)
     log_alpha = jnp.log(hp.init_alpha)
     return SACState(
-        actor_params=actor_params, critic_params=critic_params, target_critic_params=critic_params,
+        actor_params=actor_params,
+        critic_params=critic_params,
+        target_critic_params=critic_params,
         log_alpha=log_alpha,
         actor_opt=_with_lr(sac.actor_optimizer.init(actor_params), hp.actor_lr),
         critic_opt=_with_lr(sac.critic_optimizer.init(critic_params), hp.critic_lr),
-        alpha_opt=_with_lr(sac.alpha_optimizer.init(log_alpha), hp.alpha_lr))
+        alpha_opt=_with_lr(sac.alpha_optimizer.init(log_alpha), hp.alpha_lr),
+    )
 
 
 def critic_loss(critic_params, sac: SAC, state: SACState, batch: Transition, key, gamma, reward_scale=1.0):
@@ -79,7 +85,7 @@ def critic_loss(critic_params, sac: SAC, state: SACState, batch: Transition, key
     alpha = jnp.exp(state.log_alpha)
     # terminal is 0 for time limits, so truncated episodes bootstrap
     # reward_scale multiplies the algorithm's reward here only: the scheduler and logs see R itself
-    discount = gamma ** batch.duration if sac.discount_per_second else gamma
+    discount = gamma**batch.duration if sac.discount_per_second else gamma
     target = reward_scale * batch.reward + discount * (1.0 - batch.terminal) * (next_q - alpha * next_log_prob)
     q = sac.critic.apply(critic_params, batch.obs, batch.action)
     error = q - jax.lax.stop_gradient(target)[:, None]
@@ -108,7 +114,8 @@ def update(sac: SAC, state: SACState, batch: Transition, key, hp: HParams, axis_
     device. The returned metrics are this device's (the learner averages them)."""
     k_critic, k_actor = jax.random.split(key)
     (c_loss, q_mean), c_grads = jax.value_and_grad(critic_loss, has_aux=True)(
-        state.critic_params, sac, state, batch, k_critic, hp.gamma, hp.reward_scale)
+        state.critic_params, sac, state, batch, k_critic, hp.gamma, hp.reward_scale
+    )
     c_grads = _mean_over(c_grads, axis_name)
     c_updates, critic_opt = sac.critic_optimizer.update(c_grads, state.critic_opt)
     critic_params = optax.apply_updates(state.critic_params, c_updates)
@@ -116,7 +123,8 @@ def update(sac: SAC, state: SACState, batch: Transition, key, hp: HParams, axis_
     # "previous": the actor's gradient does not wait for the critic step (brax's order)
     actor_critics = state.critic_params if sac.actor_against_previous_critics else critic_params
     (a_loss, log_prob), a_grads = jax.value_and_grad(actor_loss, has_aux=True)(
-        state.actor_params, sac, actor_critics, state.log_alpha, batch, k_actor)
+        state.actor_params, sac, actor_critics, state.log_alpha, batch, k_actor
+    )
     a_grads = _mean_over(a_grads, axis_name)
     a_updates, actor_opt = sac.actor_optimizer.update(a_grads, state.actor_opt)
     actor_params = optax.apply_updates(state.actor_params, a_updates)
@@ -127,8 +135,21 @@ def update(sac: SAC, state: SACState, batch: Transition, key, hp: HParams, axis_
     log_alpha = optax.apply_updates(state.log_alpha, t_update)
 
     target = optax.incremental_update(critic_params, state.target_critic_params, hp.tau)
-    new_state = SACState(actor_params=actor_params, critic_params=critic_params, target_critic_params=target,
-                         log_alpha=log_alpha, actor_opt=actor_opt, critic_opt=critic_opt, alpha_opt=alpha_opt)
-    metrics = {"critic_loss": c_loss, "actor_loss": a_loss, "alpha_loss": t_loss, "q_mean": q_mean,
-               "entropy": -jnp.mean(log_prob), "alpha": jnp.exp(log_alpha)}
+    new_state = SACState(
+        actor_params=actor_params,
+        critic_params=critic_params,
+        target_critic_params=target,
+        log_alpha=log_alpha,
+        actor_opt=actor_opt,
+        critic_opt=critic_opt,
+        alpha_opt=alpha_opt,
+    )
+    metrics = {
+        "critic_loss": c_loss,
+        "actor_loss": a_loss,
+        "alpha_loss": t_loss,
+        "q_mean": q_mean,
+        "entropy": -jnp.mean(log_prob),
+        "alpha": jnp.exp(log_alpha),
+    }
     return new_state, metrics

@@ -47,11 +47,17 @@ def init_scheduler(num_envs: int, k_update: int, init_alpha_m) -> SchedulerState
     alpha_m = jnp.asarray(init_alpha_m, jnp.float32)
     zero_i = jnp.zeros((), jnp.int32)
     return SchedulerState(
-        alpha_m=alpha_m, alpha_eps=alpha_eps_of(alpha_m),
-        episode_reward_sum=jnp.zeros((num_envs,), jnp.float32), episode_length=jnp.zeros((num_envs,), jnp.float32),
+        alpha_m=alpha_m,
+        alpha_eps=alpha_eps_of(alpha_m),
+        episode_reward_sum=jnp.zeros((num_envs,), jnp.float32),
+        episode_length=jnp.zeros((num_envs,), jnp.float32),
         # room for one iteration's worth of episodes beyond k_update: several envs can finish at once
-        averages=jnp.zeros((k_update + num_envs,), jnp.float32), count=zero_i, episodes=zero_i, checks=zero_i,
-        increases=zero_i)
+        averages=jnp.zeros((k_update + num_envs,), jnp.float32),
+        count=zero_i,
+        episodes=zero_i,
+        checks=zero_i,
+        increases=zero_i,
+    )
 
 
 def update_scheduler(state: SchedulerState, reward, done, k_update: int, psi, alpha_max) -> SchedulerState:
@@ -69,8 +75,13 @@ def update_scheduler(state: SchedulerState, reward, done, k_update: int, psi, al
     declining = check & (least_squares_slope(averages, count) < 0.0)
     alpha_m = jnp.where(declining, jnp.minimum(state.alpha_m + psi, alpha_max), state.alpha_m)
     return SchedulerState(
-        alpha_m=alpha_m, alpha_eps=alpha_eps_of(alpha_m),
-        episode_reward_sum=jnp.where(done, 0.0, reward_sum), episode_length=jnp.where(done, 0.0, length),
-        averages=jnp.where(check, 0.0, averages), count=jnp.where(check, 0, count),
-        episodes=state.episodes + jnp.sum(done.astype(jnp.int32)), checks=state.checks + check.astype(jnp.int32),
-        increases=state.increases + declining.astype(jnp.int32))
+        alpha_m=alpha_m,
+        alpha_eps=alpha_eps_of(alpha_m),
+        episode_reward_sum=jnp.where(done, 0.0, reward_sum),
+        episode_length=jnp.where(done, 0.0, length),
+        averages=jnp.where(check, 0.0, averages),
+        count=jnp.where(check, 0, count),
+        episodes=state.episodes + jnp.sum(done.astype(jnp.int32)),
+        checks=state.checks + check.astype(jnp.int32),
+        increases=state.increases + declining.astype(jnp.int32),
+    )

@@ -38,8 +38,11 @@ def stop_on_signals():
         if request.requested:
             raise KeyboardInterrupt(signal.Signals(signum).name)
         request.signal_name = signal.Signals(signum).name
-        print(f"\n{request.signal_name}: stopping after the current chunk (send it again to stop now)",
-              file=sys.stderr, flush=True)
+        print(
+            f"\n{request.signal_name}: stopping after the current chunk (send it again to stop now)",
+            file=sys.stderr,
+            flush=True,
+        )
 
     previous = {sig: signal.signal(sig, handle) for sig in (signal.SIGTERM, signal.SIGINT)}
     try:

@@ -48,8 +48,10 @@ CARRIES_ALIVE = 2
 
 def check_field(field: str) -> None:
     if field not in SWEEPABLE:
-        raise ValueError(f"cannot sweep {field!r}: only traced hyperparameters can be swept without "
-                         f"recompiling; sweepable fields: {', '.join(SWEEPABLE)} (seeds: use seeds / --seeds)")
+        raise ValueError(
+            f"cannot sweep {field!r}: only traced hyperparameters can be swept without "
+            f"recompiling; sweepable fields: {', '.join(SWEEPABLE)} (seeds: use seeds / --seeds)"
+        )
 
 
 def parse_value(field: str, text: str):
@@ -112,8 +114,9 @@ class Programs(NamedTuple):
 def static_config(config: Config) -> Config:
     """config with the traced and run-length fields set to their defaults: the programs' cache key."""
     defaults = Config()
-    return dataclasses.replace(config, seed=defaults.seed,
-                               **{f: getattr(defaults, f) for f in SWEEPABLE + _RUN_LENGTH_FIELDS})
+    return dataclasses.replace(
+        config, seed=defaults.seed, **{f: getattr(defaults, f) for f in SWEEPABLE + _RUN_LENGTH_FIELDS}
+    )
 
 
 @functools.lru_cache(maxsize=4)
@@ -124,10 +127,12 @@ def programs(static: Config) -> Programs:
     return Programs(
         learner=learner,
         init=jax.jit(jax.vmap(learner.init)),
-        warmup=jax.jit(jax.vmap(functools.partial(learner.run_chunk, learn=False,
-                                                  iterations=learner.warmup_iterations))),
+        warmup=jax.jit(
+            jax.vmap(functools.partial(learner.run_chunk, learn=False, iterations=learner.warmup_iterations))
+        ),
         chunk=jax.jit(jax.vmap(functools.partial(learner.run_chunk, learn=True))),
-        evaluate=jax.jit(jax.vmap(evaluator)))
+        evaluate=jax.jit(jax.vmap(evaluator)),
+    )
 
 
 def _tree_bytes(tree) -> int:
@@ -167,8 +172,10 @@ def plan_groups(num_runs: int, bytes_per_run: int, budget: int) -> tuple:
     """(groups, group size): the fewest sequential groups whose carries fit the budget, sizes balanced."""
     fits = budget // (CARRIES_ALIVE * bytes_per_run)
     if fits < 1:
-        raise MemoryError(f"one run needs {_mib(CARRIES_ALIVE * bytes_per_run)} ({CARRIES_ALIVE} carries of "
-                          f"{_mib(bytes_per_run)}), only {_mib(budget)} available; lower buffer_capacity or num_envs")
+        raise MemoryError(
+            f"one run needs {_mib(CARRIES_ALIVE * bytes_per_run)} ({CARRIES_ALIVE} carries of "
+            f"{_mib(bytes_per_run)}), only {_mib(budget)} available; lower buffer_capacity or num_envs"
+        )
     groups = -(-num_runs // fits)
     return groups, -(-num_runs // groups)
 
@@ -213,13 +220,20 @@ def _check_same_sweep(run_dir: Path, sweep: Sweep) -> dict:
     if differing:
         raise checkpoint.CheckpointMismatch(
             f"sweep in {run_dir} differs in {differing}: it has "
-            f"{ {k: recorded.get(k) for k in differing} }, asked for { {k: sweep.to_dict()[k] for k in differing} }")
+            f"{ {k: recorded.get(k) for k in differing} }, asked for { {k: sweep.to_dict()[k] for k in differing} }"
+        )
     return recorded
 
 
-def run_sweep(config: Config, sweep: Sweep, run_dir: Optional[Path] = None, resume: bool = False,
-              progress: bool = True, max_seconds: Optional[float] = None,
-              memory_budget: Optional[int] = None) -> SweepResult:
+def run_sweep(
+    config: Config,
+    sweep: Sweep,
+    run_dir: Optional[Path] = None,
+    resume: bool = False,
+    progress: bool = True,
+    max_seconds: Optional[float] = None,
+    memory_budget: Optional[int] = None,
+) -> SweepResult:
     """Train every (value, seed) of `sweep` on `config`; memory_budget (bytes) overrides the device's."""
     started = time.perf_counter()
     configs = run_configs(config, sweep)
@@ -243,24 +257,38 @@ def run_sweep(config: Config, sweep: Sweep, run_dir: Optional[Path] = None, resu
         if first_group > 0 and trained_for != config.total_steps:
             raise checkpoint.CheckpointMismatch(
                 f"{first_group} group(s) of {run_dir} finished with total_steps = {trained_for}: "
-                f"resume with that, not {config.total_steps}")
+                f"resume with that, not {config.total_steps}"
+            )
     else:
         if checkpoint.latest_step(ckpt_dir) is not None:
             raise FileExistsError(f"{run_dir} already holds a sweep checkpoint: resume it or choose another folder")
         first_group, restore_step = 0, None
-        budget, measured = ((memory_budget, "given budget") if memory_budget is not None else available_memory())
+        budget, measured = (memory_budget, "given budget") if memory_budget is not None else available_memory()
         groups, group_size = plan_groups(len(configs), per_run, budget)
-    memory = {"bytes_per_run": per_run, "replay_bytes_per_run": replay, "stacked_bytes": per_run * len(configs),
-              "budget_bytes": budget, "groups": groups, "group_size": group_size}
-    print(f"sweep of {sweep.field} over {len(sweep.values)} values x {len(sweep.seeds)} seeds = {len(configs)} runs: "
-          f"stacked carries need {_mib(per_run * len(configs))} ({_mib(per_run)} per run, replay {_mib(replay)}); "
-          f"{measured}: {'-' if budget is None else _mib(budget)}, for {CARRIES_ALIVE} carries per run while a chunk "
-          f"runs -> {groups} group(s) of {group_size}")
+    memory = {
+        "bytes_per_run": per_run,
+        "replay_bytes_per_run": replay,
+        "stacked_bytes": per_run * len(configs),
+        "budget_bytes": budget,
+        "groups": groups,
+        "group_size": group_size,
+    }
+    print(
+        f"sweep of {sweep.field} over {len(sweep.values)} values x {len(sweep.seeds)} seeds = {len(configs)} runs: "
+        f"stacked carries need {_mib(per_run * len(configs))} ({_mib(per_run)} per run, replay {_mib(replay)}); "
+        f"{measured}: {'-' if budget is None else _mib(budget)}, for {CARRIES_ALIVE} carries per run while a chunk "
+        f"runs -> {groups} group(s) of {group_size}"
+    )
 
     run_dir.mkdir(parents=True, exist_ok=True)
-    checkpoint.write_json_atomic(run_dir / "config.json", {
-        "config": config.to_dict(), "version": __version__,
-        "sweep": {**sweep.to_dict(), "group_size": group_size, "groups": groups}})
+    checkpoint.write_json_atomic(
+        run_dir / "config.json",
+        {
+            "config": config.to_dict(),
+            "version": __version__,
+            "sweep": {**sweep.to_dict(), "group_size": group_size, "groups": groups},
+        },
+    )
     metrics_path = run_dir / "metrics.jsonl"
     (run_dir / "evals").mkdir(exist_ok=True)
     (run_dir / "policies").mkdir(exist_ok=True)
@@ -270,8 +298,15 @@ def run_sweep(config: Config, sweep: Sweep, run_dir: Optional[Path] = None, resu
 
     if resume:
         # rows after the checkpoint will be written again
-        _write_rows(metrics_path, [r for r in read_rows(metrics_path) if r["run"] // group_size < first_group
-                                   or (r["run"] // group_size == first_group and r["iteration"] <= at)])
+        _write_rows(
+            metrics_path,
+            [
+                r
+                for r in read_rows(metrics_path)
+                if r["run"] // group_size < first_group
+                or (r["run"] // group_size == first_group and r["iteration"] <= at)
+            ],
+        )
     elif metrics_path.exists():
         metrics_path.unlink()
 
@@ -279,8 +314,13 @@ def run_sweep(config: Config, sweep: Sweep, run_dir: Optional[Path] = None, resu
     if progress:
         from tqdm import tqdm
 
-        bar = tqdm(total=len(configs) * total * n, initial=first_group * group_size * total * n, unit="step",
-                   dynamic_ncols=True, desc=f"sweep {sweep.field}")
+        bar = tqdm(
+            total=len(configs) * total * n,
+            initial=first_group * group_size * total * n,
+            unit="step",
+            dynamic_ncols=True,
+            desc=f"sweep {sweep.field}",
+        )
     states, interrupted, stopped = [], False, False
     held = None  # (group, carry) of the last completed chunk or warmup: what an interrupt saves
     with stop_on_signals() as stop:  # SIGINT/SIGTERM stop at the next chunk boundary
@@ -293,8 +333,9 @@ def run_sweep(config: Config, sweep: Sweep, run_dir: Optional[Path] = None, resu
                 keys = jnp.stack([jax.random.PRNGKey(configs[r].seed) for r in padded])
                 state = progs.init(keys, hps)
                 if group == first_group and restore_step is not None:
-                    state, _ = checkpoint.restore(ckpt_dir, state, config, step=restore_step,
-                                                  devices=progs.learner.devices)
+                    state, _ = checkpoint.restore(
+                        ckpt_dir, state, config, step=restore_step, devices=progs.learner.devices
+                    )
                     if progs.learner.devices == 1:
                         # orbax returns arrays committed to a device, and jit keys its cache on that: through
                         # the host once, they come back uncommitted like init's, so the programs are reused
@@ -323,8 +364,16 @@ def run_sweep(config: Config, sweep: Sweep, run_dir: Optional[Path] = None, resu
                     per_task = None
                     if chunk_number % config.eval_every_chunks == 0 or last:
                         per_task = jax.device_get(progs.evaluate(state.sac.actor_params))
-                    rows = _chunk_rows(sweep, members, state, jax.device_get(metrics), per_task, learner,
-                                       wall=time.perf_counter() - started, seconds=seconds)
+                    rows = _chunk_rows(
+                        sweep,
+                        members,
+                        state,
+                        jax.device_get(metrics),
+                        per_task,
+                        learner,
+                        wall=time.perf_counter() - started,
+                        seconds=seconds,
+                    )
                     with open(metrics_path, "a") as f:
                         f.write("".join(json.dumps(r) + "\n" for r in rows))
                     if chunk_number % config.checkpoint_every_chunks == 0:
@@ -361,8 +410,17 @@ def run_sweep(config: Config, sweep: Sweep, run_dir: Optional[Path] = None, resu
 
         planner = evaluate_planner(progs.learner.env, config.eval_seed, config.eval_tasks)
         write_report(run_dir, sweep, config, table, best, read_rows(metrics_path), planner)
-    return SweepResult(run_dir=run_dir, sweep=sweep, states=states, evaluations=evaluations, table=table, best=best,
-                       memory=memory, interrupted=interrupted, wall_seconds=time.perf_counter() - started)
+    return SweepResult(
+        run_dir=run_dir,
+        sweep=sweep,
+        states=states,
+        evaluations=evaluations,
+        table=table,
+        best=best,
+        memory=memory,
+        interrupted=interrupted,
+        wall_seconds=time.perf_counter() - started,
+    )
 
 
 def _run(tree, j):
@@ -372,17 +430,31 @@ def _run(tree, j):
 def _chunk_rows(sweep, members, state, metrics, per_task, learner, wall, seconds) -> list:
     """One metrics row per (real) run of the group, with the keys of a single run's rows."""
     n = learner.config.num_envs
-    counters = jax.device_get({"iteration": state.iteration, "updates": state.updates,
-                               "alpha_m": state.scheduler.alpha_m, "alpha_eps": state.scheduler.alpha_eps})
+    counters = jax.device_get(
+        {
+            "iteration": state.iteration,
+            "updates": state.updates,
+            "alpha_m": state.scheduler.alpha_m,
+            "alpha_eps": state.scheduler.alpha_eps,
+        }
+    )
     rows = []
     for j, r in enumerate(members):
         value, seed = sweep.runs[r]
         iteration = int(counters["iteration"][j])
-        row = {"run": r, sweep.field: value, "seed": seed, "iteration": iteration, "env_steps": iteration * n,
-               "updates": int(counters["updates"][j]), "wall_seconds": wall,
-               "env_steps_per_second": float(metrics["iterations"][j]) * n / seconds,  # per run
-               "alpha_m": float(counters["alpha_m"][j]), "alpha_eps": float(counters["alpha_eps"][j]),
-               **summarize_chunk(_run(metrics, j), n)}
+        row = {
+            "run": r,
+            sweep.field: value,
+            "seed": seed,
+            "iteration": iteration,
+            "env_steps": iteration * n,
+            "updates": int(counters["updates"][j]),
+            "wall_seconds": wall,
+            "env_steps_per_second": float(metrics["iterations"][j]) * n / seconds,  # per run
+            "alpha_m": float(counters["alpha_m"][j]),
+            "alpha_eps": float(counters["alpha_eps"][j]),
+            **summarize_chunk(_run(metrics, j), n),
+        }
         if per_task is not None:
             row.update(evaluation_row(summarize_evaluation(_run(per_task, j), learner.env.goals)))
         rows.append(row)
@@ -394,15 +466,28 @@ def _write_final(run_dir, sweep, members, state, per_task, learner) -> None:
     for j, r in enumerate(members):
         value, seed = sweep.runs[r]
         tasks = _run(per_task, j)
-        checkpoint.write_json_atomic(run_dir / "evals" / f"run-{r:03d}.json", {
-            "run": r, sweep.field: value, "seed": seed, "env_steps": int(counters["iteration"][j]) * learner.config.num_envs,
-            "alpha_m": float(counters["alpha_m"][j]), **summarize_evaluation(tasks, learner.env.goals),
-            "per_task": {k: np.asarray(v).tolist() for k, v in tasks.items()}})
+        checkpoint.write_json_atomic(
+            run_dir / "evals" / f"run-{r:03d}.json",
+            {
+                "run": r,
+                sweep.field: value,
+                "seed": seed,
+                "env_steps": int(counters["iteration"][j]) * learner.config.num_envs,
+                "alpha_m": float(counters["alpha_m"][j]),
+                **summarize_evaluation(tasks, learner.env.goals),
+                "per_task": {k: np.asarray(v).tolist() for k, v in tasks.items()},
+            },
+        )
         save_policy(run_dir / "policies" / f"run-{r:03d}.npz", learner, _run(state.sac.actor_params, j))
 
 
-_TABLE = (("clean_success", "clean_success_rate"), ("energy", "energy_mean"), ("time", "time_mean"),
-          ("plain_success", "plain_success_rate"), ("alpha_m", "alpha_m"))
+_TABLE = (
+    ("clean_success", "clean_success_rate"),
+    ("energy", "energy_mean"),
+    ("time", "time_mean"),
+    ("plain_success", "plain_success_rate"),
+    ("alpha_m", "alpha_m"),
+)
 
 
 def _mean_std(x) -> tuple:
@@ -432,11 +517,14 @@ def summary_table(sweep: Sweep, evaluations: list) -> list:
 
 def best_value(sweep: Sweep, table: list):
     """Highest mean clean success, then lowest mean energy (none, NaN, counts as the highest)."""
-    return min(table, key=lambda row: (-row["clean_success_mean"], np.nan_to_num(row["energy_mean"], nan=np.inf)))[sweep.field]
+    return min(table, key=lambda row: (-row["clean_success_mean"], np.nan_to_num(row["energy_mean"], nan=np.inf)))[
+        sweep.field
+    ]
 
 
-def write_report(run_dir: Path, sweep: Sweep, config: Config, table: list, best, rows: list,
-                 planner: dict | None = None) -> None:
+def write_report(
+    run_dir: Path, sweep: Sweep, config: Config, table: list, best, rows: list, planner: dict | None = None
+) -> None:
     field = sweep.field
     columns = [field, "seeds"] + [f"{name}_{stat}" for name, _ in _TABLE for stat in ("mean", "std")]
     with open(run_dir / "results.csv", "w", newline="") as f:
@@ -444,29 +532,41 @@ def write_report(run_dir: Path, sweep: Sweep, config: Config, table: list, best,
         writer.writeheader()
         writer.writerows({**row, field: format_value(row[field])} for row in table)
     best_row = next(row for row in table if row[field] == best)
-    lines = [f"# {config.algo} sweep of {field}: {len(sweep.values)} values x {len(sweep.seeds)} seeds",
-             "", f"{config.total_steps} env steps per run; evaluation on {config.eval_tasks} fixed tasks "
-             f"(seed {config.eval_seed}); mean ± std over seeds {list(sweep.seeds)}.", "",
-             f"| {field} | seeds | clean success | energy (actions/clean task) | time (s/clean task) | "
-             "plain success | final alpha_m |",
-             "|---|---|---|---|---|---|---|"]
+    lines = [
+        f"# {config.algo} sweep of {field}: {len(sweep.values)} values x {len(sweep.seeds)} seeds",
+        "",
+        f"{config.total_steps} env steps per run; evaluation on {config.eval_tasks} fixed tasks "
+        f"(seed {config.eval_seed}); mean ± std over seeds {list(sweep.seeds)}.",
+        "",
+        f"| {field} | seeds | clean success | energy (actions/clean task) | time (s/clean task) | "
+        "plain success | final alpha_m |",
+        "|---|---|---|---|---|---|---|",
+    ]
     for row in table:
         mark = " **best**" if row[field] == best else ""
-        lines.append(f"| {format_value(row[field])}{mark} | {row['seeds']} | "
-                     f"{_fmt(row['clean_success_mean'], 3)} ± {_fmt(row['clean_success_std'], 3)} | "
-                     f"{_fmt(row['energy_mean'], 2)} ± {_fmt(row['energy_std'], 2)} | "
-                     f"{_fmt(row['time_mean'], 3)} ± {_fmt(row['time_std'], 3)} | "
-                     f"{_fmt(row['plain_success_mean'], 3)} ± {_fmt(row['plain_success_std'], 3)} | "
-                     f"{_fmt(row['alpha_m_mean'], 4)} ± {_fmt(row['alpha_m_std'], 4)} |")
+        lines.append(
+            f"| {format_value(row[field])}{mark} | {row['seeds']} | "
+            f"{_fmt(row['clean_success_mean'], 3)} ± {_fmt(row['clean_success_std'], 3)} | "
+            f"{_fmt(row['energy_mean'], 2)} ± {_fmt(row['energy_std'], 2)} | "
+            f"{_fmt(row['time_mean'], 3)} ± {_fmt(row['time_std'], 3)} | "
+            f"{_fmt(row['plain_success_mean'], 3)} ± {_fmt(row['plain_success_std'], 3)} | "
+            f"{_fmt(row['alpha_m_mean'], 4)} ± {_fmt(row['alpha_m_std'], 4)} |"
+        )
     if planner is not None:
-        lines.append(f"| map-aware planner (baseline) | – | {planner['clean_success_rate']:.3f} | "
-                     f"{_fmt(planner['energy_mean'], 2)} ± {_fmt(planner['energy_std'], 2)} | "
-                     f"{_fmt(planner['time_mean'], 3)} ± {_fmt(planner['time_std'], 3)} | "
-                     f"{planner['plain_success_rate']:.3f} | – |")
-    lines += ["", f"best {field}: {format_value(best)} (clean success {best_row['clean_success_mean']:.3f}, "
-              f"energy {_fmt(best_row['energy_mean'], 2)}; highest clean success, then lowest energy; energy "
-              "and time over the clean successes, – where none; clean: goal reached with no line, region "
-              "or boundary touched on any move's chord or arc)", ""]
+        lines.append(
+            f"| map-aware planner (baseline) | – | {planner['clean_success_rate']:.3f} | "
+            f"{_fmt(planner['energy_mean'], 2)} ± {_fmt(planner['energy_std'], 2)} | "
+            f"{_fmt(planner['time_mean'], 3)} ± {_fmt(planner['time_std'], 3)} | "
+            f"{planner['plain_success_rate']:.3f} | – |"
+        )
+    lines += [
+        "",
+        f"best {field}: {format_value(best)} (clean success {best_row['clean_success_mean']:.3f}, "
+        f"energy {_fmt(best_row['energy_mean'], 2)}; highest clean success, then lowest energy; energy "
+        "and time over the clean successes, – where none; clean: goal reached with no line, region "
+        "or boundary touched on any move's chord or arc)",
+        "",
+    ]
     (run_dir / "results.md").write_text("\n".join(lines))
     checkpoint.write_json_atomic(run_dir / "summary.json", {**sweep.to_dict(), "best": best, "table": table})
     plot_learning_curves(run_dir / "learning_curves.png", sweep, rows)
@@ -502,7 +602,7 @@ def plot_learning_curves(path: Path, sweep: Sweep, rows: list) -> None:
     for ax, (key, title) in zip(axes, keys):
         for value in sweep.values:
             steps, mean, std = _curve(sweep, rows, value, key)
-            line, = ax.plot(steps, mean, label=f"{sweep.field} = {format_value(value)}")
+            (line,) = ax.plot(steps, mean, label=f"{sweep.field} = {format_value(value)}")
             ax.fill_between(steps, mean - std, mean + std, color=line.get_color(), alpha=0.2)
         ax.set(title=title, xlabel="env steps per run")
         ax.grid(alpha=0.3)
@@ -521,8 +621,11 @@ def _x_axis(values: tuple):
 
 def plot_final(path: Path, sweep: Sweep, table: list) -> None:
     x, log, labels = _x_axis(sweep.values)
-    panels = (("clean_success", "final evaluation clean success"), ("energy", "final energy (actions/task)"),
-              ("time", "final time (s/task)"))
+    panels = (
+        ("clean_success", "final evaluation clean success"),
+        ("energy", "final energy (actions/task)"),
+        ("time", "final time (s/task)"),
+    )
     fig, axes = _figure(len(panels))
     for ax, (name, title) in zip(axes, panels):
         mean = np.asarray([row[f"{name}_mean"] for row in table])

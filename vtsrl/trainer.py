@@ -46,9 +46,11 @@ RUN_FILES = ("config.json", "metrics.jsonl", "policy.npz", "policy_best.npz", "e
 def refuse_to_overwrite(run_dir: Path) -> None:
     found = [name for name in RUN_FILES if (run_dir / name).exists()]
     if found:
-        raise RunExists(f"{run_dir} already holds a run ({', '.join(found)}); continue it with --resume "
-                        f"(--run-dir {run_dir} --resume), or start over in another --run-dir "
-                        f"(or remove this one first: rm -r {run_dir})")
+        raise RunExists(
+            f"{run_dir} already holds a run ({', '.join(found)}); continue it with --resume "
+            f"(--run-dir {run_dir} --resume), or start over in another --run-dir "
+            f"(or remove this one first: rm -r {run_dir})"
+        )
 
 
 def default_run_dir(config: Config, root="runs") -> Path:
@@ -69,9 +71,17 @@ def flatten_params(params, prefix="") -> dict:
 def save_policy(path: Path, learner: Learner, actor_params) -> None:
     """The actor as plain arrays plus what a runtime needs to decode its output."""
     c = learner.config
-    meta = {"algo": c.algo, "hidden_sizes": list(c.hidden_sizes), "action_size": c.action_size,
-            "obs_size": learner.env.observation_size, "d_min": c.d_min, "d_max": c.d_max,
-            "fixed_duration": c.fixed_duration, "static_hash": c.static_hash(), "version": __version__}
+    meta = {
+        "algo": c.algo,
+        "hidden_sizes": list(c.hidden_sizes),
+        "action_size": c.action_size,
+        "obs_size": learner.env.observation_size,
+        "d_min": c.d_min,
+        "d_max": c.d_max,
+        "fixed_duration": c.fixed_duration,
+        "static_hash": c.static_hash(),
+        "version": __version__,
+    }
     tmp = path.with_name(path.name + ".tmp.npz")
     np.savez(tmp, __meta__=np.asarray(json.dumps(meta)), **flatten_params(actor_params))
     tmp.replace(path)
@@ -79,19 +89,26 @@ def save_policy(path: Path, learner: Learner, actor_params) -> None:
 
 def evaluation_row(evaluation: dict) -> dict:
     """The numbers of a summarized evaluation that a metrics row carries (shared with sweeps)."""
-    return {"eval_clean_success": evaluation["clean_success_rate"],
-            "eval_clean_min_goal_success": evaluation["clean_min_goal_success"],
-            "eval_energy": evaluation["energy_mean"], "eval_time": evaluation["time_mean"],
-            "eval_chord_clean_success": evaluation["chord_clean_success_rate"],
-            "eval_plain_success": evaluation["plain_success_rate"],
-            "eval_plain_min_goal_success": evaluation["plain_min_goal_success"],
-            "eval_return": evaluation["return_mean"], "eval_line_task_share": evaluation.get("line_task_share")}
+    return {
+        "eval_clean_success": evaluation["clean_success_rate"],
+        "eval_clean_min_goal_success": evaluation["clean_min_goal_success"],
+        "eval_energy": evaluation["energy_mean"],
+        "eval_time": evaluation["time_mean"],
+        "eval_chord_clean_success": evaluation["chord_clean_success_rate"],
+        "eval_plain_success": evaluation["plain_success_rate"],
+        "eval_plain_min_goal_success": evaluation["plain_min_goal_success"],
+        "eval_return": evaluation["return_mean"],
+        "eval_line_task_share": evaluation.get("line_task_share"),
+    }
 
 
 def reached_target(row: dict, target_success: float, target_min_goal: float) -> bool:
     """An evaluation row at or above the clean-success target, overall and for every goal."""
-    return ("eval_clean_success" in row and row["eval_clean_success"] >= target_success
-            and row["eval_clean_min_goal_success"] >= target_min_goal)
+    return (
+        "eval_clean_success" in row
+        and row["eval_clean_success"] >= target_success
+        and row["eval_clean_min_goal_success"] >= target_min_goal
+    )
 
 
 class _Logger:
@@ -109,8 +126,13 @@ class _Logger:
         wall-clock at its last kept row (0 if none), from which a resumed run counts on."""
         if not self.enabled or not self.jsonl.exists():
             return 0.0
-        kept = [(line, row) for line in self.jsonl.read_text().splitlines() if line.strip()
-                for row in [json.loads(line)] if row.get("iteration", 0) <= iteration]
+        kept = [
+            (line, row)
+            for line in self.jsonl.read_text().splitlines()
+            if line.strip()
+            for row in [json.loads(line)]
+            if row.get("iteration", 0) <= iteration
+        ]
         tmp = self.jsonl.with_name(self.jsonl.name + ".tmp")
         tmp.write_text("".join(line + "\n" for line, _ in kept))
         tmp.replace(self.jsonl)
@@ -132,9 +154,16 @@ class _Logger:
             self.writer.close()
 
 
-def train(config: Config, run_dir: Optional[Path] = None, resume: bool = False, progress: bool = True,
-          tensorboard: bool = True, max_seconds: Optional[float] = None,
-          target_success: Optional[float] = None, target_min_goal: float = 0.75) -> RunResult:
+def train(
+    config: Config,
+    run_dir: Optional[Path] = None,
+    resume: bool = False,
+    progress: bool = True,
+    tensorboard: bool = True,
+    max_seconds: Optional[float] = None,
+    target_success: Optional[float] = None,
+    target_min_goal: float = 0.75,
+) -> RunResult:
     """Train to config.total_steps (or until max_seconds of wall-clock, or until an evaluation reaches
     target_success clean success with every goal >= target_min_goal), evaluating and checkpointing.
     The best evaluated policy so far (by clean success, then its worst goal) is kept as
@@ -174,8 +203,13 @@ def train(config: Config, run_dir: Optional[Path] = None, resume: bool = False, 
     if progress and lead:
         from tqdm import tqdm
 
-        bar = tqdm(total=learner.total_iterations * n, initial=int(state.iteration) * n, unit="step",
-                   dynamic_ncols=True, desc=config.algo)
+        bar = tqdm(
+            total=learner.total_iterations * n,
+            initial=int(state.iteration) * n,
+            unit="step",
+            dynamic_ncols=True,
+            desc=config.algo,
+        )
     evaluation, interrupted, chunks_done, best = None, False, 0, None
     if resume and (run_dir / "eval_best.json").exists():  # the run's best so far stays its best
         kept = json.loads((run_dir / "eval_best.json").read_text())
@@ -193,36 +227,48 @@ def train(config: Config, run_dir: Optional[Path] = None, resume: bool = False, 
                 jax.block_until_ready(new_state)
                 state, chunks_done = new_state, chunks_done + 1
                 seconds = time.perf_counter() - t0
-                row = {"iteration": int(state.iteration), "env_steps": int(state.iteration) * n,
-                       "updates": int(state.updates),
-                       "wall_seconds": earlier_seconds + time.perf_counter() - started,
-                       "env_steps_per_second": float(metrics["iterations"]) * n / seconds,
-                       "alpha_m": float(state.scheduler.alpha_m), "alpha_eps": float(state.scheduler.alpha_eps),
-                       **summarize_chunk(metrics, n)}
+                row = {
+                    "iteration": int(state.iteration),
+                    "env_steps": int(state.iteration) * n,
+                    "updates": int(state.updates),
+                    "wall_seconds": earlier_seconds + time.perf_counter() - started,
+                    "env_steps_per_second": float(metrics["iterations"]) * n / seconds,
+                    "alpha_m": float(state.scheduler.alpha_m),
+                    "alpha_eps": float(state.scheduler.alpha_eps),
+                    **summarize_chunk(metrics, n),
+                }
                 last = int(state.iteration) >= learner.total_iterations
                 if chunks_done % config.eval_every_chunks == 0 or last:
                     evaluation = summarize_evaluation(evaluate(state.sac.actor_params), learner.env.goals)
                     row.update(evaluation_row(evaluation))
                     if lead:
-                        checkpoint.write_json_atomic(run_dir / "eval.json", {**evaluation, "env_steps": row["env_steps"]})
+                        checkpoint.write_json_atomic(
+                            run_dir / "eval.json", {**evaluation, "env_steps": row["env_steps"]}
+                        )
                     score = (evaluation["clean_success_rate"], evaluation["clean_min_goal_success"])
                     if lead and (best is None or score > best):
                         best = score
                         save_policy(run_dir / "policy_best.npz", learner, state.sac.actor_params)
-                        checkpoint.write_json_atomic(run_dir / "eval_best.json",
-                                                     {**evaluation, "env_steps": row["env_steps"],
-                                                      "wall_seconds": row["wall_seconds"]})
+                        checkpoint.write_json_atomic(
+                            run_dir / "eval_best.json",
+                            {**evaluation, "env_steps": row["env_steps"], "wall_seconds": row["wall_seconds"]},
+                        )
                 logger.log(row)
                 if chunks_done % config.checkpoint_every_chunks == 0:
                     checkpoint.save(ckpt_dir, int(state.iteration), state, config, learner.devices)
                 if bar is not None:
                     bar.update(int(metrics["iterations"]) * n)
-                    bar.set_postfix({
-                        "steps/s": f"{row['env_steps_per_second']:.0f}",
-                        "clean": f"{row['eval_clean_success']:.2f}" if "eval_clean_success" in row else "-",
-                        "train_clean": f"{row['train_clean_success']:.2f}",
-                        "return": f"{row['train_return']:.1f}", "alpha_m": f"{row['alpha_m']:.4f}",
-                        "alpha_eps": f"{row['alpha_eps']:.4f}"}, refresh=False)
+                    bar.set_postfix(
+                        {
+                            "steps/s": f"{row['env_steps_per_second']:.0f}",
+                            "clean": f"{row['eval_clean_success']:.2f}" if "eval_clean_success" in row else "-",
+                            "train_clean": f"{row['train_clean_success']:.2f}",
+                            "return": f"{row['train_return']:.1f}",
+                            "alpha_m": f"{row['alpha_m']:.4f}",
+                            "alpha_eps": f"{row['alpha_eps']:.4f}",
+                        },
+                        refresh=False,
+                    )
                 if target_success is not None and reached_target(row, target_success, target_min_goal):
                     break
         except KeyboardInterrupt:
@@ -240,5 +286,10 @@ def train(config: Config, run_dir: Optional[Path] = None, resume: bool = False, 
         evaluation = summarize_evaluation(evaluate(state.sac.actor_params), learner.env.goals)
         if lead:
             checkpoint.write_json_atomic(run_dir / "eval.json", {**evaluation, "env_steps": int(state.iteration) * n})
-    return RunResult(run_dir=run_dir, state=state, evaluation=evaluation, interrupted=interrupted,
-                     wall_seconds=time.perf_counter() - started)
+    return RunResult(
+        run_dir=run_dir,
+        state=state,
+        evaluation=evaluation,
+        interrupted=interrupted,
+        wall_seconds=time.perf_counter() - started,
+    )

@@ -45,8 +45,9 @@ def distill(teacher_variables, train, val, key, cfg):
     window = jnp.zeros((1, HISTORY_LEN, NUM_INPUT_FEATURES), jnp.float32)
     variables = DynamicsMLP().init(key_init, window, jnp.ones((1, HISTORY_LEN), bool))
     variables = {"params": variables["params"], "norm": dict(teacher_variables["norm"])}
-    return dynamics_fit.fit(mlp_apply, variables, train_d, val_d, key_fit, cfg, desc="distill",
-                            loss_fn=loss, val_loss_fn=val_loss_fn)
+    return dynamics_fit.fit(
+        mlp_apply, variables, train_d, val_d, key_fit, cfg, desc="distill", loss_fn=loss, val_loss_fn=val_loss_fn
+    )
 
 
 @functools.partial(jax.jit, static_argnums=0)
@@ -60,6 +61,7 @@ def batched_apply(apply_fn, variables, w, chunk: int = 500):
     pad = -n % chunk
     window = np.concatenate([w.window, np.zeros((pad, *w.window.shape[1:]), w.window.dtype)])
     valid = np.concatenate([w.valid, np.ones((pad, *w.valid.shape[1:]), bool)])
-    outs = [_apply_jit(apply_fn, variables, window[i:i + chunk], valid[i:i + chunk])
-            for i in range(0, n + pad, chunk)]
+    outs = [
+        _apply_jit(apply_fn, variables, window[i : i + chunk], valid[i : i + chunk]) for i in range(0, n + pad, chunk)
+    ]
     return tuple(np.concatenate([np.asarray(o[k]) for o in outs])[:n] for k in range(2))

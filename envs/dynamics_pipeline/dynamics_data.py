@@ -24,8 +24,17 @@ from flax import struct
 from envs.limo.dynamics import HISTORY_LEN
 from envs.limo.kinematics import WHEELBASE_M
 
-ORIGINAL_COLUMNS = ("PosX", "PosY", "LinearSpeed", "AngularSpeed", "ControlDuration", "LineSpeed",
-                    "YawSpeed", "NextPosX", "NextPosY")
+ORIGINAL_COLUMNS = (
+    "PosX",
+    "PosY",
+    "LinearSpeed",
+    "AngularSpeed",
+    "ControlDuration",
+    "LineSpeed",
+    "YawSpeed",
+    "NextPosX",
+    "NextPosY",
+)
 OUR_COLUMNS = ORIGINAL_COLUMNS + ("Heading", "Episode")
 CONTINUITY_TOL = 0.005  # m
 MIN_MOVE_FOR_HEADING = 0.002  # m
@@ -48,16 +57,26 @@ class DynamicsData:
         return len(self.inputs)
 
     def take(self, start: int, stop: int) -> "DynamicsData":
-        return DynamicsData(self.inputs[start:stop], self.next_pos[start:stop], self.yaw_rate[start:stop],
-                            self.segment[start:stop])
+        return DynamicsData(
+            self.inputs[start:stop], self.next_pos[start:stop], self.yaw_rate[start:stop], self.segment[start:stop]
+        )
 
 
 def write_csv(path, data: DynamicsData, fmt: str = "ours") -> None:
     if fmt not in ("ours", "original"):
         raise ValueError(f"fmt={fmt!r}; allowed: 'ours', 'original'")
     x = data.inputs
-    table = [x[:, 0], x[:, 1], x[:, 2], data.yaw_rate, x[:, 4], x[:, 5], x[:, 6], data.next_pos[:, 0],
-             data.next_pos[:, 1]]
+    table = [
+        x[:, 0],
+        x[:, 1],
+        x[:, 2],
+        data.yaw_rate,
+        x[:, 4],
+        x[:, 5],
+        x[:, 6],
+        data.next_pos[:, 0],
+        data.next_pos[:, 1],
+    ]
     columns = ORIGINAL_COLUMNS
     if fmt == "ours":
         table += [x[:, 3], data.segment]
@@ -76,8 +95,7 @@ def read_csv(path) -> DynamicsData:
         header = [h.strip() for h in header]
         missing = [c for c in ORIGINAL_COLUMNS if c not in header]
         if missing:
-            raise DataError(f"{path}: line 1 (header) lacks column(s) {', '.join(missing)}; "
-                            f"found {', '.join(header)}")
+            raise DataError(f"{path}: line 1 (header) lacks column(s) {', '.join(missing)}; found {', '.join(header)}")
         ours = "Heading" in header
         if ours and "Episode" not in header:
             raise DataError(f"{path}: line 1 (header) has Heading but lacks column Episode")
@@ -97,13 +115,13 @@ def read_csv(path) -> DynamicsData:
                 if not math.isfinite(value):
                     raise DataError(f"{path}: line {line_no}, column {col}: {cell!r} is not finite")
                 if col == "ControlDuration" and value <= 0:
-                    raise DataError(f"{path}: line {line_no}, column ControlDuration: {cell} s; "
-                                    "durations must be > 0")
+                    raise DataError(f"{path}: line {line_no}, column ControlDuration: {cell} s; durations must be > 0")
                 values.append(value)
             rows.append(values)
     if len(rows) < HISTORY_LEN:
-        raise DataError(f"{path}: {len(rows)} data row(s) (lines 2-{len(rows) + 1}); a window needs at "
-                        f"least {HISTORY_LEN}")
+        raise DataError(
+            f"{path}: {len(rows)} data row(s) (lines 2-{len(rows) + 1}); a window needs at least {HISTORY_LEN}"
+        )
     table = np.asarray(rows, dtype=np.float64)
     col = {c: table[:, k] for k, c in enumerate(wanted)}
     pos = np.stack([col["PosX"], col["PosY"]], axis=1)
@@ -112,10 +130,21 @@ def read_csv(path) -> DynamicsData:
         heading, segment = col["Heading"], col["Episode"].astype(np.int64)
     else:
         segment = segments_by_continuity(pos, next_pos)
-        heading = reconstruct_heading(pos, next_pos, col["LinearSpeed"], col["LineSpeed"], col["ControlDuration"],
-                                      col["YawSpeed"], segment)
-    inputs = np.stack([col["PosX"], col["PosY"], col["LinearSpeed"], heading, col["ControlDuration"],
-                       col["LineSpeed"], col["YawSpeed"]], axis=1)
+        heading = reconstruct_heading(
+            pos, next_pos, col["LinearSpeed"], col["LineSpeed"], col["ControlDuration"], col["YawSpeed"], segment
+        )
+    inputs = np.stack(
+        [
+            col["PosX"],
+            col["PosY"],
+            col["LinearSpeed"],
+            heading,
+            col["ControlDuration"],
+            col["LineSpeed"],
+            col["YawSpeed"],
+        ],
+        axis=1,
+    )
     return DynamicsData(inputs=inputs, next_pos=next_pos, yaw_rate=col["AngularSpeed"], segment=segment)
 
 

@@ -121,8 +121,11 @@ def input_stats(data: Windows) -> dict:
     std = np.maximum(rows.std(axis=0), 1e-3)
     power = required_power(data)
     p_scale = max(1.4826 * np.median(np.abs(power - np.median(power))), 1e-3)
-    return {"mean": jnp.asarray(mean, jnp.float32), "std": jnp.asarray(std, jnp.float32),
-            "out_scale": jnp.asarray([p_scale / (MASS_KG * GRAVITY), p_scale], jnp.float32)}
+    return {
+        "mean": jnp.asarray(mean, jnp.float32),
+        "std": jnp.asarray(std, jnp.float32),
+        "out_scale": jnp.asarray([p_scale / (MASS_KG * GRAVITY), p_scale], jnp.float32),
+    }
 
 
 def make_optimizer(cfg: FitConfig, trainable: Optional[dict] = None):
@@ -140,9 +143,13 @@ def make_epoch(apply_fn: ApplyFn, tx, batch_size: int, loss_fn=None):
     `fixed` holds the non-trained variable collections (the normalisation). The batches are a
     random permutation of the data (the remainder short of a batch is left out for this epoch).
     """
+
     def default_loss(variables, batch: Windows, key):
-        return jnp.mean(squared_errors(apply_fn, variables, batch.window, batch.valid, batch.target,
-                                       train=True, key=key)) / 2.0  # per coordinate, as torch's MSELoss
+        return (
+            jnp.mean(squared_errors(apply_fn, variables, batch.window, batch.valid, batch.target, train=True, key=key))
+            / 2.0
+        )  # per coordinate, as torch's MSELoss
+
     loss_fn = loss_fn or default_loss
 
     @jax.jit
@@ -150,7 +157,7 @@ def make_epoch(apply_fn: ApplyFn, tx, batch_size: int, loss_fn=None):
         n = jax.tree.leaves(data)[0].shape[0]
         num_batches = n // batch_size
         perm_key, seed_key = jax.random.split(key)
-        order = jax.random.permutation(perm_key, n)[:num_batches * batch_size].reshape(num_batches, batch_size)
+        order = jax.random.permutation(perm_key, n)[: num_batches * batch_size].reshape(num_batches, batch_size)
         # Dropout keys from the "rbg" generator: threefry bits for ~4M dropout draws per step cost
         # about a third of a training step on this CPU.
         seed = jax.random.randint(seed_key, (), 0, jnp.iinfo(jnp.int32).max)
@@ -164,16 +171,25 @@ def make_epoch(apply_fn: ApplyFn, tx, batch_size: int, loss_fn=None):
             updates, opt_state = tx.update(grads, opt_state, params)
             return (optax.apply_updates(params, updates), opt_state), loss
 
-        (params, opt_state), losses = jax.lax.scan(
-            step, (params, opt_state), (order, step_keys))
+        (params, opt_state), losses = jax.lax.scan(step, (params, opt_state), (order, step_keys))
         return params, opt_state, jnp.mean(losses)
 
     return epoch
 
 
-def fit(apply_fn: ApplyFn, variables: dict, train: Windows, val: Windows, key, cfg: FitConfig = FitConfig(),
-        trainable: Optional[dict] = None, checkpoint_dir=None, desc: str = "fit", loss_fn=None,
-        val_loss_fn=None) -> FitResult:
+def fit(
+    apply_fn: ApplyFn,
+    variables: dict,
+    train: Windows,
+    val: Windows,
+    key,
+    cfg: FitConfig = FitConfig(),
+    trainable: Optional[dict] = None,
+    checkpoint_dir=None,
+    desc: str = "fit",
+    loss_fn=None,
+    val_loss_fn=None,
+) -> FitResult:
     """Train with early stopping on the validation loss; the best epoch is kept (and saved with orbax).
 
     val_loss_fn(variables, val) -> float defaults to the position MSE (m^2, per coordinate).
@@ -209,9 +225,11 @@ def fit(apply_fn: ApplyFn, variables: dict, train: Windows, val: Windows, key, c
         else:
             since_best += 1
         if loss_fn is None:  # the position MSE: show it as RMSE in mm
-            bar.set_postfix(train_rmse_mm=f"{math.sqrt(2 * float(train_loss)) * 1e3:.2f}",
-                            val_rmse_mm=f"{math.sqrt(2 * val_loss) * 1e3:.2f}",
-                            best=f"{math.sqrt(2 * best) * 1e3:.2f}")
+            bar.set_postfix(
+                train_rmse_mm=f"{math.sqrt(2 * float(train_loss)) * 1e3:.2f}",
+                val_rmse_mm=f"{math.sqrt(2 * val_loss) * 1e3:.2f}",
+                best=f"{math.sqrt(2 * best) * 1e3:.2f}",
+            )
         else:
             bar.set_postfix(train_loss=f"{float(train_loss):.3g}", val_loss=f"{val_loss:.3g}", best=f"{best:.3g}")
         if since_best >= cfg.patience:
@@ -227,9 +245,17 @@ def fit(apply_fn: ApplyFn, variables: dict, train: Windows, val: Windows, key, c
 TRANSFORMER_UNFREEZE_ORDER = ("output_fc", "layer_2", "layer_1", "layer_0", "input_fc")
 
 
-def fine_tune(apply_fn: ApplyFn, variables: dict, train: Windows, val: Windows, key,
-              cfg: FitConfig = FitConfig(), order=TRANSFORMER_UNFREEZE_ORDER, checkpoint_dir=None,
-              desc: str = "fine-tune") -> tuple[FitResult, list]:
+def fine_tune(
+    apply_fn: ApplyFn,
+    variables: dict,
+    train: Windows,
+    val: Windows,
+    key,
+    cfg: FitConfig = FitConfig(),
+    order=TRANSFORMER_UNFREEZE_ORDER,
+    checkpoint_dir=None,
+    desc: str = "fine-tune",
+) -> tuple[FitResult, list]:
     """Progressive unfreezing: stage k trains the last k+1 groups of `order`, each stage with early
     stopping and starting from the best so far; the lowest validation loss over all stages wins.
     Returns (result, [(stage groups, best val loss, epochs), ...])."""
@@ -239,11 +265,11 @@ def fine_tune(apply_fn: ApplyFn, variables: dict, train: Windows, val: Windows, 
     total_epochs = 0
     for k in range(1, len(order) + 1):
         groups = order[:k]
-        trainable = {name: jax.tree.map(lambda _: name in groups, sub)
-                     for name, sub in variables["params"].items()}
+        trainable = {name: jax.tree.map(lambda _: name in groups, sub) for name, sub in variables["params"].items()}
         key, stage_key = jax.random.split(key)
-        result = fit(apply_fn, current, train, val, stage_key, cfg, trainable=trainable,
-                     desc=f"{desc} [{'+'.join(groups)}]")
+        result = fit(
+            apply_fn, current, train, val, stage_key, cfg, trainable=trainable, desc=f"{desc} [{'+'.join(groups)}]"
+        )
         total_epochs += result.epochs
         stages.append((groups, result.best_val_loss, result.epochs))
         if best is None or result.best_val_loss < best.best_val_loss:

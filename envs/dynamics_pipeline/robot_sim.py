@@ -28,8 +28,8 @@ import math
 
 import numpy as np
 
-from envs.limo.kinematics import GRAVITY, WHEELBASE_M
 from envs.dynamics_pipeline import dynamics_data
+from envs.limo.kinematics import GRAVITY, WHEELBASE_M
 
 
 @dataclasses.dataclass(frozen=True)
@@ -61,8 +61,12 @@ class RobotParams:
         mu = np.full(np.shape(x), self.base_friction)
         s = self.edge_width / 4.0  # logistic scale: the edge goes from 12 % to 88 % over edge_width
         for p in self.patches:
-            inside = (_sigmoid((x - p.x0) / s) * _sigmoid((p.x1 - x) / s)
-                      * _sigmoid((y - p.y0) / s) * _sigmoid((p.y1 - y) / s))
+            inside = (
+                _sigmoid((x - p.x0) / s)
+                * _sigmoid((p.x1 - x) / s)
+                * _sigmoid((y - p.y0) / s)
+                * _sigmoid((p.y1 - y) / s)
+            )
             mu = mu + p.mu * inside
         return np.maximum(mu, 0.0)
 
@@ -101,8 +105,13 @@ def robot_step(state: dict, dt, v_cmd, delta, robot: RobotParams) -> dict:
     v_mid = _settle(state["v"], state["prev_cmd"], lag, mu, robot)
     v_end = _settle(v_mid, v_cmd, dt - lag, mu, robot)
     theta = state["theta"] + (v_end / WHEELBASE_M) * np.tan(delta) * dt
-    return {"x": state["x"] + v_end * np.cos(theta) * dt, "y": state["y"] + v_end * np.sin(theta) * dt,
-            "theta": theta, "v": v_end, "prev_cmd": np.asarray(v_cmd, float)}
+    return {
+        "x": state["x"] + v_end * np.cos(theta) * dt,
+        "y": state["y"] + v_end * np.sin(theta) * dt,
+        "theta": theta,
+        "v": v_end,
+        "prev_cmd": np.asarray(v_cmd, float),
+    }
 
 
 def _wrap(a):
@@ -125,8 +134,9 @@ def _durations(rng, n):
     return np.where(rng.random(n) < 0.5, rng.uniform(0.02, 0.5, n), log_uniform)
 
 
-def generate(num_rows: int, seed: int, robot: RobotParams = DEFAULT_ROBOT,
-             num_robots: int = 64) -> dynamics_data.DynamicsData:
+def generate(
+    num_rows: int, seed: int, robot: RobotParams = DEFAULT_ROBOT, num_robots: int = 64
+) -> dynamics_data.DynamicsData:
     """`num_rows` recorded rows of mixed random and goal-seeking driving.
 
     `num_robots` robots drive in parallel; each robot's rows are consecutive in the result. An
@@ -143,11 +153,12 @@ def generate(num_rows: int, seed: int, robot: RobotParams = DEFAULT_ROBOT,
     left = rng.integers(20, 301, n)
     episode = np.arange(n)
     next_episode = n
-    meas = lambda s: (s["x"] + rng.normal(0, robot.position_noise, n),
-                      s["y"] + rng.normal(0, robot.position_noise, n))
+    meas = lambda s: (s["x"] + rng.normal(0, robot.position_noise, n), s["y"] + rng.normal(0, robot.position_noise, n))
     mx, my = meas(state)
-    cols = {k: np.empty((steps, n)) for k in
-            ("x", "y", "v", "yaw_rate", "dt", "v_cmd", "delta", "next_x", "next_y", "heading", "episode")}
+    cols = {
+        k: np.empty((steps, n))
+        for k in ("x", "y", "v", "yaw_rate", "dt", "v_cmd", "delta", "next_x", "next_y", "heading", "episode")
+    }
     prev_delta = np.zeros(n)
     for t in range(steps):
         dt = _durations(rng, n)
@@ -194,8 +205,9 @@ def generate(num_rows: int, seed: int, robot: RobotParams = DEFAULT_ROBOT,
             mx, my = np.where(done, fx, mx), np.where(done, fy, my)
 
     flat = {k: v.T.reshape(-1)[:num_rows] for k, v in cols.items()}  # robot by robot
-    inputs = np.stack([flat["x"], flat["y"], flat["v"], flat["heading"], flat["dt"], flat["v_cmd"],
-                       flat["delta"]], axis=1)
+    inputs = np.stack(
+        [flat["x"], flat["y"], flat["v"], flat["heading"], flat["dt"], flat["v_cmd"], flat["delta"]], axis=1
+    )
     # Renumber episodes in order of appearance so the column is increasing.
     _, first = np.unique(flat["episode"], return_index=True)
     order = np.argsort(first)
@@ -203,5 +215,8 @@ def generate(num_rows: int, seed: int, robot: RobotParams = DEFAULT_ROBOT,
     rank[order] = np.arange(len(order))
     episode_ids = rank[np.searchsorted(np.unique(flat["episode"]), flat["episode"])]
     return dynamics_data.DynamicsData(
-        inputs=inputs, next_pos=np.stack([flat["next_x"], flat["next_y"]], axis=1),
-        yaw_rate=flat["yaw_rate"], segment=episode_ids.astype(np.int64))
+        inputs=inputs,
+        next_pos=np.stack([flat["next_x"], flat["next_y"]], axis=1),
+        yaw_rate=flat["yaw_rate"],
+        segment=episode_ids.astype(np.int64),
+    )

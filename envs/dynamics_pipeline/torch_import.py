@@ -15,8 +15,8 @@ Needs only NumPy: pass tensors or arrays (the CLI loads the file with torch).
 
 import re
 
-import numpy as np
 import jax.numpy as jnp
+import numpy as np
 
 from envs.limo.dynamics import NUM_INPUT_FEATURES
 from envs.limo.transformer import D_MODEL, NUM_LAYERS
@@ -47,7 +47,7 @@ def convert_state_dict(state_dict) -> dict:
         raise ValueError(f"expected encoder layers 0..{NUM_LAYERS - 1}; found {sorted(layers)}")
 
     def linear(shape):
-        hits = [k[:-len(".weight")] for k, v in others.items() if k.endswith(".weight") and v.shape == shape]
+        hits = [k[: -len(".weight")] for k, v in others.items() if k.endswith(".weight") and v.shape == shape]
         if len(hits) != 1:
             raise ValueError(f"expected one Linear with weight shape {shape}, found {hits or 'none'}")
         return {"kernel": jnp.asarray(others[hits[0] + ".weight"].T), "bias": jnp.asarray(others[hits[0] + ".bias"])}
@@ -58,12 +58,15 @@ def convert_state_dict(state_dict) -> dict:
         dense = lambda name: {"kernel": jnp.asarray(t[name + ".weight"].T), "bias": jnp.asarray(t[name + ".bias"])}
         norm = lambda name: {"scale": jnp.asarray(t[name + ".weight"]), "bias": jnp.asarray(t[name + ".bias"])}
         params[f"layer_{i}"] = {
-            "self_attn": {"in_proj_kernel": jnp.asarray(t["self_attn.in_proj_weight"].T),
-                          "in_proj_bias": jnp.asarray(t["self_attn.in_proj_bias"]),
-                          "out_proj": dense("self_attn.out_proj")},
-            "linear1": dense("linear1"), "linear2": dense("linear2"),
-            "norm1": norm("norm1"), "norm2": norm("norm2"),
+            "self_attn": {
+                "in_proj_kernel": jnp.asarray(t["self_attn.in_proj_weight"].T),
+                "in_proj_bias": jnp.asarray(t["self_attn.in_proj_bias"]),
+                "out_proj": dense("self_attn.out_proj"),
+            },
+            "linear1": dense("linear1"),
+            "linear2": dense("linear2"),
+            "norm1": norm("norm1"),
+            "norm2": norm("norm2"),
         }
-    norm_vars = {"mean": jnp.zeros(NUM_INPUT_FEATURES), "std": jnp.ones(NUM_INPUT_FEATURES),
-                 "out_scale": jnp.ones(2)}
+    norm_vars = {"mean": jnp.zeros(NUM_INPUT_FEATURES), "std": jnp.ones(NUM_INPUT_FEATURES), "out_scale": jnp.ones(2)}
     return {"params": params, "norm": norm_vars}

@@ -52,24 +52,31 @@ def wrap_for_brax(env, episode_length=None, action_repeat=1, randomization_fn=No
     wrappers. `episode_length` must be the env's own limit (`max_steps`); brax uses it only for the
     length of its evaluation unroll."""
     if action_repeat != 1:
-        raise ValueError(f"wrap_for_brax: action_repeat={action_repeat}; LimoEnv supports only 1 "
-                         "(a step's duration is the action's own)")
+        raise ValueError(
+            f"wrap_for_brax: action_repeat={action_repeat}; LimoEnv supports only 1 "
+            "(a step's duration is the action's own)"
+        )
     if randomization_fn is not None:
         raise ValueError("wrap_for_brax: randomization_fn must be None (it randomizes a brax System; LimoEnv has none)")
     inner = env.unwrapped if hasattr(env, "unwrapped") else env
     if not getattr(inner.config, "auto_reset", False):
-        raise ValueError("wrap_for_brax needs LimoEnv(auto_reset=True) (the default): brax's own AutoResetWrapper "
-                         "would replay the first reset's start and goal")
+        raise ValueError(
+            "wrap_for_brax needs LimoEnv(auto_reset=True) (the default): brax's own AutoResetWrapper "
+            "would replay the first reset's start and goal"
+        )
     if episode_length is not None and episode_length != inner.config.max_steps:
-        raise ValueError(f"wrap_for_brax: episode_length={episode_length} but LimoEnv ends episodes at "
-                         f"max_steps={inner.config.max_steps}; pass episode_length={inner.config.max_steps}")
+        raise ValueError(
+            f"wrap_for_brax: episode_length={episode_length} but LimoEnv ends episodes at "
+            f"max_steps={inner.config.max_steps}; pass episode_length={inner.config.max_steps}"
+        )
     return EpisodeSteps(VmapWrapper(env))
 
 
 def device_put_replicated(x, devices):
     """What `jax.device_put_replicated(x, devices)` gave, from `jax.device_put`: each leaf of x
     stacked along a new leading axis of len(devices), slice i on devices[i]."""
-    from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
+    from jax.sharding import Mesh, NamedSharding
+    from jax.sharding import PartitionSpec as P
 
     devices = list(devices)
     if not devices:

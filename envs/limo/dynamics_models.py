@@ -22,8 +22,8 @@ BUNDLED_MLP = ASSETS / "mlp.msgpack"
 
 
 def save_variables(path, variables, float16: bool = False) -> None:
-    import numpy as np
     import jax
+    import numpy as np
 
     path = Path(path)
     host = jax.tree.map(lambda a: np.asarray(a, np.float16 if float16 else np.float32), variables)
@@ -43,8 +43,8 @@ def save_variables(path, variables, float16: bool = False) -> None:
 
 
 def load_variables(path) -> dict:
-    import numpy as np
     import jax
+    import numpy as np
 
     path = Path(path)
     if not path.exists():
@@ -58,8 +58,10 @@ def load_variables(path) -> dict:
 
         tree = ocp.StandardCheckpointer().restore(path.absolute())
     if not (isinstance(tree, dict) and {"params", "norm"} <= set(tree)):
-        raise ValueError(f"{str(path)!r} is not a dynamics model file: expected keys 'params' and 'norm', "
-                         f"found {sorted(tree) if isinstance(tree, dict) else type(tree).__name__}")
+        raise ValueError(
+            f"{str(path)!r} is not a dynamics model file: expected keys 'params' and 'norm', "
+            f"found {sorted(tree) if isinstance(tree, dict) else type(tree).__name__}"
+        )
     return jax.tree.map(lambda a: jax.numpy.asarray(np.asarray(a, np.float32)), tree)
 
 
@@ -84,9 +86,12 @@ def load_model(path, chunk_size=None):
 def _bundled(path):
     def loader():
         if not path.exists():
-            raise FileNotFoundError(f"the bundled dynamics model {path} is missing; build it with "
-                                    "`python -m train dynamics bundle` (see experiments/dynamics/README.md)")
+            raise FileNotFoundError(
+                f"the bundled dynamics model {path} is missing; build it with "
+                "`python -m train dynamics bundle` (see experiments/dynamics/README.md)"
+            )
         return load_model(path)
+
     return loader
 
 

@@ -81,33 +81,49 @@ class LimoConfig:
     checked: bool = False
 
     def __post_init__(self):
-        _require(self.progress in ("paper", "delta", "none"), "progress", self.progress,
-                 "'paper', 'delta' or 'none'")
-        _require(self.distance in ("euclidean", "geodesic"), "distance", self.distance,
-                 "'euclidean' or 'geodesic'")
-        _require(self.line_crossing in ("continue", "terminate"), "line_crossing", self.line_crossing,
-                 "'continue' or 'terminate'")
-        _require(self.start_heading in ("facing_opening", "uniform"), "start_heading", self.start_heading,
-                 "'facing_opening' or 'uniform'")
-        _require(self.line_check in ("chord", "chord_and_arc"), "line_check", self.line_check,
-                 "'chord' or 'chord_and_arc'")
+        _require(self.progress in ("paper", "delta", "none"), "progress", self.progress, "'paper', 'delta' or 'none'")
+        _require(self.distance in ("euclidean", "geodesic"), "distance", self.distance, "'euclidean' or 'geodesic'")
+        _require(
+            self.line_crossing in ("continue", "terminate"),
+            "line_crossing",
+            self.line_crossing,
+            "'continue' or 'terminate'",
+        )
+        _require(
+            self.start_heading in ("facing_opening", "uniform"),
+            "start_heading",
+            self.start_heading,
+            "'facing_opening' or 'uniform'",
+        )
+        _require(
+            self.line_check in ("chord", "chord_and_arc"), "line_check", self.line_check, "'chord' or 'chord_and_arc'"
+        )
         _require(self.d_min > 0, "d_min", self.d_min, "> 0")
         _require(self.d_max > self.d_min, "d_max", self.d_max, f"> d_min ({self.d_min})")
-        _require(self.fixed_duration is None or self.fixed_duration > 0, "fixed_duration",
-                 self.fixed_duration, "None or > 0 seconds")
-        _require(isinstance(self.max_steps, int) and self.max_steps >= 1, "max_steps", self.max_steps,
-                 "an integer >= 1")
+        _require(
+            self.fixed_duration is None or self.fixed_duration > 0,
+            "fixed_duration",
+            self.fixed_duration,
+            "None or > 0 seconds",
+        )
+        _require(
+            isinstance(self.max_steps, int) and self.max_steps >= 1, "max_steps", self.max_steps, "an integer >= 1"
+        )
         _require(self.progress_scale > 0, "progress_scale", self.progress_scale, "> 0")
         _require(self.goal_radius > 0, "goal_radius", self.goal_radius, "> 0")
-        _require(self.goals is None or (len(self.goals) >= 1 and all(len(g) == 2 for g in self.goals)),
-                 "goals", self.goals, "None or a non-empty sequence of (x, y) pairs")
-        _require(0.0 <= self.random_start_fraction <= 1.0, "random_start_fraction", self.random_start_fraction,
-                 "[0, 1]")
+        _require(
+            self.goals is None or (len(self.goals) >= 1 and all(len(g) == 2 for g in self.goals)),
+            "goals",
+            self.goals,
+            "None or a non-empty sequence of (x, y) pairs",
+        )
+        _require(
+            0.0 <= self.random_start_fraction <= 1.0, "random_start_fraction", self.random_start_fraction, "[0, 1]"
+        )
         _require(self.heading_noise >= 0, "heading_noise", self.heading_noise, ">= 0")
         _require(self.lidar_max_range > 0, "lidar_max_range", self.lidar_max_range, "> 0")
         # The narrowest corridor is 0.4 m and every goal and the start lie >= 0.2 m from a line.
-        _require(0.0 <= self.geodesic_clearance < 0.18, "geodesic_clearance", self.geodesic_clearance,
-                 "[0, 0.18) m")
+        _require(0.0 <= self.geodesic_clearance < 0.18, "geodesic_clearance", self.geodesic_clearance, "[0, 0.18) m")
 
 
 def _require(ok, field, value, allowed):
@@ -137,8 +153,20 @@ class LimoState:
 # boundary part of R_t (0 on other steps): a learner may shape with the one and re-weight the other.
 # "arc_on_line" / "arc_out_of_map": the same rules judged along the driven arc (0 unless the config
 # judges arcs).
-METRIC_NAMES = ("duration", "success", "in_region", "crossed_line", "out_of_map", "episode_time",
-                "episode_steps", "goal_index", "progress", "charge", "arc_on_line", "arc_out_of_map")
+METRIC_NAMES = (
+    "duration",
+    "success",
+    "in_region",
+    "crossed_line",
+    "out_of_map",
+    "episode_time",
+    "episode_steps",
+    "goal_index",
+    "progress",
+    "charge",
+    "arc_on_line",
+    "arc_out_of_map",
+)
 ARC_POINTS = 8  # points sampled along a move's arc, its end included
 
 
@@ -149,20 +177,26 @@ class LimoEnv(Env):
         config = config or LimoConfig()
         unknown = set(overrides) - {f.name for f in dataclasses.fields(LimoConfig)}
         if unknown:
-            raise ValueError(f"unknown LimoEnv field(s) {sorted(unknown)}; allowed: "
-                             f"{[f.name for f in dataclasses.fields(LimoConfig)]}")
+            raise ValueError(
+                f"unknown LimoEnv field(s) {sorted(unknown)}; allowed: "
+                f"{[f.name for f in dataclasses.fields(LimoConfig)]}"
+            )
         self.config = dataclasses.replace(config, **overrides)
         self.dynamics = make_dynamics(self.config.dynamics)
         self._inner = jnp.asarray(map_data.INNER_SEGMENTS)
         self._outer = jnp.asarray(map_data.OUTER_SEGMENTS)
         self._lidar_segments = geometry.SegmentSet.from_segments(map_data.ALL_SEGMENTS)
         self._region_onehot = jnp.asarray(
-            np.eye(map_data.NUM_REGIONS, dtype=np.float32)[map_data.INNER_REGION_OF_EDGE].T)
+            np.eye(map_data.NUM_REGIONS, dtype=np.float32)[map_data.INNER_REGION_OF_EDGE].T
+        )
         self._outer_onehot = jnp.ones((1, len(map_data.OUTER_SEGMENTS)), jnp.float32)
         goals = map_data.GOALS if self.config.goals is None else np.asarray(self.config.goals, np.float32)
         self._goals = jnp.asarray(goals)
-        self._geodesic = (build_geodesic_field(goals, clearance=self.config.geodesic_clearance)
-                          if self.config.distance == "geodesic" else None)
+        self._geodesic = (
+            build_geodesic_field(goals, clearance=self.config.geodesic_clearance)
+            if self.config.distance == "geodesic"
+            else None
+        )
         self._free_starts = jnp.asarray(free_start_points(goals)) if self.config.random_start_fraction > 0 else None
 
     # brax Env interface -------------------------------------------------------------------------
@@ -206,8 +240,9 @@ class LimoEnv(Env):
         limo = state.pipeline_state
         goal = self._goals[goal_index]
         d0 = self._distance(goal_index, goal, jnp.stack([limo.pose.x, limo.pose.y]))
-        limo = limo.replace(goal=goal, goal_index=jnp.asarray(goal_index, jnp.int32), start_distance=d0,
-                            last_distance=d0)
+        limo = limo.replace(
+            goal=goal, goal_index=jnp.asarray(goal_index, jnp.int32), start_distance=d0, last_distance=d0
+        )
         obs = self.observe(limo)
         metrics = dict(state.metrics, goal_index=limo.goal_index.astype(jnp.float32))
         return state.replace(pipeline_state=limo, obs=obs, metrics=metrics, info=dict(state.info, final_obs=obs))
@@ -231,7 +266,8 @@ class LimoEnv(Env):
         p0 = jnp.stack([limo.pose.x, limo.pose.y])
         p1 = jnp.stack([pose.x, pose.y])
         out_of_map, crossed_line, in_region, arc_out, arc_line = self.judged_events(
-            p0, p1, limo.pose.theta, pose.v * duration, turn)
+            p0, p1, limo.pose.theta, pose.v * duration, turn
+        )
         distance = self._distance(limo.goal_index, limo.goal, p1)
         reached = jnp.linalg.norm(p1 - limo.goal) <= cfg.goal_radius
         delta_progress = limo.last_distance - distance
@@ -246,15 +282,31 @@ class LimoEnv(Env):
         # takes that next key too (the draws of later steps come from its own subkeys).
         fresh = self._initial_state(limo.key)
         moved = limo.replace(
-            pose=pose, last_distance=distance, last_duration=duration, last_command=jnp.stack([v_target, delta]),
-            history=window, history_valid=valid, steps=steps, elapsed=limo.elapsed + duration, key=fresh.key)
+            pose=pose,
+            last_distance=distance,
+            last_duration=duration,
+            last_command=jnp.stack([v_target, delta]),
+            history=window,
+            history_valid=valid,
+            steps=steps,
+            elapsed=limo.elapsed + duration,
+            key=fresh.key,
+        )
         final_obs = self.observe(moved)
         f32 = lambda x: x.astype(jnp.float32)
         metrics = {
-            "duration": duration, "success": f32(success), "in_region": f32(in_region),
-            "crossed_line": f32(crossed_line), "out_of_map": f32(out_of_map), "episode_time": moved.elapsed,
-            "episode_steps": f32(steps), "goal_index": f32(limo.goal_index), "progress": delta_progress,
-            "charge": self.charge(out_of_map, on_line), "arc_on_line": f32(arc_line), "arc_out_of_map": f32(arc_out),
+            "duration": duration,
+            "success": f32(success),
+            "in_region": f32(in_region),
+            "crossed_line": f32(crossed_line),
+            "out_of_map": f32(out_of_map),
+            "episode_time": moved.elapsed,
+            "episode_steps": f32(steps),
+            "goal_index": f32(limo.goal_index),
+            "progress": delta_progress,
+            "charge": self.charge(out_of_map, on_line),
+            "arc_on_line": f32(arc_line),
+            "arc_out_of_map": f32(arc_out),
         }
         if cfg.auto_reset:
             next_limo = jax.tree.map(lambda a, b: jnp.where(done, a, b), fresh, moved)
@@ -263,15 +315,23 @@ class LimoEnv(Env):
         else:
             next_limo, obs = moved, final_obs
         info = dict(state.info, truncation=f32(truncated), terminated=f32(terminated), final_obs=final_obs)
-        return state.replace(pipeline_state=next_limo, obs=obs, reward=reward.astype(jnp.float32),
-                             done=f32(done), metrics=metrics, info=info)
+        return state.replace(
+            pipeline_state=next_limo,
+            obs=obs,
+            reward=reward.astype(jnp.float32),
+            done=f32(done),
+            metrics=metrics,
+            info=info,
+        )
 
     def move_events(self, p0, p1):
         """(out_of_map, crossed_line, in_region) of a move p0 -> p1 on the map: what R_t charges.
         Public so that a loop driving another simulator (experiments.paper.fidelity) judges its
         moves by the env's own rules."""
-        out_of_map = jnp.any(geometry.segment_crossings(p0, p1, self._outer)) | ~geometry.inside_polygons(
-            p1, self._outer, self._outer_onehot)[0]
+        out_of_map = (
+            jnp.any(geometry.segment_crossings(p0, p1, self._outer))
+            | ~geometry.inside_polygons(p1, self._outer, self._outer_onehot)[0]
+        )
         crossed_line = jnp.any(geometry.segment_crossings(p0, p1, self._inner))
         in_region = jnp.any(geometry.inside_polygons(p1, self._inner, self._region_onehot))
         return out_of_map, crossed_line, in_region
@@ -319,9 +379,11 @@ class LimoEnv(Env):
         """(R_t, success, terminated) in the paper's order: boundary, then lines (ending the episode
         only with line_crossing="terminate"), then goal, else progress."""
         cfg = self.config
-        reward = jnp.where(out_of_map | on_line, self.charge(out_of_map, on_line),
-                           jnp.where(reached, cfg.reward_goal,
-                                     0.0 if cfg.progress == "none" else cfg.progress_scale * progress))
+        reward = jnp.where(
+            out_of_map | on_line,
+            self.charge(out_of_map, on_line),
+            jnp.where(reached, cfg.reward_goal, 0.0 if cfg.progress == "none" else cfg.progress_scale * progress),
+        )
         success = ~out_of_map & ~on_line & reached
         terminated = out_of_map | success | (on_line if cfg.line_crossing == "terminate" else False)
         return reward, success, terminated
@@ -361,11 +423,19 @@ class LimoEnv(Env):
         d0 = self._distance(goal_index, goal, start)
         zero = jnp.zeros((), jnp.float32)
         return LimoState(
-            pose=Pose(x=start[0], y=start[1], v=zero, theta=heading), goal=goal, goal_index=goal_index,
-            start_distance=d0, last_distance=d0, last_duration=jnp.asarray(self.config.d_min, jnp.float32),
+            pose=Pose(x=start[0], y=start[1], v=zero, theta=heading),
+            goal=goal,
+            goal_index=goal_index,
+            start_distance=d0,
+            last_distance=d0,
+            last_duration=jnp.asarray(self.config.d_min, jnp.float32),
             last_command=jnp.zeros((2,), jnp.float32),
             history=jnp.zeros((HISTORY_LEN, NUM_INPUT_FEATURES), jnp.float32),
-            history_valid=jnp.zeros((HISTORY_LEN,), bool), steps=jnp.zeros((), jnp.int32), elapsed=zero, key=key)
+            history_valid=jnp.zeros((HISTORY_LEN,), bool),
+            steps=jnp.zeros((), jnp.int32),
+            elapsed=zero,
+            key=key,
+        )
 
     def observe(self, limo: LimoState, lidar_where=None) -> jnp.ndarray:
         """The observation; with `lidar_where` (a bool), its lidar part only where that is set
@@ -373,20 +443,24 @@ class LimoEnv(Env):
         cfg = self.config
         position = jnp.stack([limo.pose.x, limo.pose.y])
         if lidar_where is None:
-            lidar = geometry.lidar_points(position, limo.pose.theta, NUM_RAYS, self._lidar_segments,
-                                           cfg.lidar_max_range)
+            lidar = geometry.lidar_points(
+                position, limo.pose.theta, NUM_RAYS, self._lidar_segments, cfg.lidar_max_range
+            )
         else:
-            lidar = geometry.lidar_points_where(lidar_where, position, limo.pose.theta, NUM_RAYS,
-                                                 self._lidar_segments, cfg.lidar_max_range)
-        return jnp.concatenate([
-            position / POSITION_SCALE,
-            limo.goal / POSITION_SCALE,
-            limo.pose.v[None],
-            (_wrap_angle(limo.pose.theta) / math.pi)[None],
-            ((limo.last_duration - cfg.d_min) / (cfg.d_max - cfg.d_min))[None],
-            limo.last_command,
-            lidar.reshape(-1) / POSITION_SCALE,
-        ]).astype(jnp.float32)
+            lidar = geometry.lidar_points_where(
+                lidar_where, position, limo.pose.theta, NUM_RAYS, self._lidar_segments, cfg.lidar_max_range
+            )
+        return jnp.concatenate(
+            [
+                position / POSITION_SCALE,
+                limo.goal / POSITION_SCALE,
+                limo.pose.v[None],
+                (_wrap_angle(limo.pose.theta) / math.pi)[None],
+                ((limo.last_duration - cfg.d_min) / (cfg.d_max - cfg.d_min))[None],
+                limo.last_command,
+                lidar.reshape(-1) / POSITION_SCALE,
+            ]
+        ).astype(jnp.float32)
 
 
 def arc_points(p0, theta0, length, turn, count):

@@ -10,8 +10,8 @@ distance of their nearest free cell plus the straight distance to it, so the fie
 continuous enough to give a gradient back toward free space.
 """
 
-import numpy as np
 import jax.numpy as jnp
+import numpy as np
 from flax import struct
 from scipy import ndimage
 from scipy.sparse.csgraph import dijkstra
@@ -107,12 +107,14 @@ def build_geodesic_field(goals=map_data.GOALS, cells: int = 141, clearance: floa
     fields = []
     for goal in np.asarray(goals, dtype=np.float64):
         # A goal inside a region sees out of it: leave that region's walls out of the goal's sight lines.
-        goal_walls = np.concatenate([w for p, w in zip(regions, inset)
-                                     if not _points_in_polygon(goal[0], goal[1], p)] or [np.zeros((0, 4))])
+        goal_walls = np.concatenate(
+            [w for p, w in zip(regions, inset) if not _points_in_polygon(goal[0], goal[1], p)] or [np.zeros((0, 4))]
+        )
         graph = np.zeros((len(corners) + 1,) * 2)
         graph[:-1, :-1] = corner_graph
-        graph[:-1, -1] = graph[-1, :-1] = np.where(_sees(corners, goal, goal_walls),
-                                                   np.linalg.norm(corners - goal, axis=1), 0.0)
+        graph[:-1, -1] = graph[-1, :-1] = np.where(
+            _sees(corners, goal, goal_walls), np.linalg.norm(corners - goal, axis=1), 0.0
+        )
         corner_distance = dijkstra(graph, directed=False, indices=len(corners))[:-1]
         via_corner = np.where(point_sees_corner, point_to_corner + corner_distance[None], np.inf).min(axis=1)
         direct = np.where(_sees(points, goal, goal_walls), np.linalg.norm(points - goal, axis=1), np.inf)

@@ -45,8 +45,7 @@ def ray_distances(origin, directions, segments, max_range):
     Returns (R,) distances in [0, max_range]; never NaN (parallel rays count as misses).
     The general case; `lidar_distances` on a `SegmentSet` is the fast path for maps.
     """
-    return jnp.min(_pair_hits(origin, directions, segments, max_range), axis=0,
-                   initial=max_range).clip(0.0, max_range)
+    return jnp.min(_pair_hits(origin, directions, segments, max_range), axis=0, initial=max_range).clip(0.0, max_range)
 
 
 @struct.dataclass
@@ -116,8 +115,13 @@ def _line_family(seg, tangent) -> LineFamily:
         for k, (low, high) in enumerate(spans):
             lo[k, j, 0], hi[k, j, 0] = low, high
     static = lambda v: tuple(float(np.float32(c)) for c in v)  # noqa: E731
-    return LineFamily(static(normal), static(tangent), jnp.asarray(list(lines), jnp.float32).reshape(-1, 1),
-                      jnp.asarray(lo), jnp.asarray(hi))
+    return LineFamily(
+        static(normal),
+        static(tangent),
+        jnp.asarray(list(lines), jnp.float32).reshape(-1, 1),
+        jnp.asarray(lo),
+        jnp.asarray(hi),
+    )
 
 
 def _project(x, y, unit):
@@ -194,8 +198,9 @@ def lidar_points_where(mask, origin, heading, num_rays, segment_set: SegmentSet,
 
 @functools.lru_cache(maxsize=None)
 def _lidar_points_where(num_rays, max_range):
-    return masked.compute_where(lambda origin, heading, segment_set: lidar_points(
-        origin, heading, num_rays, segment_set, max_range))
+    return masked.compute_where(
+        lambda origin, heading, segment_set: lidar_points(origin, heading, num_rays, segment_set, max_range)
+    )
 
 
 def segment_crossings(p0, p1, segments):

@@ -18,7 +18,14 @@ REGION_POLYGONS = (
 
 # Outer boundary: an octagon with cut corners (from the authors' code; the paper gives none).
 OUTER_POLYGON = (
-    (1.4, -1.2), (1.2, -1.4), (-1.2, -1.4), (-1.4, -1.2), (-1.4, 1.2), (-1.2, 1.4), (1.2, 1.4), (1.4, 1.2),
+    (1.4, -1.2),
+    (1.2, -1.4),
+    (-1.2, -1.4),
+    (-1.4, -1.2),
+    (-1.4, 1.2),
+    (-1.2, 1.4),
+    (1.2, 1.4),
+    (1.4, 1.2),
 )
 
 GOALS = np.array(

@@ -67,6 +67,7 @@ def _batched(fn, tiers, treedef, flags):
                 rows = jnp.nonzero(mask, size=size, fill_value=0)[0]
                 slot = jnp.clip(jnp.cumsum(mask) - 1, 0, size - 1)  # each row's place among the masked
                 return masked(jax.tree.map(lambda y: y[slot], call(leaves, rows)))
+
             return run
 
         sizes = sorted({math.floor(n * f) for f in tiers if 0 < math.floor(n * f) < n})

@@ -6,9 +6,8 @@ ReLU'd like the Transformer's. About 0.17 MFLOP per window against the Transform
 It is trained to match the Transformer's outputs (distillation), not the recorded data.
 """
 
-import jax
-import jax.numpy as jnp
 import flax.linen as nn
+import jax.numpy as jnp
 from flax import struct
 
 from envs.limo.dynamics import HISTORY_LEN, NUM_INPUT_FEATURES

@@ -46,8 +46,9 @@ def render_rollout(
     outer = np.asarray(map_data.OUTER_POLYGON)
     ax.add_patch(Polygon(outer, closed=True, facecolor="#f4f4f4", edgecolor="black", linewidth=2))
     for region in map_data.REGION_POLYGONS:
-        ax.add_patch(Polygon(np.asarray(region), closed=True, facecolor="#fff3c4", edgecolor=LINE_YELLOW,
-                             linewidth=2.5))
+        ax.add_patch(
+            Polygon(np.asarray(region), closed=True, facecolor="#fff3c4", edgecolor=LINE_YELLOW, linewidth=2.5)
+        )
 
     for g in np.asarray(goals, np.float64).reshape(-1, 2):
         ax.add_patch(Circle(g, goal_radius, facecolor="none", edgecolor="#9a9a9a", linestyle=":", linewidth=1))
@@ -81,8 +82,16 @@ def render_rollout(
     return out_path
 
 
-def render_paths(out_path, paths, d_min: float, d_max: float, title: str, goals=map_data.GOALS, goal_radius: float = 0.2,
-                 dpi: int = 100) -> str:
+def render_paths(
+    out_path,
+    paths,
+    d_min: float,
+    d_max: float,
+    title: str,
+    goals=map_data.GOALS,
+    goal_radius: float = 0.2,
+    dpi: int = 100,
+) -> str:
     """The map with several drives, each step coloured by its duration (long actions in the open,
     short ones near lines); a goal drawn o when its drive was clean, x when not. paths: dicts of
     xy (T+1, 2), durations (T,), goal (2,) and clean (bool)."""

@@ -18,9 +18,9 @@ Only the last position's output is used, so the last encoder layer computes only
 import math
 from typing import Optional
 
+import flax.linen as nn
 import jax
 import jax.numpy as jnp
-import flax.linen as nn
 from flax import struct
 
 from envs.limo.dynamics import HISTORY_LEN, NUM_INPUT_FEATURES
@@ -53,7 +53,7 @@ class SelfAttention(nn.Module):
             k, v = kv[..., :d], kv[..., d:]
         else:
             qkv = x @ w_in + b_in
-            q, k, v = qkv[..., :d], qkv[..., d:2 * d], qkv[..., 2 * d:]
+            q, k, v = qkv[..., :d], qkv[..., d : 2 * d], qkv[..., 2 * d :]
         batch, tq, tk = x.shape[0], q.shape[1], x.shape[1]
         q = q.reshape(batch, tq, h, dh) * (1.0 / math.sqrt(dh))
         k = k.reshape(batch, tk, h, dh)
@@ -80,7 +80,8 @@ class EncoderLayer(nn.Module):
     def __call__(self, x, valid, *, last_only: bool, train: bool):
         drop = lambda y: nn.Dropout(self.dropout, deterministic=not train)(y)
         attn = SelfAttention(self.d_model, self.num_heads, self.dropout, name="self_attn")(
-            x, valid, last_only=last_only, train=train)
+            x, valid, last_only=last_only, train=train
+        )
         residual = x[:, -1:] if last_only else x
         # torch's LayerNorm eps is 1e-5 (flax's default is 1e-6).
         y = nn.LayerNorm(epsilon=1e-5, name="norm1")(residual + drop(attn))
@@ -109,18 +110,27 @@ class DynamicsTransformer(nn.Module):
         for i in range(self.num_layers):
             last_only = self.last_query_only and i == self.num_layers - 1
             x = EncoderLayer(self.d_model, self.num_heads, self.d_ff, self.dropout, name=f"layer_{i}")(
-                x, valid, last_only=last_only, train=train)
+                x, valid, last_only=last_only, train=train
+            )
         out = nn.Dense(2, name="output_fc")(x[:, -1]) * out_scale
         return nn.relu(out[:, 0]), out[:, 1]
 
 
-def forward_flops(d_model=D_MODEL, d_ff=D_FF, num_layers=NUM_LAYERS, seq=HISTORY_LEN,
-                  features=NUM_INPUT_FEATURES, last_query_only=True) -> int:
+def forward_flops(
+    d_model=D_MODEL,
+    d_ff=D_FF,
+    num_layers=NUM_LAYERS,
+    seq=HISTORY_LEN,
+    features=NUM_INPUT_FEATURES,
+    last_query_only=True,
+) -> int:
     """Multiply-adds x 2 of one window's forward: matmuls and attention products only."""
+
     def layer(tq):
         proj = 2 * seq * d_model * 2 * d_model + 2 * tq * d_model * d_model  # K, V for all rows; Q
         attn = 2 * 2 * tq * seq * d_model  # scores and weighted values
         return proj + attn + 2 * tq * d_model * d_model + 2 * 2 * tq * d_model * d_ff
+
     total = 2 * seq * features * d_model + 2 * d_model * 2
     for i in range(num_layers):
         total += layer(1 if (last_query_only and i == num_layers - 1) else seq)
@@ -147,8 +157,9 @@ def apply_chunked(apply_fn, variables, window, valid, chunk: int):
     pad = n * chunk - batch
     window = jnp.pad(window, ((0, pad), (0, 0), (0, 0)))
     valid = jnp.pad(valid, ((0, pad), (0, 0)), constant_values=True)  # padded rows: no empty mask
-    mu, power = jax.lax.map(lambda wv: apply_fn(variables, *wv),
-                            (window.reshape(n, chunk, *window.shape[1:]), valid.reshape(n, chunk, -1)))
+    mu, power = jax.lax.map(
+        lambda wv: apply_fn(variables, *wv), (window.reshape(n, chunk, *window.shape[1:]), valid.reshape(n, chunk, -1))
+    )
     return mu.reshape(-1)[:batch], power.reshape(-1)[:batch]
 
 
@@ -183,8 +194,11 @@ def per_env_call(apply_batch, chunk_size: int):
     def _rule(axis_size, in_batched, variables, window, valid):
         var_batched, window_batched, valid_batched = in_batched
         if any(jax.tree.leaves(var_batched)):  # a batch of models: no shared weights to chunk over
-            axes = (jax.tree.map(lambda b: 0 if b else None, var_batched),
-                    0 if window_batched else None, 0 if valid_batched else None)
+            axes = (
+                jax.tree.map(lambda b: 0 if b else None, var_batched),
+                0 if window_batched else None,
+                0 if valid_batched else None,
+            )
             return jax.vmap(call.fun, in_axes=axes)(variables, window, valid), (True, True)
         if not window_batched:
             window = jnp.broadcast_to(window, (axis_size, *window.shape))

@@ -46,8 +46,7 @@ def run_lever(name: str, seed: int, horizon: int = HORIZON) -> Path:
 def evaluations(run_dir: Path, horizon: int) -> list:
     from vtsrl.sweep import read_rows
 
-    return [r for r in read_rows(run_dir / "metrics.jsonl")
-            if "eval_clean_success" in r and r["env_steps"] <= horizon]
+    return [r for r in read_rows(run_dir / "metrics.jsonl") if "eval_clean_success" in r and r["env_steps"] <= horizon]
 
 
 def first_at_bar(rows: list):
@@ -70,14 +69,20 @@ def report(out_dir: Path = HERE / "results" / "levers", runs: Path = RUNS, horiz
     import matplotlib.pyplot as plt
 
     out_dir.mkdir(parents=True, exist_ok=True)
-    lines = [f"# Lever screen: clean success at {horizon:,} env steps (MOSEAC, default config, one lever changed)", "",
-             "Per seed, in seed order. `--` : the bar (clean >= 90 % with every goal >= 75 %) not reached "
-             "within the horizon.", "",
-             "| lever | changes | clean success at horizon | worst goal at horizon | actions per clean task | "
-             "env steps to the bar | seeds at the bar |",
-             "|---|---|---|---|---|---|---|"]
-    ran = {name: [f for f in sorted(runs.glob(f"{name}-s*"), key=_seed_of) if (f / "metrics.jsonl").exists()]
-           for name in LEVERS}
+    lines = [
+        f"# Lever screen: clean success at {horizon:,} env steps (MOSEAC, default config, one lever changed)",
+        "",
+        "Per seed, in seed order. `--` : the bar (clean >= 90 % with every goal >= 75 %) not reached "
+        "within the horizon.",
+        "",
+        "| lever | changes | clean success at horizon | worst goal at horizon | actions per clean task | "
+        "env steps to the bar | seeds at the bar |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    ran = {
+        name: [f for f in sorted(runs.glob(f"{name}-s*"), key=_seed_of) if (f / "metrics.jsonl").exists()]
+        for name in LEVERS
+    }
     ran = {name: folders for name, folders in ran.items() if folders}
     if not ran:
         raise FileNotFoundError(f"no lever runs under {runs}")
@@ -94,12 +99,17 @@ def report(out_dir: Path = HERE / "results" / "levers", runs: Path = RUNS, horiz
             actions.append("--" if a is None or a != a else f"{a:.2f}")
             hit = first_at_bar(rows)
             to_bar.append("--" if hit is None else f"{hit['env_steps']:,}")
-            ax.plot([r["env_steps"] / 1000 for r in rows], [r["eval_clean_success"] for r in rows],
-                    label=f"seed {_seed_of(folder)}")
+            ax.plot(
+                [r["env_steps"] / 1000 for r in rows],
+                [r["eval_clean_success"] for r in rows],
+                label=f"seed {_seed_of(folder)}",
+            )
         reached = sum(t != "--" for t in to_bar)
         changes = ", ".join(f"{k}={v}" for k, v in fields.items()) or "(none)"
-        lines.append(f"| {name} | {changes} | {', '.join(clean)} | {', '.join(worst)} | {', '.join(actions)} | "
-                     f"{', '.join(to_bar)} | {reached} of {len(folders)} |")
+        lines.append(
+            f"| {name} | {changes} | {', '.join(clean)} | {', '.join(worst)} | {', '.join(actions)} | "
+            f"{', '.join(to_bar)} | {reached} of {len(folders)} |"
+        )
         ax.set_title(name, fontsize=8)
         ax.set_xlabel("env steps (thousands)")
         ax.axhline(BAR, color="grey", lw=0.5, ls="--")

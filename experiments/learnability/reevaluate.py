@@ -14,14 +14,17 @@ def reevaluate(run_dir: Path, policy_file: str, eval_seed=None, tasks=None) -> d
     from train.onnx_runner import run_config, run_eval_env, run_jax
     from vtsrl.evaluation import summarize_evaluation
 
-    return summarize_evaluation(run_jax(run_dir, tasks, eval_seed, policy_file=policy_file),
-                                run_eval_env(run_config(run_dir)).goals)
+    return summarize_evaluation(
+        run_jax(run_dir, tasks, eval_seed, policy_file=policy_file), run_eval_env(run_config(run_dir)).goals
+    )
 
 
 def _row(name: str, policy: str, e: dict) -> str:
-    return (f"| {name} | {policy} | {e['tasks']} | **{e['clean_success_rate']:.2f}** | {e['clean_min_goal_success']:.2f} | "
-            f"{e['energy_mean']:.2f} | {e['time_mean']:.3f} | {e['chord_clean_success_rate']:.2f} | "
-            f"{e['plain_success_rate']:.2f} | {e['line_task_share']:.2f} |")
+    return (
+        f"| {name} | {policy} | {e['tasks']} | **{e['clean_success_rate']:.2f}** | {e['clean_min_goal_success']:.2f} | "
+        f"{e['energy_mean']:.2f} | {e['time_mean']:.3f} | {e['chord_clean_success_rate']:.2f} | "
+        f"{e['plain_success_rate']:.2f} | {e['line_task_share']:.2f} |"
+    )
 
 
 def main(argv=None) -> int:
@@ -32,8 +35,10 @@ def main(argv=None) -> int:
     parser.add_argument("--tasks", type=int, default=None, help="number of tasks (default: the run's own)")
     parser.add_argument("--planner", action="store_true", help="add the map-aware planner's row on the same tasks")
     args = parser.parse_args(argv)
-    print("| run | policy | tasks | clean success | min per-goal clean | energy (actions/clean task) | "
-          "time (s/clean task) | clean on chords only | plain success | tasks touching a line |")
+    print(
+        "| run | policy | tasks | clean success | min per-goal clean | energy (actions/clean task) | "
+        "time (s/clean task) | clean on chords only | plain success | tasks touching a line |"
+    )
     print("|---|---|---|---|---|---|---|---|---|---|")
     for run_dir in args.runs:
         policy = args.policy if (run_dir / args.policy).exists() else "policy_best.npz"
@@ -45,8 +50,11 @@ def main(argv=None) -> int:
         from vtsrl.planner import evaluate_planner
 
         config = run_config(args.runs[0])
-        e = evaluate_planner(LimoEnv(env_config(config)), config.eval_seed if args.eval_seed is None else args.eval_seed,
-                             args.tasks or config.eval_tasks)
+        e = evaluate_planner(
+            LimoEnv(env_config(config)),
+            config.eval_seed if args.eval_seed is None else args.eval_seed,
+            args.tasks or config.eval_tasks,
+        )
         print(_row("map-aware planner", "-", e))
     return 0
 

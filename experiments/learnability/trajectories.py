@@ -1,7 +1,8 @@
 """The deterministic policy of a run driven from the paper's start to each of the 8 goals, drawn on
 the map with each step's duration as its colour (long actions in the open, short ones near lines).
 
-    python -m experiments.learnability.trajectories runs/issue5/moseac-s0 --out experiments/learnability/results/trajectories-moseac.png
+    python -m experiments.learnability.trajectories runs/issue5/moseac-s0 \
+        --out experiments/learnability/results/trajectories-moseac.png
 """
 
 import argparse
@@ -39,8 +40,10 @@ def main(argv=None) -> int:
     title = f"{config.algo} ({args.run.name}): {clean}/8 goals clean, {sum(len(p['durations']) for p in paths)} actions"
     render_paths(args.out, paths, config.d_min, config.d_max, title)
     for p in paths:
-        print(f"goal {tuple(float(v) for v in p['goal'])}: clean {p['clean']}, reached {p['success']}, "
-              f"{len(p['durations'])} actions, {p['durations'].sum():.2f} s, {p['line_steps']} line steps")
+        print(
+            f"goal {tuple(float(v) for v in p['goal'])}: clean {p['clean']}, reached {p['success']}, "
+            f"{len(p['durations'])} actions, {p['durations'].sum():.2f} s, {p['line_steps']} line steps"
+        )
     print(f"wrote {args.out}")
     return 0
 

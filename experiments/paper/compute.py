@@ -21,7 +21,8 @@ the part that the policy's control rate decides, the policy's inference:
 The figure is "CPU-% of one core of this machine for the policy alone"; the paper's includes the
 observation pipeline, ROS and the rest of the node on a much slower CPU, so only the ratios compare.
 
-    python -m experiments.paper.compute runs/issue5/moseac-s0 [--sac-hz 10 60] [--out experiments/paper/results/compute.json]
+    python -m experiments.paper.compute runs/issue5/moseac-s0 [--sac-hz 10 60] \
+        [--out experiments/paper/results/compute.json]
 """
 
 import argparse
@@ -38,20 +39,27 @@ PAPER_CPU_PLUS_MINUS = {"moseac": 0.12, "sac_10hz": 0.14, "sac_60hz": 1.47}  # u
 
 # pure pieces ------------------------------------------------------------------------------------
 
+
 def actions_per_second(steps, time_s, success) -> dict:
     """Total steps / total driving time over the solved tasks (all tasks if none is solved)."""
     steps, time_s, success = (np.asarray(a, float) for a in (steps, time_s, success))
     if not steps.shape == time_s.shape == success.shape or steps.ndim != 1 or steps.size == 0:
-        raise ValueError(f"steps, time_s and success must be equal non-empty 1-D arrays, got "
-                         f"{steps.shape}, {time_s.shape}, {success.shape}")
+        raise ValueError(
+            f"steps, time_s and success must be equal non-empty 1-D arrays, got "
+            f"{steps.shape}, {time_s.shape}, {success.shape}"
+        )
     solved = success > 0.5
     over = solved if solved.any() else np.ones_like(solved)
     total_time = time_s[over].sum()
     if not total_time > 0:
         raise ValueError("time_s: the tasks counted drove for no time")
-    return {"actions_per_s": float(steps[over].sum() / total_time), "tasks": int(over.sum()),
-            "over": "solved tasks" if solved.any() else "all tasks (none solved)",
-            "steps": float(steps[over].sum()), "time_s": float(total_time)}
+    return {
+        "actions_per_s": float(steps[over].sum() / total_time),
+        "tasks": int(over.sum()),
+        "over": "solved tasks" if solved.any() else "all tasks (none solved)",
+        "steps": float(steps[over].sum()),
+        "time_s": float(total_time),
+    }
 
 
 def windows_of_driving(durations, window_s: float, num_windows: int) -> list:
@@ -92,11 +100,15 @@ def measure(infer, observations, durations, windows: list, clock=time.process_ti
         spent = clock() - start
         percent.append(100.0 * spent / float(np.sum(durations[idx])))
         per_call.append(spent / len(idx))
-    return {"cpu_percent": mean_sd_se(percent), "cpu_us_per_inference": mean_sd_se(np.asarray(per_call) * 1e6),
-            "decisions_per_window": mean_sd_se([len(i) for i in windows])}
+    return {
+        "cpu_percent": mean_sd_se(percent),
+        "cpu_us_per_inference": mean_sd_se(np.asarray(per_call) * 1e6),
+        "decisions_per_window": mean_sd_se([len(i) for i in windows]),
+    }
 
 
 # measurement ------------------------------------------------------------------------------------
+
 
 def onnx_infer(onnx_path):
     from train.export import (
@@ -122,10 +134,13 @@ def decisions(episodes: list) -> dict:
     """Per-task steps, time and success of fidelity.drive_env episodes, and the observations and
     durations of the solved tasks' decisions in order (all tasks' when none is solved)."""
     used = [e for e in episodes if e["success"]] or episodes
-    return {"steps": [e["steps"] for e in episodes], "time_s": [float(e["time"][-1]) for e in episodes],
-            "success": [e["success"] for e in episodes],
-            "obs": np.concatenate([e["obs"] for e in used]).astype(np.float32),
-            "durations": np.concatenate([np.diff(e["time"]) for e in used])}
+    return {
+        "steps": [e["steps"] for e in episodes],
+        "time_s": [float(e["time"][-1]) for e in episodes],
+        "success": [e["success"] for e in episodes],
+        "obs": np.concatenate([e["obs"] for e in used]).astype(np.float32),
+        "durations": np.concatenate([np.diff(e["time"]) for e in used]),
+    }
 
 
 def exported_onnx(run_dir, onnx_path, workdir, policy_file: str = "policy.npz") -> Path:
@@ -144,8 +159,16 @@ def exported_onnx(run_dir, onnx_path, workdir, policy_file: str = "policy.npz") 
     return out
 
 
-def run_compute(run_dir, sac_hz=(10.0, 60.0), window_s: float = 60.0, num_windows: int = 30, onnx_path=None,
-                num_tasks=None, warmup_calls: int = 200, policy_file: str = "policy.npz") -> dict:
+def run_compute(
+    run_dir,
+    sac_hz=(10.0, 60.0),
+    window_s: float = 60.0,
+    num_windows: int = 30,
+    onnx_path=None,
+    num_tasks=None,
+    warmup_calls: int = 200,
+    policy_file: str = "policy.npz",
+) -> dict:
     run_dir = Path(run_dir)
     drive = recorded_drive(run_dir, policy_file, num_tasks=num_tasks)
     meta = drive["meta"]
@@ -162,48 +185,82 @@ def run_compute(run_dir, sac_hz=(10.0, 60.0), window_s: float = 60.0, num_window
         for name, durations, hz in schedules:
             windows = windows_of_driving(durations, window_s, num_windows)
             result = measure(infer, obs, durations, windows)
-            rows.append({"name": name, "hz": hz,
-                         "decisions_per_driving_s": rate["actions_per_s"] if hz is None else float(hz), **result})
-    return {"run": str(run_dir), "algorithm": meta["algo"], "hidden_sizes": meta["hidden_sizes"],
-            "onnx": "exported to a temporary file" if onnx_path is None and not (run_dir / "policy.onnx").exists()
-            else str(onnx_file), "window_driving_s": window_s, "windows": num_windows,
-            "clock": "time.process_time", "onnxruntime_threads": 1,
-            "machine": {"processor": platform.processor() or platform.machine(), "python": platform.python_version()},
-            "actions_per_second": rate, "rows": rows,
-            "paper_jetson_nano_cpu_percent": PAPER_CPU_PERCENT, "paper_plus_minus": PAPER_CPU_PLUS_MINUS}
+            rows.append(
+                {
+                    "name": name,
+                    "hz": hz,
+                    "decisions_per_driving_s": rate["actions_per_s"] if hz is None else float(hz),
+                    **result,
+                }
+            )
+    return {
+        "run": str(run_dir),
+        "algorithm": meta["algo"],
+        "hidden_sizes": meta["hidden_sizes"],
+        "onnx": "exported to a temporary file"
+        if onnx_path is None and not (run_dir / "policy.onnx").exists()
+        else str(onnx_file),
+        "window_driving_s": window_s,
+        "windows": num_windows,
+        "clock": "time.process_time",
+        "onnxruntime_threads": 1,
+        "machine": {"processor": platform.processor() or platform.machine(), "python": platform.python_version()},
+        "actions_per_second": rate,
+        "rows": rows,
+        "paper_jetson_nano_cpu_percent": PAPER_CPU_PERCENT,
+        "paper_plus_minus": PAPER_CPU_PLUS_MINUS,
+    }
 
 
 def markdown(report: dict) -> str:
     r = report["actions_per_second"]
-    lines = [(f"{report['algorithm']} ({report['run']}): {r['actions_per_s']:.3f} actions per second of driving "
-              f"({r['steps']:.0f} steps in {r['time_s']:.2f} s over {r['tasks']} {r['over']})"), "",
-             (f"CPU per second of driving, ONNX policy {report['hidden_sizes']} at batch 1, one thread; "
-              f"{report['windows']} windows of {report['window_driving_s']:g} s of driving: mean +- SD (SE)"), "",
-             "| schedule | decisions / s | CPU-% of one core | CPU us / inference | paper CPU-% (Jetson Nano, whole node) |",
-             "|---|---|---|---|---|"]
-    paper = {None: PAPER_CPU_PERCENT["moseac"] if report["algorithm"] == "moseac" else None,
-             10.0: PAPER_CPU_PERCENT["sac_10hz"], 60.0: PAPER_CPU_PERCENT["sac_60hz"]}
+    lines = [
+        (
+            f"{report['algorithm']} ({report['run']}): {r['actions_per_s']:.3f} actions per second of driving "
+            f"({r['steps']:.0f} steps in {r['time_s']:.2f} s over {r['tasks']} {r['over']})"
+        ),
+        "",
+        (
+            f"CPU per second of driving, ONNX policy {report['hidden_sizes']} at batch 1, one thread; "
+            f"{report['windows']} windows of {report['window_driving_s']:g} s of driving: mean +- SD (SE)"
+        ),
+        "",
+        "| schedule | decisions / s | CPU-% of one core | CPU us / inference | paper CPU-% (Jetson Nano, whole node) |",
+        "|---|---|---|---|---|",
+    ]
+    paper = {
+        None: PAPER_CPU_PERCENT["moseac"] if report["algorithm"] == "moseac" else None,
+        10.0: PAPER_CPU_PERCENT["sac_10hz"],
+        60.0: PAPER_CPU_PERCENT["sac_60hz"],
+    }
     for row in report["rows"]:
         c, u = row["cpu_percent"], row["cpu_us_per_inference"]
         ref = paper.get(row["hz"])
-        lines.append(f"| {row['name']} | {row['decisions_per_driving_s']:.2f} | {c['mean']:.5f} +- {c['sd']:.5f} "
-                     f"({c['se']:.5f}) | {u['mean']:.1f} +- {u['sd']:.1f} | {'' if ref is None else ref} |")
+        lines.append(
+            f"| {row['name']} | {row['decisions_per_driving_s']:.2f} | {c['mean']:.5f} +- {c['sd']:.5f} "
+            f"({c['se']:.5f}) | {u['mean']:.1f} +- {u['sd']:.1f} | {'' if ref is None else ref} |"
+        )
     return "\n".join(lines)
 
 
 def main(argv=None) -> int:
     from experiments.paper.fidelity import show_and_save
 
-    parser = argparse.ArgumentParser(prog="python -m experiments.paper.compute", description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        prog="python -m experiments.paper.compute",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     parser.add_argument("run", type=Path, help="run folder (config.json, policy.npz)")
-    parser.add_argument("--sac-hz", type=float, nargs="*", default=[10.0, 60.0],
-                        help="fixed rates to run the same network at")
+    parser.add_argument(
+        "--sac-hz", type=float, nargs="*", default=[10.0, 60.0], help="fixed rates to run the same network at"
+    )
     parser.add_argument("--window-s", type=float, default=60.0, help="seconds of driving per measurement window")
     parser.add_argument("--windows", type=int, default=30, help="measurement windows per schedule")
     parser.add_argument("--tasks", type=int, default=None, help="evaluation tasks (default: the run's eval_tasks)")
-    parser.add_argument("--onnx", type=Path, default=None,
-                        help="exported policy (default: RUN/policy.onnx, else a temporary export)")
+    parser.add_argument(
+        "--onnx", type=Path, default=None, help="exported policy (default: RUN/policy.onnx, else a temporary export)"
+    )
     parser.add_argument("--policy", default="policy.npz", help="policy file in the run folder")
     parser.add_argument("--out", type=Path, default=None, help="write the report as JSON here")
     args = parser.parse_args(argv)
@@ -211,8 +268,9 @@ def main(argv=None) -> int:
         parser.error("--sac-hz rates must be > 0")
     if args.window_s <= 0 or args.windows < 2:
         parser.error("--window-s must be > 0 and --windows >= 2 (an SD needs two)")
-    report = run_compute(args.run, tuple(args.sac_hz), args.window_s, args.windows, args.onnx, args.tasks,
-                         policy_file=args.policy)
+    report = run_compute(
+        args.run, tuple(args.sac_hz), args.window_s, args.windows, args.onnx, args.tasks, policy_file=args.policy
+    )
     show_and_save(markdown(report), report, args.out)
     return 0
 

@@ -30,7 +30,8 @@ Definitions (the paper specifies none of them beyond the metric names):
   two episodes of each task, all tasks and components pooled: MAE = mean |a_sim - a_robot|,
   MSE = mean (a_sim - a_robot)^2; per-component figures too.
 
-    python -m experiments.paper.fidelity runs/issue5/moseac-s0 [--tasks 100] [--out experiments/paper/results/fidelity.json]
+    python -m experiments.paper.fidelity runs/issue5/moseac-s0 [--tasks 100] \
+        [--out experiments/paper/results/fidelity.json]
 
 The report goes to RUN/fidelity.json unless --out says where; an existing RUN/fidelity.json is
 kept (the command stops and says so) unless --out names it.
@@ -47,6 +48,7 @@ PAPER = {"ate_m": 0.036, "dtw": 0.531, "control_mae": 0.002, "control_mse": 4.49
 
 
 # metrics (numpy, pure) ----------------------------------------------------------------------------
+
 
 def _check_path(name, time, xy):
     time, xy = np.asarray(time, float), np.asarray(xy, float)
@@ -103,9 +105,13 @@ def dtw(a, b) -> tuple[float, int]:
         else:
             has_up = i >= 1
             im1 = np.maximum(i - 1, 0)
-            candidates = np.stack([np.where(has_up, cost_prev2[im1], np.inf),  # (i-1, j-1)
-                                   np.where(has_up, cost_prev[im1], np.inf),  # (i-1, j)
-                                   cost_prev[i]])  # (i, j-1); inf where j = 0 (not on diagonal k-1)
+            candidates = np.stack(
+                [
+                    np.where(has_up, cost_prev2[im1], np.inf),  # (i-1, j-1)
+                    np.where(has_up, cost_prev[im1], np.inf),  # (i-1, j)
+                    cost_prev[i],
+                ]
+            )  # (i, j-1); inf where j = 0 (not on diagonal k-1)
             lengths = np.stack([len_prev2[im1], len_prev[im1], len_prev[i]])
             best = np.argmin(candidates, axis=0)
             cols = np.arange(i.size)
@@ -130,12 +136,17 @@ def control_errors(sim_actions, real_actions) -> dict:
     pooled = np.concatenate(diffs)
     if pooled.size == 0:
         raise ValueError("actions: no common steps to compare")
-    return {"mae": float(np.mean(np.abs(pooled))), "mse": float(np.mean(pooled**2)),
-            "mae_per_component": np.mean(np.abs(pooled), axis=0).tolist(),
-            "mse_per_component": np.mean(pooled**2, axis=0).tolist(), "steps": len(pooled)}
+    return {
+        "mae": float(np.mean(np.abs(pooled))),
+        "mse": float(np.mean(pooled**2)),
+        "mae_per_component": np.mean(np.abs(pooled), axis=0).tolist(),
+        "mse_per_component": np.mean(pooled**2, axis=0).tolist(),
+        "steps": len(pooled),
+    }
 
 
 # rollouts ---------------------------------------------------------------------------------------
+
 
 def load_policy(run_dir: Path, policy_file: str = "policy.npz"):
     """-> (run config, evaluation env, meta, act) where act(obs (N, 49)) is the deterministic action
@@ -162,8 +173,11 @@ def robot_units(action, meta: dict) -> np.ndarray:
 
 
 def _durations(outputs, meta) -> np.ndarray:
-    return np.full(len(outputs), float(meta["fixed_duration"])) if meta["fixed_duration"] is not None \
+    return (
+        np.full(len(outputs), float(meta["fixed_duration"]))
+        if meta["fixed_duration"] is not None
         else outputs[:, 0].astype(float)
+    )
 
 
 def _episodes(x, y, time, outputs, obs, steps, success, goals) -> list:
@@ -172,9 +186,17 @@ def _episodes(x, y, time, outputs, obs, steps, success, goals) -> list:
     out = []
     for task in range(len(steps)):
         n = int(steps[task])
-        out.append({"time": time[: n + 1, task].astype(float), "xy": np.stack([x[: n + 1, task], y[: n + 1, task]], 1),
-                    "actions": outputs[:n, task], "obs": obs[:n, task], "steps": n,
-                    "success": bool(success[task]), "goal_index": int(goals[task])})
+        out.append(
+            {
+                "time": time[: n + 1, task].astype(float),
+                "xy": np.stack([x[: n + 1, task], y[: n + 1, task]], 1),
+                "actions": outputs[:n, task],
+                "obs": obs[:n, task],
+                "steps": n,
+                "success": bool(success[task]),
+                "goal_index": int(goals[task]),
+            }
+        )
     return out
 
 
@@ -206,8 +228,16 @@ def drive_env(env, meta, act, keys, goals) -> list:
         xs.append(np.asarray(pose.x))
         ys.append(np.asarray(pose.y))
         ts.append(np.asarray(tasks.time, float))
-    return _episodes(np.array(xs), np.array(ys), np.array(ts), np.array(outs), np.array(observations),
-                     np.asarray(tasks.steps), np.asarray(tasks.success) > 0.5, np.asarray(goals))
+    return _episodes(
+        np.array(xs),
+        np.array(ys),
+        np.array(ts),
+        np.array(outs),
+        np.array(observations),
+        np.asarray(tasks.steps),
+        np.asarray(tasks.success) > 0.5,
+        np.asarray(goals),
+    )
 
 
 @functools.lru_cache(maxsize=8)
@@ -221,8 +251,11 @@ def _robot_world(env):
 
     def observe(limo, x, y, v, theta, last_duration, last_command):
         f32 = lambda a: jnp.asarray(a, jnp.float32)
-        limo = limo.replace(pose=Pose(x=f32(x), y=f32(y), v=f32(v), theta=f32(theta)),
-                            last_duration=f32(last_duration), last_command=f32(last_command))
+        limo = limo.replace(
+            pose=Pose(x=f32(x), y=f32(y), v=f32(v), theta=f32(theta)),
+            last_duration=f32(last_duration),
+            last_command=f32(last_command),
+        )
         return env.observe(limo)
 
     def events(p0, p1, goal, theta0, length, turn):
@@ -247,16 +280,25 @@ def drive_robot(env, meta, act, keys, goals, robot=None, seed: int = 0) -> list:
     observe, events = _robot_world(env)
     limo = jax.vmap(env.reset_to_goal)(keys, goals).pipeline_state  # same start noise as the env run
     n = len(goals)
-    state = {"x": np.asarray(limo.pose.x, float), "y": np.asarray(limo.pose.y, float),
-             "theta": np.asarray(limo.pose.theta, float), "v": np.zeros(n), "prev_cmd": np.zeros(n)}
+    state = {
+        "x": np.asarray(limo.pose.x, float),
+        "y": np.asarray(limo.pose.y, float),
+        "theta": np.asarray(limo.pose.theta, float),
+        "v": np.zeros(n),
+        "prev_cmd": np.zeros(n),
+    }
     goal_xy = np.asarray(limo.goal, float)
     last_duration = np.full(n, env.config.d_min)  # what the env's reset holds (observed as 0)
     last_command = np.zeros((n, 2))
     ended, success, steps, time = np.zeros(n, bool), np.zeros(n, bool), np.zeros(n, int), np.zeros(n)
 
     def measured():  # the tracker's report of the pose (OptiTrack-like noise), as the robot's node sees it
-        return (state["x"] + rng.normal(0, robot.position_noise, n), state["y"] + rng.normal(0, robot.position_noise, n),
-                state["v"] + rng.normal(0, robot.speed_noise, n), state["theta"] + rng.normal(0, robot.heading_noise, n))
+        return (
+            state["x"] + rng.normal(0, robot.position_noise, n),
+            state["y"] + rng.normal(0, robot.position_noise, n),
+            state["v"] + rng.normal(0, robot.speed_noise, n),
+            state["theta"] + rng.normal(0, robot.heading_noise, n),
+        )
 
     mx, my, mv, mtheta = measured()
     xs, ys, ts, outs, observations = [mx], [my], [time.copy()], [], []
@@ -286,11 +328,20 @@ def drive_robot(env, meta, act, keys, goals, robot=None, seed: int = 0) -> list:
         xs.append(mx)
         ys.append(my)
         ts.append(time.copy())
-    return _episodes(np.array(xs), np.array(ys), np.array(ts), np.array(outs), np.array(observations), steps,
-                     success, np.asarray(goals))
+    return _episodes(
+        np.array(xs),
+        np.array(ys),
+        np.array(ts),
+        np.array(outs),
+        np.array(observations),
+        steps,
+        success,
+        np.asarray(goals),
+    )
 
 
 # report -----------------------------------------------------------------------------------------
+
 
 def fidelity_metrics(sim: list, real: list) -> dict:
     """The paper's four metrics (and their variants, see the module docstring) of paired episodes."""
@@ -303,20 +354,26 @@ def fidelity_metrics(sim: list, real: list) -> dict:
     return {
         "ate_m": absolute_trajectory_error(differences),
         "ate_matched_points": int(sum(len(d) for d in differences)),
-        "dtw_combined_total_m": combined_total, "dtw_combined_per_pair_m": combined_total / combined_len,
+        "dtw_combined_total_m": combined_total,
+        "dtw_combined_per_pair_m": combined_total / combined_len,
         "dtw_task_mean_total_m": float(np.mean([t for t, _ in per_task])),
         "dtw_task_mean_per_pair_m": float(np.mean([t / n for t, n in per_task])),
-        "control_mae": control["mae"], "control_mse": control["mse"],
+        "control_mae": control["mae"],
+        "control_mse": control["mse"],
         "control_mae_per_component": control["mae_per_component"],
-        "control_mse_per_component": control["mse_per_component"], "control_steps": control["steps"],
+        "control_mse_per_component": control["mse_per_component"],
+        "control_steps": control["steps"],
     }
 
 
 def _summary(episodes: list) -> dict:
     solved = [e for e in episodes if e["success"]]
-    return {"tasks": len(episodes), "success_rate": len(solved) / len(episodes),
-            "steps_mean": float(np.mean([e["steps"] for e in episodes])),
-            "time_mean_s": float(np.mean([e["time"][-1] for e in episodes]))}
+    return {
+        "tasks": len(episodes),
+        "success_rate": len(solved) / len(episodes),
+        "steps_mean": float(np.mean([e["steps"] for e in episodes])),
+        "time_mean_s": float(np.mean([e["time"][-1] for e in episodes])),
+    }
 
 
 def run_fidelity(run_dir, num_tasks=None, policy_file: str = "policy.npz", seed: int = 0, robot=None) -> dict:
@@ -328,11 +385,23 @@ def run_fidelity(run_dir, num_tasks=None, policy_file: str = "policy.npz", seed:
     keys, goals = task_set(config.eval_seed, num_tasks, env.num_goals)
     sim = drive_env(env, meta, act, keys, goals)
     real = drive_robot(env, meta, act, keys, goals, robot, seed)
-    components = (["V_target", "steering"] if meta["fixed_duration"] is not None
-                  else ["duration", "V_target", "steering"])
-    return {"run": str(run_dir), "algorithm": meta["algo"], "policy_file": policy_file, "dynamics": config.dynamics,
-            "eval_seed": config.eval_seed, "tasks": num_tasks, "noise_seed": seed, "control_components": components,
-            "sim": _summary(sim), "robot": _summary(real), "metrics": fidelity_metrics(sim, real), "paper": PAPER}
+    components = (
+        ["V_target", "steering"] if meta["fixed_duration"] is not None else ["duration", "V_target", "steering"]
+    )
+    return {
+        "run": str(run_dir),
+        "algorithm": meta["algo"],
+        "policy_file": policy_file,
+        "dynamics": config.dynamics,
+        "eval_seed": config.eval_seed,
+        "tasks": num_tasks,
+        "noise_seed": seed,
+        "control_components": components,
+        "sim": _summary(sim),
+        "robot": _summary(real),
+        "metrics": fidelity_metrics(sim, real),
+        "paper": PAPER,
+    }
 
 
 def markdown(report: dict) -> str:
@@ -346,10 +415,16 @@ def markdown(report: dict) -> str:
         ("control output MSE", f"{m['control_mse']:.4g}", f"{p['control_mse']:.3g}"),
     ]
     s, r = report["sim"], report["robot"]
-    lines = [(f"{report['algorithm']} ({report['run']}), {report['tasks']} tasks: sim success {s['success_rate']:.0%} "
-              f"({s['steps_mean']:.2f} steps, {s['time_mean_s']:.3f} s per task), robot success "
-              f"{r['success_rate']:.0%} ({r['steps_mean']:.2f} steps, {r['time_mean_s']:.3f} s)"), "",
-             "| metric | ours (env vs robot_sim) | paper (sim vs real Limo) |", "|---|---|---|"]
+    lines = [
+        (
+            f"{report['algorithm']} ({report['run']}), {report['tasks']} tasks: sim success {s['success_rate']:.0%} "
+            f"({s['steps_mean']:.2f} steps, {s['time_mean_s']:.3f} s per task), robot success "
+            f"{r['success_rate']:.0%} ({r['steps_mean']:.2f} steps, {r['time_mean_s']:.3f} s)"
+        ),
+        "",
+        "| metric | ours (env vs robot_sim) | paper (sim vs real Limo) |",
+        "|---|---|---|",
+    ]
     lines += [f"| {a} | {b} | {c} |" for a, b, c in rows]
     per = ", ".join(f"{n} {v:.4g}" for n, v in zip(report["control_components"], m["control_mae_per_component"]))
     lines += ["", f"control MAE per output ({m['control_steps']} matched steps): {per}"]
@@ -371,22 +446,31 @@ DEFAULT_OUT = "fidelity.json"
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m experiments.paper.fidelity", description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        prog="python -m experiments.paper.fidelity",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     parser.add_argument("run", type=Path, help="run folder (config.json, policy.npz)")
     parser.add_argument("--tasks", type=int, default=None, help="evaluation tasks (default: the run's eval_tasks)")
     parser.add_argument("--policy", default="policy.npz", help="policy file in the run folder")
     parser.add_argument("--seed", type=int, default=0, help="seed of the robot's tracking noise")
-    parser.add_argument("--out", type=Path, default=None,
-                        help=f"write the report as JSON here (default: RUN/{DEFAULT_OUT}, if not there yet)")
+    parser.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        help=f"write the report as JSON here (default: RUN/{DEFAULT_OUT}, if not there yet)",
+    )
     args = parser.parse_args(argv)
     if args.tasks is not None and args.tasks < 1:
         parser.error("--tasks must be >= 1")
     if args.out is None:
         args.out = args.run / DEFAULT_OUT
         if args.out.exists():
-            parser.error(f"{args.out} exists (an earlier report); give --out PATH for a new file, "
-                         f"or --out {args.out} to replace it")
+            parser.error(
+                f"{args.out} exists (an earlier report); give --out PATH for a new file, "
+                f"or --out {args.out} to replace it"
+            )
     report = run_fidelity(args.run, args.tasks, args.policy, args.seed)
     show_and_save(markdown(report), report, args.out)
     return 0

@@ -10,23 +10,30 @@ from pathlib import Path
 import numpy as np
 
 from experiments.paper import stats
+from experiments.paper.arms import COMPARISON, LABELS, TRAINING, clean_as_success
 from vtsrl.checkpoint import write_json_atomic
 from vtsrl.sweep import read_rows
 
 # docs/reference.md, "Published results": mean ± SD over 100 tasks, Wilcoxon MOSEAC - SEAC
-PAPER = {"moseac": {"energy": (10.13, 4.733), "time": (4.341, 2.038)},
-         "seac": {"energy": (11.66, 4.740), "time": (4.456, 2.044)}}
-PAPER_TESTS = {("seac", "energy"): {"W": 35.0, "z": -7.904, "p": "< .001"},
-               ("seac", "time"): {"W": 502.0, "z": -6.956, "p": "< .001"}}
+PAPER = {
+    "moseac": {"energy": (10.13, 4.733), "time": (4.341, 2.038)},
+    "seac": {"energy": (11.66, 4.740), "time": (4.456, 2.044)},
+}
+PAPER_TESTS = {
+    ("seac", "energy"): {"W": 35.0, "z": -7.904, "p": "< .001"},
+    ("seac", "time"): {"W": 502.0, "z": -6.956, "p": "< .001"},
+}
 MEASURES = (("energy", "steps", "actions per task"), ("time", "time", "seconds per task"))
 
 
 # The map-aware planner drives each env a learner drives (variable-time, and each fixed rate), on
 # the same evaluation tasks: the reference the learners' energy and time are held against.
-PLANNER_ARMS = (("planner", "moseac", "map-aware planner (variable-time)"),
-                ("planner_10hz", "sac_10hz", "map-aware planner at 10 Hz"),
-                ("planner_20hz", "sac_20hz", "map-aware planner at 20 Hz"),
-                ("planner_60hz", "sac_60hz", "map-aware planner at 60 Hz"))
+PLANNER_ARMS = (
+    ("planner", "moseac", "map-aware planner (variable-time)"),
+    ("planner_10hz", "sac_10hz", "map-aware planner at 10 Hz"),
+    ("planner_20hz", "sac_20hz", "map-aware planner at 20 Hz"),
+    ("planner_60hz", "sac_60hz", "map-aware planner at 60 Hz"),
+)
 
 
 def planner_arms(configs: dict) -> tuple:
@@ -35,7 +42,6 @@ def planner_arms(configs: dict) -> tuple:
     from envs.limo import LimoEnv
     from vtsrl.algorithms import env_config
     from vtsrl.config import config_from_dict
-    from experiments.paper.run import clean_as_success
     from vtsrl.evaluation import summarize_evaluation
     from vtsrl.planner import planner_tasks
 
@@ -71,44 +77,75 @@ def _p(p):
 def tables(arms: dict, labels: dict) -> tuple:
     """-> (markdown lines, json-able dict) of success, descriptives and paired tests."""
     data = {"success": {}, "descriptives": {}, "tests": {}}
-    lines = ["## Success on the 100 evaluation tasks", "",
-             "| algorithm | seeds | success per seed | mean | min per-goal success (per seed) |", "|---|---|---|---|---|"]
+    lines = [
+        "## Success on the 100 evaluation tasks",
+        "",
+        "| algorithm | seeds | success per seed | mean | min per-goal success (per seed) |",
+        "|---|---|---|---|---|",
+    ]
     for arm, runs in arms.items():
         rates = [r[1]["clean_success_rate"] for r in runs]
-        data["success"][arm] = {"per_seed": rates, "seeds": [r[0] for r in runs],
-                                "min_goal": [r[1]["clean_min_goal_success"] for r in runs]}
-        lines.append(f"| {labels[arm]} | {len(runs)} | {', '.join(f'{x:.2f}' for x in rates)} | {np.mean(rates):.3f} | "
-                     f"{', '.join(f'{g:.2f}' for g in data['success'][arm]['min_goal'])} |")
-    lines += ["", "## Descriptives (solved tasks, all seeds pooled; paper: its one model per algorithm)", "",
-              "| | N | Mean | SD | SE | COV | paper mean ± SD |", "|---|---|---|---|---|---|---|"]
+        data["success"][arm] = {
+            "per_seed": rates,
+            "seeds": [r[0] for r in runs],
+            "min_goal": [r[1]["clean_min_goal_success"] for r in runs],
+        }
+        lines.append(
+            f"| {labels[arm]} | {len(runs)} | {', '.join(f'{x:.2f}' for x in rates)} | {np.mean(rates):.3f} | "
+            f"{', '.join(f'{g:.2f}' for g in data['success'][arm]['min_goal'])} |"
+        )
+    lines += [
+        "",
+        "## Descriptives (solved tasks, all seeds pooled; paper: its one model per algorithm)",
+        "",
+        "| | N | Mean | SD | SE | COV | paper mean ± SD |",
+        "|---|---|---|---|---|---|---|",
+    ]
     pools = {arm: pooled(runs) for arm, runs in arms.items()}
     for measure, key, _ in MEASURES:
         for arm, tasks in pools.items():
             d = stats.descriptives(tasks[key][tasks["success"] > 0])
             data["descriptives"][f"{arm}_{measure}"] = d
             paper = PAPER.get(arm, {}).get(measure)
-            lines.append(f"| {labels[arm]} {measure} | {d['N']} | {_f(d['mean'])} | {_f(d['SD'])} | {_f(d['SE'])} | "
-                         f"{_f(d['COV'])} | {'-' if paper is None else f'{paper[0]} ± {paper[1]}'} |")
+            lines.append(
+                f"| {labels[arm]} {measure} | {d['N']} | {_f(d['mean'])} | {_f(d['SD'])} | {_f(d['SE'])} | "
+                f"{_f(d['COV'])} | {'-' if paper is None else f'{paper[0]} ± {paper[1]}'} |"
+            )
     if "moseac" in pools:
-        lines += ["", "## MOSEAC against each other algorithm, paired on the tasks both solved", "",
-                  "Shapiro-Wilk on the differences (MOSEAC - other); Wilcoxon signed-rank: W = sum of the ranks of "
-                  "the positive differences, z its normal approximation, p two-sided (scipy).", "",
-                  "| measure | MOSEAC - | pairs | Shapiro W | Shapiro p | Wilcoxon W | z | p | paper W, z, p |",
-                  "|---|---|---|---|---|---|---|---|---|"]
+        lines += [
+            "",
+            "## MOSEAC against each other algorithm, paired on the tasks both solved",
+            "",
+            "Shapiro-Wilk on the differences (MOSEAC - other); Wilcoxon signed-rank: W = sum of the ranks of "
+            "the positive differences, z its normal approximation, p two-sided (scipy).",
+            "",
+            "| measure | MOSEAC - | pairs | Shapiro W | Shapiro p | Wilcoxon W | z | p | paper W, z, p |",
+            "|---|---|---|---|---|---|---|---|---|",
+        ]
         for measure, key, _ in MEASURES:
             for arm, tasks in pools.items():
                 if arm == "moseac" or arm.startswith("planner"):  # the planner has no seeds to pair with
                     continue
                 a, b = stats.paired(pools["moseac"], tasks, key)
                 normal, wilcoxon = stats.shapiro_wilk(a, b), stats.wilcoxon_signed_rank(a, b)
-                data["tests"][f"{measure}_moseac_vs_{arm}"] = {"pairs": int(a.size), "shapiro": normal,
-                                                               "wilcoxon": wilcoxon}
+                data["tests"][f"{measure}_moseac_vs_{arm}"] = {
+                    "pairs": int(a.size),
+                    "shapiro": normal,
+                    "wilcoxon": wilcoxon,
+                }
                 paper = PAPER_TESTS.get((arm, measure))
                 paper_text = "-" if paper is None else f"{paper['W']:g}, {paper['z']}, {paper['p']}"
-                lines.append(f"| {measure} | {labels[arm]} | {a.size} | {_f(normal['W'])} | {_p(normal['p'])} | "
-                             f"{_f(wilcoxon['W'], 1)} | {_f(wilcoxon['z'])} | {_p(wilcoxon['p'])} | {paper_text} |")
-    lines += ["", "## Compute per robot-second (solved tasks, all seeds pooled)", "",
-              "| algorithm | actions per second of driving | seconds per action |", "|---|---|---|"]
+                lines.append(
+                    f"| {measure} | {labels[arm]} | {a.size} | {_f(normal['W'])} | {_p(normal['p'])} | "
+                    f"{_f(wilcoxon['W'], 1)} | {_f(wilcoxon['z'])} | {_p(wilcoxon['p'])} | {paper_text} |"
+                )
+    lines += [
+        "",
+        "## Compute per robot-second (solved tasks, all seeds pooled)",
+        "",
+        "| algorithm | actions per second of driving | seconds per action |",
+        "|---|---|---|",
+    ]
     data["actions_per_second"] = {}
     for arm, tasks in pools.items():
         solved = tasks["success"] > 0
@@ -142,16 +179,28 @@ def per_goal_table(arms: dict, labels: dict) -> tuple:
         for g, name in enumerate(names):
             at = tasks["goal_index"] == g
             solved = at & (tasks["success"] > 0)
-            data[arm][name] = {"tasks": int(at.sum()), "clean_success": float(solved.sum() / max(at.sum(), 1)),
-                               "actions": float(tasks["steps"][solved].mean()) if solved.any() else math.nan,
-                               "seconds": float(tasks["time"][solved].mean()) if solved.any() else math.nan}
+            data[arm][name] = {
+                "tasks": int(at.sum()),
+                "clean_success": float(solved.sum() / max(at.sum(), 1)),
+                "actions": float(tasks["steps"][solved].mean()) if solved.any() else math.nan,
+                "seconds": float(tasks["time"][solved].mean()) if solved.any() else math.nan,
+            }
     if not goals:
         return lines, data
-    lines = ["", "## Per goal (all seeds pooled): clean success, actions / seconds per clean task", "",
-             "| algorithm | " + " | ".join(goals) + " |", "|---|" + "---|" * len(goals)]
+    lines = [
+        "",
+        "## Per goal (all seeds pooled): clean success, actions / seconds per clean task",
+        "",
+        "| algorithm | " + " | ".join(goals) + " |",
+        "|---|" + "---|" * len(goals),
+    ]
     for arm, per in data.items():
-        cells = [f"{per[g]['clean_success']:.2f}, {_f(per[g]['actions'], 1)} / {_f(per[g]['seconds'], 2)}"
-                 if g in per else "-" for g in goals]
+        cells = [
+            f"{per[g]['clean_success']:.2f}, {_f(per[g]['actions'], 1)} / {_f(per[g]['seconds'], 2)}"
+            if g in per
+            else "-"
+            for g in goals
+        ]
         lines.append(f"| {labels[arm]} | " + " | ".join(cells) + " |")
     return lines, data
 
@@ -160,26 +209,41 @@ def psi_table(arms: dict, labels: dict) -> tuple:
     """-> (markdown lines, data) of the psi study: per arm, clean success per seed, the final alpha_m
     per seed, and actions and seconds per clean task (mean over seeds)."""
     data = {}
-    lines = ["", "## Where alpha_max binds: the psi study", "",
-             "| arm | clean success per seed | final alpha_m per seed | actions per clean task | seconds per clean task |",
-             "|---|---|---|---|---|"]
+    lines = [
+        "",
+        "## Where alpha_max binds: the psi study",
+        "",
+        "| arm | clean success per seed | final alpha_m per seed | actions per clean task | seconds per clean task |",
+        "|---|---|---|---|---|",
+    ]
     for arm, runs in arms.items():
         rates = [r[1]["clean_success_rate"] for r in runs]
         alpha = [r[1].get("alpha_m", math.nan) for r in runs]
         actions, seconds = seed_means(runs, "steps"), seed_means(runs, "time")
-        data[arm] = {"seeds": [r[0] for r in runs], "clean_success": rates, "alpha_m": alpha,
-                     "actions": actions.tolist(), "seconds": seconds.tolist()}
-        lines.append(f"| {labels[arm]} | {', '.join(f'{x:.2f}' for x in rates)} | "
-                     f"{', '.join(_f(a, 3) for a in alpha)} | {_f(float(np.nanmean(actions)) if np.isfinite(actions).any() else math.nan, 2)} | "
-                     f"{_f(float(np.nanmean(seconds)) if np.isfinite(seconds).any() else math.nan, 2)} |")
+        data[arm] = {
+            "seeds": [r[0] for r in runs],
+            "clean_success": rates,
+            "alpha_m": alpha,
+            "actions": actions.tolist(),
+            "seconds": seconds.tolist(),
+        }
+        mean_actions = float(np.nanmean(actions)) if np.isfinite(actions).any() else math.nan
+        mean_seconds = float(np.nanmean(seconds)) if np.isfinite(seconds).any() else math.nan
+        lines.append(
+            f"| {labels[arm]} | {', '.join(f'{x:.2f}' for x in rates)} | "
+            f"{', '.join(_f(a, 3) for a in alpha)} | {_f(mean_actions, 2)} | {_f(mean_seconds, 2)} |"
+        )
     return lines, data
 
 
 def pareto_front(points: dict) -> list:
     """The names in {name: (energy, time)} that no other point beats in both (lower is better), by energy."""
     finite = {k: p for k, p in points.items() if np.all(np.isfinite(p))}
-    front = [k for k, (e, t) in finite.items()
-             if not any(e2 <= e and t2 <= t and (e2 < e or t2 < t) for k2, (e2, t2) in finite.items() if k2 != k)]
+    front = [
+        k
+        for k, (e, t) in finite.items()
+        if not any(e2 <= e and t2 <= t and (e2 < e or t2 < t) for k2, (e2, t2) in finite.items() if k2 != k)
+    ]
     return sorted(front, key=lambda k: finite[k][0])
 
 
@@ -198,15 +262,29 @@ def plot_energy_time(path: Path, arms: dict, labels: dict) -> list:
         if not ok.any():
             continue
         points[arm] = (float(e[ok].mean()), float(t[ok].mean()))
-        spread[arm] = (float(e[ok].std(ddof=1)) if ok.sum() > 1 else 0.0, float(t[ok].std(ddof=1)) if ok.sum() > 1 else 0.0)
+        spread[arm] = (
+            float(e[ok].std(ddof=1)) if ok.sum() > 1 else 0.0,
+            float(t[ok].std(ddof=1)) if ok.sum() > 1 else 0.0,
+        )
     front = pareto_front(points)
     fig, ax = plt.subplots(figsize=(6.4, 4.6))
     for i, (arm, (e, t)) in enumerate(points.items()):
         marker = "*" if arm.startswith("planner") else "o"
-        ax.errorbar(e, t, xerr=spread[arm][0], yerr=spread[arm][1], fmt=marker, color=f"C{i}", ms=9 if marker == "*" else 6,
-                    capsize=3, label=labels[arm])
+        ax.errorbar(
+            e,
+            t,
+            xerr=spread[arm][0],
+            yerr=spread[arm][1],
+            fmt=marker,
+            color=f"C{i}",
+            ms=9 if marker == "*" else 6,
+            capsize=3,
+            label=labels[arm],
+        )
     if front:
-        ax.plot([points[a][0] for a in front], [points[a][1] for a in front], "k--", lw=1, alpha=0.6, label="Pareto front")
+        ax.plot(
+            [points[a][0] for a in front], [points[a][1] for a in front], "k--", lw=1, alpha=0.6, label="Pareto front"
+        )
     ax.set_xscale("log")
     ax.set_xlabel("energy: actions per clean task (log)")
     ax.set_ylabel("time per clean task (s)")
@@ -266,7 +344,6 @@ def plot_curves(path: Path, arm_metrics: dict, labels: dict, panels) -> None:
 def write_report(out: Path, arms: dict, budget: str, command: str, configs: dict, timing: dict) -> dict:
     from envs.limo.render import render_paths
     from experiments.learnability.trajectories import rollouts
-    from experiments.paper.run import COMPARISON, LABELS, TRAINING
 
     out.mkdir(parents=True, exist_ok=True)
     planners, planner_labels, planner_envs = planner_arms(configs)
@@ -285,30 +362,61 @@ def write_report(out: Path, arms: dict, budget: str, command: str, configs: dict
     if psi_arms:
         psi_lines, data["psi_study"] = psi_table(psi_arms, labels)
         lines += psi_lines
-        plot_curves(out / "psi_alpha_max.png", {a: arm_metrics[a] for a in psi_arms if a in arm_metrics}, LABELS,
-                    (("eval_clean_success", "clean success on the 100 evaluation tasks"), ("alpha_m", "alpha_m"),
-                     ("train_episode_steps", "energy: actions per episode")))
+        plot_curves(
+            out / "psi_alpha_max.png",
+            {a: arm_metrics[a] for a in psi_arms if a in arm_metrics},
+            LABELS,
+            (
+                ("eval_clean_success", "clean success on the 100 evaluation tasks"),
+                ("alpha_m", "alpha_m"),
+                ("train_episode_steps", "energy: actions per episode"),
+            ),
+        )
     front = plot_energy_time(out / "energy_time.png", {**compared, **planners}, labels)
     data["pareto_front"] = front
-    lines += ["", "Pareto front of energy and time per clean task (neither lower in both): "
-              + ", ".join(labels[a] for a in front), "", "![energy against time per task](energy_time.png)"]
+    lines += [
+        "",
+        "Pareto front of energy and time per clean task (neither lower in both): "
+        + ", ".join(labels[a] for a in front),
+        "",
+        "![energy against time per task](energy_time.png)",
+    ]
     arm_metrics = {a: m for a, m in arm_metrics.items() if a in COMPARISON}
-    plot_curves(out / "learning_curves.png", arm_metrics, LABELS,
-                (("train_return", "average task return per episode"), ("train_episode_steps", "energy: actions per episode"),
-                 ("eval_clean_success", "success on the 100 evaluation tasks")))
+    plot_curves(
+        out / "learning_curves.png",
+        arm_metrics,
+        LABELS,
+        (
+            ("train_return", "average task return per episode"),
+            ("train_episode_steps", "energy: actions per episode"),
+            ("eval_clean_success", "success on the 100 evaluation tasks"),
+        ),
+    )
     pair = {a: m for a, m in arm_metrics.items() if a.startswith("moseac")}
     if pair:
-        plot_curves(out / "moseac_alpha_max.png", pair, LABELS,
-                    (("train_return", "average task return per episode"), ("alpha_m", "alpha_m"),
-                     ("train_episode_steps", "energy: actions per episode")))
+        plot_curves(
+            out / "moseac_alpha_max.png",
+            pair,
+            LABELS,
+            (
+                ("train_return", "average task return per episode"),
+                ("alpha_m", "alpha_m"),
+                ("train_episode_steps", "energy: actions per episode"),
+            ),
+        )
     figures = []
     for arm, runs in compared.items():
         seed, evaluation, policy, folder = best_seed(runs)
         config, paths = rollouts(folder, policy)
         clean = sum(p["clean"] for p in paths)
-        render_paths(out / f"trajectories-{arm}.png", paths, config.d_min, config.d_max,
-                     f"{LABELS[arm]} (seed {seed}, its best): {clean}/8 goals clean, "
-                     f"{sum(len(p['durations']) for p in paths)} actions")
+        render_paths(
+            out / f"trajectories-{arm}.png",
+            paths,
+            config.d_min,
+            config.d_max,
+            f"{LABELS[arm]} (seed {seed}, its best): {clean}/8 goals clean, "
+            f"{sum(len(p['durations']) for p in paths)} actions",
+        )
         figures.append(f"trajectories-{arm}.png")
     if "planner" in planner_envs:
         from vtsrl.evaluation import goal_paths
@@ -316,9 +424,14 @@ def write_report(out: Path, arms: dict, budget: str, command: str, configs: dict
 
         env = planner_envs["planner"]
         paths = goal_paths(env, make_planner(env), None)
-        render_paths(out / "trajectories-planner.png", paths, env.config.d_min, env.config.d_max,
-                     f"{planner_labels['planner']}: {sum(p['clean'] for p in paths)}/8 goals clean, "
-                     f"{sum(len(p['durations']) for p in paths)} actions")
+        render_paths(
+            out / "trajectories-planner.png",
+            paths,
+            env.config.d_min,
+            env.config.d_max,
+            f"{planner_labels['planner']}: {sum(p['clean'] for p in paths)}/8 goals clean, "
+            f"{sum(len(p['durations']) for p in paths)} actions",
+        )
         figures.append("trajectories-planner.png")
     robot = []
     if "moseac" in arms:  # the paper's sim-to-real and onboard-compute figures, for MOSEAC's best seed
@@ -329,15 +442,38 @@ def write_report(out: Path, arms: dict, budget: str, command: str, configs: dict
         compute_report = compute.run_compute(folder, policy_file=policy)
         write_json_atomic(out / "fidelity.json", fidelity_report)
         write_json_atomic(out / "compute.json", compute_report)
-        robot = ["", f"## Sim-to-sim fidelity (MOSEAC seed {seed}: the env against the ground-truth robot simulator)",
-                 "", fidelity.markdown(fidelity_report), "",
-                 f"## CPU per second of driving (MOSEAC seed {seed}'s ONNX policy)", "", compute.markdown(compute_report)]
-    header = [f"# Paper reproduction, {budget} budget", "",
-              f"Command: `{command}` ({configs[next(iter(configs))]['total_steps']:,} env steps per run, seeds "
-              f"{', '.join(str(s) for s in configs[next(iter(configs))]['seeds'])}); configs in `configs.json`.",
-              "Training wall-clock per sweep (s): " + ", ".join(f"{k} {v:.0f}" for k, v in timing.items()), ""]
-    body = header + lines + robot + ["", "## Figures", "", "![learning curves](learning_curves.png)", "",
-                             "![MOSEAC and MOSEAC without alpha_max](moseac_alpha_max.png)", ""]
+        robot = [
+            "",
+            f"## Sim-to-sim fidelity (MOSEAC seed {seed}: the env against the ground-truth robot simulator)",
+            "",
+            fidelity.markdown(fidelity_report),
+            "",
+            f"## CPU per second of driving (MOSEAC seed {seed}'s ONNX policy)",
+            "",
+            compute.markdown(compute_report),
+        ]
+    header = [
+        f"# Paper reproduction, {budget} budget",
+        "",
+        f"Command: `{command}` ({configs[next(iter(configs))]['total_steps']:,} env steps per run, seeds "
+        f"{', '.join(str(s) for s in configs[next(iter(configs))]['seeds'])}); configs in `configs.json`.",
+        "Training wall-clock per sweep (s): " + ", ".join(f"{k} {v:.0f}" for k, v in timing.items()),
+        "",
+    ]
+    body = (
+        header
+        + lines
+        + robot
+        + [
+            "",
+            "## Figures",
+            "",
+            "![learning curves](learning_curves.png)",
+            "",
+            "![MOSEAC and MOSEAC without alpha_max](moseac_alpha_max.png)",
+            "",
+        ]
+    )
     if psi_arms:
         body += ["![the psi study, with and without alpha_max](psi_alpha_max.png)", ""]
     body += [f"![{f}]({f})" for f in figures]

@@ -16,75 +16,15 @@ commands and configs go to experiments/paper/results/<budget>/.
 """
 
 import argparse
-import dataclasses
 import json
 import sys
 import time
 from pathlib import Path
-from typing import Optional
 
-import numpy as np
-
-from vtsrl.evaluation import task_outcomes
+from experiments.paper.arms import BUDGETS, LABELS, SEEDS, TRAINING, clean_as_success  # noqa: F401 (LABELS, SEEDS: for callers)
+from experiments.paper.report import write_report
 
 HERE = Path(__file__).parent
-
-SEEDS = (0, 1, 2)
-
-
-@dataclasses.dataclass(frozen=True)
-class SweepSpec:
-    """One compiled training sweep: `algo` with `overrides`, over `field`'s values and `seeds`.
-    `arms` names the runs of each value ((value, arm), ...); `steps` ({budget: env steps}) sets a
-    budget of its own, where the comparison's one budget (BUDGETS) is not what the sweep is for."""
-
-    name: str
-    algo: str
-    overrides: dict
-    field: str
-    arms: tuple
-    seeds: tuple = SEEDS
-    steps: Optional[dict] = None
-
-    def total_steps(self, budget: str) -> int:
-        return (self.steps or BUDGETS)[budget]
-
-
-PSI_STUDY = (1e-3, 1e-2, 1e-1)
-
-
-def _psi_arms(suffix: str) -> tuple:
-    return tuple((psi, f"moseac_psi{psi:.0e}".replace("e-0", "e-") + suffix) for psi in PSI_STUDY)
-
-
-TRAINING = (
-    SweepSpec("moseac", "moseac", {}, "alpha_max", ((3.0, "moseac"), (None, "moseac_no_alpha_max"))),
-    SweepSpec("seac", "seac", {}, "psi", ((1e-4, "seac"),)),  # SEAC ignores psi: a one-value sweep over seeds
-    SweepSpec("sac_20hz", "sac", {"hz": 20.0}, "psi", ((1e-4, "sac_20hz"),)),
-    SweepSpec("sac_60hz", "sac", {"hz": 60.0}, "psi", ((1e-4, "sac_60hz"),)),
-    SweepSpec("sac_10hz", "sac", {"hz": 10.0}, "psi", ((1e-4, "sac_10hz"),)),
-    # Where alpha_max binds. With psi = 1e-4 and a trend check every k_update episodes, alpha_m
-    # needs about 20,000 declining checks to reach the cap of 3, so at these budgets MOSEAC without
-    # alpha_max is MOSEAC to the bit (the authors' code checked on every env step: docs/reference.md,
-    # faults of the original). psi 1e-1 reaches the cap in about 20 declining checks, 1e-2 in about 200; each
-    # psi set is one compiled program, with the cap and without.
-    SweepSpec("psi_alpha_max", "moseac", {"alpha_max": 3.0}, "psi", _psi_arms(""), seeds=(0, 1),
-              steps={"quick": 50_000, "full": 100_000}),
-    SweepSpec("psi_no_alpha_max", "moseac", {"alpha_max": None}, "psi", _psi_arms("_no_alpha_max"), seeds=(0, 1),
-              steps={"quick": 50_000, "full": 100_000}),
-)
-LABELS = {"moseac": "MOSEAC", "moseac_no_alpha_max": "MOSEAC without alpha_max", "seac": "SEAC",
-          "sac_10hz": "SAC 10 Hz", "sac_20hz": "SAC 20 Hz", "sac_60hz": "SAC 60 Hz",
-          **{arm: f"MOSEAC psi {psi:g}" for psi, arm in _psi_arms("")},
-          **{arm: f"MOSEAC psi {psi:g} without alpha_max" for psi, arm in _psi_arms("_no_alpha_max")}}
-# The comparison's arms (the paper's table); the psi study stands in its own table and figure.
-COMPARISON = ("moseac", "moseac_no_alpha_max", "seac", "sac_10hz", "sac_20hz", "sac_60hz")
-# Equal env steps for every arm of the comparison. The full budget is where every learner is on its
-# plateau by the clean-success curves of `make train` (the default config, 3 seeds each, README
-# "Results, measured"): the bar of 90 % clean with every goal at 75 % was first passed at <= 82,512
-# env steps by MOSEAC, <= 114,512 by SAC 20 Hz and 146,512-178,512 by SEAC. The quick budget is a
-# smoke test of the whole pipeline.
-BUDGETS = {"quick": 50_000, "full": 200_000}
 
 
 def base_config(algo: str, overrides: dict, total_steps: int, extra=None):
@@ -144,15 +84,6 @@ def train_all(budget: str, runs_root: Path, only=None, max_minutes=None, extra=N
     return seconds
 
 
-def clean_as_success(per_task: dict) -> dict:
-    """Per-task lists with "success" the clean outcome and the plain one kept as "plain_success": the
-    tables describe and pair clean successes (the task the paper counts as done)."""
-    per_task = {k: np.asarray(v).tolist() for k, v in per_task.items()}
-    per_task["plain_success"] = per_task["success"]
-    per_task["success"] = task_outcomes(per_task)["clean"].astype(float).tolist()
-    return per_task
-
-
 def arm_runs(runs_root: Path) -> dict:
     """{arm: [(seed, evaluation with per_task, policy file, sweep folder)]} of the finished sweeps."""
     arms = {}
@@ -170,10 +101,14 @@ def arm_runs(runs_root: Path) -> dict:
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--quick", action="store_true", help=f"the quick budget ({BUDGETS['quick']:,} env steps per run)")
+    parser.add_argument(
+        "--quick", action="store_true", help=f"the quick budget ({BUDGETS['quick']:,} env steps per run)"
+    )
     parser.add_argument("--analyze", action="store_true", help="skip training: tables and figures from finished sweeps")
     parser.add_argument("--only", nargs="*", choices=[t.name for t in TRAINING], help="train only these sweeps")
-    parser.add_argument("--minutes", type=float, default=None, help="stop training after this much wall-clock (resumable)")
+    parser.add_argument(
+        "--minutes", type=float, default=None, help="stop training after this much wall-clock (resumable)"
+    )
     parser.add_argument("--runs", type=Path, default=Path("runs/paper"), help="root of the sweep folders")
     args = parser.parse_args(argv)
     budget = "quick" if args.quick else "full"
@@ -185,16 +120,20 @@ def main(argv=None) -> int:
         except KeyboardInterrupt:
             print(f"interrupted: continue with `{command_line(budget)}`", file=sys.stderr)
             return 130
-    from experiments.paper.report import write_report
-
     arms = arm_runs(runs_root)
     if not arms:
         print(f"no finished sweeps under {runs_root}", file=sys.stderr)
         return 1
     timing = read_timing(runs_root)
-    configs = {t.name: {**base_config(t.algo, t.overrides, t.total_steps(budget)).to_dict(), "swept": t.field,
-                        "values": [v for v, _ in t.arms], "seeds": list(t.seeds)}
-               for t in TRAINING}
+    configs = {
+        t.name: {
+            **base_config(t.algo, t.overrides, t.total_steps(budget)).to_dict(),
+            "swept": t.field,
+            "values": [v for v, _ in t.arms],
+            "seeds": list(t.seeds),
+        }
+        for t in TRAINING
+    }
     write_report(out, arms, budget=budget, command=command_line(budget), configs=configs, timing=timing)
     print(f"results in {out}")
     return 0

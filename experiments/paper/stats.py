@@ -34,7 +34,7 @@ def wilcoxon_signed_rank(first, second) -> dict:
     ranks = stats.rankdata(np.abs(d))
     w_plus = float(ranks[d > 0].sum())
     _, counts = np.unique(np.abs(d), return_counts=True)
-    variance = n * (n + 1) * (2 * n + 1) / 24 - (counts ** 3 - counts).sum() / 48
+    variance = n * (n + 1) * (2 * n + 1) / 24 - (counts**3 - counts).sum() / 48
     z = (w_plus - n * (n + 1) / 4) / math.sqrt(variance) if variance > 0 else math.nan
     p = float(stats.wilcoxon(first, second, zero_method="wilcox", correction=False, method="approx").pvalue)
     return {"n": n, "W": w_plus, "z": float(z), "p": p}
