@@ -133,7 +133,7 @@ def _train(args) -> int:
         )
         return 2
     max_seconds = args.minutes * 60 if args.minutes else None
-    from vtsrl.checkpoint import CheckpointMismatch
+    from vtsrl.checkpoint import CheckpointDamaged, CheckpointMismatch
     from vtsrl.demonstrations import DemonstrationError
     from vtsrl.trainer import RunExists
 
@@ -145,7 +145,7 @@ def _train(args) -> int:
             max_seconds=max_seconds,
             target_success=args.target_success,
         )
-    except (DemonstrationError, RunExists, CheckpointMismatch, FileNotFoundError) as error:
+    except (DemonstrationError, RunExists, CheckpointMismatch, CheckpointDamaged, FileNotFoundError) as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
     ev = result.evaluation or {}
