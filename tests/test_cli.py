@@ -255,3 +255,32 @@ def test_train_into_an_empty_folder_is_not_refused(tmp_path):
     (tmp_path / "empty" / "metrics.jsonl").write_text("")
     with pytest.raises(FileExistsError, match="metrics.jsonl"):
         refuse_to_overwrite(tmp_path / "empty")
+
+
+@pytest.mark.parametrize("content", ["", '{"config": ', '{"version": "0.1.0"}', '{"config": [1, 2]}'])
+def test_resume_of_a_run_with_a_damaged_config_json_names_the_file(tmp_path, capsys, content):
+    run_dir = tmp_path / "run"
+    run_dir.mkdir()
+    (run_dir / "config.json").write_text(content)
+    assert cli.main(["train", "--run-dir", str(run_dir), "--resume"]) == 2
+    err = capsys.readouterr().err
+    assert "config.json" in err and "Traceback" not in err
+
+
+@pytest.mark.parametrize("damage", ["empty", "garbage", "not_a_model"])
+def test_a_damaged_dynamics_model_file_is_refused_naming_it(tmp_path, capsys, damage):
+    from flax import serialization
+
+    from envs.limo.dynamics_models import DynamicsFileError, load_variables
+
+    path = tmp_path / "model.msgpack"
+    payload = {
+        "empty": b"",
+        "garbage": b"\x93\x00not msgpack at all" * 7,
+        "not_a_model": serialization.msgpack_serialize({"weights": [1.0]}),
+    }[damage]
+    path.write_bytes(payload)
+    with pytest.raises(DynamicsFileError, match="model.msgpack"):
+        load_variables(path)
+    assert cli.main(["train", "--run-dir", str(tmp_path / "run"), "--dynamics", str(path)]) == 2
+    assert "model.msgpack" in capsys.readouterr().err

@@ -248,3 +248,21 @@ def test_decoding_and_layout_match_the_env():
     ray1 = obs[11:13] * 1.5 - obs[0:2] * 1.5  # ray 1 is 18 degrees counter-clockwise of it
     turn = np.arctan2(ray1[1], ray1[0]) - float(limo.pose.theta)
     assert (turn + np.pi) % (2 * np.pi) - np.pi == pytest.approx(np.pi / 10, abs=1e-4)
+
+
+@pytest.mark.parametrize("damage", ["truncated", "zeroed"])
+def test_a_damaged_onnx_policy_is_refused_naming_the_file(run, exported, tmp_path, capsys, damage):
+    folder = shutil.copytree(run, tmp_path / "run")
+    onnx = folder / export.ONNX_FILE
+    data = onnx.read_bytes()
+    onnx.write_bytes(data[: len(data) // 3] if damage == "truncated" else bytes(len(data)))
+    assert onnx_runner.main(["--run", str(folder), "--no-compare"]) == 2
+    err = capsys.readouterr().err
+    assert "policy.onnx" in err and "not a readable ONNX policy" in err
+
+
+def test_a_damaged_config_json_is_refused_by_the_onnx_runner(run, exported, tmp_path, capsys):
+    folder = shutil.copytree(run, tmp_path / "run")
+    (folder / "config.json").write_text('{"config": {"algo": ')
+    assert onnx_runner.main(["--run", str(folder), "--no-compare"]) == 2
+    assert "config.json is damaged" in capsys.readouterr().err

@@ -10,13 +10,13 @@ export     the trained policy to ONNX, verified against JAX
 
 import argparse
 import dataclasses
-import json
 import sys
 import typing
 from pathlib import Path
 from typing import Optional
 
 from vtsrl.config import Config
+from vtsrl.run_files import RunFolderError, read_run_config
 
 _ALIASES = {"num_envs": ["--envs"], "total_steps": ["--steps"]}
 
@@ -92,10 +92,10 @@ def config_from_args(args: argparse.Namespace, run_config: Optional[dict] = None
 
 def resumed_run_config(run_dir) -> dict:
     """The config.json a run folder was started with (what --resume continues)."""
-    path = Path(run_dir) / "config.json"
-    if not path.is_file():
-        raise ValueError(f"--resume: {path} not found; --run-dir must be a run folder that `train` wrote")
-    return json.loads(path.read_text())["config"]
+    try:
+        return read_run_config(run_dir)
+    except RunFolderError as error:
+        raise ValueError(f"--resume: {error}") from error
 
 
 def init_distributed(args) -> bool:
@@ -133,6 +133,7 @@ def _train(args) -> int:
         )
         return 2
     max_seconds = args.minutes * 60 if args.minutes else None
+    from envs.limo.dynamics_models import DynamicsFileError
     from vtsrl.checkpoint import CheckpointDamaged, CheckpointMismatch
     from vtsrl.demonstrations import DemonstrationError
     from vtsrl.trainer import RunExists
@@ -145,7 +146,14 @@ def _train(args) -> int:
             max_seconds=max_seconds,
             target_success=args.target_success,
         )
-    except (DemonstrationError, RunExists, CheckpointMismatch, CheckpointDamaged, FileNotFoundError) as error:
+    except (
+        DemonstrationError,
+        RunExists,
+        CheckpointMismatch,
+        CheckpointDamaged,
+        DynamicsFileError,
+        FileNotFoundError,
+    ) as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
     ev = result.evaluation or {}

@@ -287,7 +287,15 @@ def robot_session(source):
     options.intra_op_num_threads = 1
     options.inter_op_num_threads = 1
     options.log_severity_level = 3
-    return ort.InferenceSession(source, options, providers=["CPUExecutionProvider"])
+    try:
+        return ort.InferenceSession(source, options, providers=["CPUExecutionProvider"])
+    except Exception as error:  # onnxruntime's own (protobuf, graph) errors, whatever their class
+        if isinstance(source, (bytes, bytearray)):
+            raise PolicyFileError(f"the ONNX model is not readable ({type(error).__name__}: {error})") from error
+        raise PolicyFileError(
+            f"{source} is not a readable ONNX policy ({type(error).__name__}: {error}); export it again "
+            "with `make export RUN=<run>`"
+        ) from error
 
 
 def verify(onnx_path, flat: dict, meta: dict, num_obs: int = 1024, tolerance: float = TOLERANCE, seed: int = 0) -> dict:

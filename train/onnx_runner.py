@@ -8,7 +8,6 @@ the JAX evaluation of the same policy, which the runner also computes and compar
 """
 
 import argparse
-import json
 import sys
 from functools import partial
 from pathlib import Path
@@ -16,18 +15,19 @@ from pathlib import Path
 import numpy as np
 
 from train.export import ONNX_FILE, ExportError, load_run, robot_session
-from vtsrl.policy import POLICY_FILE, encode_action, unflatten
+from vtsrl.policy import POLICY_FILE, PolicyFileError, encode_action, unflatten
 
 TIME_TOLERANCE_S = 1e-4  # float32 sums of up to 500 durations, in two different orders of rounding
 
 
 def run_config(run_dir: Path):
     from vtsrl.config import config_from_dict
+    from vtsrl.run_files import RunFolderError, read_run_config
 
-    path = run_dir / "config.json"
-    if not path.exists():
-        raise ExportError(f"run folder {run_dir} is incomplete: no config.json (the env and tasks come from it)")
-    return config_from_dict(json.loads(path.read_text())["config"])
+    try:
+        return config_from_dict(read_run_config(run_dir))
+    except RunFolderError as error:
+        raise ExportError(f"run folder {run_dir} is incomplete or damaged (the env and tasks come from it): {error}")
 
 
 def run_eval_env(config):
@@ -122,7 +122,7 @@ def main(argv=None) -> int:
         onnx_tasks = run_onnx(args.run, args.onnx, args.tasks)
         jax_tasks = None if args.no_compare else run_jax(args.run, args.tasks)
         goals = run_eval_env(run_config(Path(args.run))).goals
-    except ExportError as error:
+    except (ExportError, PolicyFileError) as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
     rows = [("onnx", summarize_evaluation(onnx_tasks, goals))]

@@ -23,6 +23,7 @@ from vtsrl import __version__, checkpoint
 from vtsrl.config import Config, HParams
 from vtsrl.evaluation import make_evaluator, summarize_evaluation
 from vtsrl.learner import Learner, make_learner, summarize_chunk
+from vtsrl.run_files import RunExists, refuse_to_overwrite  # noqa: F401 (RunExists: for callers)
 from vtsrl.stopping import stop_on_signals
 
 
@@ -33,24 +34,6 @@ class RunResult:
     evaluation: Optional[dict]
     interrupted: bool
     wall_seconds: float
-
-
-class RunExists(FileExistsError):
-    """A run folder that already holds a run, given without resume: its files are never replaced."""
-
-
-# Files a run writes; a folder with any of them holds a run that a fresh start would overwrite.
-RUN_FILES = ("config.json", "metrics.jsonl", "policy.npz", "policy_best.npz", "eval.json", "checkpoints")
-
-
-def refuse_to_overwrite(run_dir: Path) -> None:
-    found = [name for name in RUN_FILES if (run_dir / name).exists()]
-    if found:
-        raise RunExists(
-            f"{run_dir} already holds a run ({', '.join(found)}); continue it with --resume "
-            f"(--run-dir {run_dir} --resume), or start over in another --run-dir "
-            f"(or remove this one first: rm -r {run_dir})"
-        )
 
 
 def default_run_dir(config: Config, root="runs") -> Path:

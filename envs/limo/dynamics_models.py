@@ -42,6 +42,10 @@ def save_variables(path, variables, float16: bool = False) -> None:
         checkpointer.wait_until_finished()
 
 
+class DynamicsFileError(ValueError):
+    """A dynamics model file that is missing parts or is not one."""
+
+
 def load_variables(path) -> dict:
     import jax
     import numpy as np
@@ -49,16 +53,21 @@ def load_variables(path) -> dict:
     path = Path(path)
     if not path.exists():
         raise FileNotFoundError(f"dynamics checkpoint {str(path)!r} does not exist")
-    if path.suffix == ".msgpack":
-        from flax import serialization
+    try:
+        if path.suffix == ".msgpack":
+            from flax import serialization
 
-        tree = serialization.msgpack_restore(path.read_bytes())
-    else:
-        import orbax.checkpoint as ocp
+            tree = serialization.msgpack_restore(path.read_bytes())
+        else:
+            import orbax.checkpoint as ocp
 
-        tree = ocp.StandardCheckpointer().restore(path.absolute())
+            tree = ocp.StandardCheckpointer().restore(path.absolute())
+    except Exception as error:  # msgpack's and orbax's errors on a truncated or foreign file
+        raise DynamicsFileError(
+            f"{str(path)!r} is not a readable dynamics model file ({type(error).__name__}: {error})"
+        ) from error
     if not (isinstance(tree, dict) and {"params", "norm"} <= set(tree)):
-        raise ValueError(
+        raise DynamicsFileError(
             f"{str(path)!r} is not a dynamics model file: expected keys 'params' and 'norm', "
             f"found {sorted(tree) if isinstance(tree, dict) else type(tree).__name__}"
         )
