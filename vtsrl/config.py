@@ -8,6 +8,7 @@ import dataclasses
 import hashlib
 import json
 import math
+import numbers
 from typing import Optional
 
 import jax.numpy as jnp
@@ -98,7 +99,8 @@ class Config:
     checkpoint_every_chunks: int = 4
 
     def __post_init__(self):
-        object.__setattr__(self, "hidden_sizes", tuple(int(h) for h in self.hidden_sizes))
+        for field in dataclasses.fields(self):
+            object.__setattr__(self, field.name, _typed(field.name, field.type, getattr(self, field.name)))
         validate(self)
 
     # derived
@@ -158,6 +160,37 @@ def preset_config(name: str, **fields) -> Config:
     if name not in PRESETS:
         raise ValueError(f"unknown preset {name!r}; allowed: {' | '.join(PRESETS)}")
     return Config(**{**PRESETS[name], **fields})
+
+
+def _is_integer(value) -> bool:
+    return isinstance(value, numbers.Integral) and not isinstance(value, bool)
+
+
+def _typed(name: str, kind, value):
+    """`value` as the field's type (ints as int, numbers as float, sizes as a tuple of ints), or a
+    ValueError naming the field: a config from a hand-edited config.json or from code meets the
+    same checks as one from the command line."""
+
+    def refuse(expected):
+        raise ValueError(f"config field {name!r} = {value!r} is not {expected}")
+
+    if kind is bool:
+        return value if isinstance(value, bool) else refuse("true or false")
+    if kind is int:
+        return int(value) if _is_integer(value) else refuse("an integer")
+    if kind in (float, Optional[float]):
+        if value is None and kind is not float:
+            return None
+        if isinstance(value, numbers.Real) and not isinstance(value, bool) and math.isfinite(value):
+            return float(value)
+        return refuse("a finite number" + (" or none" if kind is not float else ""))
+    if kind is str:
+        return value if isinstance(value, str) else refuse("a string")
+    if kind is tuple:
+        if isinstance(value, (list, tuple)) and all(_is_integer(v) for v in value):
+            return tuple(int(v) for v in value)
+        return refuse("a list of integers")
+    return value
 
 
 def _fail(field, value, allowed):
