@@ -284,3 +284,17 @@ def test_a_damaged_dynamics_model_file_is_refused_naming_it(tmp_path, capsys, da
         load_variables(path)
     assert cli.main(["train", "--run-dir", str(tmp_path / "run"), "--dynamics", str(path)]) == 2
     assert "model.msgpack" in capsys.readouterr().err
+
+
+def test_a_full_disk_during_training_says_what_failed_and_how_to_continue(monkeypatch, tmp_path, capsys):
+    import errno
+
+    import vtsrl.trainer
+
+    def full(config, **kwargs):
+        raise OSError(errno.ENOSPC, "No space left on device", str(tmp_path / "run" / "eval.json"))
+
+    monkeypatch.setattr(vtsrl.trainer, "train", full)
+    assert cli.main(["train", "--run-dir", str(tmp_path / "run")]) == 1
+    err = capsys.readouterr().err
+    assert "eval.json" in err and "No space left" in err and "intact" in err and "--resume" in err

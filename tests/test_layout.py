@@ -7,7 +7,9 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("envs", "vtsrl", "train", "experiments", "benchmarks")
 # Lower layers first: a module may import its own layer and those before it, never one after.
-LAYERS = (("envs.limo",), ("envs.dynamics_pipeline",), ("vtsrl",), ("experiments", "train"), ("benchmarks",))
+# The dynamics pipeline is an offline tool above the learner's library (it writes files through
+# vtsrl.files); the env below both knows neither.
+LAYERS = (("envs.limo",), ("vtsrl",), ("envs.dynamics_pipeline",), ("experiments", "train"), ("benchmarks",))
 
 
 def module_name(path: Path) -> str:

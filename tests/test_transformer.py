@@ -166,9 +166,9 @@ def test_torch_import_matches_the_authors_module():
 
 
 def test_checkpoint_path_and_registered_names_reach_the_env(tmp_path):
+    from envs.dynamics_pipeline.model_files import save_variables
     from envs.limo import LimoEnv
     from envs.limo.dynamics import available_dynamics, make_dynamics
-    from envs.limo.dynamics_models import save_variables
 
     assert {"transformer", "mlp", "kinematic"} <= set(available_dynamics())
     variables = _random_variables(7)

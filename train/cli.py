@@ -156,6 +156,15 @@ def _train(args) -> int:
     ) as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
+    except OSError as error:  # a full disk or a lost mount: say what failed and that nothing earlier did
+        where = args.run_dir or "runs/<algo>-<time>"
+        print(
+            f"error: writing {error.filename or 'a file'} failed ({error.strerror or error}); the files written "
+            f"before it are intact (each is replaced whole or not at all). Free the space, then continue with "
+            f"`python -m train train --run-dir {where} --resume`",
+            file=sys.stderr,
+        )
+        return 1
     ev = result.evaluation or {}
     print(f"run folder: {result.run_dir}")
     if ev:

@@ -29,7 +29,8 @@ import jax
 import numpy as np
 
 from envs.dynamics_pipeline import distill, dynamics_data, dynamics_fit, robot_sim
-from envs.limo.dynamics_models import BUNDLED_MLP, BUNDLED_TRANSFORMER, load_variables, save_variables
+from envs.dynamics_pipeline.model_files import save_variables
+from envs.limo.dynamics_models import BUNDLED_MLP, BUNDLED_TRANSFORMER, load_variables
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "experiments" / "dynamics" / "results.json"

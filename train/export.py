@@ -16,7 +16,6 @@ import functools
 import json
 import logging
 import math
-import os
 import statistics
 import sys
 import time
@@ -26,6 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from vtsrl import __version__
+from vtsrl.files import atomic_write
 from vtsrl.policy import POLICY_FILE, PolicyFileError, dense_name, read_policy
 
 ONNX_FILE = "policy.onnx"
@@ -378,17 +378,13 @@ def export_run(
         module = build_module(meta)
         load_weights(module, flat)
         model = to_onnx(module, meta)
-        # same folder, so the rename is atomic; a failure anywhere below removes it
-        tmp = output.with_name(f".{output.name}.{os.getpid()}.tmp")
-        try:
-            with open(tmp, "wb") as f:
-                f.write(model.SerializeToString())
-                f.flush()
-                os.fsync(f.fileno())
-            report = verify(tmp, flat, meta, num_obs, tolerance, seed)
-            os.replace(tmp, output)
-        finally:
-            tmp.unlink(missing_ok=True)
+        # the file replaces `output` only once it is written whole and verified
+
+        def write_and_verify(tmp: Path) -> dict:
+            tmp.write_bytes(model.SerializeToString())
+            return verify(tmp, flat, meta, num_obs, tolerance, seed)
+
+        report = atomic_write(output, write_and_verify)
     report["latency_s"] = latency(output, int(meta["obs_size"]), latency_calls) if latency_calls else float("nan")
     report.update(path=str(output), algorithm=meta["algo"], outputs=len(action_units(meta)))
     log(

@@ -14,7 +14,6 @@ the restore says so and falls back to the step before.
 
 import hashlib
 import json
-import os
 import sys
 from pathlib import Path
 
@@ -24,6 +23,7 @@ import orbax.checkpoint as ocp
 
 from vtsrl import __version__
 from vtsrl.config import Config
+from vtsrl.files import write_json_atomic  # noqa: F401 (callers write their JSON through it)
 
 MANIFEST = "manifest.json"
 
@@ -46,16 +46,6 @@ def step_digest(directory: Path, step: int) -> str:
             for block in iter(lambda: f.read(1 << 20), b""):
                 digest.update(block)
     return digest.hexdigest()
-
-
-def write_json_atomic(path: Path, payload) -> None:
-    path = Path(path)
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "w") as f:
-        json.dump(payload, f, indent=2, sort_keys=True)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
 
 
 def _manager(directory: Path) -> ocp.CheckpointManager:

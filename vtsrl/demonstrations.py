@@ -21,6 +21,7 @@ import numpy as np
 
 from envs.limo import LimoEnv
 from vtsrl.evaluation import evaluation_env, start_tasks, step_tasks, task_outcomes, task_results
+from vtsrl.files import atomic_write
 from vtsrl.planner import make_planner
 from vtsrl.replay import Transition
 
@@ -121,10 +122,9 @@ def _row(state, nxt, action) -> Transition:
 
 def save(path: Path, rows: Transition, env: LimoEnv) -> None:
     path = Path(path)
-    tmp = path.with_name(path.name + ".tmp.npz")
     fields = {f.name: np.asarray(getattr(rows, f.name)) for f in dataclasses.fields(rows)}
-    np.savez(tmp, __signature__=np.asarray(json.dumps(env_signature(env))), **fields)
-    tmp.replace(path)
+    signature = np.asarray(json.dumps(env_signature(env)))
+    atomic_write(path, lambda tmp: np.savez(tmp, __signature__=signature, **fields), ".npz")
 
 
 def load(path: Path, env: LimoEnv) -> Transition:

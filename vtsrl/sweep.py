@@ -32,6 +32,7 @@ import numpy as np
 from vtsrl import __version__, checkpoint
 from vtsrl.config import SWEEPABLE, Config, HParams
 from vtsrl.evaluation import make_evaluator, summarize_evaluation
+from vtsrl.files import write_text_atomic
 from vtsrl.learner import Learner, make_learner, summarize_chunk
 from vtsrl.stopping import stop_on_signals
 from vtsrl.trainer import evaluation_row, save_policy
@@ -209,9 +210,7 @@ def read_rows(path: Path) -> list:
 
 
 def _write_rows(path: Path, rows: list) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text("".join(json.dumps(r) + "\n" for r in rows))
-    tmp.replace(path)
+    write_text_atomic(path, "".join(json.dumps(r) + "\n" for r in rows))
 
 
 def _check_same_sweep(run_dir: Path, sweep: Sweep) -> dict:

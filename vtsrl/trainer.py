@@ -22,6 +22,7 @@ import numpy as np
 from vtsrl import __version__, checkpoint
 from vtsrl.config import Config, HParams
 from vtsrl.evaluation import make_evaluator, summarize_evaluation
+from vtsrl.files import atomic_write, write_text_atomic
 from vtsrl.learner import Learner, make_learner, summarize_chunk
 from vtsrl.run_files import RunExists, refuse_to_overwrite  # noqa: F401 (RunExists: for callers)
 from vtsrl.stopping import stop_on_signals
@@ -65,9 +66,9 @@ def save_policy(path: Path, learner: Learner, actor_params) -> None:
         "static_hash": c.static_hash(),
         "version": __version__,
     }
-    tmp = path.with_name(path.name + ".tmp.npz")
-    np.savez(tmp, __meta__=np.asarray(json.dumps(meta)), **flatten_params(actor_params))
-    tmp.replace(path)
+    atomic_write(
+        path, lambda tmp: np.savez(tmp, __meta__=np.asarray(json.dumps(meta)), **flatten_params(actor_params)), ".npz"
+    )
 
 
 def evaluation_row(evaluation: dict) -> dict:
@@ -116,9 +117,7 @@ class _Logger:
             for row in [json.loads(line)]
             if row.get("iteration", 0) <= iteration
         ]
-        tmp = self.jsonl.with_name(self.jsonl.name + ".tmp")
-        tmp.write_text("".join(line + "\n" for line, _ in kept))
-        tmp.replace(self.jsonl)
+        write_text_atomic(self.jsonl, "".join(line + "\n" for line, _ in kept))
         return float(kept[-1][1].get("wall_seconds", 0.0)) if kept else 0.0
 
     def log(self, row: dict) -> None:

@@ -196,7 +196,7 @@ def fit(
     """
     from tqdm.auto import tqdm
 
-    from envs.limo.dynamics_models import save_variables
+    from envs.dynamics_pipeline.model_files import save_variables
 
     params = variables["params"]
     fixed = {k: v for k, v in variables.items() if k != "params"}
@@ -275,7 +275,7 @@ def fine_tune(
         if best is None or result.best_val_loss < best.best_val_loss:
             best = result
             if checkpoint_dir is not None:
-                from envs.limo.dynamics_models import save_variables
+                from envs.dynamics_pipeline.model_files import save_variables
 
                 save_variables(Path(checkpoint_dir), best.variables)
         current = best.variables

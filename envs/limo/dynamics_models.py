@@ -11,7 +11,6 @@ Two containers:
 - any other path: an orbax checkpoint directory, as `dynamics_fit` writes for the best epoch.
 """
 
-import os
 from pathlib import Path
 
 from envs.limo.dynamics import register_dynamics, register_path_loader
@@ -19,27 +18,6 @@ from envs.limo.dynamics import register_dynamics, register_path_loader
 ASSETS = Path(__file__).resolve().parent / "assets"
 BUNDLED_TRANSFORMER = ASSETS / "transformer.msgpack"
 BUNDLED_MLP = ASSETS / "mlp.msgpack"
-
-
-def save_variables(path, variables, float16: bool = False) -> None:
-    import jax
-    import numpy as np
-
-    path = Path(path)
-    host = jax.tree.map(lambda a: np.asarray(a, np.float16 if float16 else np.float32), variables)
-    if path.suffix == ".msgpack":
-        from flax import serialization
-
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(path.name + ".tmp")
-        tmp.write_bytes(serialization.msgpack_serialize(host))
-        os.replace(tmp, path)  # a reader never sees half a file
-    else:
-        import orbax.checkpoint as ocp
-
-        checkpointer = ocp.StandardCheckpointer()
-        checkpointer.save(path.absolute(), host, force=True)
-        checkpointer.wait_until_finished()
 
 
 class DynamicsFileError(ValueError):

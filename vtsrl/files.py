@@ -1,0 +1,35 @@
+"""Files written whole or not at all: the bytes go to a temporary file beside the target, are
+synced, and replace the target in one rename. A reader never sees half a file, and a write that
+fails (a full disk, an interrupt) leaves the earlier file as it was and no temporary behind."""
+
+import json
+import os
+from pathlib import Path
+from typing import Callable
+
+
+def atomic_write(path, write: Callable[[Path], object], suffix: str = ".tmp"):
+    """`write(tmp)` fills a temporary file (its name ends with `suffix`: np.savez wants ".npz"),
+    which then replaces `path`; -> what `write` returned."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}{suffix}")
+    try:
+        result = write(tmp)
+        with open(tmp, "rb+") as f:
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+        return result
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def write_bytes_atomic(path, data: bytes) -> None:
+    atomic_write(path, lambda tmp: tmp.write_bytes(data))
+
+
+def write_text_atomic(path, text: str) -> None:
+    atomic_write(path, lambda tmp: tmp.write_text(text))
+
+
+def write_json_atomic(path, payload) -> None:
+    write_text_atomic(path, json.dumps(payload, indent=2, sort_keys=True))
