@@ -149,7 +149,9 @@ def train_moseac(seconds: float, out: Path, num_envs: int = 1024, dynamics: str 
     import jax
 
     result = train(config, run_dir=out / "moseac-1024", progress=False, tensorboard=False, max_seconds=seconds)
-    rows = [json.loads(line) for line in (result.run_dir / "metrics.jsonl").read_text().splitlines() if line.strip()]
+    from vtsrl.files import read_jsonl
+
+    rows = read_jsonl(result.run_dir / "metrics.jsonl")
     later = [r["env_steps_per_second"] for r in rows[1:]]  # the first chunk carries the compile
     last = rows[-1] if rows else {"env_steps": 0, "updates": 0}
     evaluation = result.evaluation or {}

@@ -55,3 +55,10 @@ def test_a_policy_save_on_a_full_disk_keeps_the_earlier_policy(tmp_path, monkeyp
     with np.load(target) as kept:
         assert kept.files == ["earlier"] and kept["earlier"].tolist() == [0, 1, 2]
     assert [p.name for p in tmp_path.iterdir()] == ["policy.npz"]
+
+
+def test_a_torn_last_row_of_a_jsonl_is_left_out(tmp_path):
+    path = tmp_path / "metrics.jsonl"
+    path.write_text('{"iteration": 1}\n{"iteration": 2}\n{"iterat')
+    assert files.read_jsonl(path) == [{"iteration": 1}, {"iteration": 2}]
+    assert files.read_jsonl(tmp_path / "none.jsonl") == []

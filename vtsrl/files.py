@@ -33,3 +33,20 @@ def write_text_atomic(path, text: str) -> None:
 
 def write_json_atomic(path, payload) -> None:
     write_text_atomic(path, json.dumps(payload, indent=2, sort_keys=True))
+
+
+def read_jsonl(path) -> list:
+    """The rows (dicts) of a JSON-lines file, [] when there is none. A row cut short by a kill in
+    the middle of its append (only ever the last) is left out: whoever resumes recomputes it."""
+    path = Path(path)
+    if not path.exists():
+        return []
+    rows = []
+    for line in path.read_text().splitlines():
+        try:
+            row = json.loads(line)
+        except ValueError:
+            continue
+        if isinstance(row, dict):
+            rows.append(row)
+    return rows

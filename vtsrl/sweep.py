@@ -32,7 +32,7 @@ import numpy as np
 from vtsrl import __version__, checkpoint
 from vtsrl.config import SWEEPABLE, Config, HParams
 from vtsrl.evaluation import make_evaluator, summarize_evaluation
-from vtsrl.files import write_text_atomic
+from vtsrl.files import read_jsonl, write_text_atomic
 from vtsrl.learner import Learner, make_learner, summarize_chunk
 from vtsrl.stopping import stop_on_signals
 from vtsrl.trainer import evaluation_row, save_policy
@@ -204,9 +204,7 @@ def default_sweep_dir(root="runs") -> Path:
 
 def read_rows(path: Path) -> list:
     """The rows of a metrics.jsonl (a run's or a sweep's); [] if there is none yet."""
-    if not path.exists():
-        return []
-    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+    return read_jsonl(path)
 
 
 def _write_rows(path: Path, rows: list) -> None:

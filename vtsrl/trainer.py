@@ -11,6 +11,7 @@ writes the logs, evaluation and policy.
 import dataclasses
 import json
 import math
+import sys
 import time
 from functools import partial
 from pathlib import Path
@@ -22,7 +23,7 @@ import numpy as np
 from vtsrl import __version__, checkpoint
 from vtsrl.config import Config, HParams
 from vtsrl.evaluation import make_evaluator, summarize_evaluation
-from vtsrl.files import atomic_write, write_text_atomic
+from vtsrl.files import atomic_write, read_jsonl, write_text_atomic
 from vtsrl.learner import Learner, make_learner, summarize_chunk
 from vtsrl.run_files import RunExists, refuse_to_overwrite  # noqa: F401 (RunExists: for callers)
 from vtsrl.stopping import stop_on_signals
@@ -110,15 +111,9 @@ class _Logger:
         wall-clock at its last kept row (0 if none), from which a resumed run counts on."""
         if not self.enabled or not self.jsonl.exists():
             return 0.0
-        kept = [
-            (line, row)
-            for line in self.jsonl.read_text().splitlines()
-            if line.strip()
-            for row in [json.loads(line)]
-            if row.get("iteration", 0) <= iteration
-        ]
-        write_text_atomic(self.jsonl, "".join(line + "\n" for line, _ in kept))
-        return float(kept[-1][1].get("wall_seconds", 0.0)) if kept else 0.0
+        kept = [row for row in read_jsonl(self.jsonl) if row.get("iteration", 0) <= iteration]
+        write_text_atomic(self.jsonl, "".join(json.dumps(row) + "\n" for row in kept))
+        return float(kept[-1].get("wall_seconds", 0.0)) if kept else 0.0
 
     def log(self, row: dict) -> None:
         if not self.enabled:
@@ -155,8 +150,14 @@ def train(
     ckpt_dir = run_dir / "checkpoints"
     if not resume:
         refuse_to_overwrite(run_dir)
+    started_over = False
     if resume and checkpoint.latest_step(ckpt_dir) is None:
-        raise FileNotFoundError(f"--resume: no checkpoint in {ckpt_dir}")
+        if not (run_dir / "config.json").exists():
+            raise FileNotFoundError(f"--resume: no checkpoint in {ckpt_dir} and no config.json in {run_dir}")
+        # stopped before its first checkpoint: nothing was kept to continue from, so the same run
+        # starts over (deterministic, so it ends as the uninterrupted run would)
+        print(f"{ckpt_dir}: no checkpoint yet; the run starts from the beginning", file=sys.stderr)
+        resume, started_over = False, True
     learner = make_learner(config)
     if resume:
         checkpoint.check_compatible(ckpt_dir, config, learner.devices)
@@ -179,6 +180,8 @@ def train(
         state, _ = checkpoint.restore(ckpt_dir, state, config, devices=learner.devices)
         earlier_seconds = logger.truncate_after(int(state.iteration))
     else:
+        if started_over:
+            logger.truncate_after(-1)  # rows of the attempt that never reached a checkpoint
         state, _ = warmup(state, hp)
 
     bar = None

@@ -10,9 +10,11 @@ import argparse
 import json
 from pathlib import Path
 
+from vtsrl.files import read_jsonl
+
 
 def load(run_dir: Path):
-    rows = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines() if line.strip()]
+    rows = read_jsonl(run_dir / "metrics.jsonl")
     config = json.loads((run_dir / "config.json").read_text())["config"]
     final = json.loads((run_dir / "eval.json").read_text())
     return rows, config, final
