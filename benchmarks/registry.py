@@ -48,6 +48,12 @@ def _scaling(quick, out):  # memory and time vs num_envs, replay size, sweep wid
     return bench_scaling(quick, out=out)["rows"]
 
 
+def _soak(quick):  # random, extreme and NaN actions: no NaN or inf anywhere in the env's outputs
+    from benchmarks.bench_soak import bench_soak
+
+    return bench_soak(quick)
+
+
 # name -> fn(quick) -> rows, in report order. Each imports its module when run, so a broken one is
 # reported as failed without keeping the others from running.
 REGISTRY = {
@@ -57,4 +63,5 @@ REGISTRY = {
     "sweep": _sweep,
     "peer": _peer,
     "scaling": _scaling,
+    "soak": _soak,
 }

@@ -2,6 +2,7 @@
 
 import json
 
+import numpy as np
 import pytest
 
 bench_main = pytest.importorskip("benchmarks.__main__")
@@ -98,3 +99,17 @@ def test_roofline_pairs_each_timed_call_with_one_sample():
     pairs = roofline.paired(timed, repeats=2, min_seconds=1.0)  # 3 calls reach 1.2 s
     assert len(pairs) == len(calls) == 3 and all(s == 0.4 and g > 0 for s, g in pairs)
     assert len(roofline.paired(timed, repeats=5, min_seconds=1.0)) == 5
+
+
+def test_the_soak_counts_nonfinite_values_and_draws_wild_actions():
+    import jax
+    import jax.numpy as jnp
+
+    from benchmarks.bench_soak import nonfinite, wild_actions
+
+    tree = {"a": jnp.asarray([1.0, jnp.nan, jnp.inf, -jnp.inf]), "b": jnp.asarray([3]), "c": (jnp.zeros(2),)}
+    assert int(nonfinite(tree)) == 3
+    actions = np.asarray(wild_actions(jax.random.PRNGKey(0), (4000, 3)))
+    assert np.isnan(actions).any() and np.isinf(actions).any() and (np.abs(actions) == 1e6).any()
+    inside = np.abs(actions) <= 1
+    assert 0.4 < inside.mean() < 0.7 and (actions[inside] < 0).any() and (actions[inside] > 0).any()
