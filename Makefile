@@ -41,8 +41,11 @@ $(STAMP): pyproject.toml
 
 venv: $(STAMP)
 
+# Two pytest workers (pytest-xdist), each test file on one worker so that its module fixtures are
+# built once; TEST_WORKERS=1 runs them in one process.
+TEST_WORKERS ?= 2
 test: $(STAMP)
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q $(if $(filter-out 1,$(TEST_WORKERS)),-n $(TEST_WORKERS) --dist loadfile)
 
 lint: $(STAMP)
 	$(PY) -m ruff check .
