@@ -5,9 +5,9 @@ against the same run left alone.
     python -m benchmarks.faults                  # 30 kills of a run, 10 of a sweep
     python -m benchmarks.faults --kills 40 --sweep-kills 0 --out benchmarks/results/faults
 
-A kill lands at a time drawn uniformly over the uninterrupted process's life, so over many kills
-every phase is hit: start-up and compilation, warm-up, chunks, checkpoint writes, evaluations,
-policy and metrics writes. What it checks, and reports as figures:
+A kill lands at a time drawn uniformly over the uninterrupted process's life (every other one over
+its last 40 %, past start-up and compilation), so over many kills every phase is hit: start-up
+and compilation, warm-up, chunks, checkpoint writes, evaluations, policy and metrics writes. What it checks, and reports as figures:
 - every resume starts with no manual cleanup (its exit is 0, or the next kill);
 - the work lost to a kill is at most one checkpoint interval (the last metrics row before the kill
   against the step the resume continued from);
@@ -41,7 +41,7 @@ CONFIG_FLAGS = [
     "--total-steps", str(8 * (8 + 12 * CHUNK_ITERATIONS)),
 ]  # fmt: skip
 SWEEP_FLAGS = ["--field", "psi", "--values", "1e-4", "0.05", "--seeds", "2"]
-TIMING = ("wall_seconds", "chunk_seconds", "seconds", "steps_per_s", "env_steps_per_s", "updates_per_s")
+TIMING = ("wall_seconds", "env_steps_per_second")  # the only fields of a metrics row that may differ
 
 
 def start(run_dir: Path, resume: bool, sweep: bool) -> subprocess.Popen:
@@ -90,8 +90,10 @@ def killed_run(run_dir: Path, kills: int, lifetime: float, rng, sweep: bool) -> 
     """Start, then kill and resume `kills` times, then resume to the end. -> what happened."""
     events, failures = [], []
     resume = False
-    for _ in range(kills):
-        at = float(rng.uniform(0.05, 1.0) * lifetime)
+    for i in range(kills):
+        # every other kill in the last 40 % of a process's life, where it trains, evaluates and
+        # writes (start-up and compilation take most of the rest)
+        at = float(rng.uniform(0.6, 1.0) if i % 2 else rng.uniform(0.02, 1.0)) * lifetime
         proc = start(run_dir, resume, sweep)
         try:
             proc.wait(timeout=at)
@@ -116,7 +118,10 @@ def killed_run(run_dir: Path, kills: int, lifetime: float, rng, sweep: bool) -> 
 
 
 def rows_without_timing(run_dir: Path) -> list:
-    return [{k: v for k, v in r.items() if k not in TIMING} for r in read_jsonl(run_dir / "metrics.jsonl")]
+    """Each row as sorted JSON without its timing fields (so NaN, as in an energy with no clean
+    success, compares equal to itself)."""
+    rows = read_jsonl(run_dir / "metrics.jsonl")
+    return [json.dumps({k: v for k, v in r.items() if k not in TIMING}, sort_keys=True) for r in rows]
 
 
 def torn_or_repeated_rows(run_dir: Path) -> dict:
