@@ -7,7 +7,8 @@ against the same run left alone.
 
 A kill lands at a time drawn uniformly over the uninterrupted process's life (every other one over
 its last 40 %, past start-up and compilation), so over many kills every phase is hit: start-up
-and compilation, warm-up, chunks, checkpoint writes, evaluations, policy and metrics writes. What it checks, and reports as figures:
+and compilation, warm-up, chunks, checkpoint writes, evaluations, policy and metrics writes.
+What it checks, and reports as figures:
 - every resume starts with no manual cleanup (its exit is 0, or the next kill);
 - the work lost to a kill is at most one checkpoint interval (the last metrics row before the kill
   against the step the resume continued from);
