@@ -66,3 +66,11 @@ def test_a_damaged_step_reached_again_is_written_anew(two_steps):
     checkpoint.save(two_steps, 20, carry(3.0), CONFIG)
     state, step = checkpoint.restore(two_steps, carry(0.0), CONFIG)
     assert step == 20 and np.all(state["weights"] == 3.0)
+
+
+def test_the_latest_intact_step_is_the_one_a_resume_continues_from(two_steps, capsys):
+    assert checkpoint.latest_intact_step(two_steps) == 20
+    victim = largest_file(two_steps, 20)
+    victim.write_bytes(victim.read_bytes()[:10])
+    assert checkpoint.latest_intact_step(two_steps) == 10 and "step 20" in capsys.readouterr().err
+    assert checkpoint.latest_intact_step(two_steps.parent / "none") is None

@@ -37,7 +37,7 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
-    from vtsrl.checkpoint import CheckpointMismatch
+    from vtsrl.checkpoint import CheckpointDamaged, CheckpointMismatch
     from vtsrl.sweep import Sweep, check_field, parse_value, run_configs, run_sweep
 
     args = _parser().parse_args(argv)
@@ -71,7 +71,7 @@ def main(argv=None) -> int:
             max_seconds=args.minutes * 60 if args.minutes else None,
             memory_budget=budget,
         )
-    except (CheckpointMismatch, MemoryError, FileExistsError, FileNotFoundError) as error:
+    except (CheckpointMismatch, CheckpointDamaged, MemoryError, FileExistsError, FileNotFoundError) as error:
         return fail(error)
     print(f"sweep folder: {result.run_dir}")
     if result.best is None:

@@ -100,6 +100,24 @@ def latest_step(directory: Path):
     return step
 
 
+def latest_intact_step(directory: Path):
+    """The newest kept step whose files match their recorded digest (None if there is none): the
+    step a resume continues from. Damaged steps are named on stderr."""
+    directory = Path(directory)
+    if not (directory / MANIFEST).exists():
+        return None
+    digests = _read_manifest(directory).get("digests", {})
+    manager = _manager(directory)
+    steps = sorted(manager.all_steps(), reverse=True)
+    manager.close()
+    for step in steps:
+        why = _damage(directory, step, digests)
+        if why is None:
+            return step
+        print(f"checkpoint step {step} in {directory} is damaged ({why}); trying an earlier one", file=sys.stderr)
+    return None
+
+
 def check_compatible(directory: Path, config: Config, devices: int | None = None) -> dict:
     """The manifest, after checking version, static config and (if given) the device count."""
     manifest_path = Path(directory) / MANIFEST

@@ -20,6 +20,7 @@ import dataclasses
 import functools
 import json
 import math
+import sys
 import time
 import warnings
 from pathlib import Path
@@ -241,14 +242,22 @@ def run_sweep(
     n, total = config.num_envs, learner.total_iterations
     per_run, replay = carry_bytes(learner, config)
 
-    if resume:
-        if checkpoint.latest_step(ckpt_dir) is None:
+    restore_step = checkpoint.latest_intact_step(ckpt_dir) if resume else None
+    if resume and restore_step is None:
+        if checkpoint.latest_step(ckpt_dir) is not None:
+            raise checkpoint.CheckpointDamaged(f"no intact checkpoint in {ckpt_dir} (every kept step is damaged)")
+        if not (run_dir / "config.json").exists():
             raise FileNotFoundError(f"resume: no checkpoint in {ckpt_dir}")
+        # stopped before its first checkpoint: nothing was kept, so the same sweep starts over
+        print(f"{ckpt_dir}: no checkpoint yet; the sweep starts from the beginning", file=sys.stderr)
+        resume = False
+        if (run_dir / "metrics.jsonl").exists():
+            _write_rows(run_dir / "metrics.jsonl", [])
+    if resume:
         checkpoint.check_compatible(ckpt_dir, config, progs.learner.devices)
         # the recorded grouping, not a new plan: the checkpoint holds a carry of that group size
         group_size = _check_same_sweep(run_dir, sweep)["group_size"]
         groups, budget, measured = -(-len(configs) // group_size), None, "as recorded"
-        restore_step = checkpoint.latest_step(ckpt_dir)
         first_group, at = divmod(restore_step, _GROUP_STRIDE)
         trained_for = json.loads((run_dir / "config.json").read_text())["config"]["total_steps"]
         if first_group > 0 and trained_for != config.total_steps:
