@@ -67,16 +67,29 @@ def bench_learner(quick: bool = False) -> dict:
             "repeats": repeats,
         }
     # What the clean-success default adds (demonstration rows in every batch, the arc check, LayerNorm
-    # critics) against the previous default, --preset shortcut: the two timed in turn, so both see
-    # the same machine.
+    # critics) against the previous default, --preset shortcut, all timed in turn so that every
+    # program sees the same machine. Two compiled programs differ in speed by up to 10 % on their
+    # own, so each config is compiled `replicates` times (seeds 0, 1, ...): the ratio is of the
+    # medians over all replicates, beside the lowest and highest ratio of one seed's pair.
+    replicates = 1 if quick else 3
     for label, dynamics in (("kinematic", "kinematic"), ("bundled Transformer", "default")):
-        median = _median_seconds_in_turn(
-            {name: preset_config(name, dynamics=dynamics) for name in ("default", "shortcut")}, iterations, repeats
-        )
+        configs = {
+            (name, seed): preset_config(name, dynamics=dynamics, seed=seed)
+            for seed in range(replicates)
+            for name in ("default", "shortcut")
+        }
+        median = _median_seconds_in_turn(configs, iterations, repeats)
+        pooled = {
+            name: statistics.median(median[(name, s)] for s in range(replicates)) for name in ("default", "shortcut")
+        }
+        pairs = [median[("shortcut", s)] / median[("default", s)] for s in range(replicates)]
         rows[f"default vs --preset shortcut, {label}"] = {
-            "updates_per_s": iterations * base.updates_per_iteration / median["default"],
-            "shortcut_updates_per_s": iterations * base.updates_per_iteration / median["shortcut"],
-            "default_over_shortcut": median["shortcut"] / median["default"],
+            "updates_per_s": iterations * base.updates_per_iteration / pooled["default"],
+            "shortcut_updates_per_s": iterations * base.updates_per_iteration / pooled["shortcut"],
+            "default_over_shortcut": pooled["shortcut"] / pooled["default"],
+            "lowest_pair_ratio": min(pairs),
+            "highest_pair_ratio": max(pairs),
+            "replicates": replicates,
             "roofline_gflops": roofline.gflops(3),
             "iterations": iterations,
             "repeats": repeats,
