@@ -266,3 +266,16 @@ def test_a_damaged_config_json_is_refused_by_the_onnx_runner(run, exported, tmp_
     (folder / "config.json").write_text('{"config": {"algo": ')
     assert onnx_runner.main(["--run", str(folder), "--no-compare"]) == 2
     assert "config.json is damaged" in capsys.readouterr().err
+
+
+def test_the_onnx_policy_acts_on_a_good_observation_and_refuses_a_nan(run, exported):
+    from vtsrl.onnx_policy import ObservationError, OnnxPolicy
+
+    policy = OnnxPolicy(run / export.ONNX_FILE)
+    obs = np.zeros(49, np.float32)
+    action = policy.act(obs)
+    assert action.shape == (1, 3) and np.isfinite(action).all()
+    assert 0.02 <= action[0, 0] <= 0.5  # the duration, in seconds
+    obs[0] = np.nan
+    with pytest.raises(ObservationError, match=r"obs\[0\] \(position\)"):
+        policy.act(obs)

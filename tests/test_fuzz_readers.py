@@ -100,3 +100,38 @@ def test_a_sweep_spec_is_accepted_or_refused_with_a_message(field, values, seeds
         assert str(error)
         return
     assert field in SWEEPABLE and sweep.runs and all(v is None or math.isfinite(v) for v in sweep.values)
+
+
+ARRAYS = st.one_of(
+    st.lists(st.floats(allow_nan=True, allow_infinity=True, width=64), max_size=60),
+    st.lists(st.lists(st.floats(-1e40, 1e40), min_size=49, max_size=49), max_size=3),
+    st.lists(st.lists(st.integers(-10, 10), min_size=48, max_size=50), min_size=1, max_size=2),
+    st.sampled_from([[], [[]], "0" * 49, [None] * 49, [[1.0] * 49, [1.0] * 48], [True] * 49, [1j] * 49]),
+)
+
+
+@FUZZ
+@given(obs=ARRAYS)
+def test_an_observation_is_a_finite_float32_batch_or_a_named_error(obs):
+    from vtsrl.onnx_policy import ObservationError, check_observation
+
+    try:
+        checked = check_observation(obs)
+    except ObservationError as error:
+        assert str(error).startswith("obs")
+        return
+    assert checked.dtype == np.float32 and checked.ndim == 2 and checked.shape[1] == 49 and len(checked) >= 1
+    assert np.isfinite(checked).all()
+
+
+def test_an_observation_error_names_the_entry_and_its_part_of_the_layout():
+    from vtsrl.onnx_policy import ObservationError, check_observation
+
+    obs = np.zeros(49, np.float32)
+    obs[12] = np.nan
+    with pytest.raises(ObservationError, match=r"obs\[12\] \(lidar\) is nan"):
+        check_observation(obs)
+    obs = np.zeros((2, 49))
+    obs[1, 4] = 1e39  # finite in float64, inf in the float32 the network reads
+    with pytest.raises(ObservationError, match=r"obs row 1: obs\[4\] \(velocity\)"):
+        check_observation(obs)

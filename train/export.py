@@ -26,6 +26,7 @@ import numpy as np
 
 from vtsrl import __version__
 from vtsrl.files import atomic_write
+from vtsrl.onnx_policy import OBS_LAYOUT, robot_session  # noqa: F401 (OBS_LAYOUT: for callers)
 from vtsrl.policy import POLICY_FILE, PolicyFileError, dense_name, read_policy
 
 ONNX_FILE = "policy.onnx"
@@ -34,31 +35,6 @@ POLICIES = {"final": (POLICY_FILE, ONNX_FILE), "best": ("policy_best.npz", "poli
 OPSET = 18
 TOLERANCE = 1e-5
 INSTALL_HINT = "pip install -e '.[export]'"
-
-# The 49 floats the policy reads, as LimoEnv.observe builds them (tests hold the two together).
-# Map frame: metres, origin at the centre of the 3 x 3 m map. Positions are divided by 1.5.
-OBS_LAYOUT = (
-    {"slice": [0, 2], "name": "position", "meaning": "robot x, y in the map frame (m) / 1.5"},
-    {"slice": [2, 4], "name": "goal", "meaning": "goal x, y in the map frame (m) / 1.5"},
-    {"slice": [4, 5], "name": "velocity", "meaning": "linear velocity (m/s)"},
-    {"slice": [5, 6], "name": "heading", "meaning": "heading (rad) wrapped to [-pi, pi), / pi"},
-    {
-        "slice": [6, 7],
-        "name": "last_duration",
-        "meaning": "duration of the previous command (s), (D - d_min) / (d_max - d_min); 0 at the episode start",
-    },
-    {
-        "slice": [7, 9],
-        "name": "last_command",
-        "meaning": "previous command as executed, clipped to [-1, 1]: V_target (m/s), steering (rad); 0 at the start",
-    },
-    {
-        "slice": [9, 49],
-        "name": "lidar",
-        "meaning": "20 lidar hit points x0, y0, x1, y1, ... in the map frame (m) / 1.5; ray k at heading + k * 18 deg "
-        "(counter-clockwise); a ray with no return reports the point at 4 m",
-    },
-)
 
 
 class ExportError(RuntimeError):
@@ -276,26 +252,6 @@ def _rollout_program(hidden_sizes, action_size, fixed_duration, d_min, d_max, st
         return obs.reshape(-1, obs.shape[-1])
 
     return collect
-
-
-def robot_session(source):
-    """An onnxruntime session as the robot runs it: one thread (the ONNX runner and the compute
-    measurement of experiments/paper use it too)."""
-    ort = _need("onnxruntime")
-    options = ort.SessionOptions()
-    # one thread: the robot's CPU budget, and a latency that does not depend on the other users here
-    options.intra_op_num_threads = 1
-    options.inter_op_num_threads = 1
-    options.log_severity_level = 3
-    try:
-        return ort.InferenceSession(source, options, providers=["CPUExecutionProvider"])
-    except Exception as error:  # onnxruntime's own (protobuf, graph) errors, whatever their class
-        if isinstance(source, (bytes, bytearray)):
-            raise PolicyFileError(f"the ONNX model is not readable ({type(error).__name__}: {error})") from error
-        raise PolicyFileError(
-            f"{source} is not a readable ONNX policy ({type(error).__name__}: {error}); export it again "
-            "with `make export RUN=<run>`"
-        ) from error
 
 
 def verify(onnx_path, flat: dict, meta: dict, num_obs: int = 1024, tolerance: float = TOLERANCE, seed: int = 0) -> dict:

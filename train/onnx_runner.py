@@ -14,7 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
-from train.export import ONNX_FILE, ExportError, load_run, robot_session
+from train.export import ONNX_FILE, ExportError, load_run
+from vtsrl.onnx_policy import OnnxPolicy
 from vtsrl.policy import POLICY_FILE, PolicyFileError, encode_action, unflatten
 
 TIME_TOLERANCE_S = 1e-4  # float32 sums of up to 500 durations, in two different orders of rounding
@@ -56,14 +57,14 @@ def run_onnx(run_dir, onnx_path=None, num_tasks=None, eval_seed=None) -> dict:
     eval_seed = config.eval_seed if eval_seed is None else eval_seed
     env = run_eval_env(config)
     keys, goals = task_set(eval_seed, num_tasks, env.num_goals)
-    session = robot_session(str(onnx_path))
+    policy = OnnxPolicy(onnx_path)
 
     start, step = jax.jit(partial(start_tasks, env)), jax.jit(partial(advance_tasks, env))
     tasks = start(keys, goals)
     for _ in range(env.config.max_steps):
         if bool(jnp.all(tasks.ended)):
             break
-        (robot,) = session.run(["action"], {"obs": np.asarray(tasks.state.obs, np.float32)})
+        robot = policy.act(np.asarray(tasks.state.obs, np.float32))
         # back to the env's [-1, 1] action: LimoEnv decodes it to the same robot units again
         tasks = step(tasks, jnp.asarray(encode_action(robot, meta)))
     return {k: np.asarray(v) for k, v in task_results(tasks, goals).items()}
