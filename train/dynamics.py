@@ -54,9 +54,15 @@ def splits(data):
 
 
 def _data(path_or_data):
+    """Rows from a DynamicsData, a CSV (either layout), or a ROS bag (a ROS 2 bag folder or a ROS 1
+    .bag, with the default pose and command topics: envs.dynamics_pipeline.bags)."""
     if isinstance(path_or_data, dynamics_data.DynamicsData):
         return path_or_data
-    return dynamics_data.read_csv(path_or_data)
+    if Path(path_or_data).suffix.lower() == ".csv":
+        return dynamics_data.read_csv(path_or_data)
+    from envs.dynamics_pipeline.bags import read_bag
+
+    return read_bag(path_or_data)
 
 
 def apply_for(variables):
@@ -327,7 +333,7 @@ def main(argv=None) -> int:
     p.add_argument("state_dict")
     p.add_argument("--out", required=True, help="orbax directory, or a .msgpack file")
 
-    p = sub.add_parser("evaluate", help="position RMSE (mm) on a CSV")
+    p = sub.add_parser("evaluate", help="position RMSE (mm) on a recording (CSV or ROS bag)")
     p.add_argument("--model", required=True, help="checkpoint path or 'transformer' / 'mlp' (bundled)")
     p.add_argument("--data", required=True)
     p.add_argument("--split", choices=("all", "test"), default="test")
@@ -415,7 +421,7 @@ def main(argv=None) -> int:
         print(f"wrote {args.out}")
     elif args.command == "evaluate":
         spec = {"transformer": BUNDLED_TRANSFORMER, "mlp": BUNDLED_MLP}.get(args.model, args.model)
-        data = dynamics_data.read_csv(args.data)
+        data = _data(args.data)
         windows = splits(data)[2] if args.split == "test" else dynamics_data.make_windows(data)
         print(
             json.dumps(

@@ -1,0 +1,227 @@
+"""ROS bags in and out: a recorded drive as the dynamics model's rows, with `rosbags` (pure Python,
+no ROS install). Reads ROS 2 bags (a folder with sqlite3 or mcap storage) and ROS 1 `.bag` files.
+
+What a drive holds: the robot's pose on `pose_topic` (`geometry_msgs/PoseStamped`, as an
+OptiTrack/VRPN bridge publishes it, or `nav_msgs/Odometry`) and the commands on `cmd_topic`
+(`geometry_msgs/Twist` or `TwistStamped`: linear.x the target speed, angular.z the steering, the
+paper's YawSpeed). Each command is held until the next: that interval is one row, with the pose at
+its start as the input and the pose at its end as the target. The speed V at the start comes from
+the odometry's twist, or else from the pose's displacement over the interval before (0 at the
+start of a drive). A pause in the commands longer than `max_command_gap` ends a drive: its
+interval is no row, and the next command starts a new history (a new Episode).
+
+A bag missing a topic, carrying another message type on it, with stamps that go backwards, or
+without a pose near a command's start or end, is refused with a DataError naming the topic and
+what was found.
+"""
+
+import math
+from pathlib import Path
+
+import numpy as np
+
+from envs.dynamics_pipeline.dynamics_data import DataError, DynamicsData
+from envs.limo.kinematics import WHEELBASE_M
+
+DEFAULT_POSE_TOPIC = "/vrpn_client_node/limo/pose"
+DEFAULT_CMD_TOPIC = "/cmd_vel"
+POSE_TYPES = ("geometry_msgs/msg/PoseStamped", "nav_msgs/msg/Odometry")
+CMD_TYPES = ("geometry_msgs/msg/Twist", "geometry_msgs/msg/TwistStamped")
+MAX_POSE_AGE_S = 0.05  # a pose this close to a command's start or end stands for the pose there
+MAX_COMMAND_GAP_S = 1.0
+
+
+def _typestore():
+    from rosbags.typesys import Stores, get_typestore
+
+    return get_typestore(Stores.ROS2_HUMBLE)
+
+
+def _stamp(msg, bag_ns: int) -> float:
+    header = getattr(msg, "header", None)
+    if header is not None:
+        return header.stamp.sec + header.stamp.nanosec * 1e-9
+    return bag_ns * 1e-9  # a plain Twist has no header: the time it was recorded
+
+
+def _yaw(q) -> float:
+    return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
+
+
+def _messages(path: Path, pose_topic: str, cmd_topic: str):
+    from rosbags.highlevel import AnyReader
+
+    try:
+        reader = AnyReader([path], default_typestore=_typestore())
+        reader.open()
+    except Exception as error:  # rosbags' own errors for a file that is not a bag
+        raise DataError(f"{path}: not a readable ROS bag ({type(error).__name__}: {error})") from error
+    try:
+        found = {c.topic: c.msgtype for c in reader.connections}
+        for topic, allowed, what in ((pose_topic, POSE_TYPES, "pose"), (cmd_topic, CMD_TYPES, "command")):
+            listing = ", ".join(f"{t} ({m})" for t, m in sorted(found.items())) or "none"
+            if topic not in found:
+                raise DataError(f"{path}: no {what} topic {topic}; the bag has: {listing}")
+            if found[topic] not in allowed:
+                raise DataError(
+                    f"{path}: topic {topic} carries {found[topic]}; a {what} topic takes {' or '.join(allowed)}"
+                )
+        poses, cmds = [], []
+        wanted = [c for c in reader.connections if c.topic in (pose_topic, cmd_topic)]
+        for connection, bag_ns, raw in reader.messages(connections=wanted):
+            msg = reader.deserialize(raw, connection.msgtype)
+            t = _stamp(msg, bag_ns)
+            if connection.topic == pose_topic:
+                pose = msg.pose.pose if connection.msgtype.endswith("Odometry") else msg.pose
+                speed = msg.twist.twist.linear.x if connection.msgtype.endswith("Odometry") else math.nan
+                poses.append((t, pose.position.x, pose.position.y, _yaw(pose.orientation), speed))
+            else:
+                twist = msg.twist if connection.msgtype.endswith("Stamped") else msg
+                cmds.append((t, twist.linear.x, twist.angular.z))
+    finally:
+        reader.close()
+    return np.asarray(poses, np.float64).reshape(-1, 5), np.asarray(cmds, np.float64).reshape(-1, 3)
+
+
+def _check_sorted(times: np.ndarray, topic: str, path: Path):
+    back = np.flatnonzero(np.diff(times) < 0)
+    if back.size:
+        i = int(back[0]) + 1
+        raise DataError(
+            f"{path}: topic {topic}: message {i} is stamped {times[i]:.6f} s, before message {i - 1} "
+            f"({times[i - 1]:.6f} s); stamps must not go backwards"
+        )
+
+
+def read_bag(
+    path,
+    pose_topic: str = DEFAULT_POSE_TOPIC,
+    cmd_topic: str = DEFAULT_CMD_TOPIC,
+    max_pose_age: float = MAX_POSE_AGE_S,
+    max_command_gap: float = MAX_COMMAND_GAP_S,
+) -> DynamicsData:
+    """The rows of a recorded drive (see the module docstring); DataError naming what is wrong."""
+    path = Path(path)
+    if not path.exists():
+        raise DataError(f"{path} does not exist")
+    poses, cmds = _messages(path, pose_topic, cmd_topic)
+    for times, topic in ((poses[:, 0], pose_topic), (cmds[:, 0], cmd_topic)):
+        if times.size < 2:
+            raise DataError(f"{path}: topic {topic} has {times.size} message(s); a drive needs more")
+        _check_sorted(times, topic, path)
+
+    def pose_at(t: float, what: str, i: int) -> np.ndarray:
+        j = int(np.searchsorted(poses[:, 0], t + 1e-9, side="right")) - 1  # the latest pose at or before t
+        if j < 0 or t - poses[j, 0] > max_pose_age:
+            raise DataError(
+                f"{path}: topic {pose_topic}: no pose within {max_pose_age} s before the {what} of command {i} "
+                f"(t = {t:.6f} s); the nearest earlier one is "
+                + ("none" if j < 0 else f"{t - poses[j, 0]:.3f} s earlier")
+            )
+        return poses[j]
+
+    rows, segment, episode, v_prev, prev_delta = [], [], 0, 0.0, 0.0
+    for i in range(len(cmds) - 1):
+        t0, v_cmd, delta = cmds[i]
+        dt = cmds[i + 1, 0] - t0
+        if dt > max_command_gap or dt <= 0:
+            episode, v_prev, prev_delta = episode + 1, 0.0, 0.0  # a pause ends the drive
+            continue
+        start, end = pose_at(t0, "start", i), pose_at(t0 + dt, "end", i)
+        speed = start[4] if np.isfinite(start[4]) else v_prev
+        yaw_rate = speed / WHEELBASE_M * math.tan(prev_delta)
+        rows.append([start[1], start[2], speed, start[3], dt, v_cmd, delta, end[1], end[2], yaw_rate])
+        segment.append(episode)
+        move = np.hypot(end[1] - start[1], end[2] - start[2]) / dt
+        v_prev = move if math.cos(math.atan2(end[2] - start[2], end[1] - start[1]) - end[3]) >= 0 else -move
+        prev_delta = delta
+    if not rows:
+        raise DataError(f"{path}: topic {cmd_topic}: no command interval of {max_command_gap} s or less")
+    table = np.asarray(rows, np.float64)
+    return DynamicsData(
+        inputs=table[:, :7], next_pos=table[:, 7:9], yaw_rate=table[:, 9], segment=np.asarray(segment, np.int64)
+    )
+
+
+def write_bag(
+    path,
+    data: DynamicsData,
+    storage: str = "sqlite3",
+    pose_topic: str = DEFAULT_POSE_TOPIC,
+    cmd_topic: str = DEFAULT_CMD_TOPIC,
+    pose_type: str = "PoseStamped",
+    gap: float = 2.0,
+) -> None:
+    """`data` as a recorded drive in a new bag: ROS 2 (`storage` "sqlite3" or "mcap", `path` a
+    folder) or ROS 1 (`storage` "ros1", `path` a .bag). Each row is a pose at its start and the
+    command it held; a segment's last row also gets the pose at its end, and segments are `gap`
+    seconds apart (a pause, as between two recorded drives). The robot simulator's drives written
+    this way are what a user's recording looks like to `read_bag`."""
+    if pose_type not in ("PoseStamped", "Odometry"):
+        raise ValueError(f"pose_type={pose_type!r}; allowed: PoseStamped, Odometry")
+    store = _typestore()
+    types = store.types
+    Header, Time = types["std_msgs/msg/Header"], types["builtin_interfaces/msg/Time"]
+    Point, Quaternion = types["geometry_msgs/msg/Point"], types["geometry_msgs/msg/Quaternion"]
+    Pose, Vector3, Twist = (
+        types["geometry_msgs/msg/Pose"],
+        types["geometry_msgs/msg/Vector3"],
+        types["geometry_msgs/msg/Twist"],
+    )
+    pose_msgtype = "geometry_msgs/msg/PoseStamped" if pose_type == "PoseStamped" else "nav_msgs/msg/Odometry"
+
+    def header(ns):
+        return Header(stamp=Time(sec=ns // 10**9, nanosec=ns % 10**9), frame_id="map")
+
+    def pose_msg(ns, x, y, yaw, speed):
+        pose = Pose(position=Point(x=x, y=y, z=0.0),
+                    orientation=Quaternion(x=0.0, y=0.0, z=math.sin(yaw / 2), w=math.cos(yaw / 2)))  # fmt: skip
+        if pose_type == "PoseStamped":
+            return types["geometry_msgs/msg/PoseStamped"](header=header(ns), pose=pose)
+        covariance = np.zeros(36, np.float64)
+        twist = Twist(linear=Vector3(x=speed, y=0.0, z=0.0), angular=Vector3(x=0.0, y=0.0, z=0.0))
+        return types["nav_msgs/msg/Odometry"](
+            header=header(ns), child_frame_id="base_link",
+            pose=types["geometry_msgs/msg/PoseWithCovariance"](pose=pose, covariance=covariance),
+            twist=types["geometry_msgs/msg/TwistWithCovariance"](twist=twist, covariance=covariance),
+        )  # fmt: skip
+
+    messages, ns = [], 10**9
+    x = data.inputs
+    for k in range(len(data)):
+        last = k == len(data) - 1 or data.segment[k + 1] != data.segment[k]
+        messages.append((ns, pose_topic, pose_msg(ns, x[k, 0], x[k, 1], x[k, 3], x[k, 2])))
+        cmd = Twist(linear=Vector3(x=x[k, 5], y=0.0, z=0.0), angular=Vector3(x=0.0, y=0.0, z=x[k, 6]))
+        messages.append((ns, cmd_topic, cmd))
+        ns += int(round(x[k, 4] * 1e9))
+        if last:  # the pose after the segment's last command, and a stop command that ends its interval
+            heading = x[k, 3]
+            messages.append((ns, pose_topic, pose_msg(ns, data.next_pos[k, 0], data.next_pos[k, 1], heading, 0.0)))
+            messages.append(
+                (ns, cmd_topic, Twist(linear=Vector3(x=0.0, y=0.0, z=0.0), angular=Vector3(x=0.0, y=0.0, z=0.0)))
+            )
+            ns += int(round(gap * 1e9))
+    topics = {pose_topic: pose_msgtype, cmd_topic: "geometry_msgs/msg/Twist"}
+    write_messages(path, storage, topics, messages)
+
+
+def write_messages(path, storage: str, topics: dict, messages: list) -> None:
+    """Messages [(stamp ns, topic, message)] into a new bag: `topics` {topic: msgtype}; `storage`
+    "sqlite3" or "mcap" (a ROS 2 bag folder) or "ros1" (a .bag file)."""
+    if storage not in ("sqlite3", "mcap", "ros1"):
+        raise ValueError(f"storage={storage!r}; allowed: sqlite3, mcap, ros1")
+    store = _typestore()
+    path = Path(path)
+    if storage == "ros1":
+        from rosbags.rosbag1 import Writer
+
+        writer, serialize = Writer(path), store.serialize_ros1
+    else:
+        from rosbags.rosbag2 import StoragePlugin, Writer
+
+        plugin = StoragePlugin.SQLITE3 if storage == "sqlite3" else StoragePlugin.MCAP
+        writer, serialize = Writer(path, version=9, storage_plugin=plugin), store.serialize_cdr
+    with writer:
+        conns = {topic: writer.add_connection(topic, msgtype, typestore=store) for topic, msgtype in topics.items()}
+        for stamp, topic, msg in messages:
+            writer.write(conns[topic], stamp, serialize(msg, topics[topic]))

@@ -1,0 +1,123 @@
+"""ROS bags in: real bags (ROS 2 with sqlite3 and mcap storage, ROS 1) written with the rosbags
+writer from the ground-truth robot simulator's drives, read back by the reader a user runs."""
+
+import numpy as np
+import pytest
+
+pytest.importorskip("rosbags")
+
+from envs.dynamics_pipeline import robot_sim  # noqa: E402
+from envs.dynamics_pipeline.bags import (  # noqa: E402
+    DEFAULT_CMD_TOPIC,
+    DEFAULT_POSE_TOPIC,
+    _typestore,
+    read_bag,
+    write_bag,
+    write_messages,
+)
+from envs.dynamics_pipeline.dynamics_data import DataError  # noqa: E402
+
+EXACT = [0, 1, 3, 4, 5, 6]  # x, y, heading, duration, V_target, steering: carried by the bag as they are
+
+
+@pytest.fixture(scope="module")
+def drives():
+    return robot_sim.generate(240, seed=3, num_robots=3)
+
+
+def bag_path(tmp_path, storage, name="drive"):
+    return tmp_path / (f"{name}.bag" if storage == "ros1" else name)
+
+
+@pytest.mark.parametrize("storage", ["sqlite3", "mcap", "ros1"])
+@pytest.mark.parametrize("pose_type", ["Odometry", "PoseStamped"])
+def test_a_recorded_drive_reads_back_as_its_rows(tmp_path, drives, storage, pose_type):
+    path = bag_path(tmp_path, storage)
+    write_bag(path, drives, storage=storage, pose_type=pose_type)
+    back = read_bag(path)
+    assert len(back) == len(drives)
+    np.testing.assert_allclose(back.inputs[:, EXACT], drives.inputs[:, EXACT], atol=1e-6)
+    np.testing.assert_allclose(back.next_pos, drives.next_pos, atol=1e-9)
+    # one drive per simulated episode, in order
+    assert ((np.diff(back.segment) != 0) == (np.diff(drives.segment) != 0)).all()
+    if pose_type == "Odometry":  # the speed comes from the odometry's twist as recorded
+        np.testing.assert_allclose(back.inputs[:, 2], drives.inputs[:, 2], atol=1e-12)
+    else:  # from the displacement over the interval before; 0 at a drive's start
+        starts = np.r_[True, np.diff(back.segment) != 0]
+        assert (back.inputs[starts, 2] == 0).all()
+        assert np.abs(back.inputs[~starts, 2] - drives.inputs[~starts, 2]).max() < 0.1
+
+
+def test_a_missing_topic_is_named_with_what_the_bag_has(tmp_path, drives):
+    path = bag_path(tmp_path, "sqlite3")
+    write_bag(path, drives, cmd_topic="/limo/cmd")
+    with pytest.raises(DataError, match=f"no command topic {DEFAULT_CMD_TOPIC}; the bag has: .*/limo/cmd"):
+        read_bag(path)
+    assert len(read_bag(path, cmd_topic="/limo/cmd")) == len(drives)  # the flag names it
+
+
+def test_a_topic_of_another_type_is_refused(tmp_path):
+    types = _typestore().types
+    text = types["std_msgs/msg/String"](data="forward")
+    pose = types["geometry_msgs/msg/PoseStamped"]
+    path = bag_path(tmp_path, "mcap")
+    write_messages(path, "mcap", {DEFAULT_CMD_TOPIC: "std_msgs/msg/String", DEFAULT_POSE_TOPIC: pose.__msgtype__},
+                   [(10**9, DEFAULT_CMD_TOPIC, text)])  # fmt: skip
+    with pytest.raises(DataError, match=f"topic {DEFAULT_CMD_TOPIC} carries std_msgs/msg/String"):
+        read_bag(path)
+
+
+def test_stamps_that_go_backwards_are_refused(tmp_path):
+    """The bag delivers messages in the order they were recorded; a header stamp that goes back
+    (a tracker restarted, a clock reset) must not be read as a negative interval."""
+    t = _typestore().types
+
+    def pose(stamp_s):
+        header = t["std_msgs/msg/Header"](
+            stamp=t["builtin_interfaces/msg/Time"](sec=stamp_s, nanosec=0), frame_id="map"
+        )
+        point, quat = (
+            t["geometry_msgs/msg/Point"](x=0.0, y=0.0, z=0.0),
+            t["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0),
+        )
+        return t["geometry_msgs/msg/PoseStamped"](
+            header=header, pose=t["geometry_msgs/msg/Pose"](position=point, orientation=quat)
+        )
+
+    zero = t["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=0.0)
+    cmd = t["geometry_msgs/msg/Twist"](linear=zero, angular=zero)
+    messages = [(k * 10**8 + 1, DEFAULT_POSE_TOPIC, pose(s)) for k, s in enumerate((10, 11, 12, 5, 13))]
+    messages += [(k * 10**8 + 2, DEFAULT_CMD_TOPIC, cmd) for k in range(5)]
+    path = bag_path(tmp_path, "sqlite3")
+    topics = {DEFAULT_POSE_TOPIC: "geometry_msgs/msg/PoseStamped", DEFAULT_CMD_TOPIC: "geometry_msgs/msg/Twist"}
+    write_messages(path, "sqlite3", topics, sorted(messages, key=lambda m: m[0]))
+    with pytest.raises(
+        DataError, match=f"topic {DEFAULT_POSE_TOPIC}: message 3 is stamped 5.000000 s, before message 2"
+    ):
+        read_bag(path)
+
+
+def test_a_command_without_a_pose_near_it_is_refused(tmp_path, drives):
+    path = bag_path(tmp_path, "sqlite3")
+    write_bag(path, drives)
+    with pytest.raises(DataError, match=f"topic {DEFAULT_POSE_TOPIC}: no pose within"):
+        read_bag(path, max_pose_age=-1.0)  # nothing is close enough
+
+
+def test_a_file_that_is_not_a_bag_is_refused(tmp_path):
+    path = tmp_path / "notes.bag"
+    path.write_text("not a bag")
+    with pytest.raises(DataError, match="not a readable ROS bag"):
+        read_bag(path)
+
+
+def test_the_dynamics_command_evaluates_a_model_on_a_bag(tmp_path, drives, capsys):
+    import json
+
+    from train import dynamics
+
+    path = bag_path(tmp_path, "mcap")
+    write_bag(path, drives, storage="mcap", pose_type="Odometry")
+    dynamics.main(["evaluate", "--model", "mlp", "--data", str(path), "--split", "all"])
+    report = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert report["windows"] > 0 and 0 < report["model_rmse_mm"] < report["nominal_rmse_mm"]
