@@ -279,3 +279,48 @@ def test_the_onnx_policy_acts_on_a_good_observation_and_refuses_a_nan(run, expor
     obs[0] = np.nan
     with pytest.raises(ObservationError, match=r"obs\[0\] \(position\)"):
         policy.act(obs)
+
+
+def test_the_controller_core_sees_what_the_env_sees_and_drives_it_as_the_evaluation_does(run, exported):
+    """Closed loop: the controller (virtual scan, its own observation, stop rules) drives the
+    evaluation env through the exported ONNX policy. Its observation equals the env's at every
+    step, and each task ends as the JAX evaluation of the same policy ends it."""
+    import jax
+
+    from vtsrl.controller import Controller
+    from vtsrl.evaluation import task_set
+    from vtsrl.onnx_policy import OnnxPolicy
+    from vtsrl.policy import encode_action
+
+    _, meta = export.load_run(run)
+    config = onnx_runner.run_config(run)
+    env = onnx_runner.run_eval_env(config)
+    policy = OnnxPolicy(run / export.ONNX_FILE)
+    jax_tasks = onnx_runner.run_jax(run, num_tasks=8)
+    keys, goals = task_set(config.eval_seed, 8, env.num_goals)
+    step = jax.jit(env.step)
+    worst = 0.0
+    for i in range(8):
+        state = env.reset_to_goal(keys[i], goals[i])
+        goal = np.asarray(env.goals)[int(goals[i])]
+        controller = Controller(policy, goal, d_min=meta["d_min"], d_max=meta["d_max"],
+                                fixed_duration=meta["fixed_duration"])  # fmt: skip
+        t, steps, reached = 0.0, 0, False
+        while steps < config.max_episode_steps:
+            pose = state.pipeline_state.pose
+            controller.on_pose(t, float(pose.x), float(pose.y), float(pose.theta), float(pose.v))
+            decision = controller.decide(t)
+            if decision.stop:
+                reached = decision.reason == "goal reached"
+                break
+            worst = max(worst, float(np.abs(decision.obs - np.asarray(state.obs)).max()))
+            state = step(state, jnp.asarray(encode_action([decision.hold, decision.v, decision.steering], meta)))
+            t, steps = t + decision.hold, steps + 1
+            if bool(state.done) and not bool(state.metrics["success"]):
+                break  # the env ended the task (a line or the boundary): a failure either way
+        if not reached and bool(state.metrics["success"]):
+            reached = True  # the step that reached the goal; the controller would stop on its next pose
+        assert reached == (jax_tasks["success"][i] > 0.5), f"task {i}"
+        if reached:
+            assert steps == jax_tasks["steps"][i], f"task {i}"
+    assert worst < 1e-4

@@ -1,0 +1,127 @@
+"""The robot's controller, without ROS: what a ROS node (or any other loop on the robot) calls.
+
+It keeps the latest pose, builds the 49-float observation exactly as LimoEnv does (the closed-loop
+test holds the two together), asks the exported policy for (D, V, steering), and says how long to
+hold the command. It stops the robot when the goal is reached, when the pose leaves the map, and
+when the pose is stale (no pose for longer than `max_pose_age`: a lost tracker must not leave the
+last command running). NumPy only, plus onnxruntime through `vtsrl.onnx_policy`.
+
+    controller = Controller(OnnxPolicy("policy.onnx"), goal=(1.2, 1.2), d_min=0.02, d_max=0.5)
+    controller.on_pose(t, x, y, heading, speed)        # from the tracker / odometry callbacks
+    decision = controller.decide(t)                    # when the last command's hold has run out
+    if decision.stop: publish zero and end; else: publish (decision.v, decision.steering) and
+    call decide again after decision.hold seconds (a one-shot timer)
+
+The lidar part of the observation is the virtual scan of the known map (the env's own, so a policy
+sees on the robot what it saw in training); a node with a real scan can pass its 20 points to
+`decide(t, lidar_points=...)` instead.
+"""
+
+import dataclasses
+import math
+from typing import Callable, Optional
+
+import numpy as np
+
+from envs.limo import map_data
+
+NUM_RAYS = 20
+POSITION_SCALE = 1.5  # as LimoEnv: positions, goals and lidar points are divided by it
+LIDAR_MAX_RANGE = 4.0
+GOAL_RADIUS = 0.2
+
+
+def virtual_scan(x: float, y: float, heading: float, segments=map_data.ALL_SEGMENTS, max_range=LIDAR_MAX_RANGE):
+    """(NUM_RAYS, 2) hit points of rays from (x, y), ray k at heading + k * 2 pi / NUM_RAYS, on the
+    map's segments; the point at max_range where a ray hits nothing."""
+    angles = heading + np.arange(NUM_RAYS) * (2.0 * np.pi / NUM_RAYS)
+    d = np.stack([np.cos(angles), np.sin(angles)], axis=1)  # (R, 2)
+    p, q = np.asarray(segments[:, :2], np.float64), np.asarray(segments[:, 2:], np.float64)
+    e = q - p  # (S, 2)
+    denom = d[:, None, 0] * e[None, :, 1] - d[:, None, 1] * e[None, :, 0]  # cross(d, e): (R, S)
+    w = p[None] - np.array([x, y])[None, None]  # from the origin to each segment's start
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = (w[..., 0] * e[None, :, 1] - w[..., 1] * e[None, :, 0]) / denom  # along the ray
+        u = (w[..., 0] * d[:, None, 1] - w[..., 1] * d[:, None, 0]) / denom  # along the segment
+    hit = (np.abs(denom) > 1e-12) & (t >= 0) & (u >= 0) & (u <= 1)
+    distance = np.clip(np.min(np.where(hit, t, max_range), axis=1), 0.0, max_range)
+    return np.array([x, y])[None] + distance[:, None] * d
+
+
+def _inside(x: float, y: float, polygon) -> bool:
+    """Even-odd rule: is (x, y) inside the closed polygon."""
+    v = np.asarray(polygon, np.float64)
+    x0, y0, x1, y1 = v[:, 0], v[:, 1], np.roll(v[:, 0], -1), np.roll(v[:, 1], -1)
+    crosses = (y0 > y) != (y1 > y)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        at = x0 + (y - y0) * (x1 - x0) / (y1 - y0)
+    return bool(np.sum(crosses & (x < at)) % 2)
+
+
+@dataclasses.dataclass(frozen=True)
+class Decision:
+    stop: bool
+    reason: str = ""  # why the robot stops: "goal reached", "left the map", "stale pose", "no pose yet"
+    v: float = 0.0  # m/s
+    steering: float = 0.0  # rad
+    hold: float = 0.0  # s: how long to hold (v, steering) before deciding again
+    obs: Optional[np.ndarray] = None  # the observation the policy acted on
+
+
+class Controller:
+    def __init__(
+        self,
+        policy: Callable,
+        goal,
+        d_min: float = 0.02,
+        d_max: float = 0.5,
+        fixed_duration: Optional[float] = None,
+        goal_radius: float = GOAL_RADIUS,
+        max_pose_age: float = 0.2,
+    ):
+        """`policy`: an OnnxPolicy, or any obs (n, 49) -> (n, 3) robot-unit action (n, 2 at a fixed
+        duration)."""
+        self.act = policy.act if hasattr(policy, "act") else policy
+        self.goal = np.asarray(goal, np.float64)
+        self.d_min, self.d_max, self.fixed_duration = d_min, d_max, fixed_duration
+        self.goal_radius, self.max_pose_age = goal_radius, max_pose_age
+        self.pose = None  # (t, x, y, heading, speed)
+        self.last_duration = d_min  # the observation's "0 at the start": (D - d_min) / (d_max - d_min) = 0
+        self.last_command = np.zeros(2)
+
+    def on_pose(self, t: float, x: float, y: float, heading: float, speed: float) -> None:
+        self.pose = (float(t), float(x), float(y), float(heading), float(speed))
+
+    def observation(self, lidar_points=None) -> np.ndarray:
+        _, x, y, heading, speed = self.pose
+        points = virtual_scan(x, y, heading) if lidar_points is None else np.asarray(lidar_points, np.float64)
+        wrapped = (heading + math.pi) % (2.0 * math.pi) - math.pi
+        return np.concatenate(
+            [
+                np.array([x, y]) / POSITION_SCALE,
+                self.goal / POSITION_SCALE,
+                [speed, wrapped / math.pi, (self.last_duration - self.d_min) / (self.d_max - self.d_min)],
+                self.last_command,
+                points.reshape(-1) / POSITION_SCALE,
+            ]
+        ).astype(np.float32)
+
+    def decide(self, t: float, lidar_points=None) -> Decision:
+        if self.pose is None:
+            return Decision(stop=True, reason="no pose yet")
+        pose_t, x, y, _, _ = self.pose
+        if t - pose_t > self.max_pose_age:
+            return Decision(stop=True, reason=f"stale pose ({t - pose_t:.3f} s old)")
+        if not _inside(x, y, map_data.OUTER_POLYGON):
+            return Decision(stop=True, reason="left the map")
+        if np.hypot(x - self.goal[0], y - self.goal[1]) <= self.goal_radius:
+            return Decision(stop=True, reason="goal reached")
+        obs = self.observation(lidar_points)
+        action = np.asarray(self.act(obs[None]), np.float64)[0]
+        if self.fixed_duration is None:
+            hold, v, steering = float(np.clip(action[0], self.d_min, self.d_max)), action[1], action[2]
+        else:
+            hold, v, steering = self.fixed_duration, action[0], action[1]
+        command = np.clip([v, steering], -1.0, 1.0)  # what the env executes, and what the next obs reports
+        self.last_duration, self.last_command = hold, command
+        return Decision(stop=False, v=float(command[0]), steering=float(command[1]), hold=hold, obs=obs)
