@@ -5,9 +5,11 @@ against the same run left alone.
     python -m benchmarks.faults                  # 30 kills of a run, 10 of a sweep
     python -m benchmarks.faults --kills 40 --sweep-kills 0 --out benchmarks/results/faults
 
-A kill lands at a time drawn uniformly over the uninterrupted process's life (every other one over
-its last 40 %, past start-up and compilation), so over many kills every phase is hit: start-up
-and compilation, warm-up, chunks, checkpoint writes, evaluations, policy and metrics writes.
+A quarter of the kills land at a time drawn uniformly over start-up and compilation (up to the
+uninterrupted run's first metrics row), the rest over the time it trains, so over many kills every
+phase is hit: start-up and compilation, warm-up, chunks, checkpoint writes, evaluations, policy and
+metrics writes. A copy that reaches its end is kept and checked, and the next copy started, until
+all the kills have landed.
 What it checks, and reports as figures:
 - every resume starts with no manual cleanup (its exit is 0, or the next kill);
 - the work lost to a kill is at most one checkpoint interval (the last metrics row before the kill
@@ -39,7 +41,7 @@ CONFIG_FLAGS = [
     "--hidden-sizes", "16,16", "--batch-size", "32", "--random-steps", "64", "--chunk-iterations",
     str(CHUNK_ITERATIONS), "--eval-tasks", "8", "--eval-every-chunks", "2", "--checkpoint-every-chunks", "1",
     "--max-episode-steps", "40", "--demo-fraction", "0.5", "--demo-tasks-per-goal", "1", "--k-update", "2",
-    "--total-steps", str(8 * (8 + 12 * CHUNK_ITERATIONS)),
+    "--total-steps", str(8 * (8 + 60 * CHUNK_ITERATIONS)),
 ]  # fmt: skip
 SWEEP_FLAGS = ["--field", "psi", "--values", "1e-4", "0.05", "--seeds", "2"]
 TIMING = ("wall_seconds", "env_steps_per_second")  # the only fields of a metrics row that may differ
@@ -78,44 +80,55 @@ def last_row_iteration(run_dir: Path):
     return max((int(r.get("iteration", 0)) for r in rows), default=None)
 
 
-def reference(run_dir: Path, sweep: bool) -> float:
+def reference(run_dir: Path, sweep: bool) -> tuple:
+    """Run it uninterrupted. -> (seconds of the whole process, seconds until its first metrics row:
+    start-up, compilation and warm-up)."""
     t0 = time.perf_counter()
     proc = start(run_dir, resume=False, sweep=sweep)
-    _, err = proc.communicate()
+    first_row = None
+    while proc.poll() is None:
+        if first_row is None and (run_dir / "metrics.jsonl").exists():
+            first_row = time.perf_counter() - t0
+        time.sleep(0.05)
     if proc.returncode != 0:
-        raise RuntimeError(f"the uninterrupted run failed ({proc.returncode}): {err[-2000:]}")
-    return time.perf_counter() - t0
+        raise RuntimeError(f"the uninterrupted run failed ({proc.returncode}): {proc.stderr.read()[-2000:]}")
+    lifetime = time.perf_counter() - t0
+    return lifetime, first_row or lifetime
 
 
-def killed_run(run_dir: Path, kills: int, lifetime: float, rng, sweep: bool) -> dict:
-    """Start, then kill and resume `kills` times, then resume to the end. -> what happened."""
-    events, failures = [], []
-    resume = False
-    for i in range(kills):
-        # every other kill in the last 40 % of a process's life, where it trains, evaluates and
-        # writes (start-up and compilation take most of the rest)
-        at = float(rng.uniform(0.6, 1.0) if i % 2 else rng.uniform(0.02, 1.0)) * lifetime
-        proc = start(run_dir, resume, sweep)
-        try:
-            proc.wait(timeout=at)
-        except subprocess.TimeoutExpired:
-            before = last_row_iteration(run_dir)
-            proc.send_signal(signal.SIGKILL)
-            proc.wait()
-            events.append({"killed_after_s": round(at, 2), "last_row_iteration": before,
-                           "checkpoint_iteration": checkpoint_iteration(run_dir, sweep)})  # fmt: skip
-        else:
+def killed_runs(root: Path, kills: int, lifetime: float, first_row: float, rng, sweep: bool) -> list:
+    """Kill and resume copies of the run until `kills` kills have landed: a copy that finishes is
+    kept and the next one started. A quarter of the kills fall in start-up and compilation, the
+    rest while it trains, evaluates and writes. -> per copy: its folder, events and failures."""
+    copies, kills_left = [], kills
+    while kills_left > 0:
+        run_dir = root / f"killed-{len(copies)}"
+        events, failures, resume = [], [], False
+        while kills_left > 0 and not finished(run_dir, sweep):
+            early = rng.random() < 0.25
+            at = float(rng.uniform(0.0, first_row) if early else rng.uniform(first_row, lifetime))
+            proc = start(run_dir, resume, sweep)
+            try:
+                proc.wait(timeout=at)
+            except subprocess.TimeoutExpired:
+                before = last_row_iteration(run_dir)
+                proc.send_signal(signal.SIGKILL)
+                proc.wait()
+                kills_left -= 1
+                events.append({"killed_after_s": round(at, 2), "last_row_iteration": before,
+                               "checkpoint_iteration": checkpoint_iteration(run_dir, sweep)})  # fmt: skip
+            else:
+                if proc.returncode != 0:
+                    failures.append(f"exit {proc.returncode}: {proc.stderr.read()[-1500:]}")
+                events.append({"finished_before_kill_s": round(at, 2), "returncode": proc.returncode})
+            resume = True
+        if not finished(run_dir, sweep):
+            proc = start(run_dir, True, sweep)  # the last resume runs to the end
+            _, err = proc.communicate()
             if proc.returncode != 0:
-                failures.append(f"exit {proc.returncode}: {proc.stderr.read()[-1500:]}")
-            events.append({"finished_before_kill_s": round(at, 2), "returncode": proc.returncode})
-        resume = True
-        if finished(run_dir, sweep):
-            break
-    proc = start(run_dir, True, sweep)  # the last resume runs to the end
-    _, err = proc.communicate()
-    if proc.returncode != 0:
-        failures.append(f"final resume exit {proc.returncode}: {err[-1500:]}")
-    return {"events": events, "failures": failures}
+                failures.append(f"final resume exit {proc.returncode}: {err[-1500:]}")
+        copies.append({"run_dir": run_dir, "events": events, "failures": failures})
+    return copies
 
 
 def rows_without_timing(run_dir: Path) -> list:
@@ -165,42 +178,50 @@ def carry_digest(run_dir: Path) -> str:
     return digest.hexdigest()
 
 
-def judge(clean: Path, killed: Path, outcome: dict, sweep: bool) -> dict:
+def judge(clean: Path, copies: list, sweep: bool) -> dict:
+    events = [e for c in copies for e in c["events"]]
     lost = [
         e["last_row_iteration"] - (e["checkpoint_iteration"] or 0)
-        for e in outcome["events"]
-        if "last_row_iteration" in e and e["last_row_iteration"] is not None
+        for e in events
+        if e.get("last_row_iteration") is not None
     ]
+    rows = [torn_or_repeated_rows(c["run_dir"]) for c in copies]
     result = {
-        "kills": sum("killed_after_s" in e for e in outcome["events"]),
-        "resumes": len(outcome["events"]),
-        "resumes_that_failed": len(outcome["failures"]),
-        "failures": outcome["failures"],
+        "kills": sum("killed_after_s" in e for e in events),
+        "kills_after_first_checkpoint": sum(e.get("checkpoint_iteration") is not None for e in events),
+        "copies": len(copies),
+        "resumes": len(events),
+        "resumes_that_failed": sum(len(c["failures"]) for c in copies),
+        "failures": [f for c in copies for f in c["failures"]],
         "most_iterations_lost": max(lost, default=0),
         "checkpoint_interval_iterations": CHUNK_ITERATIONS,
-        **torn_or_repeated_rows(killed),
-        "rows_equal": rows_without_timing(clean) == rows_without_timing(killed),
+        "torn": sum(r["torn"] for r in rows),
+        "repeated": sum(r["repeated"] for r in rows),
+        "rows_equal": all(rows_without_timing(clean) == rows_without_timing(c["run_dir"]) for c in copies),
     }
     if sweep:
         policies = sorted(p.name for p in (clean / "policies").glob("*.npz"))
         result["policies_equal"] = bool(policies) and all(
-            same_arrays(clean / "policies" / p, killed / "policies" / p) for p in policies
+            same_arrays(clean / "policies" / p, c["run_dir"] / "policies" / p) for c in copies for p in policies
         )
     else:
-        result["policy_equal"] = same_arrays(clean / "policy.npz", killed / "policy.npz")
-        result["carry_equal"] = carry_digest(clean) == carry_digest(killed)
-    result["events"] = outcome["events"]
+        result["policy_equal"] = all(same_arrays(clean / "policy.npz", c["run_dir"] / "policy.npz") for c in copies)
+        reference_carry = carry_digest(clean)
+        result["carry_equal"] = all(carry_digest(c["run_dir"]) == reference_carry for c in copies)
+    result["events"] = events
     return result
 
 
 def markdown(report: dict) -> str:
-    lines = ["| | kills | resumes that failed | most iterations lost (interval) | torn rows | repeated rows | "
-             "rows equal | final equal |", "|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    lines = ["| | kills (after the first checkpoint) | copies run to the end | resumes that failed | "
+             "most iterations lost (checkpoint interval) | torn rows | repeated rows | rows equal | final equal |",
+             "|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
     for name, r in report["cases"].items():
         final = r.get("carry_equal", True) and r.get("policy_equal", r.get("policies_equal"))
         lines.append(
-            f"| {name} | {r['kills']} | {r['resumes_that_failed']} | {r['most_iterations_lost']} "
-            f"({r['checkpoint_interval_iterations']}) | {r['torn']} | {r['repeated']} | {r['rows_equal']} | {final} |"
+            f"| {name} | {r['kills']} ({r['kills_after_first_checkpoint']}) | {r['copies']} | "
+            f"{r['resumes_that_failed']} | {r['most_iterations_lost']} ({r['checkpoint_interval_iterations']}) | "
+            f"{r['torn']} | {r['repeated']} | {r['rows_equal']} | {final} |"
         )
     return "\n".join(lines)
 
@@ -223,11 +244,13 @@ def main(argv=None) -> int:
         if kills <= 0:
             continue
         work = out / ("sweep" if sweep else "run")
-        lifetime = reference(work / "left-alone", sweep)
-        print(f"[faults] {name}: uninterrupted {lifetime:.1f} s; {kills} kills", file=sys.stderr, flush=True)
-        outcome = killed_run(work / "killed", kills, lifetime, rng, sweep)
+        lifetime, first_row = reference(work / "left-alone", sweep)
+        print(f"[faults] {name}: uninterrupted {lifetime:.1f} s ({first_row:.1f} s to the first row); {kills} kills",
+              file=sys.stderr, flush=True)  # fmt: skip
+        copies = killed_runs(work, kills, lifetime, first_row, rng, sweep)
         report["cases"][name] = {"uninterrupted_seconds": round(lifetime, 1),
-                                 **judge(work / "left-alone", work / "killed", outcome, sweep)}  # fmt: skip
+                                 "seconds_to_first_row": round(first_row, 1),
+                                 **judge(work / "left-alone", copies, sweep)}  # fmt: skip
         write_json_atomic(out / "faults.json", report)
     text = markdown(report)
     (out / "faults.md").write_text(f"# Hard kills\n\n`{report['command']}`\n\n{text}\n")
