@@ -74,3 +74,22 @@ def test_the_latest_intact_step_is_the_one_a_resume_continues_from(two_steps, ca
     victim.write_bytes(victim.read_bytes()[:10])
     assert checkpoint.latest_intact_step(two_steps) == 10 and "step 20" in capsys.readouterr().err
     assert checkpoint.latest_intact_step(two_steps.parent / "none") is None
+
+
+def test_a_checkpoint_save_on_a_full_disk_keeps_the_steps_before(two_steps, monkeypatch):
+    """The disk fills while orbax writes step 30: the save fails with the OS's error, and the
+    resume still finds step 20 whole."""
+    import errno
+
+    import orbax.checkpoint as ocp
+
+    def full(self, step, *args, **kwargs):
+        (two_steps / f"{step}.orbax-checkpoint-tmp").mkdir()
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(ocp.CheckpointManager, "save", full)
+    with pytest.raises(OSError, match="No space left"):
+        checkpoint.save(two_steps, 30, carry(3.0), CONFIG)
+    monkeypatch.undo()
+    state, step = checkpoint.restore(two_steps, carry(0.0), CONFIG)
+    assert step == 20 and np.all(state["weights"] == 2.0)

@@ -324,3 +324,25 @@ def test_the_controller_core_sees_what_the_env_sees_and_drives_it_as_the_evaluat
         if reached:
             assert steps == jax_tasks["steps"][i], f"task {i}"
     assert worst < 1e-4
+
+
+def test_an_export_on_a_full_disk_keeps_the_earlier_onnx_and_says_so(run, exported, tmp_path, monkeypatch, capsys):
+    import errno
+
+    from vtsrl import files
+
+    folder = shutil.copytree(run, tmp_path / "run")
+    before = (folder / export.ONNX_FILE).read_bytes()
+    real = files.atomic_write
+
+    def full(path, write, suffix=".tmp"):
+        def half_then_full(tmp):
+            tmp.write_bytes(b"\x08\x07")
+            raise OSError(errno.ENOSPC, "No space left on device", str(tmp))
+
+        return real(path, half_then_full, suffix)
+
+    monkeypatch.setattr(export, "atomic_write", full)
+    assert export.main(["--run", str(folder), "--latency-calls", "0"]) == 1
+    assert "No space left" in capsys.readouterr().err
+    assert (folder / export.ONNX_FILE).read_bytes() == before and _leftovers(folder) == [export.ONNX_FILE]

@@ -399,6 +399,13 @@ def main(argv=None) -> int:
     except ExportError as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
+    except OSError as error:  # a full disk: the file is replaced whole or not at all
+        print(
+            f"error: writing {error.filename or 'the ONNX file'} failed ({error.strerror or error}); an earlier "
+            "export there is intact. Free the space and export again",
+            file=sys.stderr,
+        )
+        return 1
     return 0
 
 
