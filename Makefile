@@ -15,7 +15,7 @@ TRAIN_FLAGS := $(if $(HZ),--hz $(HZ)) $(if $(STEPS),--steps $(STEPS)) $(if $(ENV
 PSI ?= 1e-5 3e-5 1e-4 3e-4 1e-3
 SEEDS ?= 3
 
-.PHONY: help venv test lint mutants train sweep export bench bench-gpu demo dynamics paper clean
+.PHONY: help venv test lint mutants train sweep export bench bench-gpu demo dynamics finetune paper clean
 
 help:
 	@echo "make train ALGO=moseac|seac|sac [HZ=20] [STEPS=N] [ENVS=N] [SEED=N] [ARGS='--field value ...'] [GPU=1]"
@@ -26,6 +26,8 @@ help:
 	@echo "make export RUN=runs/<run> [BEST=1]  policy.onnx (BEST=1: policy_best.onnx) beside the run, verified"
 	@echo "make dynamics  generate robot data and train the Transformer dynamics model into runs/dynamics-<time>/"
 	@echo "               (ARGS='bundle --replace-committed' replaces the bundled envs/limo/assets models)"
+	@echo "make dynamics DATA=<csv | bag>  fit a Transformer on your recording into runs/dynamics-<time>/"
+	@echo "make finetune DATA=<csv | bag> [MODEL=<file>]  fine-tune MODEL on it into runs/finetune-<time>/"
 	@echo "make bench     run the benchmarks (report in a new runs/bench-<time>/; ARGS='--out benchmarks/results' replaces the committed one)"
 	@echo "make bench-gpu GPU=1  on a GPU: short benchmarks + MOSEAC at 1,024 envs (<= 3 min), < 5 min in all, in a new"
 	@echo "               runs/bench-gpu-<time>/; names the device each part ran on; without a GPU says so"
@@ -66,8 +68,16 @@ export: $(STAMP)
 	@test -n "$(RUN)" || (echo "usage: make export RUN=runs/<run> [BEST=1]" >&2; exit 2)
 	$(PY) -m train export --run $(RUN) $(if $(BEST),--policy best) $(ARGS)
 
+# DATA=<recording> (a CSV, a ROS 2 bag folder or a ROS 1 .bag): fit a Transformer on it from scratch
+NOW := $(shell date +%Y%m%d-%H%M%S)
 dynamics: $(STAMP)
-	$(PY) -m train dynamics $(or $(ARGS),bundle)
+	$(PY) -m train dynamics $(if $(DATA),fit --data $(DATA) --out runs/dynamics-$(NOW)/transformer $(ARGS),$(or $(ARGS),bundle))
+
+# Progressive-unfreezing fine-tune of MODEL (default: the bundled Transformer) on DATA, into a new
+# runs/finetune-<time>/transformer.msgpack that `make train ARGS="--dynamics <that file>"` uses
+MODEL ?= envs/limo/assets/transformer.msgpack
+finetune: $(STAMP)
+	$(PY) -m train dynamics fine-tune --init $(MODEL) --data $(DATA) --out runs/finetune-$(NOW)/transformer.msgpack $(ARGS)
 
 bench: $(STAMP)
 	$(PY) -m benchmarks $(ARGS)

@@ -408,9 +408,16 @@ def main(argv=None) -> int:
         result, stages, test = fine_tune_transformer(
             args.init, args.data, args.out, args.max_epochs_per_stage, args.seed
         )
+        before = load_variables(args.init) if not isinstance(args.init, dict) else args.init
         print(
             json.dumps(
-                {"epochs": result.epochs, "test_rmse_mm": rmse_of(result.variables, test), "checkpoint": args.out}
+                {
+                    "epochs": result.epochs,
+                    "test_rmse_mm_before": rmse_of(before, test),
+                    "test_rmse_mm": rmse_of(result.variables, test),
+                    "nominal_rmse_mm": nominal_rmse(test),
+                    "checkpoint": args.out,
+                }
             )
         )
     elif args.command == "distill":
