@@ -101,12 +101,16 @@ def killed_runs(root: Path, kills: int, lifetime: float, first_row: float, rng, 
     kept and the next one started. A quarter of the kills fall in start-up and compilation, the
     rest while it trains, evaluates and writes. -> per copy: its folder, events and failures."""
     copies, kills_left = [], kills
+    fresh_seconds = [lifetime]  # how long a fresh start lives now: the load changes, so it is re-measured
     while kills_left > 0:
         run_dir = root / f"killed-{len(copies)}"
         events, failures, resume = [], [], False
         while kills_left > 0 and not finished(run_dir, sweep):
+            life = float(np.median(fresh_seconds))
+            row = first_row * life / lifetime
             early = rng.random() < 0.25
-            at = float(rng.uniform(0.0, first_row) if early else rng.uniform(first_row, lifetime))
+            at = float(rng.uniform(0.0, row) if early else rng.uniform(row, 0.95 * life))
+            t0 = time.perf_counter()
             proc = start(run_dir, resume, sweep)
             try:
                 proc.wait(timeout=at)
@@ -118,6 +122,8 @@ def killed_runs(root: Path, kills: int, lifetime: float, first_row: float, rng, 
                 events.append({"killed_after_s": round(at, 2), "last_row_iteration": before,
                                "checkpoint_iteration": checkpoint_iteration(run_dir, sweep)})  # fmt: skip
             else:
+                if not resume:
+                    fresh_seconds.append(time.perf_counter() - t0)
                 if proc.returncode != 0:
                     failures.append(f"exit {proc.returncode}: {proc.stderr.read()[-1500:]}")
                 events.append({"finished_before_kill_s": round(at, 2), "returncode": proc.returncode})
