@@ -110,6 +110,9 @@ def killed_runs(root: Path, kills: int, lifetime: float, first_row: float, rng, 
             row = first_row * life / lifetime
             early = rng.random() < 0.25
             at = float(rng.uniform(0.0, row) if early else rng.uniform(row, 0.95 * life))
+            # killed before it wrote its config.json, a run left nothing to continue: the user runs
+            # the same command again, as here
+            resume = resume and (run_dir / "config.json").exists()
             t0 = time.perf_counter()
             proc = start(run_dir, resume, sweep)
             try:
