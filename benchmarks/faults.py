@@ -132,7 +132,7 @@ def killed_runs(root: Path, kills: int, lifetime: float, first_row: float, rng, 
                 events.append({"finished_before_kill_s": round(at, 2), "returncode": proc.returncode})
             resume = True
         if not finished(run_dir, sweep):
-            proc = start(run_dir, True, sweep)  # the last resume runs to the end
+            proc = start(run_dir, (run_dir / "config.json").exists(), sweep)  # the last one runs to the end
             _, err = proc.communicate()
             if proc.returncode != 0:
                 failures.append(f"final resume exit {proc.returncode}: {err[-1500:]}")
