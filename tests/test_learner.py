@@ -21,6 +21,7 @@ from scipy import stats
 
 from envs.limo import LimoEnv
 from vtsrl import checkpoint
+from vtsrl import trainer as trainer_module
 from vtsrl.algorithms import env_config, learner_reward, shaped_reward
 from vtsrl.config import Config, HParams, config_from_dict
 from vtsrl.evaluation import make_evaluator, summarize_evaluation, task_set
@@ -328,6 +329,29 @@ def test_resume_is_bit_exact(tmp_path):
     assert len(leaves_a) == len(leaves_b)
     for a, b in zip(leaves_a, leaves_b):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+def test_a_resumed_run_evaluates_at_the_same_iterations_as_the_run_left_alone(tmp_path, monkeypatch):
+    """Evaluation cadence counts chunks from the run's start: a run stopped after an odd number of
+    chunks and resumed logs the same rows (evaluations included) as the run left alone."""
+    config = Config(algo="moseac", total_steps=8 * (8 + 120), **{**TINY, "eval_every_chunks": 2})  # 6 chunks
+    train(config, run_dir=tmp_path / "straight", progress=False, tensorboard=False)
+    # stopped at the end of chunk 3, as a signal would stop it, then resumed
+    monkeypatch.setattr(trainer_module, "reached_target", lambda row, *_: row["iteration"] >= 68)
+    train(config, run_dir=tmp_path / "resumed", progress=False, tensorboard=False, target_success=1.0)
+    monkeypatch.undo()
+    train(config, run_dir=tmp_path / "resumed", resume=True, progress=False, tensorboard=False)
+
+    def rows(run):
+        lines = (tmp_path / run / "metrics.jsonl").read_text().splitlines()
+        clock = ("wall_seconds", "env_steps_per_second")
+        return [{k: v for k, v in json.loads(line).items() if k not in clock} for line in lines]
+
+    straight, resumed = rows("straight"), rows("resumed")
+    evaluated = [r["iteration"] for r in straight if "eval_clean_success" in r]
+    assert evaluated == [48, 88, 128]  # chunks 2, 4 and 6 after the 8 warm-up iterations
+    assert [r["iteration"] for r in resumed if "eval_clean_success" in r] == evaluated
+    assert resumed == straight
 
 
 def test_checkpoint_of_another_config_is_refused(tmp_path):

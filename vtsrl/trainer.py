@@ -195,7 +195,7 @@ def train(
             dynamic_ncols=True,
             desc=config.algo,
         )
-    evaluation, interrupted, chunks_done, best = None, False, 0, None
+    evaluation, interrupted, best = None, False, None
     if resume and (run_dir / "eval_best.json").exists():  # the run's best so far stays its best
         kept = json.loads((run_dir / "eval_best.json").read_text())
         if "clean_success_rate" in kept:
@@ -210,7 +210,10 @@ def train(
                 t0 = time.perf_counter()
                 new_state, metrics = chunk(state, hp)
                 jax.block_until_ready(new_state)
-                state, chunks_done = new_state, chunks_done + 1
+                state = new_state
+                # counted from the run's start, not this process's, so a resumed run evaluates and
+                # checkpoints at the same iterations as the run left alone
+                chunk_number = (int(state.iteration) - learner.warmup_iterations) // config.chunk_iterations
                 seconds = time.perf_counter() - t0
                 row = {
                     "iteration": int(state.iteration),
@@ -223,7 +226,7 @@ def train(
                     **summarize_chunk(metrics, n),
                 }
                 last = int(state.iteration) >= learner.total_iterations
-                if chunks_done % config.eval_every_chunks == 0 or last:
+                if chunk_number % config.eval_every_chunks == 0 or last:
                     evaluation = summarize_evaluation(evaluate(state.sac.actor_params), learner.env.goals)
                     row.update(evaluation_row(evaluation))
                     if lead:
@@ -239,7 +242,7 @@ def train(
                             {**evaluation, "env_steps": row["env_steps"], "wall_seconds": row["wall_seconds"]},
                         )
                 logger.log(row)
-                if chunks_done % config.checkpoint_every_chunks == 0:
+                if chunk_number % config.checkpoint_every_chunks == 0:
                     checkpoint.save(ckpt_dir, int(state.iteration), state, config, learner.devices)
                 if bar is not None:
                     bar.update(int(metrics["iterations"]) * n)
