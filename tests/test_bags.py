@@ -121,3 +121,17 @@ def test_the_dynamics_command_evaluates_a_model_on_a_bag(tmp_path, drives, capsy
     dynamics.main(["evaluate", "--model", "mlp", "--data", str(path), "--split", "all"])
     report = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert report["windows"] > 0 and 0 < report["model_rmse_mm"] < report["nominal_rmse_mm"]
+
+
+def test_the_dynamics_command_reads_the_topics_its_flags_name_and_refuses_others_in_words(tmp_path, drives, capsys):
+    import json
+
+    from train import dynamics
+
+    path = bag_path(tmp_path, "sqlite3")
+    write_bag(path, drives, pose_topic="/mocap/limo", cmd_topic="/limo/cmd")
+    flags = ["evaluate", "--model", "mlp", "--data", str(path), "--split", "all"]
+    assert dynamics.main(flags) == 2  # the default topics are not in this bag: refused, no traceback
+    assert f"no pose topic {DEFAULT_POSE_TOPIC}; the bag has" in capsys.readouterr().err
+    assert dynamics.main([*flags, "--pose-topic", "/mocap/limo", "--cmd-topic", "/limo/cmd"]) == 0
+    assert json.loads(capsys.readouterr().out.strip().splitlines()[-1])["windows"] > 0

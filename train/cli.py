@@ -44,16 +44,19 @@ def _parse_sizes(text: str):
 
 
 def add_config_flags(parser: argparse.ArgumentParser) -> None:
-    """One flag per Config field, typed from the field's default, defaulting to 'not given'."""
-    from vtsrl.config import PRESETS
+    """One flag per Config field, typed from the field's default, defaulting to 'not given'; its help
+    is the field's meaning, its allowed values and its default."""
+    from vtsrl.config import PRESETS, SWEEPABLE, allowed_values
 
     parser.add_argument(
         "--preset",
         default="default",
         choices=sorted(PRESETS),
-        help="field values applied before the flags: 'paper' is the MOSEAC paper's literal reward "
-        "and 256x3 networks (default: default, the issue-5 learnable config)",
+        help="field values applied before the flags: 'paper' is the MOSEAC paper's literal reward and 256x3 "
+        "networks, 'shortcut' the default before clean success was learned (it drives through the regions) "
+        "(default: default)",
     )
+    allowed = allowed_values()
     defaults = Config()
     hints = typing.get_type_hints(Config)
     for field in dataclasses.fields(Config):
@@ -64,7 +67,7 @@ def add_config_flags(parser: argparse.ArgumentParser) -> None:
         elif typing.get_origin(hint) is typing.Union:  # Optional[float]
             kind, shown = _parse_optional_float, f"{default}; none, off or inf: no limit"
         elif isinstance(default, bool):
-            kind, shown = (lambda t: t.lower() in ("1", "true", "yes")), default
+            kind, shown = (lambda t: t.lower() in ("1", "true", "yes")), f"{default}; true or false"
         else:
             kind, shown = type(default), default
         parser.add_argument(
@@ -74,7 +77,10 @@ def add_config_flags(parser: argparse.ArgumentParser) -> None:
             type=kind,
             default=None,
             metavar=field.type if isinstance(field.type, str) else None,
-            help=f"(default: {shown})",
+            help=f"{field.metadata['help']}."
+            + (f" Allowed: {allowed[field.name]}." if field.name in allowed else "")
+            + (" Sweepable." if field.name in SWEEPABLE else "")
+            + f" (default: {shown})",
         )
 
 
@@ -273,7 +279,7 @@ def build_parser() -> argparse.ArgumentParser:
     train.set_defaults(handler=_train)
 
     demo = sub.add_parser("demo", help="draw the map-aware planner (or a run's policy) driving to all 8 goals to a PNG")
-    demo.add_argument("--out", default="runs/demo.png")
+    demo.add_argument("--out", default="runs/demo.png", help="the PNG to write (default: runs/demo.png)")
     demo.add_argument("--run", type=Path, default=None, help="a run folder: draw its policy instead of the planner")
     demo.add_argument(
         "--policy-file",
@@ -288,7 +294,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="save the map-aware planner's demonstrations for a config's env, or evaluate the planner (--evaluate)",
     )
     add_config_flags(demos)
-    demos.add_argument("--out", type=Path, default=Path("runs/demonstrations.npz"))
+    demos.add_argument(
+        "--out",
+        type=Path,
+        default=Path("runs/demonstrations.npz"),
+        help="the demonstrations file to write; an existing one is kept (default: runs/demonstrations.npz)",
+    )
     demos.add_argument(
         "--evaluate",
         action="store_true",

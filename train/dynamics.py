@@ -28,7 +28,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from envs.dynamics_pipeline import distill, dynamics_data, dynamics_fit, robot_sim
+from envs.dynamics_pipeline import bags, distill, dynamics_data, dynamics_fit, robot_sim
 from envs.dynamics_pipeline.model_files import save_variables
 from envs.limo.dynamics_models import BUNDLED_MLP, BUNDLED_TRANSFORMER, load_variables
 
@@ -53,16 +53,14 @@ def splits(data):
     return dynamics_data.split(dynamics_data.make_windows(data))
 
 
-def _data(path_or_data):
+def _data(path_or_data, pose_topic: str = bags.DEFAULT_POSE_TOPIC, cmd_topic: str = bags.DEFAULT_CMD_TOPIC):
     """Rows from a DynamicsData, a CSV (either layout), or a ROS bag (a ROS 2 bag folder or a ROS 1
-    .bag, with the default pose and command topics: envs.dynamics_pipeline.bags)."""
+    .bag, its pose and commands on these topics: envs.dynamics_pipeline.bags)."""
     if isinstance(path_or_data, dynamics_data.DynamicsData):
         return path_or_data
     if Path(path_or_data).suffix.lower() == ".csv":
         return dynamics_data.read_csv(path_or_data)
-    from envs.dynamics_pipeline.bags import read_bag
-
-    return read_bag(path_or_data)
+    return bags.read_bag(path_or_data, pose_topic, cmd_topic)
 
 
 def apply_for(variables):
@@ -296,47 +294,91 @@ def recipe_outputs(args) -> Outputs:
     return outputs
 
 
-def main(argv=None) -> int:
+DATA_HELP = "the recording: a CSV, a ROS 2 bag folder (sqlite3 or mcap) or a ROS 1 .bag"
+
+
+def _data_flags(p):
+    p.add_argument("--data", required=True, help=DATA_HELP)
+    p.add_argument(
+        "--pose-topic",
+        default=bags.DEFAULT_POSE_TOPIC,
+        help="a bag's pose topic: geometry_msgs/PoseStamped or nav_msgs/Odometry (default: %(default)s)",
+    )
+    p.add_argument(
+        "--cmd-topic",
+        default=bags.DEFAULT_CMD_TOPIC,
+        help="a bag's command topic: geometry_msgs/Twist or TwistStamped (default: %(default)s)",
+    )
+
+
+SEED_HELP = "seed of the split and the initialisation (default: 0)"
+
+
+def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="python -m train dynamics", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     sub = parser.add_subparsers(dest="command", required=True)
 
     p = sub.add_parser("generate", help="simulated robot data to CSV")
-    p.add_argument("--rows", type=int, default=50_000)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--robot", choices=sorted(ROBOTS), default="default")
-    p.add_argument("--format", choices=("ours", "original"), default="ours")
-    p.add_argument("--out", required=True)
+    p.add_argument("--rows", type=int, default=50_000, help="commands to simulate (default: 50000)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the commands and the robot's noise (default: 0)")
+    p.add_argument(
+        "--robot",
+        choices=sorted(ROBOTS),
+        default="default",
+        help="which simulated robot: default, or a shifted one for fine-tuning studies (default: default)",
+    )
+    p.add_argument(
+        "--format",
+        choices=("ours", "original"),
+        default="ours",
+        help="CSV layout: ours, or the original code's (default: ours)",
+    )
+    p.add_argument("--out", required=True, help="the CSV file to write")
 
     p = sub.add_parser("fit", help="train a Transformer from scratch")
-    p.add_argument("--data", required=True)
+    _data_flags(p)
     p.add_argument("--out", required=True, help="orbax checkpoint directory (best validation epoch)")
-    p.add_argument("--max-epochs", type=int, default=200)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument(
+        "--max-epochs", type=int, default=200, help="epochs at most; early stopping on validation (default: 200)"
+    )
+    p.add_argument("--seed", type=int, default=0, help=SEED_HELP)
 
     p = sub.add_parser("fine-tune", help="progressive unfreezing on new data")
     p.add_argument("--init", required=True, help="checkpoint to start from (orbax dir or .msgpack)")
-    p.add_argument("--data", required=True)
-    p.add_argument("--out", required=True)
-    p.add_argument("--max-epochs-per-stage", type=int, default=200)
-    p.add_argument("--seed", type=int, default=0)
+    _data_flags(p)
+    p.add_argument("--out", required=True, help="the fine-tuned model: an orbax directory, or a .msgpack file")
+    p.add_argument(
+        "--max-epochs-per-stage",
+        type=int,
+        default=200,
+        help="epochs at most per unfreezing stage; early stopping on validation (default: 200)",
+    )
+    p.add_argument("--seed", type=int, default=0, help=SEED_HELP)
 
     p = sub.add_parser("distill", help="train the MLP surrogate on a Transformer's outputs")
-    p.add_argument("--teacher", required=True)
-    p.add_argument("--data", required=True)
-    p.add_argument("--out", required=True)
-    p.add_argument("--max-epochs", type=int, default=200)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--teacher", required=True, help="the Transformer whose outputs the MLP learns")
+    _data_flags(p)
+    p.add_argument("--out", required=True, help="the MLP: an orbax directory, or a .msgpack file")
+    p.add_argument(
+        "--max-epochs", type=int, default=200, help="epochs at most; early stopping on validation (default: 200)"
+    )
+    p.add_argument("--seed", type=int, default=0, help=SEED_HELP)
 
     p = sub.add_parser("import-torch", help="state_dict of the authors' SimpleTransformer -> checkpoint")
-    p.add_argument("state_dict")
+    p.add_argument("state_dict", help="the authors' saved torch state_dict (.pth)")
     p.add_argument("--out", required=True, help="orbax directory, or a .msgpack file")
 
     p = sub.add_parser("evaluate", help="position RMSE (mm) on a recording (CSV or ROS bag)")
     p.add_argument("--model", required=True, help="checkpoint path or 'transformer' / 'mlp' (bundled)")
-    p.add_argument("--data", required=True)
-    p.add_argument("--split", choices=("all", "test"), default="test")
+    _data_flags(p)
+    p.add_argument(
+        "--split",
+        choices=("all", "test"),
+        default="test",
+        help="rows to score: test (the held-out split a fit leaves out) or all (default: test)",
+    )
 
     def outputs_flags(p):
         p.add_argument(
@@ -354,32 +396,55 @@ def main(argv=None) -> int:
         p.add_argument("--workdir", type=Path, default=None, help="data and checkpoints (default: OUT/work)")
 
     p = sub.add_parser("bundle", help="build the shipped models (see experiments/dynamics/README.md)")
-    p.add_argument("--rows", type=int, default=50_000)
-    p.add_argument("--max-epochs", type=int, default=15)
+    p.add_argument("--rows", type=int, default=50_000, help="simulated commands to fit on (default: 50000)")
+    p.add_argument("--max-epochs", type=int, default=15, help="epochs at most of the Transformer's fit (default: 15)")
     p.add_argument(
         "--max-minutes", type=float, default=20.0, help="wall-clock budget of the fit: no epoch starts after it"
     )
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--skip-mlp", action="store_true")
+    p.add_argument("--seed", type=int, default=0, help=SEED_HELP)
+    p.add_argument("--skip-mlp", action="store_true", help="fit the Transformer only, not the distilled MLP")
     outputs_flags(p)
 
     p = sub.add_parser("distill-bundled", help="distill the shipped MLP from the shipped Transformer")
-    p.add_argument("--rows", type=int, default=50_000)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--max-epochs", type=int, default=200)
+    p.add_argument("--rows", type=int, default=50_000, help="simulated commands to distill on (default: 50000)")
+    p.add_argument("--seed", type=int, default=0, help=SEED_HELP)
+    p.add_argument(
+        "--max-epochs", type=int, default=200, help="epochs at most; early stopping on validation (default: 200)"
+    )
     p.add_argument("--teacher", default=str(BUNDLED_TRANSFORMER), help="the Transformer to distill (default: bundled)")
     outputs_flags(p)
 
     p = sub.add_parser("shift-study", help="fine-tuning comparison on the shifted robot")
-    p.add_argument("--base", default=str(BUNDLED_TRANSFORMER))
-    p.add_argument("--small-rows", type=int, default=4_000)
-    p.add_argument("--test-rows", type=int, default=10_000)
-    p.add_argument("--max-epochs-per-stage", type=int, default=20)
-    p.add_argument("--scratch-epochs", type=int, default=100)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument(
+        "--base", default=str(BUNDLED_TRANSFORMER), help="the model fine-tuned (default: the bundled Transformer)"
+    )
+    p.add_argument(
+        "--small-rows", type=int, default=4_000, help="rows of the shifted robot's small recording (default: 4000)"
+    )
+    p.add_argument("--test-rows", type=int, default=10_000, help="held-out rows of the shifted robot (default: 10000)")
+    p.add_argument(
+        "--max-epochs-per-stage", type=int, default=20, help="epochs at most per unfreezing stage (default: 20)"
+    )
+    p.add_argument(
+        "--scratch-epochs",
+        type=int,
+        default=100,
+        help="epochs at most of the from-scratch fit beside it (default: 100)",
+    )
+    p.add_argument("--seed", type=int, default=0, help=SEED_HELP)
     outputs_flags(p)
+    return parser
 
+
+def main(argv=None) -> int:
+    parser = build_parser()
     args = parser.parse_args(argv)
+    if hasattr(args, "pose_topic"):  # a recording given: read once, on the topics named
+        try:
+            args.data = _data(args.data, args.pose_topic, args.cmd_topic)
+        except (dynamics_data.DataError, OSError) as error:
+            print(f"error: {error}", file=sys.stderr)
+            return 2
     if args.command in RECIPE_WRITES:
         try:
             outputs = recipe_outputs(args)

@@ -356,7 +356,7 @@ def export_run(
     return report
 
 
-def main(argv=None) -> int:
+def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="python -m train export", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
@@ -379,6 +379,11 @@ def main(argv=None) -> int:
     parser.add_argument("--tolerance", type=float, default=TOLERANCE, help="max abs difference allowed")
     parser.add_argument("--latency-calls", type=int, default=1000, help="batch-1 calls to time (0: skip)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the verification rollouts")
+    return parser
+
+
+def main(argv=None) -> int:
+    parser = build_parser()
     args = parser.parse_args(argv)
     if args.observations < 1000:
         parser.error("--observations must be >= 1000")

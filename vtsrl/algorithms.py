@@ -2,6 +2,8 @@
 task reward R_t and step duration D. The learner is shared.
 """
 
+import dataclasses
+
 import jax.numpy as jnp
 
 from envs.limo import LimoConfig
@@ -53,20 +55,13 @@ def env_config(config: Config, **overrides) -> LimoConfig:
     """The LimoConfig an algorithm trains on: fixed-rate SAC gets 2 action dims at 1/hz seconds."""
     from envs.limo.env import DEFAULT_DYNAMICS
 
-    values = dict(
+    # every setting the two share is copied by name; the two that Config names for the user differ
+    shared = {f.name for f in dataclasses.fields(LimoConfig)} & {f.name for f in dataclasses.fields(Config)}
+    values = {name: getattr(config, name) for name in shared}
+    values.update(
         dynamics=DEFAULT_DYNAMICS if config.dynamics == "default" else config.dynamics,
         fixed_duration=config.fixed_duration,
-        d_min=config.d_min,
-        d_max=config.d_max,
         max_steps=config.max_episode_steps,
-        progress=config.progress,
-        progress_scale=config.progress_scale,
-        distance=config.distance,
-        geodesic_clearance=config.geodesic_clearance,
-        start_heading=config.start_heading,
-        line_crossing=config.line_crossing,
-        line_check=config.line_check,
-        random_start_fraction=config.random_start_fraction,
     )
     values.update(overrides)
     return LimoConfig(**values)

@@ -17,86 +17,120 @@ from flax import struct
 ALGORITHMS = ("moseac", "seac", "sac")
 
 
+def _setting(default, help: str):
+    """A Config field with its meaning (and unit), which `--help` shows beside its allowed values."""
+    return dataclasses.field(default=default, metadata={"help": help})
+
+
 @dataclasses.dataclass(frozen=True)
 class Config:
     # what to train
-    algo: str = "moseac"
-    hz: float = 20.0  # control rate of fixed-rate SAC; ignored by seac and moseac
-    seed: int = 0
-    total_steps: int = 300_000  # env steps over all parallel envs
+    algo: str = _setting("moseac", "the algorithm: MOSEAC and SEAC choose each action's duration, SAC runs at --hz")
+    hz: float = _setting(20.0, "control rate of fixed-rate SAC, in Hz; ignored by seac and moseac")
+    seed: int = _setting(0, "seed of the networks, the env starts and the exploration")
+    total_steps: int = _setting(300_000, "env steps to train for, summed over the parallel envs")
     # environment (see envs.limo.LimoConfig)
-    dynamics: str = "default"  # "default" (the bundled model), "kinematic", "transformer", "mlp" or a path
-    d_min: float = 0.02
-    d_max: float = 0.5
-    max_episode_steps: int = 500
-    progress: str = "none"  # R_t's own progress term: "paper" (d0 - d), "delta" or "none" (issue 5)
-    progress_scale: float = 1.0  # reward per meter of progress inside R_t (the paper's: 1)
-    # Reward per meter of d_prev - d added to the algorithm's reward, outside MOSEAC's D_min/D and
-    # SEAC's alpha_task: it pays per meter driven toward the goal whatever the step's length.
-    progress_shaping: float = 50.0
-    # "scaled": the line and boundary charges stay in R_t (MOSEAC scales them by D_min/D, SEAC by
-    # alpha_task), as in the paper; "flat": they are paid as they are, whatever the step's length.
-    charges: str = "scaled"
-    # "scaled": MOSEAC's D_min/D multiplies the goal's +500 too, as in the paper (it pays 25 times more
-    # after a 0.02 s step than after a 0.5 s one, so policies creep into the goal); "unscaled":
-    # alpha_m * 500 whatever the last step's length. SEAC and SAC have no duration factor on R_t.
-    goal_reward: str = "unscaled"
-    distance: str = "geodesic"
-    geodesic_clearance: float = 0.12  # m kept from the lines by the geodesic distance's paths
-    start_heading: str = "facing_opening"
-    # "terminate": entering a region ends the episode with the charge, so a shortcut loses the
-    # goal's value (at gamma 0.95 a flat -30 is worth less than a few steps saved); "continue" is the paper's.
-    line_crossing: str = "terminate"
-    line_check: str = "chord_and_arc"  # which path of a move the line rules judge (envs.limo.LimoConfig)
-    random_start_fraction: float = 0.3  # exploring starts in training (evaluation keeps the paper's start)
+    dynamics: str = _setting(
+        "default",
+        "the motion model: default (the bundled Transformer), kinematic, transformer, mlp, or a model file's path",
+    )
+    d_min: float = _setting(0.02, "shortest action duration, in seconds")
+    d_max: float = _setting(0.5, "longest action duration, in seconds")
+    max_episode_steps: int = _setting(500, "actions per episode before it is cut off")
+    progress: str = _setting(
+        "none", "R_t's own progress term: paper (d0 - d), delta (d_prev - d) or none; see --progress-shaping"
+    )
+    progress_scale: float = _setting(1.0, "reward per meter of progress inside R_t (the paper's: 1)")
+    # Outside MOSEAC's D_min/D and SEAC's alpha_task: it pays per meter driven toward the goal
+    # whatever the step's length.
+    progress_shaping: float = _setting(
+        50.0, "reward per meter of d_prev - d added to the algorithm's reward, whatever the step's length"
+    )
+    charges: str = _setting(
+        "scaled",
+        "the line and boundary charges: scaled (kept in R_t, so MOSEAC scales them by D_min/D and SEAC by "
+        "alpha_task, as in the paper) or flat (paid as they are, whatever the step's length)",
+    )
+    # The paper's D_min/D on the goal's +500 pays 25 times more after a 0.02 s step than after a 0.5 s
+    # one, so policies creep into the goal.
+    goal_reward: str = _setting(
+        "unscaled",
+        "MOSEAC's goal reward: scaled (D_min/D multiplies the +500, as in the paper) or unscaled "
+        "(alpha_m * 500 whatever the last step's length); SEAC and SAC have no duration factor on it",
+    )
+    distance: str = _setting(
+        "geodesic", "distance to the goal in rewards and observations: geodesic (around the regions) or euclidean"
+    )
+    geodesic_clearance: float = _setting(0.12, "distance kept from the lines by the geodesic paths, in m")
+    start_heading: str = _setting(
+        "facing_opening", "heading of exploring starts: facing_opening (toward the nearest lane) or uniform"
+    )
+    # At gamma 0.95 a flat -30 is worth less than a few steps saved, so a run that goes on after a
+    # crossing learns the shortcut.
+    line_crossing: str = _setting(
+        "terminate",
+        "entering a region: terminate (ends the episode with the charge) or continue (the paper's rule)",
+    )
+    line_check: str = _setting(
+        "chord_and_arc", "which path of a move the line rules judge: chord, or chord_and_arc (also the half-arc)"
+    )
+    random_start_fraction: float = _setting(
+        0.3, "share of training episodes from exploring starts (evaluation keeps the paper's start)"
+    )
     # data collection and learning
-    num_envs: int = 16
-    # Devices the envs and replay buffer are split over (gradients averaged across them); 0: all
-    # that JAX sees. num_envs and batch_size must divide by the count. 1 is the plain program.
-    devices: int = 0
-    updates_per_iteration: int = 4  # G gradient updates after each step of all envs
-    batch_size: int = 256
-    buffer_capacity: int = 100_000
-    random_steps: int = 2_500  # uniform random actions before learning (5 x 500 in the original)
-    hidden_sizes: tuple = (256, 256)
-    gamma: float = 0.95
-    tau: float = 0.005  # Polyak factor of the target critics
-    actor_lr: float = 3e-4
-    critic_lr: float = 3e-4
-    alpha_lr: float = 3e-4
-    init_alpha: float = 0.12  # entropy temperature; target entropy is -dim(A)
-    reward_scale: float = 1.0  # the learner optimises reward_scale * R (brax's reward_scaling)
-    relabel_fraction: float = 0.5  # share of each batch relabeled with another goal (needs progress=delta)
-    # Demonstrations of the map-aware planner (vtsrl.planner) mixed into every batch, as in RLPD:
-    # this share of each batch's rows comes from them. 0: none.
-    demo_fraction: float = 0.5
-    demo_tasks_per_goal: int = 32  # planner drives generated per goal when no file is given
-    demo_explore_share: float = 0.5  # share of those drives from exploring starts (the rest: the paper's)
-    demonstrations: str = ""  # a file from `python -m train demos`; "": generate at start
-    critic_layer_norm: bool = True  # LayerNorm after every hidden layer of the critics (RLPD)
-    # "per_step": gamma per decision, as in the paper; "per_second": gamma per second of driving,
-    # gamma ** D per step, so every rate sees the same horizon in time
-    discount: str = "per_step"
-    # Which critics the actor's gradient is taken against in an update: "updated" (the critics just
-    # stepped, as in the paper's Algorithm 1) or "previous" (brax's order: the
-    # critic, actor and temperature gradients are then independent, so XLA overlaps them; about 10 %
-    # less time per update on 2 cores, benchmarks/bench_brax_peer.py).
-    actor_critics: str = "updated"
+    num_envs: int = _setting(16, "parallel envs stepped together")
+    devices: int = _setting(
+        0,
+        "devices the envs and replay buffer are split over (gradients averaged across them); 0: all that JAX "
+        "sees; 1: the plain program",
+    )
+    updates_per_iteration: int = _setting(4, "gradient updates after each step of all envs")
+    batch_size: int = _setting(256, "rows per gradient update")
+    buffer_capacity: int = _setting(100_000, "replay buffer rows")
+    random_steps: int = _setting(2_500, "env steps of uniform random actions before learning")
+    hidden_sizes: tuple = _setting((256, 256), "hidden layer widths of the actor and critics")
+    gamma: float = _setting(0.95, "discount per decision (per second with --discount per_second)")
+    tau: float = _setting(0.005, "Polyak factor of the target critics")
+    actor_lr: float = _setting(3e-4, "Adam learning rate of the actor")
+    critic_lr: float = _setting(3e-4, "Adam learning rate of the critics")
+    alpha_lr: float = _setting(3e-4, "Adam learning rate of the entropy temperature")
+    init_alpha: float = _setting(0.12, "initial entropy temperature (target entropy: -dim(A))")
+    reward_scale: float = _setting(1.0, "the learner optimises reward_scale * R (brax's reward_scaling)")
+    relabel_fraction: float = _setting(
+        0.5, "share of each batch relabelled with another goal (needs progress delta or none)"
+    )
+    # As in RLPD: the map-aware planner's clean drives mixed into every batch.
+    demo_fraction: float = _setting(0.5, "share of each batch's rows from the planner's demonstrations; 0: none")
+    demo_tasks_per_goal: int = _setting(32, "planner drives generated per goal when no --demonstrations file is given")
+    demo_explore_share: float = _setting(0.5, "share of those drives from exploring starts (the rest: the paper's)")
+    demonstrations: str = _setting("", "a demonstrations file from `python -m train demos`; empty: generated at start")
+    critic_layer_norm: bool = _setting(True, "LayerNorm after every hidden layer of the critics (RLPD)")
+    discount: str = _setting(
+        "per_step",
+        "per_step (gamma per decision, as in the paper) or per_second (gamma ** D per step, so every rate sees "
+        "the same horizon in time)",
+    )
+    # "previous" makes the critic, actor and temperature gradients independent, so XLA overlaps them.
+    actor_critics: str = _setting(
+        "updated",
+        "the critics the actor's gradient is taken against: updated (just stepped, as in the paper's "
+        "Algorithm 1) or previous (brax's order; less time per update)",
+    )
     # SEAC reward weights
-    alpha_task: float = 3.0
-    seac_alpha_eps: float = 0.1
-    alpha_tau: float = 0.11
+    alpha_task: float = _setting(3.0, "SEAC's weight of the task reward R_t")
+    seac_alpha_eps: float = _setting(0.1, "SEAC's charge per action (energy)")
+    alpha_tau: float = _setting(0.11, "SEAC's charge per second of the action (time)")
     # MOSEAC scheduler
-    psi: float = 1e-4
-    alpha_max: Optional[float] = 3.0  # None disables the cap ("MOSEAC without alpha_max")
-    k_update: int = 50  # finished episodes (over all envs) between trend checks
-    init_alpha_m: float = 1.0
+    psi: float = _setting(1e-4, "MOSEAC's step of alpha_m and alpha_eps at each trend check")
+    alpha_max: Optional[float] = _setting(3.0, "MOSEAC's cap on alpha_m")
+    k_update: int = _setting(50, "MOSEAC: finished episodes (over all envs) between trend checks")
+    init_alpha_m: float = _setting(1.0, "MOSEAC's initial alpha_m")
     # host loop
-    chunk_iterations: int = 250  # iterations per compiled chunk; the host sees only chunk ends
-    eval_every_chunks: int = 4
-    eval_tasks: int = 100
-    eval_seed: int = 12345
-    checkpoint_every_chunks: int = 4
+    chunk_iterations: int = _setting(250, "iterations per compiled chunk; the host sees only chunk ends")
+    eval_every_chunks: int = _setting(4, "chunks between evaluations")
+    eval_tasks: int = _setting(100, "tasks per evaluation (the same fixed set every time)")
+    eval_seed: int = _setting(12345, "seed of the evaluation task set")
+    checkpoint_every_chunks: int = _setting(4, "chunks between checkpoints")
 
     def __post_init__(self):
         for field in dataclasses.fields(self):
@@ -197,10 +231,10 @@ def _fail(field, value, allowed):
     raise ValueError(f"config field {field!r} = {value!r} is out of range; allowed: {allowed}")
 
 
-def validate(c: Config) -> None:
-    if c.algo not in ALGORITHMS:
-        _fail("algo", c.algo, " | ".join(ALGORITHMS))
-    checks = [
+def _checks(c: Config) -> list:
+    """(field, holds, allowed values) for every rule a Config must meet."""
+    return [
+        ("algo", c.algo in ALGORITHMS, " | ".join(ALGORITHMS)),
         ("hz", c.hz > 0, "> 0 (Hz)"),
         ("total_steps", c.total_steps >= 1, ">= 1"),
         ("d_min", c.d_min > 0, "> 0 seconds"),
@@ -258,9 +292,20 @@ def validate(c: Config) -> None:
         ("eval_tasks", c.eval_tasks >= 1, ">= 1"),
         ("checkpoint_every_chunks", c.checkpoint_every_chunks >= 1, ">= 1"),
     ]
-    for field, ok, allowed in checks:
+
+
+def validate(c: Config) -> None:
+    for field, ok, allowed in _checks(c):
         if not ok:
             _fail(field, getattr(c, field), allowed)
+
+
+def allowed_values() -> dict:
+    """{field: its allowed values, in words} (as the defaults' rules state them), for --help."""
+    allowed = {}
+    for field, _, text in _checks(Config()):
+        allowed[field] = f"{allowed[field]}; {text}" if field in allowed else text
+    return allowed
 
 
 def config_from_dict(values: dict) -> Config:
@@ -271,27 +316,11 @@ def config_from_dict(values: dict) -> Config:
     return Config(**values)
 
 
-# Scalars that the compiled program takes as traced inputs: a sweep may vary these.
-SWEEPABLE = (
-    "psi",
-    "alpha_max",
-    "gamma",
-    "tau",
-    "actor_lr",
-    "critic_lr",
-    "alpha_lr",
-    "init_alpha",
-    "reward_scale",
-    "alpha_task",
-    "seac_alpha_eps",
-    "alpha_tau",
-    "init_alpha_m",
-    "progress_shaping",
-)
-
-
 @struct.dataclass
 class HParams:
+    """The Config scalars the compiled program takes as traced inputs: a sweep may vary these
+    (SWEEPABLE) without recompiling."""
+
     psi: jnp.ndarray
     alpha_max: jnp.ndarray  # +inf when the cap is disabled
     gamma: jnp.ndarray
@@ -314,3 +343,6 @@ class HParams:
         if values["alpha_max"] is None:
             values["alpha_max"] = math.inf
         return cls(**{k: jnp.asarray(v, jnp.float32) for k, v in values.items()})
+
+
+SWEEPABLE = tuple(field.name for field in dataclasses.fields(HParams))
