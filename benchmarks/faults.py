@@ -32,6 +32,7 @@ import numpy as np
 
 from benchmarks.report import fresh_folder
 from vtsrl.files import read_jsonl, write_json_atomic
+from vtsrl.policy import POLICY_FILE
 from vtsrl.sweep import _GROUP_STRIDE as SWEEP_GROUP_STRIDE
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -62,7 +63,7 @@ def start(run_dir: Path, resume: bool, sweep: bool) -> subprocess.Popen:
 
 def finished(run_dir: Path, sweep: bool) -> bool:
     return (run_dir / ("summary.json" if sweep else "eval.json")).exists() and (
-        sweep or (run_dir / "policy.npz").exists()
+        sweep or (run_dir / POLICY_FILE).exists()
     )
 
 
@@ -214,7 +215,7 @@ def judge(clean: Path, copies: list, sweep: bool) -> dict:
             same_arrays(clean / "policies" / p, c["run_dir"] / "policies" / p) for c in copies for p in policies
         )
     else:
-        result["policy_equal"] = all(same_arrays(clean / "policy.npz", c["run_dir"] / "policy.npz") for c in copies)
+        result["policy_equal"] = all(same_arrays(clean / POLICY_FILE, c["run_dir"] / POLICY_FILE) for c in copies)
         reference_carry = carry_digest(clean)
         result["carry_equal"] = all(carry_digest(c["run_dir"]) == reference_carry for c in copies)
     result["events"] = events

@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Optional
 
 from vtsrl.config import Config
+from vtsrl.policy import BEST_POLICY_FILE, POLICY_FILE
 from vtsrl.run_files import RunFolderError, read_run_config
 
 _ALIASES = {"num_envs": ["--envs"], "total_steps": ["--steps"]}
@@ -283,8 +284,8 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--run", type=Path, default=None, help="a run folder: draw its policy instead of the planner")
     demo.add_argument(
         "--policy-file",
-        default="policy_best.npz",
-        help="the run's policy file (default: policy_best.npz, else policy.npz)",
+        default=BEST_POLICY_FILE,
+        help=f"the run's policy file (default: {BEST_POLICY_FILE}, else {POLICY_FILE})",
     )
     demo.add_argument("--seed", type=int, default=0, help="start noise of the drives")
     demo.set_defaults(handler=_demo)

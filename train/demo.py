@@ -3,8 +3,10 @@ the 8 goals, drawn on one map (`python -m train demo [--run runs/<run>]`)."""
 
 from pathlib import Path
 
+from vtsrl.policy import BEST_POLICY_FILE, POLICY_FILE
 
-def run_demo(out_path="runs/demo.png", run=None, policy_file: str = "policy_best.npz", seed: int = 0):
+
+def run_demo(out_path="runs/demo.png", run=None, policy_file: str = BEST_POLICY_FILE, seed: int = 0):
     """Draw the drives and return (the PNG's path, the per-goal paths)."""
     from envs.limo import LimoEnv
     from envs.limo.render import render_paths
@@ -26,7 +28,7 @@ def run_demo(out_path="runs/demo.png", run=None, policy_file: str = "policy_best
 
         run = Path(run)
         if not (run / policy_file).exists():
-            policy_file = "policy.npz"
+            policy_file = POLICY_FILE
         config = run_config(run)
         env = LimoEnv(env_config(config))
         flat, meta = load_run(run, policy_file)

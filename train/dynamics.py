@@ -30,7 +30,7 @@ import numpy as np
 
 from envs.dynamics_pipeline import bags, distill, dynamics_data, dynamics_fit, robot_sim
 from envs.dynamics_pipeline.model_files import save_variables
-from envs.limo.dynamics_models import BUNDLED_MLP, BUNDLED_TRANSFORMER, load_variables
+from envs.limo.dynamics_models import BUNDLED_MLP, BUNDLED_TRANSFORMER, load_variables, model_kind
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "experiments" / "dynamics" / "results.json"
@@ -64,7 +64,7 @@ def _data(path_or_data, pose_topic: str = bags.DEFAULT_POSE_TOPIC, cmd_topic: st
 
 
 def apply_for(variables):
-    if "layer_0" in variables["params"]:
+    if model_kind(variables) == "transformer":
         return dynamics_fit.TRANSFORMER_APPLY
     from envs.limo import mlp_dynamics
 

@@ -27,11 +27,11 @@ import numpy as np
 from vtsrl import __version__
 from vtsrl.files import atomic_write
 from vtsrl.onnx_policy import OBS_LAYOUT, robot_session  # noqa: F401 (OBS_LAYOUT: for callers)
-from vtsrl.policy import POLICY_FILE, PolicyFileError, dense_name, read_policy
+from vtsrl.policy import BEST_POLICY_FILE, POLICY_FILE, PolicyFileError, dense_name, read_policy
 
 ONNX_FILE = "policy.onnx"
 # --policy NAME -> (the trainer's file in the run folder, the export's default name beside it)
-POLICIES = {"final": (POLICY_FILE, ONNX_FILE), "best": ("policy_best.npz", "policy_best.onnx")}
+POLICIES = {"final": (POLICY_FILE, ONNX_FILE), "best": (BEST_POLICY_FILE, "policy_best.onnx")}
 OPSET = 18
 TOLERANCE = 1e-5
 INSTALL_HINT = "pip install -e '.[export]'"

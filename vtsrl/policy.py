@@ -11,7 +11,8 @@ from pathlib import Path
 
 import numpy as np
 
-POLICY_FILE = "policy.npz"
+POLICY_FILE = "policy.npz"  # the final policy of a run
+BEST_POLICY_FILE = "policy_best.npz"  # its best evaluated policy
 META_KEYS = (
     "algo",
     "hidden_sizes",

@@ -4,9 +4,11 @@ never started over), and its config.json, checked before anything trusts it."""
 import json
 from pathlib import Path
 
+from vtsrl.policy import BEST_POLICY_FILE, POLICY_FILE
+
 CONFIG_FILE = "config.json"
 # Files a run writes; a folder with any of them holds a run that a fresh start would overwrite.
-RUN_FILES = (CONFIG_FILE, "metrics.jsonl", "policy.npz", "policy_best.npz", "eval.json", "checkpoints")
+RUN_FILES = (CONFIG_FILE, "metrics.jsonl", POLICY_FILE, BEST_POLICY_FILE, "eval.json", "checkpoints")
 
 
 class RunExists(FileExistsError):

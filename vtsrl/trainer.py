@@ -25,6 +25,7 @@ from vtsrl.config import Config, HParams
 from vtsrl.evaluation import make_evaluator, summarize_evaluation
 from vtsrl.files import atomic_write, read_jsonl, write_text_atomic
 from vtsrl.learner import Learner, make_learner, summarize_chunk
+from vtsrl.policy import BEST_POLICY_FILE, POLICY_FILE
 from vtsrl.run_files import RunExists, refuse_to_overwrite  # noqa: F401 (RunExists: for callers)
 from vtsrl.stopping import stop_on_signals
 
@@ -236,7 +237,7 @@ def train(
                     score = (evaluation["clean_success_rate"], evaluation["clean_min_goal_success"])
                     if lead and (best is None or score > best):
                         best = score
-                        save_policy(run_dir / "policy_best.npz", learner, state.sac.actor_params)
+                        save_policy(run_dir / BEST_POLICY_FILE, learner, state.sac.actor_params)
                         checkpoint.write_json_atomic(
                             run_dir / "eval_best.json",
                             {**evaluation, "env_steps": row["env_steps"], "wall_seconds": row["wall_seconds"]},
@@ -269,7 +270,7 @@ def train(
 
     checkpoint.save(ckpt_dir, int(state.iteration), state, config, learner.devices)
     if lead:
-        save_policy(run_dir / "policy.npz", learner, state.sac.actor_params)
+        save_policy(run_dir / POLICY_FILE, learner, state.sac.actor_params)
     if not interrupted and evaluation is None:
         evaluation = summarize_evaluation(evaluate(state.sac.actor_params), learner.env.goals)
         if lead:

@@ -52,18 +52,25 @@ def load_variables(path) -> dict:
     return jax.tree.map(lambda a: jax.numpy.asarray(np.asarray(a, np.float32)), tree)
 
 
-def model_from_variables(variables, chunk_size=None):
-    """The DynamicsModel for a variables tree: Transformer if it has encoder layers, else the MLP."""
+def model_kind(variables) -> str:
+    """ "transformer" for a variables tree with encoder layers, "mlp" for one with hidden layers."""
     params = variables["params"]
     if "layer_0" in params:
+        return "transformer"
+    if "hidden_0" in params:
+        return "mlp"
+    raise ValueError(f"unknown dynamics parameter tree with top-level keys {sorted(params)}")
+
+
+def model_from_variables(variables, chunk_size=None):
+    """The DynamicsModel for a variables tree: the Transformer or the MLP (model_kind)."""
+    if model_kind(variables) == "transformer":
         from envs.limo.transformer import DEFAULT_CHUNK, TransformerDynamics
 
         return TransformerDynamics(variables, chunk_size=chunk_size or DEFAULT_CHUNK)
-    if "hidden_0" in params:
-        from envs.limo.mlp_dynamics import MLPDynamics
+    from envs.limo.mlp_dynamics import MLPDynamics
 
-        return MLPDynamics(variables)
-    raise ValueError(f"unknown dynamics parameter tree with top-level keys {sorted(params)}")
+    return MLPDynamics(variables)
 
 
 def load_model(path, chunk_size=None):

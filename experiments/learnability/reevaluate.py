@@ -9,6 +9,8 @@ tasks it was selected on shows here), beside the map-aware planner on the same t
 import argparse
 from pathlib import Path
 
+from vtsrl.policy import BEST_POLICY_FILE, POLICY_FILE
+
 
 def reevaluate(run_dir: Path, policy_file: str, eval_seed=None, tasks=None) -> dict:
     from train.onnx_runner import run_config, run_eval_env, run_jax
@@ -30,7 +32,7 @@ def _row(name: str, policy: str, e: dict) -> str:
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("runs", nargs="+", type=Path)
-    parser.add_argument("--policy", default="policy.npz", help="policy file in each run folder")
+    parser.add_argument("--policy", default=POLICY_FILE, help="policy file in each run folder")
     parser.add_argument("--eval-seed", type=int, default=None, help="task seed (default: the run's own)")
     parser.add_argument("--tasks", type=int, default=None, help="number of tasks (default: the run's own)")
     parser.add_argument("--planner", action="store_true", help="add the map-aware planner's row on the same tasks")
@@ -41,7 +43,7 @@ def main(argv=None) -> int:
     )
     print("|---|---|---|---|---|---|---|---|---|---|")
     for run_dir in args.runs:
-        policy = args.policy if (run_dir / args.policy).exists() else "policy_best.npz"
+        policy = args.policy if (run_dir / args.policy).exists() else BEST_POLICY_FILE
         print(_row(f"`{run_dir}`", policy, reevaluate(run_dir, policy, args.eval_seed, args.tasks)), flush=True)
     if args.planner:
         from envs.limo import LimoEnv

@@ -8,8 +8,10 @@ the map with each step's duration as its colour (long actions in the open, short
 import argparse
 from pathlib import Path
 
+from vtsrl.policy import POLICY_FILE
 
-def rollouts(run_dir: Path, policy_file: str = "policy.npz", seed: int = 0):
+
+def rollouts(run_dir: Path, policy_file: str = POLICY_FILE, seed: int = 0):
     """-> (config, list over goals of dicts: xy (T+1, 2), durations (T,), clean, success, line_steps)."""
     from envs.limo import LimoEnv
     from train.export import load_run
@@ -30,7 +32,7 @@ def rollouts(run_dir: Path, policy_file: str = "policy.npz", seed: int = 0):
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("run", type=Path)
-    parser.add_argument("--policy", default="policy.npz")
+    parser.add_argument("--policy", default=POLICY_FILE)
     parser.add_argument("--out", type=Path, required=True)
     args = parser.parse_args(argv)
     from envs.limo.render import render_paths

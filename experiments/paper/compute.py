@@ -33,6 +33,8 @@ from pathlib import Path
 
 import numpy as np
 
+from vtsrl.policy import POLICY_FILE
+
 PAPER_CPU_PERCENT = {"moseac": 11.40, "sac_10hz": 16.80, "sac_60hz": 31.41}
 PAPER_CPU_PLUS_MINUS = {"moseac": 0.12, "sac_10hz": 0.14, "sac_60hz": 1.47}  # unspecified (SD or SE)
 
@@ -119,7 +121,7 @@ def onnx_infer(onnx_path):
     return lambda obs: session.run(["action"], {"obs": obs})
 
 
-def recorded_drive(run_dir, policy_file: str = "policy.npz", num_tasks=None) -> dict:
+def recorded_drive(run_dir, policy_file: str = POLICY_FILE, num_tasks=None) -> dict:
     """The policy's own decisions on the evaluation tasks: per-task steps, time and success, and the
     observations and durations of the solved tasks' decisions in order."""
     from experiments.paper.fidelity import drive_env, load_policy
@@ -143,7 +145,7 @@ def decisions(episodes: list) -> dict:
     }
 
 
-def exported_onnx(run_dir, onnx_path, workdir, policy_file: str = "policy.npz") -> Path:
+def exported_onnx(run_dir, onnx_path, workdir, policy_file: str = POLICY_FILE) -> Path:
     """The given ONNX file, else RUN/policy.onnx, else a fresh verified export into workdir (run folders
     stay untouched)."""
     from train.export import ONNX_FILE, export_run
@@ -152,7 +154,7 @@ def exported_onnx(run_dir, onnx_path, workdir, policy_file: str = "policy.npz") 
         if not Path(onnx_path).exists():
             raise FileNotFoundError(f"--onnx {onnx_path} does not exist")
         return Path(onnx_path)
-    if policy_file == "policy.npz" and (Path(run_dir) / ONNX_FILE).exists():
+    if policy_file == POLICY_FILE and (Path(run_dir) / ONNX_FILE).exists():
         return Path(run_dir) / ONNX_FILE
     out = Path(workdir) / ONNX_FILE
     export_run(run_dir, out, latency_calls=0, log=lambda *_: None, policy_file=policy_file)
@@ -167,7 +169,7 @@ def run_compute(
     onnx_path=None,
     num_tasks=None,
     warmup_calls: int = 200,
-    policy_file: str = "policy.npz",
+    policy_file: str = POLICY_FILE,
 ) -> dict:
     run_dir = Path(run_dir)
     drive = recorded_drive(run_dir, policy_file, num_tasks=num_tasks)
@@ -261,7 +263,7 @@ def main(argv=None) -> int:
     parser.add_argument(
         "--onnx", type=Path, default=None, help="exported policy (default: RUN/policy.onnx, else a temporary export)"
     )
-    parser.add_argument("--policy", default="policy.npz", help="policy file in the run folder")
+    parser.add_argument("--policy", default=POLICY_FILE, help="policy file in the run folder")
     parser.add_argument("--out", type=Path, default=None, help="write the report as JSON here")
     args = parser.parse_args(argv)
     if any(hz <= 0 for hz in args.sac_hz):

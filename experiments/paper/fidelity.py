@@ -44,6 +44,8 @@ from pathlib import Path
 
 import numpy as np
 
+from vtsrl.policy import POLICY_FILE
+
 PAPER = {"ate_m": 0.036, "dtw": 0.531, "control_mae": 0.002, "control_mse": 4.49e-5}
 
 
@@ -148,7 +150,7 @@ def control_errors(sim_actions, real_actions) -> dict:
 # rollouts ---------------------------------------------------------------------------------------
 
 
-def load_policy(run_dir: Path, policy_file: str = "policy.npz"):
+def load_policy(run_dir: Path, policy_file: str = POLICY_FILE):
     """-> (run config, evaluation env, meta, act) where act(obs (N, 49)) is the deterministic action
     in the env's [-1, 1] units, jitted."""
     import jax
@@ -376,7 +378,7 @@ def _summary(episodes: list) -> dict:
     }
 
 
-def run_fidelity(run_dir, num_tasks=None, policy_file: str = "policy.npz", seed: int = 0, robot=None) -> dict:
+def run_fidelity(run_dir, num_tasks=None, policy_file: str = POLICY_FILE, seed: int = 0, robot=None) -> dict:
     from vtsrl.evaluation import task_set
 
     run_dir = Path(run_dir)
@@ -453,7 +455,7 @@ def main(argv=None) -> int:
     )
     parser.add_argument("run", type=Path, help="run folder (config.json, policy.npz)")
     parser.add_argument("--tasks", type=int, default=None, help="evaluation tasks (default: the run's eval_tasks)")
-    parser.add_argument("--policy", default="policy.npz", help="policy file in the run folder")
+    parser.add_argument("--policy", default=POLICY_FILE, help="policy file in the run folder")
     parser.add_argument("--seed", type=int, default=0, help="seed of the robot's tracking noise")
     parser.add_argument(
         "--out",
