@@ -70,6 +70,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from benchmarks.report import markdown_tables
 from benchmarks.roofline import Roofline
 from envs.limo import LimoEnv
 from envs.limo.brax_wrappers import device_put_replicated, device_put_replicated_shim, wrap_for_brax  # noqa: F401
@@ -309,8 +310,6 @@ def bench_brax_peer(quick: bool = False, total_steps=None, easy: bool = False, *
 
 
 def main(argv=None):
-    from benchmarks.report import markdown_tables
-
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help=f"kinematic dynamics, {QUICK_STEPS} env steps")
     parser.add_argument("--steps", type=int, default=None, help="env-step budget (overrides the default)")

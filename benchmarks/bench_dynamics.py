@@ -16,6 +16,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from benchmarks.roofline import Roofline
+from envs.limo import LimoEnv, dynamics_models
+from envs.limo.mlp_dynamics import DynamicsMLP, MLPDynamics
+from envs.limo.transformer import TransformerDynamics, forward_flops
 
 ENV_COUNTS = (256, 1024, 4096)
 
@@ -41,7 +44,6 @@ def env_steps_per_second(
 ):
     """vmap(env.step) over `num_envs`, `steps` steps per jitted call (lax.scan), random actions.
     -> best steps/s; with `roofline`, (median steps/s, [(steps/s, roofline GFLOP/s) per call])."""
-    from envs.limo import LimoEnv
 
     env = LimoEnv(dynamics=dynamics)
     state = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.key(0), num_envs))
@@ -66,8 +68,6 @@ def env_steps_per_second(
 
 
 def _variables(kind: str):
-    from envs.limo import dynamics_models
-
     path = dynamics_models.BUNDLED_TRANSFORMER if kind == "transformer" else dynamics_models.BUNDLED_MLP
     if path.exists():
         return dynamics_models.load_variables(path)
@@ -76,7 +76,6 @@ def _variables(kind: str):
         from envs.limo.transformer import init_variables
 
         return init_variables(jax.random.key(0))
-    from envs.limo.mlp_dynamics import DynamicsMLP
 
     return DynamicsMLP().init(jax.random.key(0), jnp.zeros((1, 10, 7)), jnp.ones((1, 10), bool))
 
@@ -90,8 +89,6 @@ def bench_dynamics(env_counts=ENV_COUNTS, chunk_sizes=(None, 128, 256), min_seco
           with the highest median share of the roofline (each call paired with a sample),
       "mlp": {num_envs: steps/s}, "kinematic": {num_envs: steps/s},
     }; chunk None is the whole batch as one call."""
-    from envs.limo.mlp_dynamics import MLPDynamics
-    from envs.limo.transformer import TransformerDynamics, forward_flops
 
     sampler = Roofline()
     flops = forward_flops()

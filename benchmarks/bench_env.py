@@ -22,8 +22,12 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.sharding import Mesh, NamedSharding
+from jax.sharding import PartitionSpec as P
 
 from benchmarks.roofline import Roofline
+from envs.limo import LimoEnv, geometry, map_data
+from envs.limo.env import NUM_RAYS
 
 ENV_COUNTS = (1, 256, 4096, 16384)
 QUICK_ENV_COUNTS = (256, 4096)
@@ -38,8 +42,6 @@ def _steps_per_call(num_envs: int, guess_rate: float = 1e6) -> int:
 
 def _rollout(env, num_envs: int, devices: int):
     """(jitted fn(state, actions) -> state, state, actions) for `steps` steps of vmap(env.step)."""
-    from jax.sharding import Mesh, NamedSharding
-    from jax.sharding import PartitionSpec as P
 
     steps = _steps_per_call(num_envs)
     state = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.key(0), num_envs))
@@ -77,7 +79,6 @@ def _paired(timed, roofline: Roofline, repeats: int):
 def env_rows(env_counts, repeats: int, device_counts=(1, 2), roofline: Roofline = None) -> dict:
     """Steps/s for every (num_envs, devices), the device counts interleaved call by call (and each
     call paired with a roofline sample), so they are compared under the same load."""
-    from envs.limo import LimoEnv
 
     env = LimoEnv(dynamics="kinematic")
     roofline = roofline or Roofline()
@@ -116,8 +117,6 @@ def env_rows(env_counts, repeats: int, device_counts=(1, 2), roofline: Roofline 
 
 def pair_row(repeats: int, roofline: Roofline) -> dict:
     """One lidar pass (20 rays x 28 segments) over PAIR_ENVS envs: ns per ray-segment pair."""
-    from envs.limo import geometry, map_data
-    from envs.limo.env import NUM_RAYS
 
     segments = geometry.SegmentSet.from_segments(map_data.ALL_SEGMENTS)
     pairs_per_env = NUM_RAYS * len(map_data.ALL_SEGMENTS)

@@ -27,6 +27,7 @@ benchmarks/results/scaling.* are replaced only with --out benchmarks/results.
 
 import argparse
 import dataclasses
+import gc
 import json
 import math
 import os
@@ -38,7 +39,17 @@ import time
 from functools import partial
 from pathlib import Path
 
+import jax
+import jax.numpy as jnp
 import numpy as np
+
+from benchmarks.roofline import Roofline
+from envs.limo import LimoEnv
+from vtsrl.algorithms import env_config
+from vtsrl.config import Config, HParams
+from vtsrl.learner import make_learner
+from vtsrl.replay import buffer_capacity as rounded_capacity
+from vtsrl.sweep import Sweep, carry_bytes, programs, run_configs, stack, static_config
 
 GIB = 2**30
 CAP_BYTES = 12 * GIB  # per measurement process, on this shared machine
@@ -76,8 +87,6 @@ def _vm_hwm() -> int:
 
 
 def _median_seconds(fn, repeats: int) -> float:
-    import jax
-
     times = []
     for _ in range(repeats):
         t = time.perf_counter()
@@ -88,11 +97,6 @@ def _median_seconds(fn, repeats: int) -> float:
 
 def child_env(num_envs: int, repeats: int, dynamics: str = "default") -> dict:
     """The env step alone at num_envs, as the learner builds the env."""
-    import jax
-
-    from envs.limo import LimoEnv
-    from vtsrl.algorithms import env_config
-    from vtsrl.config import Config
 
     config = _config(num_envs=num_envs, buffer_capacity=max(num_envs, Config().buffer_capacity), dynamics=dynamics)
     env = LimoEnv(env_config(config))
@@ -129,12 +133,6 @@ def child_learner(
     num_envs: int, buffer_capacity: int, iterations: int, repeats: int, dynamics: str = "default"
 ) -> dict:
     """One learner chunk of `iterations` iterations (after the warmup), default config otherwise."""
-    import jax
-
-    from vtsrl.config import HParams
-    from vtsrl.learner import make_learner
-    from vtsrl.replay import buffer_capacity as rounded_capacity
-    from vtsrl.sweep import carry_bytes
 
     config = _config(num_envs=num_envs, buffer_capacity=buffer_capacity, dynamics=dynamics)
     learner = make_learner(config)
@@ -171,11 +169,6 @@ def child_learner(
 
 def child_sweep(k: int, chunk_iterations: int, repeats: int, dynamics: str = "default") -> dict:
     """K psi values as one vmapped program (vtsrl.sweep.programs), one chunk timed after compile."""
-    import jax
-    import jax.numpy as jnp
-
-    from vtsrl.config import HParams
-    from vtsrl.sweep import Sweep, carry_bytes, programs, run_configs, stack, static_config
 
     config = _config(chunk_iterations=chunk_iterations, total_steps=16, dynamics=dynamics)
     progs = programs(static_config(config))
@@ -213,14 +206,11 @@ CHILDREN = {"env": child_env, "learner": child_learner, "sweep": child_sweep}
 def _config(dynamics: str, **fields):
     """The measured config: Config() at these fields. The quick check (kinematic dynamics) leaves
     out the demonstrations, whose planner drives take longer to compile than the rest of it."""
-    from vtsrl.config import Config
 
     return Config(dynamics=dynamics, **fields, **({"demo_fraction": 0.0} if dynamics == "kinematic" else {}))
 
 
 def _child_main(kind: str, kwargs: str) -> None:
-    import gc
-
     result = CHILDREN[kind](**json.loads(kwargs))
     result["vm_hwm_bytes"] = _vm_hwm()  # before the roofline's arrays, whose 50 MB come after the measured peak
     gc.collect()
@@ -286,8 +276,6 @@ def measure(kind: str, cap_bytes: int = CAP_BYTES, timeout_s: float = 1200.0, **
 
 
 def _roofline_gflops(repeats: int = 5) -> float:
-    from benchmarks.roofline import Roofline
-
     return Roofline().gflops(repeats)
 
 
@@ -343,7 +331,6 @@ def _ok(rows):
 def bench_scaling(quick: bool = False, out: Path | None = None, cap_bytes: int = CAP_BYTES) -> dict:
     """Runs the plan; returns {"rows": report rows, "fits": ..., "check": ..., ...}; writes scaling.md/json into
     `out` if given."""
-    from vtsrl.config import Config
 
     plan = QUICK if quick else FULL
     started = time.perf_counter()

@@ -20,6 +20,7 @@ Writes faults.json and faults.md into --out (default: a new runs/faults-<time>/)
 """
 
 import argparse
+import hashlib
 import json
 import os
 import signal
@@ -28,10 +29,14 @@ import sys
 import time
 from pathlib import Path
 
+import jax
 import numpy as np
 
 from benchmarks.report import fresh_folder
+from vtsrl import checkpoint
+from vtsrl.config import HParams, config_from_dict
 from vtsrl.files import read_jsonl, write_json_atomic
+from vtsrl.learner import make_learner
 from vtsrl.policy import POLICY_FILE
 from vtsrl.sweep import _GROUP_STRIDE as SWEEP_GROUP_STRIDE
 
@@ -169,13 +174,6 @@ def same_arrays(a: Path, b: Path) -> bool:
 
 def carry_digest(run_dir: Path) -> str:
     """sha256 of the final checkpoint's carry, restored into the learner's own structure."""
-    import hashlib
-
-    import jax
-
-    from vtsrl import checkpoint
-    from vtsrl.config import HParams, config_from_dict
-    from vtsrl.learner import make_learner
 
     config = config_from_dict(json.loads((run_dir / "config.json").read_text())["config"])
     learner = make_learner(config)

@@ -9,6 +9,8 @@ import subprocess
 import time
 from pathlib import Path
 
+import jax
+
 RESULTS = Path(__file__).resolve().parent / "results"  # the committed report
 
 
@@ -97,8 +99,6 @@ def markdown_tables(rows: dict) -> str:
 
 
 def context() -> dict:
-    import jax
-
     def git(*args):
         try:
             return subprocess.run(

@@ -6,6 +6,9 @@ demos      save the planner's demonstrations (or --evaluate the planner beside t
 dynamics   generate robot data, fit / fine-tune / import the Transformer dynamics model
 sweep      many (psi, seed) runs as one compiled, vmapped program
 export     the trained policy to ONNX, verified against JAX
+
+Each command imports what it runs when it runs (the function-local imports below), so `--help` and a
+mistyped flag do not wait for the learner, the env and the dynamics pipeline to load.
 """
 
 import argparse

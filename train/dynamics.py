@@ -30,6 +30,8 @@ import numpy as np
 
 from envs.dynamics_pipeline import bags, distill, dynamics_data, dynamics_fit, robot_sim
 from envs.dynamics_pipeline.model_files import save_variables
+from envs.dynamics_pipeline.torch_import import convert_state_dict
+from envs.limo import mlp_dynamics
 from envs.limo.dynamics_models import BUNDLED_MLP, BUNDLED_TRANSFORMER, load_variables, model_kind
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -66,7 +68,6 @@ def _data(path_or_data, pose_topic: str = bags.DEFAULT_POSE_TOPIC, cmd_topic: st
 def apply_for(variables):
     if model_kind(variables) == "transformer":
         return dynamics_fit.TRANSFORMER_APPLY
-    from envs.limo import mlp_dynamics
 
     return mlp_dynamics.MLP_APPLY
 
@@ -116,8 +117,6 @@ def distill_mlp(teacher, data, out, max_epochs: int = 200, seed: int = 0):
 
 def import_torch(state_dict_path, out):
     import torch
-
-    from envs.dynamics_pipeline.torch_import import convert_state_dict
 
     state = torch.load(state_dict_path, map_location="cpu", weights_only=True)
     variables = convert_state_dict(state)

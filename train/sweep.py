@@ -11,7 +11,9 @@ import sys
 from pathlib import Path
 
 from train.cli import add_config_flags, config_from_args
+from vtsrl.checkpoint import CheckpointDamaged, CheckpointMismatch
 from vtsrl.config import SWEEPABLE
+from vtsrl.sweep import Sweep, check_field, parse_value, run_configs, run_sweep
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -37,9 +39,6 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
-    from vtsrl.checkpoint import CheckpointDamaged, CheckpointMismatch
-    from vtsrl.sweep import Sweep, check_field, parse_value, run_configs, run_sweep
-
     args = _parser().parse_args(argv)
 
     def fail(message):

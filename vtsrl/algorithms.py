@@ -7,6 +7,7 @@ import dataclasses
 import jax.numpy as jnp
 
 from envs.limo import LimoConfig
+from envs.limo.env import DEFAULT_DYNAMICS
 from vtsrl.config import Config, HParams
 from vtsrl.scheduler import SchedulerState
 
@@ -53,7 +54,6 @@ def learner_reward(
 
 def env_config(config: Config, **overrides) -> LimoConfig:
     """The LimoConfig an algorithm trains on: fixed-rate SAC gets 2 action dims at 1/hz seconds."""
-    from envs.limo.env import DEFAULT_DYNAMICS
 
     # every setting the two share is copied by name; the two that Config names for the user differ
     shared = {f.name for f in dataclasses.fields(LimoConfig)} & {f.name for f in dataclasses.fields(Config)}

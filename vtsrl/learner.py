@@ -25,6 +25,7 @@ from jax.sharding import PartitionSpec as P
 
 from envs.limo import LimoEnv
 from envs.limo.env import POSITION_SCALE
+from vtsrl import demonstrations
 from vtsrl.algorithms import env_config, learner_reward
 from vtsrl.config import Config, HParams
 from vtsrl.networks import sample_action
@@ -132,7 +133,6 @@ def state_specs() -> TrainState:
 def demonstration_rows(config: Config, env: LimoEnv) -> Transition:
     """The demonstration rows a learner of `config` mixes in: from config.demonstrations (checked to
     fit the env) or generated from the planner, seeded by config.seed; one zero row when unused."""
-    from vtsrl import demonstrations
 
     if config.demo_fraction > 0 and config.demonstrations:
         return demonstrations.load(config.demonstrations, env)

@@ -19,6 +19,8 @@ import math
 from pathlib import Path
 
 import numpy as np
+from rosbags.highlevel import AnyReader
+from rosbags.typesys import Stores, get_typestore
 
 from envs.dynamics_pipeline.dynamics_data import DataError, DynamicsData
 from envs.limo.kinematics import WHEELBASE_M
@@ -32,8 +34,6 @@ MAX_COMMAND_GAP_S = 1.0
 
 
 def _typestore():
-    from rosbags.typesys import Stores, get_typestore
-
     return get_typestore(Stores.ROS2_HUMBLE)
 
 
@@ -49,8 +49,6 @@ def _yaw(q) -> float:
 
 
 def _messages(path: Path, pose_topic: str, cmd_topic: str):
-    from rosbags.highlevel import AnyReader
-
     try:
         reader = AnyReader([path], default_typestore=_typestore())
         reader.open()

@@ -21,9 +21,12 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 from flax import struct
+from tqdm.auto import tqdm
 
 from envs.dynamics_pipeline.dynamics_data import Windows
+from envs.dynamics_pipeline.model_files import save_variables
 from envs.limo.kinematics import GRAVITY, MASS_KG, WHEELBASE_M, Pose, ackermann_step
+from envs.limo.transformer import DynamicsTransformer, init_variables
 
 ApplyFn = Callable  # (variables, window (B,10,7), valid (B,10), train, key) -> (mu_k (B,), P (B,))
 
@@ -194,9 +197,6 @@ def fit(
 
     val_loss_fn(variables, val) -> float defaults to the position MSE (m^2, per coordinate).
     """
-    from tqdm.auto import tqdm
-
-    from envs.dynamics_pipeline.model_files import save_variables
 
     params = variables["params"]
     fixed = {k: v for k, v in variables.items() if k != "params"}
@@ -283,8 +283,6 @@ def fine_tune(
 
 
 def transformer_apply(last_query_only: bool = True) -> ApplyFn:
-    from envs.limo.transformer import DynamicsTransformer
-
     model = DynamicsTransformer(last_query_only=last_query_only)
 
     def apply(variables, window, valid, train=False, key=None):
@@ -301,7 +299,6 @@ TRANSFORMER_APPLY = transformer_apply()
 def init_transformer(key, stats: dict) -> dict:
     """Fresh variables with the data's statistics; the output layer starts near zero, i.e. near the
     nominal model, so the first epochs refine it instead of undoing a random offset."""
-    from envs.limo.transformer import init_variables
 
     variables = init_variables(key)
     params = dict(variables["params"])

@@ -3,13 +3,13 @@ a .msgpack file (the bundled models), or an orbax checkpoint directory for any o
 
 from pathlib import Path
 
+import jax
+import numpy as np
+
 from vtsrl.files import write_bytes_atomic
 
 
 def save_variables(path, variables, float16: bool = False) -> None:
-    import jax
-    import numpy as np
-
     path = Path(path)
     host = jax.tree.map(lambda a: np.asarray(a, np.float16 if float16 else np.float32), variables)
     if path.suffix == ".msgpack":

@@ -26,6 +26,8 @@ import io
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.sharding import Mesh, NamedSharding
+from jax.sharding import PartitionSpec as P
 
 with contextlib.redirect_stdout(io.StringIO()):  # mujoco's optional-warp import prints to stdout
     from brax.envs.base import Wrapper
@@ -75,8 +77,6 @@ def wrap_for_brax(env, episode_length=None, action_repeat=1, randomization_fn=No
 def device_put_replicated(x, devices):
     """What `jax.device_put_replicated(x, devices)` gave, from `jax.device_put`: each leaf of x
     stacked along a new leading axis of len(devices), slice i on devices[i]."""
-    from jax.sharding import Mesh, NamedSharding
-    from jax.sharding import PartitionSpec as P
 
     devices = list(devices)
     if not devices:

@@ -13,7 +13,11 @@ Two containers:
 
 from pathlib import Path
 
+import jax
+import numpy as np
+
 from envs.limo.dynamics import register_dynamics, register_path_loader
+from envs.limo.mlp_dynamics import MLPDynamics
 
 ASSETS = Path(__file__).resolve().parent / "assets"
 BUNDLED_TRANSFORMER = ASSETS / "transformer.msgpack"
@@ -25,9 +29,6 @@ class DynamicsFileError(ValueError):
 
 
 def load_variables(path) -> dict:
-    import jax
-    import numpy as np
-
     path = Path(path)
     if not path.exists():
         raise FileNotFoundError(f"dynamics checkpoint {str(path)!r} does not exist")
@@ -68,7 +69,6 @@ def model_from_variables(variables, chunk_size=None):
         from envs.limo.transformer import DEFAULT_CHUNK, TransformerDynamics
 
         return TransformerDynamics(variables, chunk_size=chunk_size or DEFAULT_CHUNK)
-    from envs.limo.mlp_dynamics import MLPDynamics
 
     return MLPDynamics(variables)
 

@@ -14,6 +14,10 @@ report also reads any folder linked there, such as the default's own seeds).
 import argparse
 from pathlib import Path
 
+from vtsrl.config import Config
+from vtsrl.sweep import read_rows
+from vtsrl.trainer import train
+
 HERE = Path(__file__).parent
 RUNS = Path("runs/levers")
 HORIZON = 82_512  # the first evaluation at or after 80,000 env steps (2,512 warm-up steps, then 16,000 per evaluation)
@@ -32,9 +36,6 @@ LEVERS = {
 
 
 def run_lever(name: str, seed: int, horizon: int = HORIZON) -> Path:
-    from vtsrl.config import Config
-    from vtsrl.trainer import train
-
     run_dir = RUNS / f"{name}-s{seed}"
     if (run_dir / "eval.json").exists():
         raise FileExistsError(f"{run_dir} holds a finished run; remove it to run this lever again")
@@ -44,8 +45,6 @@ def run_lever(name: str, seed: int, horizon: int = HORIZON) -> Path:
 
 
 def evaluations(run_dir: Path, horizon: int) -> list:
-    from vtsrl.sweep import read_rows
-
     return [r for r in read_rows(run_dir / "metrics.jsonl") if "eval_clean_success" in r and r["env_steps"] <= horizon]
 
 

@@ -9,13 +9,12 @@ tasks it was selected on shows here), beside the map-aware planner on the same t
 import argparse
 from pathlib import Path
 
+from train.onnx_runner import run_config, run_eval_env, run_jax
+from vtsrl.evaluation import summarize_evaluation
 from vtsrl.policy import BEST_POLICY_FILE, POLICY_FILE
 
 
 def reevaluate(run_dir: Path, policy_file: str, eval_seed=None, tasks=None) -> dict:
-    from train.onnx_runner import run_config, run_eval_env, run_jax
-    from vtsrl.evaluation import summarize_evaluation
-
     return summarize_evaluation(
         run_jax(run_dir, tasks, eval_seed, policy_file=policy_file), run_eval_env(run_config(run_dir)).goals
     )

@@ -11,7 +11,9 @@ their metrics.jsonl. Runs are sequential unless --parallel, and the table says w
 import argparse
 from pathlib import Path
 
-from vtsrl.config import PRESETS
+from vtsrl.config import PRESETS, Config
+from vtsrl.sweep import read_rows
+from vtsrl.trainer import train
 
 HERE = Path(__file__).parent
 RUNS = Path("runs/learnability")
@@ -75,9 +77,6 @@ CANDIDATES = {
 def run_candidate(
     name: str, seed: int, minutes: float, algo: str, overrides: dict, target_success=None, tag: str = ""
 ) -> Path:
-    from vtsrl.config import Config
-    from vtsrl.trainer import train
-
     config = Config(algo=algo, seed=seed, **{**BASE, **CANDIDATES[name], **overrides})
     run_dir = RUNS / f"{algo}-{name}{tag}-s{seed}"
     train(
@@ -92,8 +91,6 @@ def run_candidate(
 
 
 def load_curves(run_dir: Path):
-    from vtsrl.sweep import read_rows
-
     return [r for r in read_rows(run_dir / "metrics.jsonl") if "eval_clean_success" in r]
 
 

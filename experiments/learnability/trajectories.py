@@ -8,18 +8,18 @@ the map with each step's duration as its colour (long actions in the open, short
 import argparse
 from pathlib import Path
 
-from vtsrl.policy import POLICY_FILE
+from envs.limo import LimoEnv
+from envs.limo.render import render_paths
+from train.export import load_run
+from train.onnx_runner import run_config
+from vtsrl.algorithms import env_config
+from vtsrl.evaluation import goal_paths
+from vtsrl.networks import Actor, deterministic_action
+from vtsrl.policy import POLICY_FILE, unflatten
 
 
 def rollouts(run_dir: Path, policy_file: str = POLICY_FILE, seed: int = 0):
     """-> (config, list over goals of dicts: xy (T+1, 2), durations (T,), clean, success, line_steps)."""
-    from envs.limo import LimoEnv
-    from train.export import load_run
-    from train.onnx_runner import run_config
-    from vtsrl.algorithms import env_config
-    from vtsrl.evaluation import goal_paths
-    from vtsrl.networks import Actor, deterministic_action
-    from vtsrl.policy import unflatten
 
     config = run_config(run_dir)
     flat, meta = load_run(run_dir, policy_file)
@@ -35,7 +35,6 @@ def main(argv=None) -> int:
     parser.add_argument("--policy", default=POLICY_FILE)
     parser.add_argument("--out", type=Path, required=True)
     args = parser.parse_args(argv)
-    from envs.limo.render import render_paths
 
     config, paths = rollouts(args.run, args.policy)
     clean = sum(p["clean"] for p in paths)

@@ -33,6 +33,9 @@ from pathlib import Path
 
 import numpy as np
 
+from experiments.paper.fidelity import drive_env, load_policy, show_and_save
+from train.export import ONNX_FILE, export_run
+from vtsrl.evaluation import task_set
 from vtsrl.policy import POLICY_FILE
 
 PAPER_CPU_PERCENT = {"moseac": 11.40, "sac_10hz": 16.80, "sac_60hz": 31.41}
@@ -124,8 +127,6 @@ def onnx_infer(onnx_path):
 def recorded_drive(run_dir, policy_file: str = POLICY_FILE, num_tasks=None) -> dict:
     """The policy's own decisions on the evaluation tasks: per-task steps, time and success, and the
     observations and durations of the solved tasks' decisions in order."""
-    from experiments.paper.fidelity import drive_env, load_policy
-    from vtsrl.evaluation import task_set
 
     config, env, meta, act = load_policy(Path(run_dir), policy_file)
     keys, goals = task_set(config.eval_seed, num_tasks or config.eval_tasks, env.num_goals)
@@ -148,7 +149,6 @@ def decisions(episodes: list) -> dict:
 def exported_onnx(run_dir, onnx_path, workdir, policy_file: str = POLICY_FILE) -> Path:
     """The given ONNX file, else RUN/policy.onnx, else a fresh verified export into workdir (run folders
     stay untouched)."""
-    from train.export import ONNX_FILE, export_run
 
     if onnx_path is not None:
         if not Path(onnx_path).exists():
@@ -246,8 +246,6 @@ def markdown(report: dict) -> str:
 
 
 def main(argv=None) -> int:
-    from experiments.paper.fidelity import show_and_save
-
     parser = argparse.ArgumentParser(
         prog="python -m experiments.paper.compute",
         description=__doc__,

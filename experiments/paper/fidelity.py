@@ -42,9 +42,18 @@ import functools
 import math
 from pathlib import Path
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 
-from vtsrl.policy import POLICY_FILE
+from envs.dynamics_pipeline.robot_sim import DEFAULT_ROBOT, robot_step
+from envs.limo.kinematics import Pose
+from train.export import load_run
+from train.onnx_runner import run_config, run_eval_env
+from vtsrl.checkpoint import write_json_atomic
+from vtsrl.evaluation import advance_tasks, start_tasks, task_set
+from vtsrl.networks import Actor, deterministic_action
+from vtsrl.policy import POLICY_FILE, decode_action, unflatten
 
 PAPER = {"ate_m": 0.036, "dtw": 0.531, "control_mae": 0.002, "control_mse": 4.49e-5}
 
@@ -153,12 +162,6 @@ def control_errors(sim_actions, real_actions) -> dict:
 def load_policy(run_dir: Path, policy_file: str = POLICY_FILE):
     """-> (run config, evaluation env, meta, act) where act(obs (N, 49)) is the deterministic action
     in the env's [-1, 1] units, jitted."""
-    import jax
-
-    from train.export import load_run
-    from train.onnx_runner import run_config, run_eval_env
-    from vtsrl.networks import Actor, deterministic_action
-    from vtsrl.policy import unflatten
 
     config = run_config(run_dir)
     flat, meta = load_run(run_dir, policy_file)
@@ -169,7 +172,6 @@ def load_policy(run_dir: Path, policy_file: str = POLICY_FILE):
 
 def robot_units(action, meta: dict) -> np.ndarray:
     """(N, c) env action in [-1, 1] -> the policy's outputs in robot units, clipped as the env clips."""
-    from vtsrl.policy import decode_action
 
     return np.asarray(decode_action(np.clip(np.nan_to_num(np.asarray(action, np.float32)), -1.0, 1.0), meta))
 
@@ -205,9 +207,6 @@ def _episodes(x, y, time, outputs, obs, steps, success, goals) -> list:
 @functools.lru_cache(maxsize=8)
 def _env_loop(env):
     """The evaluator's start and loop body, jitted once per env (drives of one env share them)."""
-    import jax
-
-    from vtsrl.evaluation import advance_tasks, start_tasks
 
     return jax.jit(functools.partial(start_tasks, env)), jax.jit(functools.partial(advance_tasks, env))
 
@@ -246,10 +245,6 @@ def drive_env(env, meta, act, keys, goals) -> list:
 def _robot_world(env):
     """Jitted pieces of the env that the robot loop reuses: the observation of a pose, and the end-of-
     step events by the env's own rules (LimoEnv.observe, move_events, task_reward)."""
-    import jax
-    import jax.numpy as jnp
-
-    from envs.limo.kinematics import Pose
 
     def observe(limo, x, y, v, theta, last_duration, last_command):
         f32 = lambda a: jnp.asarray(a, jnp.float32)
@@ -273,9 +268,6 @@ def _robot_world(env):
 
 def drive_robot(env, meta, act, keys, goals, robot=None, seed: int = 0) -> list:
     """The policy closed loop on the ground-truth robot simulator, from the env's start poses."""
-    import jax
-
-    from envs.dynamics_pipeline.robot_sim import DEFAULT_ROBOT, robot_step
 
     robot = DEFAULT_ROBOT if robot is None else robot
     rng = np.random.default_rng(seed)
@@ -379,8 +371,6 @@ def _summary(episodes: list) -> dict:
 
 
 def run_fidelity(run_dir, num_tasks=None, policy_file: str = POLICY_FILE, seed: int = 0, robot=None) -> dict:
-    from vtsrl.evaluation import task_set
-
     run_dir = Path(run_dir)
     config, env, meta, act = load_policy(run_dir, policy_file)
     num_tasks = num_tasks or config.eval_tasks
@@ -435,7 +425,6 @@ def markdown(report: dict) -> str:
 
 def show_and_save(text: str, report: dict, out) -> None:
     """How the paper CLIs end: the table on stdout, the report as JSON at `out` if given (atomically)."""
-    from vtsrl.checkpoint import write_json_atomic
 
     print(text)
     if out:

@@ -9,9 +9,16 @@ from pathlib import Path
 
 import numpy as np
 
+from envs.limo import LimoEnv
+from envs.limo.render import render_paths
+from experiments.learnability.trajectories import rollouts
 from experiments.paper import stats
 from experiments.paper.arms import COMPARISON, LABELS, TRAINING, clean_as_success
+from vtsrl.algorithms import env_config
 from vtsrl.checkpoint import write_json_atomic
+from vtsrl.config import config_from_dict
+from vtsrl.evaluation import summarize_evaluation
+from vtsrl.planner import planner_tasks
 from vtsrl.sweep import read_rows
 
 # docs/reference.md, "Published results": mean ± SD over 100 tasks, Wilcoxon MOSEAC - SEAC
@@ -39,11 +46,6 @@ PLANNER_ARMS = (
 def planner_arms(configs: dict) -> tuple:
     """-> ({arm: [(0, evaluation with per_task, None, None)]}, {arm: label}, {arm: env}) of the planner
     on the env of each sweep in `configs` ({sweep name: Config dict}) that PLANNER_ARMS names."""
-    from envs.limo import LimoEnv
-    from vtsrl.algorithms import env_config
-    from vtsrl.config import config_from_dict
-    from vtsrl.evaluation import summarize_evaluation
-    from vtsrl.planner import planner_tasks
 
     arms, labels, envs = {}, {}, {}
     for arm, sweep, label in PLANNER_ARMS:
@@ -342,9 +344,6 @@ def plot_curves(path: Path, arm_metrics: dict, labels: dict, panels) -> None:
 
 
 def write_report(out: Path, arms: dict, budget: str, command: str, configs: dict, timing: dict) -> dict:
-    from envs.limo.render import render_paths
-    from experiments.learnability.trajectories import rollouts
-
     out.mkdir(parents=True, exist_ok=True)
     planners, planner_labels, planner_envs = planner_arms(configs)
     labels = {**LABELS, **planner_labels}

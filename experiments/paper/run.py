@@ -11,8 +11,10 @@ alpha_max binds.
 Every algorithm trains as one vmapped sweep over its seeds (one compiled program); MOSEAC and
 MOSEAC without alpha_max are one sweep over alpha_max = (3, none), since alpha_max is a traced
 hyperparameter, and the psi study is one sweep over psi with the cap and one without. The sweeps
-land in runs/paper/<budget>/<name>/ and resume where they stopped; tables, figures and the exact
-commands and configs go to experiments/paper/results/<budget>/.
+land in experiments/paper/sweeps/<budget>/<name>/ and resume where they stopped; a finished sweep's
+evaluations, policies, metrics and timing are committed there (its checkpoints are not), so the
+report can be drawn again from a clone. Tables, figures and the exact commands and configs go to
+experiments/paper/results/<budget>/.
 """
 
 import argparse
@@ -23,13 +25,15 @@ from pathlib import Path
 
 from experiments.paper.arms import BUDGETS, LABELS, SEEDS, TRAINING, clean_as_success  # noqa: F401 (LABELS, SEEDS: for callers)
 from experiments.paper.report import write_report
+from vtsrl.checkpoint import write_json_atomic
+from vtsrl.config import Config
+from vtsrl.sweep import Sweep, run_sweep
 
 HERE = Path(__file__).parent
 
 
 def base_config(algo: str, overrides: dict, total_steps: int, extra=None):
     """The default Config of `make train` for this algo; `extra` overrides fields for every arm."""
-    from vtsrl.config import Config
 
     return Config(**{"algo": algo, "total_steps": total_steps, **overrides, **(extra or {})})
 
@@ -52,8 +56,6 @@ def read_timing(runs_root: Path) -> dict:
 def train_all(budget: str, runs_root: Path, only=None, max_minutes=None, extra=None, progress=True) -> dict:
     """Run (or resume, or skip when finished) every training sweep; -> {name: seconds this call}.
     Each sweep's seconds are added to its timing.json as soon as it stops, interrupted or not."""
-    from vtsrl.checkpoint import write_json_atomic
-    from vtsrl.sweep import Sweep, run_sweep
 
     seconds = {}
     started = time.perf_counter()
@@ -109,7 +111,12 @@ def main(argv=None) -> int:
     parser.add_argument(
         "--minutes", type=float, default=None, help="stop training after this much wall-clock (resumable)"
     )
-    parser.add_argument("--runs", type=Path, default=Path("runs/paper"), help="root of the sweep folders")
+    parser.add_argument(
+        "--runs",
+        type=Path,
+        default=Path("experiments/paper/sweeps"),
+        help="root of the sweep folders (default: experiments/paper/sweeps)",
+    )
     args = parser.parse_args(argv)
     budget = "quick" if args.quick else "full"
     runs_root, out = args.runs / budget, HERE / "results" / budget
