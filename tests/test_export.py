@@ -16,8 +16,11 @@ import onnx
 import pytest
 
 from envs.limo import LimoEnv
-from train import export, onnx_runner
+from train import export as export_cli
+from train import onnx_runner as onnx_runner_cli
 from vtsrl import __version__
+from vtsrl import onnx_evaluation as onnx_runner
+from vtsrl import onnx_export as export
 from vtsrl.config import Config
 from vtsrl.networks import Actor
 from vtsrl.policy import decode_action, encode_action
@@ -81,7 +84,7 @@ def test_round_trip_of_a_trained_run(run, exported):
     (action,) = session.run(["action"], {"obs": obs})
     assert np.all((action[:, 0] >= 0.02 - 1e-7) & (action[:, 0] <= 0.5 + 1e-7))  # seconds, not [-1, 1]
     assert np.ptp(action[:, 0]) > 1e-4  # the duration really depends on the observation
-    assert export.main(["--run", str(run), "--verify-only", "--latency-calls", "0"]) == 0
+    assert export_cli.main(["--run", str(run), "--verify-only", "--latency-calls", "0"]) == 0
 
 
 def test_a_transposed_square_layer_fails_verification(run, tmp_path, monkeypatch):
@@ -120,7 +123,7 @@ def test_fixed_rate_sac_converts_without_jax_and_has_two_outputs(tmp_path):
     # the conversion in a fresh interpreter: it must not need (or import) JAX
     script = textwrap.dedent(f"""
         import sys
-        from train import export
+        from vtsrl import onnx_export as export
         flat, meta = export.load_run({str(tmp_path)!r})
         module = export.build_module(meta)
         export.load_weights(module, flat)
@@ -187,7 +190,7 @@ def test_bad_run_folders_are_refused_with_a_clear_message(kind, message, run, tm
     _damage(kind, folder)
     with pytest.raises(export.ExportError, match=message):
         export.export_run(folder, latency_calls=0)
-    assert export.main(["--run", str(folder)]) == 2
+    assert export_cli.main(["--run", str(folder)]) == 2
     assert "error:" in capsys.readouterr().err
     if folder.exists():
         assert _leftovers(folder) == []
@@ -256,7 +259,7 @@ def test_a_damaged_onnx_policy_is_refused_naming_the_file(run, exported, tmp_pat
     onnx = folder / export.ONNX_FILE
     data = onnx.read_bytes()
     onnx.write_bytes(data[: len(data) // 3] if damage == "truncated" else bytes(len(data)))
-    assert onnx_runner.main(["--run", str(folder), "--no-compare"]) == 2
+    assert onnx_runner_cli.main(["--run", str(folder), "--no-compare"]) == 2
     err = capsys.readouterr().err
     assert "policy.onnx" in err and "not a readable ONNX policy" in err
 
@@ -264,7 +267,7 @@ def test_a_damaged_onnx_policy_is_refused_naming_the_file(run, exported, tmp_pat
 def test_a_damaged_config_json_is_refused_by_the_onnx_runner(run, exported, tmp_path, capsys):
     folder = shutil.copytree(run, tmp_path / "run")
     (folder / "config.json").write_text('{"config": {"algo": ')
-    assert onnx_runner.main(["--run", str(folder), "--no-compare"]) == 2
+    assert onnx_runner_cli.main(["--run", str(folder), "--no-compare"]) == 2
     assert "config.json is damaged" in capsys.readouterr().err
 
 
@@ -343,6 +346,6 @@ def test_an_export_on_a_full_disk_keeps_the_earlier_onnx_and_says_so(run, export
         return real(path, half_then_full, suffix)
 
     monkeypatch.setattr(export, "atomic_write", full)
-    assert export.main(["--run", str(folder), "--latency-calls", "0"]) == 1
+    assert export_cli.main(["--run", str(folder), "--latency-calls", "0"]) == 1
     assert "No space left" in capsys.readouterr().err
     assert (folder / export.ONNX_FILE).read_bytes() == before and _leftovers(folder) == [export.ONNX_FILE]

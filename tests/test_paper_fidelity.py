@@ -211,8 +211,8 @@ def tiny_run(tmp_path_factory):
 
 def test_a_nominal_robot_reproduces_the_kinematic_env_and_the_default_robot_does_not(tiny_run):
     from envs.dynamics_pipeline.robot_sim import DEFAULT_ROBOT, RobotParams
-    from train.onnx_runner import run_jax
     from vtsrl.evaluation import task_set
+    from vtsrl.onnx_evaluation import run_jax
 
     # no friction, an instant motor of gain 1, no dead time, no noise: V_new = V_target, the nominal model
     nominal = RobotParams(

@@ -21,9 +21,9 @@ def run_demo(out_path="runs/demo.png", run=None, policy_file: str = BEST_POLICY_
         paths = goal_paths(env, make_planner(env), None, seed)
         name = "map-aware planner"
     else:
-        from train.export import load_run
-        from train.onnx_runner import run_config
         from vtsrl.networks import Actor, deterministic_action
+        from vtsrl.onnx_evaluation import run_config
+        from vtsrl.onnx_export import load_run
         from vtsrl.policy import unflatten
 
         run = Path(run)

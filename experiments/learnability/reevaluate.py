@@ -9,8 +9,8 @@ tasks it was selected on shows here), beside the map-aware planner on the same t
 import argparse
 from pathlib import Path
 
-from train.onnx_runner import run_config, run_eval_env, run_jax
 from vtsrl.evaluation import summarize_evaluation
+from vtsrl.onnx_evaluation import run_config, run_eval_env, run_jax
 from vtsrl.policy import BEST_POLICY_FILE, POLICY_FILE
 
 
@@ -46,8 +46,8 @@ def main(argv=None) -> int:
         print(_row(f"`{run_dir}`", policy, reevaluate(run_dir, policy, args.eval_seed, args.tasks)), flush=True)
     if args.planner:
         from envs.limo import LimoEnv
-        from train.onnx_runner import run_config
         from vtsrl.algorithms import env_config
+        from vtsrl.onnx_evaluation import run_config
         from vtsrl.planner import evaluate_planner
 
         config = run_config(args.runs[0])

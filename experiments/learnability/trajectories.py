@@ -10,11 +10,11 @@ from pathlib import Path
 
 from envs.limo import LimoEnv
 from envs.limo.render import render_paths
-from train.export import load_run
-from train.onnx_runner import run_config
 from vtsrl.algorithms import env_config
 from vtsrl.evaluation import goal_paths
 from vtsrl.networks import Actor, deterministic_action
+from vtsrl.onnx_evaluation import run_config
+from vtsrl.onnx_export import load_run
 from vtsrl.policy import POLICY_FILE, unflatten
 
 

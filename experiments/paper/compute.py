@@ -34,8 +34,8 @@ from pathlib import Path
 import numpy as np
 
 from experiments.paper.fidelity import drive_env, load_policy, show_and_save
-from train.export import ONNX_FILE, export_run
 from vtsrl.evaluation import task_set
+from vtsrl.onnx_export import ONNX_FILE, export_run
 from vtsrl.policy import POLICY_FILE
 
 PAPER_CPU_PERCENT = {"moseac": 11.40, "sac_10hz": 16.80, "sac_60hz": 31.41}
@@ -116,7 +116,7 @@ def measure(infer, observations, durations, windows: list, clock=time.process_ti
 
 
 def onnx_infer(onnx_path):
-    from train.export import (
+    from vtsrl.onnx_export import (
         robot_session,  # the robot's session: one intra-op and one inter-op thread
     )
 

@@ -48,11 +48,11 @@ import numpy as np
 
 from envs.dynamics_pipeline.robot_sim import DEFAULT_ROBOT, robot_step
 from envs.limo.kinematics import Pose
-from train.export import load_run
-from train.onnx_runner import run_config, run_eval_env
 from vtsrl.checkpoint import write_json_atomic
 from vtsrl.evaluation import advance_tasks, start_tasks, task_set
 from vtsrl.networks import Actor, deterministic_action
+from vtsrl.onnx_evaluation import run_config, run_eval_env
+from vtsrl.onnx_export import load_run
 from vtsrl.policy import POLICY_FILE, decode_action, unflatten
 
 PAPER = {"ate_m": 0.036, "dtw": 0.531, "control_mae": 0.002, "control_mse": 4.49e-5}
