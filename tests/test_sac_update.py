@@ -174,3 +174,52 @@ def test_sampled_log_prob_is_the_density_of_the_squashed_sample():
     np.testing.assert_allclose(np.asarray(log_prob), expected, rtol=1e-3, atol=2e-3)
     # the samples are spread: a wrong point of evaluation could not agree by accident
     assert np.std(u - np.asarray(mean)) > 0.1
+
+
+def test_probe_the_update_learns_a_one_step_task_in_seconds():
+    """A probe task (as rejax's probe envs): one-step episodes whose reward is highest at an action
+    that depends on the observation's first entry, r = 1 - 4 (a0 - 0.6 tanh(obs0))^2. Through `update` alone the
+    critic must learn the reward (terminal rows: Q = r) and the actor its argmax. A broken critic
+    target (bootstrapping from a terminal row) or a flipped actor loss fails it (both tried)."""
+    config = Config(algo="sac", hidden_sizes=(64, 64), batch_size=256, actor_lr=1e-3, critic_lr=1e-3)
+    sac, hp = make_sac(config), HParams.from_config(config)
+    state = init_sac(sac, jax.random.PRNGKey(0), OBS, 2, hp)
+
+    def target_action(obs):
+        return 0.6 * jnp.tanh(obs[:, 0])
+
+    def rows(key, count):
+        k_obs, k_action = jax.random.split(key)
+        obs = jnp.zeros((count, OBS)).at[:, 0].set(jax.random.normal(k_obs, (count,)))  # one informative input
+        action = jax.random.uniform(k_action, (count, 2), minval=-1, maxval=1)
+        reward = 1.0 - 4.0 * (action[:, 0] - target_action(obs)) ** 2
+        terminal = jnp.ones((count,))
+        return obs, action, reward, terminal
+
+    @jax.jit
+    def train(state, key):
+        def one(state, key):
+            k_rows, k_update = jax.random.split(key)
+            obs, action, reward, terminal = rows(k_rows, 256)
+            batch = _batch(2, obs=obs, action=action, reward=reward, terminal=terminal, next_obs=obs)
+            state, _ = update(sac, state, batch, k_update, hp)
+            return state, None
+
+        return jax.lax.scan(one, state, jax.random.split(key, 600))[0]
+
+    obs, action, reward, _ = rows(jax.random.PRNGKey(99), 2048)  # held-out rows
+
+    def action_error(state):
+        mean, _ = sac.actor.apply(state.actor_params, obs)
+        return float(jnp.mean(jnp.abs(jnp.tanh(mean[:, 0]) - target_action(obs))))
+
+    def critic_error(state):
+        q = jnp.min(sac.critic.apply(state.critic_params, obs, action), axis=-1)
+        return float(jnp.mean(jnp.abs(q - reward)))
+
+    before = action_error(state), critic_error(state)
+    state = train(state, jax.random.PRNGKey(1))
+    after = action_error(state), critic_error(state)
+    assert before[0] > 0.2 and before[1] > 0.5  # the task is not solved by the initial networks
+    assert after[0] < 0.1, f"actor: mean |a0 - target| {after[0]:.3f} (was {before[0]:.3f})"
+    assert after[1] < 0.15, f"critic: mean |Q - r| {after[1]:.3f} (was {before[1]:.3f})"
