@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from vtsrl.controller import Controller, virtual_scan
+from vtsrl.controller import Controller, scan_points, signed_speed, virtual_scan
 
 
 def constant_policy(duration=0.3, v=0.5, steering=-0.2):
@@ -56,3 +56,39 @@ def test_the_virtual_scan_matches_the_envs_lidar():
     for x, y, heading in zip(rng.uniform(-1.3, 1.3, 40), rng.uniform(-1.3, 1.3, 40), rng.uniform(-4, 4, 40)):
         env_points = geometry.lidar_points(jnp.asarray([x, y], jnp.float32), jnp.float32(heading), 20, segments, 4.0)
         np.testing.assert_allclose(virtual_scan(x, y, heading), np.asarray(env_points), atol=2e-5)
+
+
+def _laser_scan(x, y, heading, beams=360, angle_min=-np.pi):
+    """The ranges a 360-beam lidar at the pose would return on the map: beam i along heading +
+    angle_min + i 2 pi / beams, each the first ray of a virtual scan turned to that direction."""
+    increment = 2.0 * np.pi / beams
+    ranges = []
+    for i in range(beams):
+        point = virtual_scan(x, y, heading + angle_min + i * increment)[0]
+        ranges.append(np.hypot(point[0] - x, point[1] - y))
+    return np.asarray(ranges), angle_min, increment
+
+
+def test_a_real_scan_gives_the_observation_the_virtual_scan_gives():
+    rng = np.random.default_rng(1)
+    for x, y, heading in zip(rng.uniform(-1.3, 1.3, 5), rng.uniform(-1.3, 1.3, 5), rng.uniform(-4, 4, 5)):
+        ranges, angle_min, increment = _laser_scan(x, y, heading)
+        points = scan_points(x, y, heading, ranges, angle_min, increment, range_max=12.0)
+        np.testing.assert_allclose(points, virtual_scan(x, y, heading), atol=1e-9)
+
+
+def test_a_beam_without_a_return_reports_the_point_at_the_lidars_range():
+    ranges, angle_min, increment = _laser_scan(0.0, 0.0, 0.0)
+    ray_3 = int(round((3 * 2 * np.pi / 20 - angle_min) / increment))  # the beam ray 3 reads
+    ranges[ray_3], ranges[ray_3 + 180 - 360] = np.inf, 20.0  # no return; beyond range_max (ray 13)
+    points = scan_points(0.0, 0.0, 0.0, ranges, angle_min, increment, range_max=12.0)
+    for ray in (3, 13):
+        angle = ray * 2 * np.pi / 20
+        np.testing.assert_allclose(points[ray], [4.0 * np.cos(angle), 4.0 * np.sin(angle)], atol=1e-12)
+
+
+@pytest.mark.parametrize("heading,sign", [(0.3, 1.0), (0.3 + np.pi, -1.0)])
+def test_speed_from_two_poses_is_signed_by_the_heading(heading, sign):
+    start, dt = np.array([0.1, -0.2]), 0.25
+    end = start + 0.05 * np.array([np.cos(0.3), np.sin(0.3)])  # 5 cm along 0.3 rad
+    assert signed_speed(start, end, heading, dt) == pytest.approx(sign * 0.05 / dt, rel=1e-12)

@@ -299,6 +299,7 @@ def test_the_controller_core_sees_what_the_env_sees_and_drives_it_as_the_evaluat
     config = onnx_runner.run_config(run)
     env = onnx_runner.run_eval_env(config)
     policy = OnnxPolicy(run / export.ONNX_FILE)
+    assert (policy.d_min, policy.d_max, policy.fixed_duration) == (meta["d_min"], meta["d_max"], meta["fixed_duration"])
     jax_tasks = onnx_runner.run_jax(run, num_tasks=8)
     keys, goals = task_set(config.eval_seed, 8, env.num_goals)
     step = jax.jit(env.step)
@@ -306,8 +307,9 @@ def test_the_controller_core_sees_what_the_env_sees_and_drives_it_as_the_evaluat
     for i in range(8):
         state = env.reset_to_goal(keys[i], goals[i])
         goal = np.asarray(env.goals)[int(goals[i])]
-        controller = Controller(policy, goal, d_min=meta["d_min"], d_max=meta["d_max"],
-                                fixed_duration=meta["fixed_duration"])  # fmt: skip
+        # the timing as the ROS node takes it: from the exported file's own metadata
+        controller = Controller(policy, goal, d_min=policy.d_min, d_max=policy.d_max,
+                                fixed_duration=policy.fixed_duration)  # fmt: skip
         t, steps, reached = 0.0, 0, False
         while steps < config.max_episode_steps:
             pose = state.pipeline_state.pose

@@ -48,6 +48,30 @@ def virtual_scan(x: float, y: float, heading: float, segments=map_data.ALL_SEGME
     return np.array([x, y])[None] + distance[:, None] * d
 
 
+def scan_points(x: float, y: float, heading: float, ranges, angle_min: float, angle_increment: float, range_max: float):
+    """A lidar scan (sensor_msgs/LaserScan: `ranges` from `angle_min` in steps of `angle_increment`,
+    in the robot's frame) as the observation's (NUM_RAYS, 2) points: ray k at heading + k 2 pi /
+    NUM_RAYS takes the nearest beam's range; a beam with no return (inf, nan, beyond range_max)
+    reports the point at LIDAR_MAX_RANGE, as the env's rays that hit nothing do."""
+    ranges = np.asarray(ranges, np.float64)
+    relative = np.arange(NUM_RAYS) * (2.0 * np.pi / NUM_RAYS)
+    beam = np.round(((relative - angle_min) % (2.0 * np.pi)) / angle_increment).astype(int) % ranges.size
+    distance = ranges[beam]
+    distance = np.where(np.isfinite(distance) & (distance <= range_max), distance, LIDAR_MAX_RANGE)
+    angles = heading + relative
+    return np.array([x, y])[None] + np.minimum(distance, LIDAR_MAX_RANGE)[:, None] * np.stack(
+        [np.cos(angles), np.sin(angles)], axis=1
+    )
+
+
+def signed_speed(start_xy, end_xy, heading: float, dt: float) -> float:
+    """Speed over an interval from two positions (a PoseStamped carries no twist): the distance over
+    dt, negative when the move points against `heading` (reversing)."""
+    dx, dy = end_xy[0] - start_xy[0], end_xy[1] - start_xy[1]
+    move = float(np.hypot(dx, dy)) / dt
+    return move if math.cos(math.atan2(dy, dx) - heading) >= 0 else -move
+
+
 def _inside(x: float, y: float, polygon) -> bool:
     """Even-odd rule: is (x, y) inside the closed polygon."""
     v = np.asarray(polygon, np.float64)

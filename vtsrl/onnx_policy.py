@@ -103,6 +103,14 @@ class OnnxPolicy:
         self.path = path
         self.session = robot_session(str(path))
         self.obs_size = int(self.session.get_inputs()[0].shape[-1])
+        # the action's timing, as the export recorded it: what a Controller for this policy needs
+        props = self.session.get_modelmeta().custom_metadata_map
+        try:
+            self.d_min, self.d_max = float(props["d_min_s"]), float(props["d_max_s"])
+            fixed = props["fixed_duration_s"]
+        except (KeyError, ValueError) as error:
+            raise PolicyFileError(f"{path} lacks the export's timing metadata ({error}): export it again") from error
+        self.fixed_duration = None if fixed == "none" else float(fixed)
 
     def act(self, obs) -> np.ndarray:
         (action,) = self.session.run(["action"], {"obs": check_observation(obs, self.obs_size)})

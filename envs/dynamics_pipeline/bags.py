@@ -24,6 +24,7 @@ from rosbags.typesys import Stores, get_typestore
 
 from envs.dynamics_pipeline.dynamics_data import DataError, DynamicsData
 from envs.limo.kinematics import WHEELBASE_M
+from vtsrl.controller import signed_speed
 
 DEFAULT_POSE_TOPIC = "/vrpn_client_node/limo/pose"
 DEFAULT_CMD_TOPIC = "/cmd_vel"
@@ -130,8 +131,7 @@ def read_bag(
         yaw_rate = speed / WHEELBASE_M * math.tan(prev_delta)
         rows.append([start[1], start[2], speed, start[3], dt, v_cmd, delta, end[1], end[2], yaw_rate])
         segment.append(episode)
-        move = np.hypot(end[1] - start[1], end[2] - start[2]) / dt
-        v_prev = move if math.cos(math.atan2(end[2] - start[2], end[1] - start[1]) - end[3]) >= 0 else -move
+        v_prev = signed_speed(start[1:3], end[1:3], end[3], dt)
         prev_delta = delta
     if not rows:
         raise DataError(f"{path}: topic {cmd_topic}: no command interval of {max_command_gap} s or less")
