@@ -284,6 +284,29 @@ def test_the_onnx_policy_acts_on_a_good_observation_and_refuses_a_nan(run, expor
         policy.act(obs)
 
 
+@pytest.mark.parametrize("change", ["layout", "timing"])
+def test_an_onnx_file_of_another_layout_or_without_timing_is_refused_naming_it(run, exported, tmp_path, change):
+    import onnx
+
+    from vtsrl.onnx_policy import OnnxPolicy
+    from vtsrl.policy import PolicyFileError
+
+    model = onnx.load(str(run / export.ONNX_FILE))
+    props = {p.key: p.value for p in model.metadata_props}
+    if change == "layout":
+        layout = json.loads(props["observation_layout"])
+        props["observation_layout"] = json.dumps(layout[::-1])  # the same entries in another order
+    else:
+        del props["d_min_s"]
+    del model.metadata_props[:]
+    for key, value in props.items():
+        model.metadata_props.add(key=key, value=value)
+    path = tmp_path / "other.onnx"
+    onnx.save(model, str(path))
+    with pytest.raises(PolicyFileError, match="other.onnx.*(observation layout|timing metadata)"):
+        OnnxPolicy(path)
+
+
 def test_the_controller_core_sees_what_the_env_sees_and_drives_it_as_the_evaluation_does(run, exported):
     """Closed loop: the controller (virtual scan, its own observation, stop rules) drives the
     evaluation env through the exported ONNX policy. Its observation equals the env's at every

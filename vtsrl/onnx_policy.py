@@ -6,6 +6,8 @@ robot with a message, not drive it). Needs onnxruntime only, never torch or JAX.
     action = policy.act(obs)      # obs (49,) or (n, 49) -> (n, 3): duration s, V m/s, steering rad
 """
 
+import json
+
 import numpy as np
 
 from vtsrl.policy import PolicyFileError
@@ -111,6 +113,11 @@ class OnnxPolicy:
         except (KeyError, ValueError) as error:
             raise PolicyFileError(f"{path} lacks the export's timing metadata ({error}): export it again") from error
         self.fixed_duration = None if fixed == "none" else float(fixed)
+        if json.loads(props.get("observation_layout", "null")) != json.loads(json.dumps(OBS_LAYOUT)):
+            raise PolicyFileError(
+                f"{path} was exported for another observation layout than the one this controller builds: "
+                "export it again with this version"
+            )
 
     def act(self, obs) -> np.ndarray:
         (action,) = self.session.run(["action"], {"obs": check_observation(obs, self.obs_size)})
