@@ -135,3 +135,52 @@ def test_the_dynamics_command_reads_the_topics_its_flags_name_and_refuses_others
     assert f"no pose topic {DEFAULT_POSE_TOPIC}; the bag has" in capsys.readouterr().err
     assert dynamics.main([*flags, "--pose-topic", "/mocap/limo", "--cmd-topic", "/limo/cmd"]) == 0
     assert json.loads(capsys.readouterr().out.strip().splitlines()[-1])["windows"] > 0
+
+
+def test_a_drive_recorded_as_a_bag_replays_through_the_controller_to_the_same_commands(tmp_path):
+    """The robot workflow's step 4 -> 5 with no conversion: a controller drives (a bicycle model
+    stands in for the robot), the drive is written as a bag in the layout the reader takes, and the
+    bag's poses, replayed through a fresh controller, give back every recorded command and hold; the
+    same bag reads as dynamics rows for the fine-tune."""
+    from envs.dynamics_pipeline.dynamics_data import DynamicsData
+    from envs.limo.kinematics import WHEELBASE_M
+    from vtsrl.controller import Controller
+
+    def policy(obs):  # a smooth function of the pose, so a misread pose changes the command
+        o = np.asarray(obs, np.float64)[0]
+        return np.array([[0.1 + 0.3 * abs(np.sin(2 * o[0])), 0.3 + 0.1 * np.cos(o[5] * np.pi), 0.4 * np.sin(3 * o[1])]])
+
+    def controller():
+        return Controller(policy, goal=(1.2, 1.2), d_min=0.02, d_max=0.5, max_pose_age=0.2)
+
+    driver, t, pose, speed = controller(), 0.0, np.array([-0.2, -0.5, 0.05]), 0.0
+    rows, after = [], []
+    for _ in range(12):
+        driver.on_pose(t, *pose, speed)
+        decision = driver.decide(t)
+        assert not decision.stop, decision.reason
+        rows.append([*pose[:2], speed, pose[2], decision.hold, decision.v, decision.steering])
+        heading = pose[2] + decision.v / WHEELBASE_M * np.tan(decision.steering) * decision.hold
+        pose = pose + [decision.v * np.cos(pose[2]) * decision.hold, decision.v * np.sin(pose[2]) * decision.hold, 0.0]
+        pose[2], speed, t = heading, decision.v, t + decision.hold
+        after.append(pose[:2].copy())
+    rows = np.asarray(rows)
+    drive = DynamicsData(
+        inputs=rows, next_pos=np.asarray(after), yaw_rate=np.zeros(len(rows)), segment=np.zeros(len(rows), int)
+    )
+    path = bag_path(tmp_path, "mcap")
+    write_bag(path, drive, storage="mcap", pose_type="Odometry")
+
+    recorded = read_bag(path)
+    assert len(recorded) == len(rows)
+    replay, t = controller(), 0.0
+    for k, row in enumerate(recorded.inputs):
+        x, y, v, heading, hold, v_cmd, steering = row
+        replay.on_pose(t, x, y, heading, v)
+        decision = replay.decide(t)
+        np.testing.assert_allclose(
+            [decision.v, decision.steering], [v_cmd, steering], atol=1e-6, err_msg=f"command {k}"
+        )
+        assert decision.hold == pytest.approx(hold, abs=1e-8), f"hold {k}"
+        t += hold
+    np.testing.assert_allclose(recorded.next_pos, drive.next_pos, atol=1e-9)
