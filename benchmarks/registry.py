@@ -1,30 +1,31 @@
 """The benchmarks `python -m benchmarks` runs: name -> fn(quick) -> {row: {column: scalar}}
 (fn(quick, out) if it writes files of its own: out is the report's folder)."""
 
-from benchmarks.bench_brax_peer import bench_brax_peer
-from benchmarks.bench_dynamics import bench_dynamics
-from benchmarks.bench_env import bench_env
-from benchmarks.bench_learner import bench_learner
-from benchmarks.bench_scaling import bench_scaling
-from benchmarks.bench_soak import bench_soak
-from benchmarks.bench_sweep import bench_sweep
 from benchmarks.report import dynamics_rows
 
 
 def _env(quick):
+    from benchmarks.bench_env import bench_env
+
     return bench_env(quick=quick)
 
 
 def _dynamics(quick):
+    from benchmarks.bench_dynamics import bench_dynamics
+
     kwargs = dict(env_counts=(256,), chunk_sizes=(None,), min_seconds=0.5) if quick else {}
     return dynamics_rows(bench_dynamics(**kwargs))
 
 
 def _learner(quick):
+    from benchmarks.bench_learner import bench_learner
+
     return bench_learner(quick)
 
 
 def _sweep(quick):
+    from benchmarks.bench_sweep import bench_sweep
+
     # the small-network setting always: the default networks' K runs take many minutes on 2 cores
     result = bench_sweep(quick=True)
     return {
@@ -35,17 +36,20 @@ def _sweep(quick):
 
 
 def _peer(quick):  # brax's own SAC beside ours, same task and budget
+    from benchmarks.bench_brax_peer import bench_brax_peer
 
     # the one-goal task both learn within the budget, so that speed is compared at equal success
     return bench_brax_peer(quick, easy=True)
 
 
 def _scaling(quick, out):  # memory and time vs num_envs, replay size, sweep width; also writes out/scaling.md
+    from benchmarks.bench_scaling import bench_scaling
 
     return bench_scaling(quick, out=out)["rows"]
 
 
 def _soak(quick):  # random, extreme and NaN actions: no NaN or inf anywhere in the env's outputs
+    from benchmarks.bench_soak import bench_soak
 
     return bench_soak(quick)
 

@@ -4,13 +4,15 @@ goal relabeling, MOSEAC's scheduler) must give the carry recorded in data/pinned
 
 Restructuring the code must leave this run bit-identical; a change that means to alter what is
 learned rewrites the record on purpose (`python tests/test_behaviour_pin.py --record`) and says why
-in its commit. Floats are compared to a relative 1e-6 (the record is of one CPU; another's XLA
-build may round differently), integers exactly; `sha256` is the bit-exact digest on the machine
-that recorded it.
+in its commit. XLA compiles for the CPU it runs on, and two CPU kinds round differently from the
+first update on, so the record holds one entry per CPU model (each recorded from the same code);
+on a CPU without one the test is skipped, naming it. Floats are compared to a relative 1e-6,
+integers exactly; `sha256` is the bit-exact digest.
 """
 
 import hashlib
 import json
+import platform
 import sys
 from functools import partial
 from pathlib import Path
@@ -74,9 +76,23 @@ def digest(state) -> dict:
     return {"leaves": leaves, "sha256": sha.hexdigest()}
 
 
+def cpu_model() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
 def test_a_short_fixed_seed_run_gives_the_recorded_carry():
-    record = json.loads(RECORD.read_text())
-    assert record["config"] == json.loads(json.dumps(CONFIG)) and record["chunks"] == CHUNKS
+    pinned = json.loads(RECORD.read_text())
+    assert pinned["config"] == json.loads(json.dumps(CONFIG)) and pinned["chunks"] == CHUNKS
+    model = cpu_model()
+    if model not in pinned["by_cpu"]:
+        pytest.skip(f"no record for this CPU ({model}); recorded: {sorted(pinned['by_cpu'])}")
+    record = pinned["by_cpu"][model]
     now = digest(pinned_carry())
     assert sorted(now["leaves"]) == sorted(record["leaves"]), "the carry's structure changed"
     for name, want in record["leaves"].items():
@@ -96,5 +112,7 @@ if __name__ == "__main__":
         print(json.dumps(digest(pinned_carry())["sha256"]))
         raise SystemExit("pass --record to write the record (only for a change meant to alter what is learned)")
     RECORD.parent.mkdir(exist_ok=True)
-    RECORD.write_text(json.dumps({"config": CONFIG, "chunks": CHUNKS, **digest(pinned_carry())}, indent=1) + "\n")
+    pinned = json.loads(RECORD.read_text()) if RECORD.exists() else {"config": CONFIG, "chunks": CHUNKS, "by_cpu": {}}
+    pinned["by_cpu"][cpu_model()] = digest(pinned_carry())
+    RECORD.write_text(json.dumps(pinned, indent=1) + "\n")
     print(f"recorded {RECORD}")
