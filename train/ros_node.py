@@ -17,15 +17,10 @@ rclpy is not on the package registries: install ROS 2 (Humble or later) and run 
 Python; nothing else in vtsrl imports this module.
 """
 
-import math
 import subprocess
 
-from vtsrl.controller import Controller, scan_points, signed_speed
+from vtsrl.controller import Controller, scan_points, signed_speed, yaw_of
 from vtsrl.onnx_policy import OnnxPolicy
-
-
-def _yaw(q) -> float:
-    return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
 
 
 def main(argv=None) -> int:
@@ -83,7 +78,7 @@ def main(argv=None) -> int:
         def on_pose(self, msg):
             pose = msg.pose.pose if hasattr(msg, "twist") else msg.pose
             t = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
-            x, y, heading = pose.position.x, pose.position.y, _yaw(pose.orientation)
+            x, y, heading = pose.position.x, pose.position.y, yaw_of(pose.orientation)
             if hasattr(msg, "twist"):
                 speed = msg.twist.twist.linear.x
             elif self.last_pose is not None and t > self.last_pose[0]:

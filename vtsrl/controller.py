@@ -64,6 +64,11 @@ def scan_points(x: float, y: float, heading: float, ranges, angle_min: float, an
     )
 
 
+def yaw_of(q) -> float:
+    """The heading (rad) of an orientation quaternion (x, y, z, w attributes, as ROS messages carry)."""
+    return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
+
+
 def signed_speed(start_xy, end_xy, heading: float, dt: float) -> float:
     """Speed over an interval from two positions (a PoseStamped carries no twist): the distance over
     dt, negative when the move points against `heading` (reversing)."""

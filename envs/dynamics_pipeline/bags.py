@@ -24,7 +24,7 @@ from rosbags.typesys import Stores, get_typestore
 
 from envs.dynamics_pipeline.dynamics_data import DataError, DynamicsData
 from envs.limo.kinematics import WHEELBASE_M
-from vtsrl.controller import signed_speed
+from vtsrl.controller import signed_speed, yaw_of
 
 DEFAULT_POSE_TOPIC = "/vrpn_client_node/limo/pose"
 DEFAULT_CMD_TOPIC = "/cmd_vel"
@@ -43,10 +43,6 @@ def _stamp(msg, bag_ns: int) -> float:
     if header is not None:
         return header.stamp.sec + header.stamp.nanosec * 1e-9
     return bag_ns * 1e-9  # a plain Twist has no header: the time it was recorded
-
-
-def _yaw(q) -> float:
-    return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
 
 
 def _messages(path: Path, pose_topic: str, cmd_topic: str):
@@ -73,7 +69,7 @@ def _messages(path: Path, pose_topic: str, cmd_topic: str):
             if connection.topic == pose_topic:
                 pose = msg.pose.pose if connection.msgtype.endswith("Odometry") else msg.pose
                 speed = msg.twist.twist.linear.x if connection.msgtype.endswith("Odometry") else math.nan
-                poses.append((t, pose.position.x, pose.position.y, _yaw(pose.orientation), speed))
+                poses.append((t, pose.position.x, pose.position.y, yaw_of(pose.orientation), speed))
             else:
                 twist = msg.twist if connection.msgtype.endswith("Stamped") else msg
                 cmds.append((t, twist.linear.x, twist.angular.z))
