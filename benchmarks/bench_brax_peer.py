@@ -79,7 +79,7 @@ from vtsrl.config import Config, HParams
 from vtsrl.evaluation import make_evaluator, summarize_evaluation
 from vtsrl.learner import make_learner
 
-# The easy task (tests/test_learner.py::test_learns_an_easy_variant): one goal just outside the start
+# The easy task (tests/vtsrl/test_learner.py::test_learns_an_easy_variant): one goal just outside the start
 # pocket, round the corner, 100-step episodes. The full task is learned by neither SAC within the
 # budgets this CPU affords (benchmarks/results/peer-100k.md), so speed "at equal success" needs one
 # both learn. At EASY_STEPS brax's SAC and ours (either update order) solved all 100 evaluation tasks

@@ -1,4 +1,4 @@
-"""How memory and time grow with num_envs, the replay size and the sweep width (issue 9).
+"""How memory and time grow with num_envs, the replay size and the sweep width.
 
     python -m benchmarks --only scaling            # the report rows (and the files below)
     python -m benchmarks.bench_scaling [--quick]   # the same, alone

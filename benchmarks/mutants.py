@@ -32,17 +32,17 @@ MODULES = ("sac", "networks", "scheduler", "replay", "learner", "algorithms", "e
 # here costs its run time twice at the start (stats and clean run), and then only for the mutants of
 # functions its tests reach.
 TESTS = (
-    "tests/test_replay_mutants.py",
-    "tests/test_algorithms_rewards.py",
-    "tests/test_evaluation_mutants.py",
-    "tests/test_learner_parts.py",
-    "tests/test_learner_chunk.py",
-    "tests/test_sac_update.py",
-    "tests/test_scheduler_trend.py",
-    "tests/test_evaluator.py",
-    "tests/test_learner.py",
-    "tests/test_learner_batches.py",
-    "tests/test_clean_success.py",
+    "tests/vtsrl/test_replay.py",
+    "tests/vtsrl/test_algorithms.py",
+    "tests/vtsrl/test_evaluation_mutants.py",
+    "tests/vtsrl/test_learner_parts.py",
+    "tests/vtsrl/test_learner_chunk.py",
+    "tests/vtsrl/test_sac_update.py",
+    "tests/vtsrl/test_scheduler.py",
+    "tests/vtsrl/test_evaluator.py",
+    "tests/vtsrl/test_learner.py",
+    "tests/vtsrl/test_learner_batches.py",
+    "tests/vtsrl/test_clean_success.py",
 )
 LEFT_OUT = (
     "end_to_end",

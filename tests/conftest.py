@@ -1,5 +1,5 @@
 import os
 import sys
 
-# The NumPy reference sits beside the tests; import it by name whatever pytest's import mode.
-sys.path.insert(0, os.path.dirname(__file__))
+# The NumPy reference sits beside the env's tests; import it by name whatever pytest's import mode.
+sys.path.insert(0, os.path.join(os.path.dirname(__file__), "envs", "limo"))

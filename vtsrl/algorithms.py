@@ -7,8 +7,8 @@ import dataclasses
 import jax.numpy as jnp
 
 from envs.limo import LimoConfig
-from envs.limo.env import DEFAULT_DYNAMICS
-from vtsrl.config import Config, HParams
+from envs.limo.config import DEFAULT_DYNAMICS
+from vtsrl.config import CONFIG_NAMES, Config, HParams
 from vtsrl.scheduler import SchedulerState
 
 
@@ -55,13 +55,17 @@ def learner_reward(
 def env_config(config: Config, **overrides) -> LimoConfig:
     """The LimoConfig an algorithm trains on: fixed-rate SAC gets 2 action dims at 1/hz seconds."""
 
-    # every setting the two share is copied by name; the two that Config names for the user differ
-    shared = {f.name for f in dataclasses.fields(LimoConfig)} & {f.name for f in dataclasses.fields(Config)}
-    values = {name: getattr(config, name) for name in shared}
+    # every setting Config takes from LimoConfig is copied (under Config's name for it); dynamics and
+    # fixed_duration are named for the user there and resolved here
+    env_fields = {f.name for f in dataclasses.fields(LimoConfig)}
+    values = {
+        name: getattr(config, CONFIG_NAMES.get(name, name))
+        for name in env_fields
+        if CONFIG_NAMES.get(name, name) in {f.name for f in dataclasses.fields(Config)}
+    }
     values.update(
         dynamics=DEFAULT_DYNAMICS if config.dynamics == "default" else config.dynamics,
         fixed_duration=config.fixed_duration,
-        max_steps=config.max_episode_steps,
     )
     values.update(overrides)
     return LimoConfig(**values)

@@ -14,123 +14,114 @@ from typing import Optional
 import jax.numpy as jnp
 from flax import struct
 
+from envs.limo.config import LimoConfig, limo_rules
+from envs.limo.settings import same_as, setting
+
 ALGORITHMS = ("moseac", "seac", "sac")
 
 
-def _setting(default, help: str):
-    """A Config field with its meaning (and unit), which `--help` shows beside its allowed values."""
-    return dataclasses.field(default=default, metadata={"help": help})
+# Config's name for an env setting where the two differ: in training, max_steps cuts an episode off.
+CONFIG_NAMES = {"max_steps": "max_episode_steps"}
 
 
 @dataclasses.dataclass(frozen=True)
 class Config:
     # what to train
-    algo: str = _setting("moseac", "the algorithm: MOSEAC and SEAC choose each action's duration, SAC runs at --hz")
-    hz: float = _setting(20.0, "control rate of fixed-rate SAC, in Hz; ignored by seac and moseac")
-    seed: int = _setting(0, "seed of the networks, the env starts and the exploration")
-    total_steps: int = _setting(300_000, "env steps to train for, summed over the parallel envs")
+    algo: str = setting("moseac", "the algorithm: MOSEAC and SEAC choose each action's duration, SAC runs at --hz")
+    hz: float = setting(20.0, "control rate of fixed-rate SAC, in Hz; ignored by seac and moseac")
+    seed: int = setting(0, "seed of the networks, the env starts and the exploration")
+    total_steps: int = setting(300_000, "env steps to train for, summed over the parallel envs")
     # environment (see envs.limo.LimoConfig)
-    dynamics: str = _setting(
+    dynamics: str = setting(
         "default",
         "the motion model: default (the bundled Transformer), kinematic, transformer, mlp, or a model file's path",
     )
-    d_min: float = _setting(0.02, "shortest action duration, in seconds")
-    d_max: float = _setting(0.5, "longest action duration, in seconds")
-    max_episode_steps: int = _setting(500, "actions per episode before it is cut off")
-    progress: str = _setting(
-        "none", "R_t's own progress term: paper (d0 - d), delta (d_prev - d) or none; see --progress-shaping"
-    )
-    progress_scale: float = _setting(1.0, "reward per meter of progress inside R_t (the paper's: 1)")
+    d_min: float = same_as(LimoConfig, "d_min")
+    d_max: float = same_as(LimoConfig, "d_max")
+    max_episode_steps: int = same_as(LimoConfig, "max_steps")
+    # The clean task's progress reward is progress_shaping, outside the duration factor.
+    progress: str = same_as(LimoConfig, "progress", default="none")
+    progress_scale: float = same_as(LimoConfig, "progress_scale")
     # Outside MOSEAC's D_min/D and SEAC's alpha_task: it pays per meter driven toward the goal
     # whatever the step's length.
-    progress_shaping: float = _setting(
+    progress_shaping: float = setting(
         50.0, "reward per meter of d_prev - d added to the algorithm's reward, whatever the step's length"
     )
-    charges: str = _setting(
+    charges: str = setting(
         "scaled",
         "the line and boundary charges: scaled (kept in R_t, so MOSEAC scales them by D_min/D and SEAC by "
         "alpha_task, as in the paper) or flat (paid as they are, whatever the step's length)",
     )
     # The paper's D_min/D on the goal's +500 pays 25 times more after a 0.02 s step than after a 0.5 s
     # one, so policies creep into the goal.
-    goal_reward: str = _setting(
+    goal_reward: str = setting(
         "unscaled",
         "MOSEAC's goal reward: scaled (D_min/D multiplies the +500, as in the paper) or unscaled "
         "(alpha_m * 500 whatever the last step's length); SEAC and SAC have no duration factor on it",
     )
-    distance: str = _setting(
-        "geodesic", "distance to the goal in rewards and observations: geodesic (around the regions) or euclidean"
-    )
-    geodesic_clearance: float = _setting(0.12, "distance kept from the lines by the geodesic paths, in m")
-    start_heading: str = _setting(
-        "facing_opening", "heading of exploring starts: facing_opening (toward the nearest lane) or uniform"
-    )
+    # Euclidean distance rewards driving into the regions' walls; geodesic paths keep off the lines.
+    distance: str = same_as(LimoConfig, "distance", default="geodesic")
+    geodesic_clearance: float = same_as(LimoConfig, "geodesic_clearance", default=0.12)
+    start_heading: str = same_as(LimoConfig, "start_heading")
     # At gamma 0.95 a flat -30 is worth less than a few steps saved, so a run that goes on after a
     # crossing learns the shortcut.
-    line_crossing: str = _setting(
-        "terminate",
-        "entering a region: terminate (ends the episode with the charge) or continue (the paper's rule)",
-    )
-    line_check: str = _setting(
-        "chord_and_arc", "which path of a move the line rules judge: chord, or chord_and_arc (also the half-arc)"
-    )
-    random_start_fraction: float = _setting(
-        0.3, "share of training episodes from exploring starts (evaluation keeps the paper's start)"
-    )
+    line_crossing: str = same_as(LimoConfig, "line_crossing", default="terminate")
+    line_check: str = same_as(LimoConfig, "line_check", default="chord_and_arc")
+    random_start_fraction: float = same_as(LimoConfig, "random_start_fraction", default=0.3)
     # data collection and learning
-    num_envs: int = _setting(16, "parallel envs stepped together")
-    devices: int = _setting(
+    num_envs: int = setting(16, "parallel envs stepped together")
+    devices: int = setting(
         0,
         "devices the envs and replay buffer are split over (gradients averaged across them); 0: all that JAX "
         "sees; 1: the plain program",
     )
-    updates_per_iteration: int = _setting(4, "gradient updates after each step of all envs")
-    batch_size: int = _setting(256, "rows per gradient update")
-    buffer_capacity: int = _setting(100_000, "replay buffer rows")
-    random_steps: int = _setting(2_500, "env steps of uniform random actions before learning")
-    hidden_sizes: tuple = _setting((256, 256), "hidden layer widths of the actor and critics")
-    gamma: float = _setting(0.95, "discount per decision (per second with --discount per_second)")
-    tau: float = _setting(0.005, "Polyak factor of the target critics")
-    actor_lr: float = _setting(3e-4, "Adam learning rate of the actor")
-    critic_lr: float = _setting(3e-4, "Adam learning rate of the critics")
-    alpha_lr: float = _setting(3e-4, "Adam learning rate of the entropy temperature")
-    init_alpha: float = _setting(0.12, "initial entropy temperature (target entropy: -dim(A))")
-    reward_scale: float = _setting(1.0, "the learner optimises reward_scale * R (brax's reward_scaling)")
-    relabel_fraction: float = _setting(
+    updates_per_iteration: int = setting(4, "gradient updates after each step of all envs")
+    batch_size: int = setting(256, "rows per gradient update")
+    buffer_capacity: int = setting(100_000, "replay buffer rows")
+    random_steps: int = setting(2_500, "env steps of uniform random actions before learning")
+    hidden_sizes: tuple = setting((256, 256), "hidden layer widths of the actor and critics")
+    gamma: float = setting(0.95, "discount per decision (per second with --discount per_second)")
+    tau: float = setting(0.005, "Polyak factor of the target critics")
+    actor_lr: float = setting(3e-4, "Adam learning rate of the actor")
+    critic_lr: float = setting(3e-4, "Adam learning rate of the critics")
+    alpha_lr: float = setting(3e-4, "Adam learning rate of the entropy temperature")
+    init_alpha: float = setting(0.12, "initial entropy temperature (target entropy: -dim(A))")
+    reward_scale: float = setting(1.0, "the learner optimises reward_scale * R (brax's reward_scaling)")
+    relabel_fraction: float = setting(
         0.5, "share of each batch relabelled with another goal (needs progress delta or none)"
     )
     # As in RLPD: the map-aware planner's clean drives mixed into every batch.
-    demo_fraction: float = _setting(0.5, "share of each batch's rows from the planner's demonstrations; 0: none")
-    demo_tasks_per_goal: int = _setting(32, "planner drives generated per goal when no --demonstrations file is given")
-    demo_explore_share: float = _setting(0.5, "share of those drives from exploring starts (the rest: the paper's)")
-    demonstrations: str = _setting("", "a demonstrations file from `python -m train demos`; empty: generated at start")
-    critic_layer_norm: bool = _setting(True, "LayerNorm after every hidden layer of the critics (RLPD)")
-    discount: str = _setting(
+    demo_fraction: float = setting(0.5, "share of each batch's rows from the planner's demonstrations; 0: none")
+    demo_tasks_per_goal: int = setting(32, "planner drives generated per goal when no --demonstrations file is given")
+    demo_explore_share: float = setting(0.5, "share of those drives from exploring starts (the rest: the paper's)")
+    demonstrations: str = setting("", "a demonstrations file from `python -m train demos`; empty: generated at start")
+    critic_layer_norm: bool = setting(True, "LayerNorm after every hidden layer of the critics (RLPD)")
+    discount: str = setting(
         "per_step",
         "per_step (gamma per decision, as in the paper) or per_second (gamma ** D per step, so every rate sees "
         "the same horizon in time)",
     )
     # "previous" makes the critic, actor and temperature gradients independent, so XLA overlaps them.
-    actor_critics: str = _setting(
+    actor_critics: str = setting(
         "updated",
         "the critics the actor's gradient is taken against: updated (just stepped, as in the paper's "
         "Algorithm 1) or previous (brax's order; less time per update)",
     )
     # SEAC reward weights
-    alpha_task: float = _setting(3.0, "SEAC's weight of the task reward R_t")
-    seac_alpha_eps: float = _setting(0.1, "SEAC's charge per action (energy)")
-    alpha_tau: float = _setting(0.11, "SEAC's charge per second of the action (time)")
+    alpha_task: float = setting(3.0, "SEAC's weight of the task reward R_t")
+    seac_alpha_eps: float = setting(0.1, "SEAC's charge per action (energy)")
+    alpha_tau: float = setting(0.11, "SEAC's charge per second of the action (time)")
     # MOSEAC scheduler
-    psi: float = _setting(1e-4, "MOSEAC's step of alpha_m and alpha_eps at each trend check")
-    alpha_max: Optional[float] = _setting(3.0, "MOSEAC's cap on alpha_m")
-    k_update: int = _setting(50, "MOSEAC: finished episodes (over all envs) between trend checks")
-    init_alpha_m: float = _setting(1.0, "MOSEAC's initial alpha_m")
+    psi: float = setting(1e-4, "MOSEAC's step of alpha_m and alpha_eps at each trend check")
+    alpha_max: Optional[float] = setting(3.0, "MOSEAC's cap on alpha_m")
+    k_update: int = setting(50, "MOSEAC: finished episodes (over all envs) between trend checks")
+    init_alpha_m: float = setting(1.0, "MOSEAC's initial alpha_m")
     # host loop
-    chunk_iterations: int = _setting(250, "iterations per compiled chunk; the host sees only chunk ends")
-    eval_every_chunks: int = _setting(4, "chunks between evaluations")
-    eval_tasks: int = _setting(100, "tasks per evaluation (the same fixed set every time)")
-    eval_seed: int = _setting(12345, "seed of the evaluation task set")
-    checkpoint_every_chunks: int = _setting(4, "chunks between checkpoints")
+    chunk_iterations: int = setting(250, "iterations per compiled chunk; the host sees only chunk ends")
+    eval_every_chunks: int = setting(4, "chunks between evaluations")
+    eval_tasks: int = setting(100, "tasks per evaluation (the same fixed set every time)")
+    eval_seed: int = setting(12345, "seed of the evaluation task set")
+    checkpoint_every_chunks: int = setting(4, "chunks between checkpoints")
 
     def __post_init__(self):
         for field in dataclasses.fields(self):
@@ -168,7 +159,7 @@ class Config:
 ADDED_LATER = {"actor_critics": "updated"}
 
 # Named sets of field values applied before the user's own: "paper" is the MOSEAC paper's literal
-# reward and networks (the default before issue 5, kept for the reproduction), "default" is Config().
+# reward and networks (the default before the learnability study, kept for the reproduction), "default" is Config().
 # "shortcut" is the default before clean success was the measure (it reaches every goal through
 # the enclosed regions).
 SHORTCUT = dict(
@@ -231,29 +222,41 @@ def _fail(field, value, allowed):
     raise ValueError(f"config field {field!r} = {value!r} is out of range; allowed: {allowed}")
 
 
+class _AsEnv:
+    """A Config read under the env's names of the settings it shares with LimoConfig."""
+
+    def __init__(self, config: Config):
+        self._config = config
+
+    def __getattr__(self, name: str):
+        return getattr(self._config, CONFIG_NAMES.get(name, name))
+
+
+def _env_checks(c: Config) -> list:
+    """The env's rules (envs.limo.config.limo_rules) of the settings Config shares with it, on Config's fields."""
+    fields = {f.name for f in dataclasses.fields(Config)}
+    env = _AsEnv(c)
+    return [
+        (CONFIG_NAMES.get(r.field, r.field), r.holds(env), r.allowed(env))
+        for r in limo_rules()
+        if CONFIG_NAMES.get(r.field, r.field) in fields
+    ]
+
+
 def _checks(c: Config) -> list:
     """(field, holds, allowed values) for every rule a Config must meet."""
     return [
         ("algo", c.algo in ALGORITHMS, " | ".join(ALGORITHMS)),
         ("hz", c.hz > 0, "> 0 (Hz)"),
         ("total_steps", c.total_steps >= 1, ">= 1"),
-        ("d_min", c.d_min > 0, "> 0 seconds"),
-        ("d_max", c.d_max > c.d_min, f"> d_min = {c.d_min}"),
-        ("max_episode_steps", c.max_episode_steps >= 1, ">= 1"),
-        ("progress", c.progress in ("paper", "delta", "none"), "paper | delta | none"),
+        *_env_checks(c),
         ("progress_shaping", c.progress_shaping >= 0, ">= 0"),
         ("charges", c.charges in ("scaled", "flat"), "scaled | flat"),
         ("goal_reward", c.goal_reward in ("scaled", "unscaled"), "scaled | unscaled"),
-        ("distance", c.distance in ("euclidean", "geodesic"), "euclidean | geodesic"),
-        ("line_crossing", c.line_crossing in ("continue", "terminate"), "continue | terminate"),
-        ("line_check", c.line_check in ("chord", "chord_and_arc"), "chord | chord_and_arc"),
         ("demo_fraction", 0.0 <= c.demo_fraction < 1.0, "[0, 1)"),
         ("demo_tasks_per_goal", c.demo_tasks_per_goal >= 1, ">= 1"),
         ("demo_explore_share", 0.0 <= c.demo_explore_share <= 1.0, "[0, 1]"),
         ("discount", c.discount in ("per_step", "per_second"), "per_step | per_second"),
-        ("start_heading", c.start_heading in ("facing_opening", "uniform"), "facing_opening | uniform"),
-        ("progress_scale", c.progress_scale > 0, "> 0"),
-        ("random_start_fraction", 0.0 <= c.random_start_fraction <= 1.0, "[0, 1]"),
         ("num_envs", c.num_envs >= 1, ">= 1"),
         ("devices", c.devices >= 0, ">= 0 (0: all devices JAX sees)"),
         ("num_envs", c.devices == 0 or c.num_envs % c.devices == 0, f"a multiple of devices = {c.devices}"),

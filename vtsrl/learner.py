@@ -377,7 +377,7 @@ def make_learner(config: Config, env: LimoEnv | None = None) -> Learner:
         mesh = Mesh(np.asarray(jax.devices()[:devices]), (DEVICE_AXIS,))
         specs = state_specs()
         # check_vma=False: no implicit psum of gradients (the update averages them itself); the
-        # replicated outputs are identical by construction, which tests/test_multidevice.py checks.
+        # replicated outputs are identical by construction, which tests/vtsrl/test_multidevice.py checks.
         init = jax.shard_map(init, mesh=mesh, in_specs=(P(), P()), out_specs=specs, check_vma=False)
         local_chunk = run_chunk
 

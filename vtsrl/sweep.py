@@ -20,7 +20,6 @@ import dataclasses
 import functools
 import json
 import math
-import sys
 import time
 import warnings
 from pathlib import Path
@@ -34,6 +33,7 @@ from vtsrl import __version__, checkpoint
 from vtsrl.config import SWEEPABLE, Config, HParams
 from vtsrl.evaluation import make_evaluator, summarize_evaluation
 from vtsrl.files import read_jsonl, write_text_atomic
+from vtsrl.host_loop import Cadence, run_chunks, starts_over
 from vtsrl.learner import Learner, make_learner, summarize_chunk
 from vtsrl.stopping import stop_on_signals
 from vtsrl.trainer import evaluation_row, save_policy
@@ -81,6 +81,8 @@ class Sweep:
             raise ValueError("a sweep needs at least one value and one seed")
         if None in values and self.field != "alpha_max":
             raise ValueError(f"{self.field} takes numbers only (none means no cap, for alpha_max)")
+        if not all(v is None or math.isfinite(v) for v in values):
+            raise ValueError(f"{self.field} takes finite numbers only, not {values} (no cap on alpha_max: none)")
         # repeated values would merge into one table row; repeated seeds would be the same run twice
         if len(set(values)) != len(values) or len(set(seeds)) != len(seeds):
             raise ValueError(f"sweep values and seeds must not repeat: values {values}, seeds {seeds}")
@@ -242,17 +244,13 @@ def run_sweep(
     n, total = config.num_envs, learner.total_iterations
     per_run, replay = carry_bytes(learner, config)
 
-    restore_step = checkpoint.latest_intact_step(ckpt_dir) if resume else None
-    if resume and restore_step is None:
-        if checkpoint.latest_step(ckpt_dir) is not None:
-            raise checkpoint.CheckpointDamaged(f"no intact checkpoint in {ckpt_dir} (every kept step is damaged)")
-        if not (run_dir / "config.json").exists():
-            raise FileNotFoundError(f"resume: no checkpoint in {ckpt_dir}")
-        # stopped before its first checkpoint: nothing was kept, so the same sweep starts over
-        print(f"{ckpt_dir}: no checkpoint yet; the sweep starts from the beginning", file=sys.stderr)
+    if resume and starts_over(run_dir, "sweep"):
         resume = False
         if (run_dir / "metrics.jsonl").exists():
             _write_rows(run_dir / "metrics.jsonl", [])
+    restore_step = checkpoint.latest_intact_step(ckpt_dir) if resume else None
+    if resume and restore_step is None:
+        raise checkpoint.CheckpointDamaged(f"no intact checkpoint in {ckpt_dir} (every kept step is damaged)")
     if resume:
         checkpoint.check_compatible(ckpt_dir, config, progs.learner.devices)
         # the recorded grouping, not a new plan: the checkpoint holds a carry of that group size
@@ -352,24 +350,8 @@ def run_sweep(
                 held = (group, state)
                 if bar is not None:
                     bar.update(int(state.iteration[0]) * n * len(members))
-                per_task = None  # the last chunk's evaluation, if it had one
-                while int(state.iteration[0]) < total:
-                    if max_seconds is not None and time.perf_counter() - started > max_seconds:
-                        stopped = True
-                        break
-                    if stop.requested:  # at a chunk boundary: the except below saves, as for a second signal
-                        raise KeyboardInterrupt(stop.signal_name)
-                    t0 = time.perf_counter()
-                    new_state, metrics = progs.chunk(state, hps)
-                    jax.block_until_ready(new_state)
-                    state, seconds = new_state, time.perf_counter() - t0
-                    held = (group, state)
-                    iteration = int(state.iteration[0])
-                    chunk_number = (iteration - learner.warmup_iterations) // config.chunk_iterations
-                    last = iteration >= total
-                    per_task = None
-                    if chunk_number % config.eval_every_chunks == 0 or last:
-                        per_task = jax.device_get(progs.evaluate(state.sac.actor_params))
+
+                def on_chunk(state, metrics, seconds, per_task, members=members, group=group) -> bool:
                     rows = _chunk_rows(
                         sweep,
                         members,
@@ -382,19 +364,39 @@ def run_sweep(
                     )
                     with open(metrics_path, "a") as f:
                         f.write("".join(json.dumps(r) + "\n" for r in rows))
-                    if chunk_number % config.checkpoint_every_chunks == 0:
-                        checkpoint.save(ckpt_dir, step_of(group, iteration), state, config, progs.learner.devices)
                     if bar is not None:
                         bar.update(config.chunk_iterations * n * len(members))
                         postfix = {"group": f"{group + 1}/{groups}"}
                         if per_task is not None:
                             postfix["eval_clean"] = f"{np.mean([r['eval_clean_success'] for r in rows]):.2f}"
                         bar.set_postfix(postfix, refresh=False)
+                    return False
+
+                end = run_chunks(
+                    state,
+                    lambda state, hps=hps: progs.chunk(state, hps),
+                    iteration_of=lambda state: int(state.iteration[0]),
+                    total=total,
+                    cadence=Cadence.of(config, learner.warmup_iterations),
+                    evaluate=lambda state: jax.device_get(progs.evaluate(state.sac.actor_params)),
+                    on_chunk=on_chunk,
+                    save_checkpoint=lambda state, group=group: checkpoint.save(
+                        ckpt_dir, step_of(group, int(state.iteration[0])), state, config, progs.learner.devices
+                    ),
+                    stop=stop,
+                    deadline=None if max_seconds is None else started + max_seconds,
+                )
+                state = end.state
+                held = (group, state)
+                if end.reason == "interrupted":
+                    raise KeyboardInterrupt(stop.signal_name)
                 checkpoint.save(ckpt_dir, step_of(group, int(state.iteration[0])), state, config, progs.learner.devices)
                 states.append(state)
-                if stopped:
+                if end.reason == "deadline":
+                    stopped = True
                     break
-                if per_task is None:
+                per_task = end.evaluation
+                if per_task is None:  # resumed at the group's end: no chunk ran
                     per_task = jax.device_get(progs.evaluate(state.sac.actor_params))
                 _write_final(run_dir, sweep, members, state, per_task, learner)
         except KeyboardInterrupt:

@@ -11,7 +11,6 @@ writes the logs, evaluation and policy.
 import dataclasses
 import json
 import math
-import sys
 import time
 from functools import partial
 from pathlib import Path
@@ -24,6 +23,7 @@ from vtsrl import __version__, checkpoint
 from vtsrl.config import Config, HParams
 from vtsrl.evaluation import make_evaluator, summarize_evaluation
 from vtsrl.files import atomic_write, read_jsonl, write_text_atomic
+from vtsrl.host_loop import Cadence, run_chunks, starts_over
 from vtsrl.learner import Learner, make_learner, summarize_chunk
 from vtsrl.policy import BEST_POLICY_FILE, POLICY_FILE
 from vtsrl.run_files import RunExists, refuse_to_overwrite  # noqa: F401 (RunExists: for callers)
@@ -151,14 +151,8 @@ def train(
     ckpt_dir = run_dir / "checkpoints"
     if not resume:
         refuse_to_overwrite(run_dir)
-    started_over = False
-    if resume and checkpoint.latest_step(ckpt_dir) is None:
-        if not (run_dir / "config.json").exists():
-            raise FileNotFoundError(f"--resume: no checkpoint in {ckpt_dir} and no config.json in {run_dir}")
-        # stopped before its first checkpoint: nothing was kept to continue from, so the same run
-        # starts over (deterministic, so it ends as the uninterrupted run would)
-        print(f"{ckpt_dir}: no checkpoint yet; the run starts from the beginning", file=sys.stderr)
-        resume, started_over = False, True
+    started_over = resume and starts_over(run_dir)
+    resume = resume and not started_over
     learner = make_learner(config)
     if resume:
         checkpoint.check_compatible(ckpt_dir, config, learner.devices)
@@ -196,77 +190,78 @@ def train(
             dynamic_ncols=True,
             desc=config.algo,
         )
-    evaluation, interrupted, best = None, False, None
+    best = None
     if resume and (run_dir / "eval_best.json").exists():  # the run's best so far stays its best
         kept = json.loads((run_dir / "eval_best.json").read_text())
         if "clean_success_rate" in kept:
             best = (kept["clean_success_rate"], kept["clean_min_goal_success"])
+
+    def evaluate_summary(state):
+        return summarize_evaluation(evaluate(state.sac.actor_params), learner.env.goals)
+
+    def on_chunk(state, metrics, seconds, evaluation) -> bool:
+        nonlocal best
+        row = {
+            "iteration": int(state.iteration),
+            "env_steps": int(state.iteration) * n,
+            "updates": int(state.updates),
+            "wall_seconds": earlier_seconds + time.perf_counter() - started,
+            "env_steps_per_second": float(metrics["iterations"]) * n / seconds,
+            "alpha_m": float(state.scheduler.alpha_m),
+            "alpha_eps": float(state.scheduler.alpha_eps),
+            **summarize_chunk(metrics, n),
+        }
+        if evaluation is not None:
+            row.update(evaluation_row(evaluation))
+            if lead:
+                checkpoint.write_json_atomic(run_dir / "eval.json", {**evaluation, "env_steps": row["env_steps"]})
+            score = (evaluation["clean_success_rate"], evaluation["clean_min_goal_success"])
+            if lead and (best is None or score > best):
+                best = score
+                save_policy(run_dir / BEST_POLICY_FILE, learner, state.sac.actor_params)
+                checkpoint.write_json_atomic(
+                    run_dir / "eval_best.json",
+                    {**evaluation, "env_steps": row["env_steps"], "wall_seconds": row["wall_seconds"]},
+                )
+        logger.log(row)
+        if bar is not None:
+            bar.update(int(metrics["iterations"]) * n)
+            bar.set_postfix(
+                {
+                    "steps/s": f"{row['env_steps_per_second']:.0f}",
+                    "clean": f"{row['eval_clean_success']:.2f}" if "eval_clean_success" in row else "-",
+                    "train_clean": f"{row['train_clean_success']:.2f}",
+                    "return": f"{row['train_return']:.1f}",
+                    "alpha_m": f"{row['alpha_m']:.4f}",
+                    "alpha_eps": f"{row['alpha_eps']:.4f}",
+                },
+                refresh=False,
+            )
+        return target_success is not None and reached_target(row, target_success, target_min_goal)
+
     with stop_on_signals() as stop:  # handlers restored before the final save below
         try:
-            while int(state.iteration) < learner.total_iterations:
-                if max_seconds is not None and time.perf_counter() - started > max_seconds:
-                    break
-                if stop.requested:  # at a chunk boundary: the except below saves, as for a second signal
-                    raise KeyboardInterrupt(stop.signal_name)
-                t0 = time.perf_counter()
-                new_state, metrics = chunk(state, hp)
-                jax.block_until_ready(new_state)
-                state = new_state
-                # counted from the run's start, not this process's, so a resumed run evaluates and
-                # checkpoints at the same iterations as the run left alone
-                chunk_number = (int(state.iteration) - learner.warmup_iterations) // config.chunk_iterations
-                seconds = time.perf_counter() - t0
-                row = {
-                    "iteration": int(state.iteration),
-                    "env_steps": int(state.iteration) * n,
-                    "updates": int(state.updates),
-                    "wall_seconds": earlier_seconds + time.perf_counter() - started,
-                    "env_steps_per_second": float(metrics["iterations"]) * n / seconds,
-                    "alpha_m": float(state.scheduler.alpha_m),
-                    "alpha_eps": float(state.scheduler.alpha_eps),
-                    **summarize_chunk(metrics, n),
-                }
-                last = int(state.iteration) >= learner.total_iterations
-                if chunk_number % config.eval_every_chunks == 0 or last:
-                    evaluation = summarize_evaluation(evaluate(state.sac.actor_params), learner.env.goals)
-                    row.update(evaluation_row(evaluation))
-                    if lead:
-                        checkpoint.write_json_atomic(
-                            run_dir / "eval.json", {**evaluation, "env_steps": row["env_steps"]}
-                        )
-                    score = (evaluation["clean_success_rate"], evaluation["clean_min_goal_success"])
-                    if lead and (best is None or score > best):
-                        best = score
-                        save_policy(run_dir / BEST_POLICY_FILE, learner, state.sac.actor_params)
-                        checkpoint.write_json_atomic(
-                            run_dir / "eval_best.json",
-                            {**evaluation, "env_steps": row["env_steps"], "wall_seconds": row["wall_seconds"]},
-                        )
-                logger.log(row)
-                if chunk_number % config.checkpoint_every_chunks == 0:
-                    checkpoint.save(ckpt_dir, int(state.iteration), state, config, learner.devices)
-                if bar is not None:
-                    bar.update(int(metrics["iterations"]) * n)
-                    bar.set_postfix(
-                        {
-                            "steps/s": f"{row['env_steps_per_second']:.0f}",
-                            "clean": f"{row['eval_clean_success']:.2f}" if "eval_clean_success" in row else "-",
-                            "train_clean": f"{row['train_clean_success']:.2f}",
-                            "return": f"{row['train_return']:.1f}",
-                            "alpha_m": f"{row['alpha_m']:.4f}",
-                            "alpha_eps": f"{row['alpha_eps']:.4f}",
-                        },
-                        refresh=False,
-                    )
-                if target_success is not None and reached_target(row, target_success, target_min_goal):
-                    break
-        except KeyboardInterrupt:
-            interrupted = True
-            print(f"\ninterrupted: saving the last completed chunk (iteration {int(state.iteration)}) to {ckpt_dir}")
+            end = run_chunks(
+                state,
+                lambda state: chunk(state, hp),
+                iteration_of=lambda state: int(state.iteration),
+                total=learner.total_iterations,
+                cadence=Cadence.of(config, learner.warmup_iterations),
+                evaluate=evaluate_summary,
+                on_chunk=on_chunk,
+                save_checkpoint=lambda state: checkpoint.save(
+                    ckpt_dir, int(state.iteration), state, config, learner.devices
+                ),
+                stop=stop,
+                deadline=None if max_seconds is None else started + max_seconds,
+            )
         finally:
             if bar is not None:
                 bar.close()
             logger.close()
+    state, evaluation, interrupted = end.state, end.evaluation, end.reason == "interrupted"
+    if interrupted:
+        print(f"\ninterrupted: saving the last completed chunk (iteration {int(state.iteration)}) to {ckpt_dir}")
 
     checkpoint.save(ckpt_dir, int(state.iteration), state, config, learner.devices)
     if lead:

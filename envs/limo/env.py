@@ -21,7 +21,7 @@ import contextlib
 import dataclasses
 import io
 import math
-from typing import Optional, Union
+from typing import Optional
 
 import jax
 import jax.numpy as jnp
@@ -33,102 +33,14 @@ with contextlib.redirect_stdout(io.StringIO()):  # mujoco's optional-warp import
     from brax.envs.base import Env, State
 
 from envs.limo import geometry, map_data
-from envs.limo.dynamics import HISTORY_LEN, NUM_INPUT_FEATURES, DynamicsModel, make_dynamics
+from envs.limo.config import LimoConfig
+from envs.limo.dynamics import HISTORY_LEN, NUM_INPUT_FEATURES, make_dynamics
 from envs.limo.geodesic import build_geodesic_field, free_start_points, geodesic_distance
 from envs.limo.kinematics import Pose, ackermann_step
 
 OBS_SIZE = 49
 NUM_RAYS = 20
 POSITION_SCALE = 1.5  # positions, goals and lidar points are divided by this in the observation
-DEFAULT_DYNAMICS = "transformer"  # the bundled model, envs/limo/assets/transformer.msgpack
-
-
-@dataclasses.dataclass(frozen=True)
-class LimoConfig:
-    """Static settings: each fixes a shape or a branch of the compiled step."""
-
-    dynamics: Union[str, DynamicsModel] = DEFAULT_DYNAMICS
-    fixed_duration: Optional[float] = None  # seconds; set for fixed-rate SAC (2 action dims)
-    d_min: float = 0.02
-    d_max: float = 0.5
-    max_steps: int = 500
-    progress: str = "paper"  # in R_t: "paper": d0 - d ; "delta": d_prev - d ; "none": no progress term
-    progress_scale: float = 1.0  # meters of progress -> reward; the paper's is 1
-    distance: str = "euclidean"  # or "geodesic": around the enclosed regions
-    geodesic_clearance: float = 0.0  # m: geodesic paths keep this far from the lines (see geodesic.py)
-    start_heading: str = "facing_opening"  # or "uniform"
-    heading_noise: float = 0.1  # rad, half-width, for "facing_opening"
-    goal_radius: float = 0.2
-    # "continue": the paper's order (a line charge, the episode goes on); "terminate": crossing into
-    # a region also ends the episode, as leaving the map does, so a success never cuts through one.
-    line_crossing: str = "continue"
-    # Which path of a move the line and boundary rules judge: "chord" (p0 -> p1, the straight move of
-    # the paper's kinematics) or "chord_and_arc" (also the arc a robot holding the steering for the
-    # whole duration drives, sampled at ARC_POINTS points: a long step can clip a corner the chord
-    # misses). The arc's own verdict is always in metrics["arc_on_line"] / ["arc_out_of_map"] when
-    # judge_arc is set, so an evaluation can report both.
-    line_check: str = "chord"
-    judge_arc: bool = False  # compute the arc's verdict into metrics even when line_check="chord"
-    goals: Optional[tuple] = None  # ((x, y), ...) to replace the map's 8 goals (easy variants, tests)
-    # Share of resets that start anywhere in free space with any heading ("exploring starts", a
-    # training curriculum); the rest, and every evaluation task, start at the paper's start.
-    random_start_fraction: float = 0.0
-    reward_goal: float = 500.0
-    reward_line: float = -30.0
-    reward_boundary: float = -100.0
-    lidar_max_range: float = 4.0
-    auto_reset: bool = True
-    checked: bool = False
-
-    def __post_init__(self):
-        _require(self.progress in ("paper", "delta", "none"), "progress", self.progress, "'paper', 'delta' or 'none'")
-        _require(self.distance in ("euclidean", "geodesic"), "distance", self.distance, "'euclidean' or 'geodesic'")
-        _require(
-            self.line_crossing in ("continue", "terminate"),
-            "line_crossing",
-            self.line_crossing,
-            "'continue' or 'terminate'",
-        )
-        _require(
-            self.start_heading in ("facing_opening", "uniform"),
-            "start_heading",
-            self.start_heading,
-            "'facing_opening' or 'uniform'",
-        )
-        _require(
-            self.line_check in ("chord", "chord_and_arc"), "line_check", self.line_check, "'chord' or 'chord_and_arc'"
-        )
-        _require(self.d_min > 0, "d_min", self.d_min, "> 0")
-        _require(self.d_max > self.d_min, "d_max", self.d_max, f"> d_min ({self.d_min})")
-        _require(
-            self.fixed_duration is None or self.fixed_duration > 0,
-            "fixed_duration",
-            self.fixed_duration,
-            "None or > 0 seconds",
-        )
-        _require(
-            isinstance(self.max_steps, int) and self.max_steps >= 1, "max_steps", self.max_steps, "an integer >= 1"
-        )
-        _require(self.progress_scale > 0, "progress_scale", self.progress_scale, "> 0")
-        _require(self.goal_radius > 0, "goal_radius", self.goal_radius, "> 0")
-        _require(
-            self.goals is None or (len(self.goals) >= 1 and all(len(g) == 2 for g in self.goals)),
-            "goals",
-            self.goals,
-            "None or a non-empty sequence of (x, y) pairs",
-        )
-        _require(
-            0.0 <= self.random_start_fraction <= 1.0, "random_start_fraction", self.random_start_fraction, "[0, 1]"
-        )
-        _require(self.heading_noise >= 0, "heading_noise", self.heading_noise, ">= 0")
-        _require(self.lidar_max_range > 0, "lidar_max_range", self.lidar_max_range, "> 0")
-        # The narrowest corridor is 0.4 m and every goal and the start lie >= 0.2 m from a line.
-        _require(0.0 <= self.geodesic_clearance < 0.18, "geodesic_clearance", self.geodesic_clearance, "[0, 0.18) m")
-
-
-def _require(ok, field, value, allowed):
-    if not ok:
-        raise ValueError(f"LimoConfig.{field}={value!r} is out of range; allowed: {allowed}")
 
 
 @struct.dataclass

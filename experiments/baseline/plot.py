@@ -2,7 +2,7 @@
 wall-clock and env steps, one PNG, plus a markdown table of the final 100-task evaluations (clean
 success first, plain success beside it).
 
-    python -m experiments.baseline.plot runs/issue4/moseac runs/issue4/seac runs/issue4/sac \
+    python -m experiments.baseline.plot runs/moseac runs/seac runs/sac \
         --out experiments/baseline/results
 """
 

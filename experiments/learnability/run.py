@@ -1,4 +1,4 @@
-"""Learnability study (issue 5): train named candidate configs for a wall-clock budget over seeds,
+"""Learnability study: train named candidate configs for a wall-clock budget over seeds,
 recording success on the fixed 100-task evaluation against wall-clock and env steps.
 
     python -m experiments.learnability.run --candidates paper delta_geodesic full --seeds 0 1 2 --minutes 8
@@ -22,7 +22,7 @@ BASE = dict(total_steps=50_000_000, eval_every_chunks=2)  # the bundled Transfor
 # Every candidate starts from the paper preset (the defaults when these runs were made) and changes a
 # few fields; "paper" is the literal reward of the paper. "shaped*" and later pay geodesic progress
 # outside the duration factor (Config.progress_shaping), so MOSEAC's D_min/D and alpha_eps act on
-# the paper's R_t alone. "clear_g95" is Config()'s default since issue 5.
+# the paper's R_t alone. "clear_g95" is Config()'s default since this study.
 _PAPER = PRESETS["paper"]
 _SHAPED = dict(_PAPER, progress="none", distance="geodesic", progress_shaping=50.0, gamma=0.99)
 CANDIDATES = {

@@ -1,7 +1,7 @@
 """The deterministic policy of a run driven from the paper's start to each of the 8 goals, drawn on
 the map with each step's duration as its colour (long actions in the open, short ones near lines).
 
-    python -m experiments.learnability.trajectories runs/issue5/moseac-s0 \
+    python -m experiments.learnability.trajectories runs/moseac-s0 \
         --out experiments/learnability/results/trajectories-moseac.png
 """
 

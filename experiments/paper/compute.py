@@ -21,7 +21,7 @@ the part that the policy's control rate decides, the policy's inference:
 The figure is "CPU-% of one core of this machine for the policy alone"; the paper's includes the
 observation pipeline, ROS and the rest of the node on a much slower CPU, so only the ratios compare.
 
-    python -m experiments.paper.compute runs/issue5/moseac-s0 [--sac-hz 10 60] \
+    python -m experiments.paper.compute runs/moseac-s0 [--sac-hz 10 60] \
         [--out experiments/paper/results/compute.json]
 """
 

@@ -30,7 +30,7 @@ Definitions (the paper specifies none of them beyond the metric names):
   two episodes of each task, all tasks and components pooled: MAE = mean |a_sim - a_robot|,
   MSE = mean (a_sim - a_robot)^2; per-component figures too.
 
-    python -m experiments.paper.fidelity runs/issue5/moseac-s0 [--tasks 100] \
+    python -m experiments.paper.fidelity runs/moseac-s0 [--tasks 100] \
         [--out experiments/paper/results/fidelity.json]
 
 The report goes to RUN/fidelity.json unless --out says where; an existing RUN/fidelity.json is

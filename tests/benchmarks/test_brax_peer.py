@@ -17,7 +17,7 @@ peer = pytest.importorskip("benchmarks.bench_brax_peer")
 from envs.limo import LimoEnv  # noqa: E402
 from vtsrl.networks import deterministic_action  # noqa: E402
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def _reference():

@@ -1,4 +1,4 @@
-"""Issue 8, the paper's fidelity and compute figures: each metric against an independent computation
+"""The paper's fidelity and compute figures: each metric against an independent computation
 (DTW against a memoised recursion, ATE against known offsets and time shifts, control errors
 against direct numpy), the compute schedule's windows and CPU-% with a fake clock, and one end-to-
 end check that the robot loop builds the env's observations and follows the env's rules: a robot

@@ -7,7 +7,7 @@ import pytest
 
 bench_main = pytest.importorskip("benchmarks.__main__")
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 FAKE = {"row": {"series": "kinematic", "num_envs": 256, "steps_per_s": 1e6}}
 
 

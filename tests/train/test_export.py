@@ -1,4 +1,4 @@
-"""ONNX export (issue 7): round trip on a freshly trained run, the transposition mistake caught,
+"""ONNX export: round trip on a freshly trained run, the transposition mistake caught,
 fixed-rate SAC's two outputs converted without JAX, bad input refused cleanly, and the closed-loop
 runner equal to the JAX evaluation."""
 
@@ -40,7 +40,7 @@ TINY = dict(
     checkpoint_every_chunks=100,
     max_episode_steps=60,
 )
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 @pytest.fixture(scope="module")

@@ -3,7 +3,7 @@ demonstrations, LayerNorm critics, episodes ended on entering a region, moves ju
 goal relabeling, MOSEAC's scheduler) must give the carry recorded in data/pinned_carry.json.
 
 Restructuring the code must leave this run bit-identical; a change that means to alter what is
-learned rewrites the record on purpose (`python tests/test_behaviour_pin.py --record`) and says why
+learned rewrites the record on purpose (`python tests/vtsrl/test_behaviour_pin.py --record`) and says why
 in its commit. XLA compiles for the CPU it runs on, and two CPU kinds round differently from the
 first update on, so the record holds one entry per CPU model (each recorded from the same code);
 on a CPU without one the test is skipped, naming it. Floats are compared to a relative 1e-6,
@@ -86,14 +86,16 @@ def cpu_model() -> str:
     return platform.processor() or platform.machine()
 
 
-def test_a_short_fixed_seed_run_gives_the_recorded_carry():
+def recorded_digest() -> dict:
     pinned = json.loads(RECORD.read_text())
     assert pinned["config"] == json.loads(json.dumps(CONFIG)) and pinned["chunks"] == CHUNKS
     model = cpu_model()
     if model not in pinned["by_cpu"]:
         pytest.skip(f"no record for this CPU ({model}); recorded: {sorted(pinned['by_cpu'])}")
-    record = pinned["by_cpu"][model]
-    now = digest(pinned_carry())
+    return pinned["by_cpu"][model]
+
+
+def assert_matches(now: dict, record: dict) -> None:
     assert sorted(now["leaves"]) == sorted(record["leaves"]), "the carry's structure changed"
     for name, want in record["leaves"].items():
         got = now["leaves"][name]
@@ -106,8 +108,34 @@ def test_a_short_fixed_seed_run_gives_the_recorded_carry():
                 assert got[key] == pytest.approx(want[key], rel=1e-6, abs=1e-9), (name, key)
 
 
+def test_a_short_fixed_seed_run_gives_the_recorded_carry():
+    assert_matches(digest(pinned_carry()), recorded_digest())
+
+
+def test_the_host_loop_trains_the_same_carry(tmp_path):
+    """The same run through vtsrl.trainer.train (the one host loop: warm-up, chunks, evaluations
+    and checkpoints between them) ends on the recorded carry: the loop adds nothing to what is
+    learned, and evaluating or checkpointing between chunks changes no state."""
+    from vtsrl.config import Config
+    from vtsrl.trainer import train
+
+    record = recorded_digest()
+    warmup_iterations = -(-CONFIG["random_steps"] // CONFIG["num_envs"])
+    iterations = warmup_iterations + CHUNKS * CONFIG["chunk_iterations"]
+    config = Config(
+        **CONFIG,
+        total_steps=iterations * CONFIG["num_envs"],
+        eval_every_chunks=1,
+        checkpoint_every_chunks=1,
+        eval_tasks=4,
+    )
+    result = train(config, run_dir=tmp_path / "run", progress=False, tensorboard=False)
+    assert int(result.state.iteration) == iterations and not result.interrupted
+    assert_matches(digest(jax.device_get(result.state)), record)
+
+
 if __name__ == "__main__":
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+    sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
     if "--record" not in sys.argv:
         print(json.dumps(digest(pinned_carry())["sha256"]))
         raise SystemExit("pass --record to write the record (only for a change meant to alter what is learned)")

@@ -511,7 +511,7 @@ def test_a_stop_signal_saves_the_run_like_ctrl_c(tmp_path, signum):
     ]
     process = subprocess.Popen(
         command,
-        cwd=Path(__file__).parents[1],
+        cwd=Path(__file__).parents[2],
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN),

@@ -1,4 +1,4 @@
-"""Geometry and kinematics of envs/limo against the independent NumPy reference (tests/numpy_reference.py)."""
+"""Geometry and kinematics of envs/limo against the independent NumPy reference (tests/envs/limo/numpy_reference.py)."""
 
 import math
 

@@ -25,7 +25,7 @@ from vtsrl import checkpoint
 from vtsrl.config import Config, HParams
 from vtsrl.learner import make_learner, resolve_devices
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 NUM_DEVICES = 2
 # warmup 8 iterations (random_steps / num_envs) + 2 chunks of 5
 # LayerNorm off: XLA's CPU reductions in it round differently in a process that splits the host

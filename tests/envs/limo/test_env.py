@@ -1,4 +1,5 @@
-"""LimoEnv against issue 2's contract and the independent NumPy reference (tests/numpy_reference.py)."""
+"""LimoEnv against its contract (docs/reference.md) and the independent NumPy reference
+(numpy_reference.py beside this file)."""
 
 import functools
 import math

@@ -234,7 +234,7 @@ def decode_action(action, fixed_duration=None):
 
 
 def observation(x, y, v, theta, goal, last_duration, last_command, max_range=4.0):
-    """Issue 2's layout: pos/1.5, goal/1.5, V, theta/pi, (D - 0.02)/0.48, (V_target, delta), lidar/1.5."""
+    """The observation's layout: pos/1.5, goal/1.5, V, theta/pi, (D - 0.02)/0.48, (V_target, delta), lidar/1.5."""
     obs = np.empty(49)
     obs[0:2] = np.array([x, y]) / SCALE
     obs[2:4] = np.asarray(goal, float) / SCALE
@@ -250,7 +250,7 @@ def observation(x, y, v, theta, goal, last_duration, last_command, max_range=4.0
 
 
 def task_reward(p0, p1, goal, d0, d_prev, progress="paper", distance=None):
-    """(reward, terminated, flags) in issue 2's order: boundary, inner line / region, goal, progress."""
+    """(reward, terminated, flags) in the env's order: boundary, inner line / region, goal, progress."""
     p0, p1, goal = np.asarray(p0, float), np.asarray(p1, float), np.asarray(goal, float)
     crossed_outer = any(segments_intersect(p0, p1, s[:2], s[2:]) for s in OUTER_SEGMENTS)
     out_of_map = crossed_outer or not inside_map(p1)

@@ -13,7 +13,7 @@ import pytest
 
 from benchmarks.bench_scaling import GIB, fit_line, largest_fitting
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def test_fit_line_matches_polyfit():

@@ -78,7 +78,7 @@ def test_gpu_check_without_a_gpu_says_so_and_exits_0():
     import sys
     from pathlib import Path
 
-    root = Path(__file__).resolve().parents[1]
+    root = Path(__file__).resolve().parents[2]
     env = dict(os.environ, JAX_PLATFORMS="cpu", PYTHONPATH=str(root) + os.pathsep + os.environ.get("PYTHONPATH", ""))
     result = subprocess.run(
         [sys.executable, "-m", "benchmarks.gpu"], cwd=root, env=env, capture_output=True, text=True, timeout=120

@@ -9,7 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from envs.limo.env import DEFAULT_DYNAMICS
+from envs.limo.config import DEFAULT_DYNAMICS
 from vtsrl.algorithms import env_config, goal_part, learner_reward
 from vtsrl.config import Config, HParams
 from vtsrl.scheduler import init_scheduler
