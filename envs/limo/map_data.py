@@ -1,4 +1,5 @@
-"""The Limo map of the MOSEAC paper (meters, 3 x 3 m frame centred on the map), as NumPy arrays.
+"""The Limo map of the MOSEAC paper (meters, 3 x 3 m frame centred on the map), as NumPy arrays
+read from its map file, assets/maps/paper.json (envs.limo.arena).
 
 Kept as NumPy so the env, the geodesic precomputation and the tests all read one source; the env
 turns them into JAX constants when it is built.
@@ -6,35 +7,19 @@ turns them into JAX constants when it is built.
 
 import numpy as np
 
+from envs.limo.arena import PAPER_MAP, load_arena
+
+PAPER = load_arena(PAPER_MAP)
+
 # The four enclosed regions, as closed polygons (paper, table tab:zone). Their edges are exactly the
-# 20 inner yellow-line segments, in the paper's order.
-REGION_POLYGONS = (
-    # zone_left_down: a C shape opening to +x; the start sits in its mouth.
-    ((0.0, 0.0), (-1.0, 0.0), (-1.0, -1.0), (0.0, -1.0), (0.0, -0.75), (-0.57, -0.75), (-0.57, -0.3), (0.0, -0.3)),
-    ((0.0, 0.4), (0.0, 1.0), (-1.0, 1.0), (-1.0, 0.4)),  # zone_left_up
-    ((0.5, 0.0), (1.0, 0.0), (1.0, 1.0), (0.5, 1.0)),  # zone_right_up
-    ((0.5, -1.0), (0.5, -0.5), (1.0, -0.5), (1.0, -1.0)),  # zone_right_down
-)
-
+# 20 inner yellow-line segments, in the paper's order; the start sits in the mouth of the first,
+# a C shape opening to +x.
+REGION_POLYGONS = PAPER.region_polygons
 # Outer boundary: an octagon with cut corners (from the authors' code; the paper gives none).
-OUTER_POLYGON = (
-    (1.4, -1.2),
-    (1.2, -1.4),
-    (-1.2, -1.4),
-    (-1.4, -1.2),
-    (-1.4, 1.2),
-    (-1.2, 1.4),
-    (1.2, 1.4),
-    (1.4, 1.2),
-)
-
-GOALS = np.array(
-    [(1.2, 1.2), (1.2, -1.2), (-1.2, 1.2), (-1.2, -1.2), (1.2, 0.0), (0.0, 1.2), (-1.2, 0.0), (0.0, -1.2)],
-    dtype=np.float32,
-)
-
-START = np.array((-0.2, -0.5), dtype=np.float32)
-START_NOISE = 0.05  # U(-0.05, 0.05) on each axis
+OUTER_POLYGON = PAPER.boundary
+GOALS = np.array(PAPER.goals, dtype=np.float32)
+START = np.array(PAPER.start, dtype=np.float32)
+START_NOISE = PAPER.start_noise  # U(-noise, noise) on each axis
 
 
 def polygon_edges(polygon) -> np.ndarray:
