@@ -40,4 +40,6 @@ def run_demo(out_path="runs/demo.png", run=None, policy_file: str = BEST_POLICY_
     seconds = sum(float(p["durations"].sum()) for p in paths)
     title = f"{name}: {clean}/{len(paths)} goals clean, {actions} actions, {seconds:.1f} s in all"
     cfg = env.config
-    return render_paths(out_path, paths, cfg.d_min, cfg.d_max, title, env.goals, cfg.goal_radius), paths
+    return render_paths(
+        out_path, paths, cfg.d_min, cfg.d_max, title, env.goals, env.config.goal_radius, arena=env.arena
+    ), paths

@@ -2,7 +2,8 @@
 
     python -m train.ros_node --ros-args -p policy:=runs/<run>/policy.onnx -p goal_x:=1.2 -p goal_y:=1.2 \
         [-p pose_topic:=/vrpn_client_node/limo/pose] [-p pose_type:=PoseStamped|Odometry] \
-        [-p cmd_topic:=/cmd_vel] [-p scan_topic:=/scan] [-p max_pose_age:=0.2] [-p record:=runs/drive-1]
+        [-p cmd_topic:=/cmd_vel] [-p scan_topic:=/scan] [-p max_pose_age:=0.2] [-p record:=runs/drive-1] \
+        [-p map:=paper|<map file>]
 
 Everything that decides lives in `vtsrl.controller.Controller` (tested here without ROS): this file
 only wires ROS to it. On each decision the node publishes (V, steering) as a Twist (linear.x the
@@ -10,8 +11,9 @@ speed in m/s, angular.z the steering angle in rad, the Limo's Ackermann conventi
 bag reader takes) and sets a one-shot timer for the action's duration D; when the timer fires it
 decides again. It publishes a zero Twist and stops when the goal is reached, when the pose leaves
 the map, and when the pose is stale. Without `scan_topic` the observation's lidar part is the
-virtual scan of the known map. `record` starts `ros2 bag record` of the pose and command topics
-into that folder, a bag `make dynamics DATA=...` / `make finetune DATA=...` read as they are.
+virtual scan of the known map: `map`, or the one the policy's metadata names. `record` starts
+`ros2 bag record` of the pose and command topics into that folder, a bag `make dynamics DATA=...` /
+`make finetune DATA=...` read as they are.
 
 rclpy is not on the package registries: install ROS 2 (Humble or later) and run this with its
 Python; nothing else in vtsrl imports this module.
@@ -19,6 +21,7 @@ Python; nothing else in vtsrl imports this module.
 
 import subprocess
 
+from envs.limo.arena import resolve_arena
 from vtsrl.controller import Controller, scan_points, signed_speed, yaw_of
 from vtsrl.onnx_policy import OnnxPolicy
 
@@ -45,6 +48,7 @@ def main(argv=None) -> int:
                     ("scan_topic", ""),
                     ("max_pose_age", 0.2),
                     ("record", ""),
+                    ("map", ""),
                 )
             }
             if not p["policy"]:
@@ -52,6 +56,9 @@ def main(argv=None) -> int:
             if p["pose_type"] not in ("PoseStamped", "Odometry"):
                 raise SystemExit(f"pose_type:={p['pose_type']}; allowed: PoseStamped, Odometry")
             policy = OnnxPolicy(p["policy"])
+            arena = resolve_arena(p["map"] or policy.map)
+            if policy.map_sha256 and arena.content_hash() != policy.map_sha256:
+                self.get_logger().warning(f"map {arena.name!r} is not the map {policy.map!r} the policy was trained on")
             self.controller = Controller(
                 policy,
                 goal=(p["goal_x"], p["goal_y"]),
@@ -59,6 +66,7 @@ def main(argv=None) -> int:
                 d_max=policy.d_max,
                 fixed_duration=policy.fixed_duration,
                 max_pose_age=p["max_pose_age"],
+                arena=arena,
             )
             self.publisher = self.create_publisher(Twist, p["cmd_topic"], 10)
             odometry = p["pose_type"] == "Odometry"

@@ -14,6 +14,7 @@ from typing import Optional
 import jax.numpy as jnp
 from flax import struct
 
+from envs.limo.arena import ArenaError, resolve_arena
 from envs.limo.config import LimoConfig, limo_rules
 from envs.limo.settings import same_as, setting
 
@@ -32,6 +33,7 @@ class Config:
     seed: int = setting(0, "seed of the networks, the env starts and the exploration")
     total_steps: int = setting(300_000, "env steps to train for, summed over the parallel envs")
     # environment (see envs.limo.LimoConfig)
+    map: str = same_as(LimoConfig, "map")
     dynamics: str = setting(
         "default",
         "the motion model: default (the bundled Transformer), kinematic, transformer, mlp, or a model file's path",
@@ -156,7 +158,7 @@ class Config:
 
 # Fields added after checkpoints existed, with the value every earlier run had: left out of
 # static_hash at that value, so those runs still resume and export.
-ADDED_LATER = {"actor_critics": "updated"}
+ADDED_LATER = {"actor_critics": "updated", "map": "paper"}
 
 # Named sets of field values applied before the user's own: "paper" is the MOSEAC paper's literal
 # reward and networks (the default before the learnability study, kept for the reproduction), "default" is Config().
@@ -301,6 +303,10 @@ def validate(c: Config) -> None:
     for field, ok, allowed in _checks(c):
         if not ok:
             _fail(field, getattr(c, field), allowed)
+    try:
+        resolve_arena(c.map)
+    except ArenaError as error:
+        raise ValueError(f"config field 'map' = {c.map!r}: {error}") from None
 
 
 def allowed_values() -> dict:

@@ -24,6 +24,7 @@ from typing import Callable, Optional
 import numpy as np
 
 from envs.limo import map_data
+from envs.limo.arena import Arena
 
 NUM_RAYS = 20
 POSITION_SCALE = 1.5  # as LimoEnv: positions, goals and lidar points are divided by it
@@ -107,13 +108,15 @@ class Controller:
         fixed_duration: Optional[float] = None,
         goal_radius: float = GOAL_RADIUS,
         max_pose_age: float = 0.2,
+        arena: Arena = map_data.PAPER,
     ):
         """`policy`: an OnnxPolicy, or any obs (n, 49) -> (n, 3) robot-unit action (n, 2 at a fixed
-        duration)."""
+        duration); `arena`: the map whose lines the virtual scan sees and whose boundary stops it."""
         self.act = policy.act if hasattr(policy, "act") else policy
         self.goal = np.asarray(goal, np.float64)
         self.d_min, self.d_max, self.fixed_duration = d_min, d_max, fixed_duration
         self.goal_radius, self.max_pose_age = goal_radius, max_pose_age
+        self.arena, self._segments = arena, arena.all_segments
         self.pose = None  # (t, x, y, heading, speed)
         self.last_duration = d_min  # the observation's "0 at the start": (D - d_min) / (d_max - d_min) = 0
         self.last_command = np.zeros(2)
@@ -123,7 +126,11 @@ class Controller:
 
     def observation(self, lidar_points=None) -> np.ndarray:
         _, x, y, heading, speed = self.pose
-        points = virtual_scan(x, y, heading) if lidar_points is None else np.asarray(lidar_points, np.float64)
+        points = (
+            virtual_scan(x, y, heading, self._segments)
+            if lidar_points is None
+            else np.asarray(lidar_points, np.float64)
+        )
         wrapped = (heading + math.pi) % (2.0 * math.pi) - math.pi
         return np.concatenate(
             [
@@ -141,7 +148,7 @@ class Controller:
         pose_t, x, y, _, _ = self.pose
         if t - pose_t > self.max_pose_age:
             return Decision(stop=True, reason=f"stale pose ({t - pose_t:.3f} s old)")
-        if not _inside(x, y, map_data.OUTER_POLYGON):
+        if not _inside(x, y, self.arena.boundary):
             return Decision(stop=True, reason="left the map")
         if np.hypot(x - self.goal[0], y - self.goal[1]) <= self.goal_radius:
             return Decision(stop=True, reason="goal reached")

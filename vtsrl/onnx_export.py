@@ -64,6 +64,10 @@ def metadata_props(meta: dict) -> dict:
         "d_max_s": repr(float(meta["d_max"])),
         # fixed-rate SAC outputs no duration: the robot holds each command this long
         "fixed_duration_s": "none" if meta["fixed_duration"] is None else repr(float(meta["fixed_duration"])),
+        # the arena the policy was trained on, by name and content hash (a policy from before maps
+        # were files was trained on the paper's and has no hash)
+        "map": meta.get("map", "paper"),
+        "map_sha256": meta.get("map_hash", ""),
     }
 
 

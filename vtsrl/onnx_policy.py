@@ -113,6 +113,8 @@ class OnnxPolicy:
         except (KeyError, ValueError) as error:
             raise PolicyFileError(f"{path} lacks the export's timing metadata ({error}): export it again") from error
         self.fixed_duration = None if fixed == "none" else float(fixed)
+        # the arena it was trained on (exports from before maps were files: the paper's)
+        self.map, self.map_sha256 = props.get("map", "paper"), props.get("map_sha256", "")
         if json.loads(props.get("observation_layout", "null")) != json.loads(json.dumps(OBS_LAYOUT)):
             raise PolicyFileError(
                 f"{path} was exported for another observation layout than the one this controller builds: "

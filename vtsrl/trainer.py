@@ -66,6 +66,8 @@ def save_policy(path: Path, learner: Learner, actor_params) -> None:
         "d_max": c.d_max,
         "fixed_duration": c.fixed_duration,
         "static_hash": c.static_hash(),
+        "map": c.map,
+        "map_hash": learner.env.arena.content_hash(),
         "version": __version__,
     }
     atomic_write(

@@ -7,6 +7,7 @@ The paper's map is the bundled `assets/maps/paper.json`, a file like any other.
 """
 
 import dataclasses
+import functools
 import hashlib
 import json
 import math
@@ -67,6 +68,38 @@ class Arena:
     @property
     def region_polygons(self) -> tuple:
         return tuple(p for _, p in self.regions)
+
+    # The arrays the env is built from (float32 like the env's state).
+    @property
+    def inner_segments(self) -> np.ndarray:
+        """(E, 4) segments (x0, y0, x1, y1) of every region's edges, region by region."""
+        return np.concatenate([polygon_edges(p) for p in self.region_polygons]).reshape(-1, 4)
+
+    @property
+    def outer_segments(self) -> np.ndarray:
+        return polygon_edges(self.boundary)
+
+    @property
+    def all_segments(self) -> np.ndarray:
+        """Every line the lidar sees: the regions' edges, then the boundary's."""
+        return np.concatenate([self.inner_segments, self.outer_segments])
+
+    @property
+    def region_of_edge(self) -> np.ndarray:
+        """region_of_edge[i]: the index of the region that inner segment i bounds."""
+        return np.concatenate([np.full(len(p), k) for k, p in enumerate(self.region_polygons)] or [np.zeros(0, int)])
+
+    @property
+    def bounds(self) -> tuple:
+        """((x_min, y_min), (x_max, y_max)) of the boundary."""
+        v = np.asarray(self.boundary, np.float64)
+        return tuple(v.min(0).tolist()), tuple(v.max(0).tolist())
+
+
+def polygon_edges(polygon) -> np.ndarray:
+    """Closed polygon -> (n, 4) float32 segments (x0, y0, x1, y1), vertex i to vertex i + 1."""
+    vertices = np.asarray(polygon, dtype=np.float32)
+    return np.concatenate([vertices, np.roll(vertices, -1, axis=0)], axis=1)
 
 
 # ----------------------------------------------------------------------------- reading
@@ -154,6 +187,26 @@ def load_arena(path) -> Arena:
     except ArenaError as error:
         raise ArenaError(f"{path}: {error}") from None
     return arena
+
+
+def bundled_maps() -> list:
+    """The names of the maps shipped in assets/maps/."""
+    return sorted(p.stem for p in MAPS_DIR.glob("*.json"))
+
+
+@functools.lru_cache(maxsize=16)
+def _load_cached(path: str, modified: float) -> Arena:
+    return load_arena(path)
+
+
+def resolve_arena(map_name: str) -> Arena:
+    """A bundled map by name ("paper") or a map file by path, read and validated (cached while the
+    file is unchanged)."""
+    bundled = MAPS_DIR / f"{map_name}.json"
+    path = bundled if bundled.exists() else Path(map_name)
+    if not path.exists():
+        raise ArenaError(f"map {map_name!r}: no such map file; bundled maps: {', '.join(bundled_maps())}")
+    return _load_cached(str(path.resolve()), path.stat().st_mtime)
 
 
 def write_arena(path, arena: Arena) -> None:

@@ -15,6 +15,7 @@ class LimoConfig:
     """Static settings: each fixes a shape or a branch of the compiled step. The defaults are the
     paper's env; vtsrl.config.Config trains on other values of some (its own defaults say which)."""
 
+    map: str = setting("paper", "the arena: a bundled map's name (paper) or a map file's path (docs/maps.md)")
     dynamics: Union[str, DynamicsModel] = setting(DEFAULT_DYNAMICS, "the motion model: a name, a file or a model")
     fixed_duration: Optional[float] = setting(
         None, "seconds of every action (fixed-rate SAC, 2 action dims); None: chosen"
@@ -32,7 +33,7 @@ class LimoConfig:
         "facing_opening", "heading of the start: facing_opening (toward the nearest lane, +- heading_noise) or uniform"
     )
     heading_noise: float = setting(0.1, "half-width of the facing_opening heading's noise, in rad")
-    goal_radius: float = setting(0.2, "distance to the goal that counts as reached, in m")
+    goal_radius: Optional[float] = setting(None, "distance to the goal that counts as reached, in m; None: the map's")
     # "continue" is the paper's order: a line charge, and the episode goes on.
     line_crossing: str = setting(
         "continue",
@@ -84,7 +85,7 @@ def limo_rules() -> list:
         rule("fixed_duration", lambda c: c.fixed_duration is None or c.fixed_duration > 0, "None or > 0 seconds"),
         rule("max_steps", lambda c: _is_int(c.max_steps) and c.max_steps >= 1, "an integer >= 1"),
         rule("progress_scale", lambda c: c.progress_scale > 0, "> 0"),
-        rule("goal_radius", lambda c: c.goal_radius > 0, "> 0"),
+        rule("goal_radius", lambda c: c.goal_radius is None or c.goal_radius > 0, "None or > 0"),
         rule(
             "goals",
             lambda c: c.goals is None or (len(c.goals) >= 1 and all(len(g) == 2 for g in c.goals)),

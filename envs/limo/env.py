@@ -32,7 +32,8 @@ from jax.experimental import checkify
 with contextlib.redirect_stdout(io.StringIO()):  # mujoco's optional-warp import prints to stdout
     from brax.envs.base import Env, State
 
-from envs.limo import geometry, map_data
+from envs.limo import geometry
+from envs.limo.arena import resolve_arena
 from envs.limo.config import LimoConfig
 from envs.limo.dynamics import HISTORY_LEN, NUM_INPUT_FEATURES, make_dynamics
 from envs.limo.geodesic import build_geodesic_field, free_start_points, geodesic_distance
@@ -94,22 +95,26 @@ class LimoEnv(Env):
                 f"{[f.name for f in dataclasses.fields(LimoConfig)]}"
             )
         self.config = dataclasses.replace(config, **overrides)
+        self.arena = arena = resolve_arena(self.config.map)
+        if self.config.goal_radius is None:
+            self.config = dataclasses.replace(self.config, goal_radius=arena.goal_radius)
         self.dynamics = make_dynamics(self.config.dynamics)
-        self._inner = jnp.asarray(map_data.INNER_SEGMENTS)
-        self._outer = jnp.asarray(map_data.OUTER_SEGMENTS)
-        self._lidar_segments = geometry.SegmentSet.from_segments(map_data.ALL_SEGMENTS)
-        self._region_onehot = jnp.asarray(
-            np.eye(map_data.NUM_REGIONS, dtype=np.float32)[map_data.INNER_REGION_OF_EDGE].T
-        )
-        self._outer_onehot = jnp.ones((1, len(map_data.OUTER_SEGMENTS)), jnp.float32)
-        goals = map_data.GOALS if self.config.goals is None else np.asarray(self.config.goals, np.float32)
+        self._inner = jnp.asarray(arena.inner_segments)
+        self._outer = jnp.asarray(arena.outer_segments)
+        self._lidar_segments = geometry.SegmentSet.from_segments(arena.all_segments)
+        self._region_onehot = jnp.asarray(np.eye(len(arena.regions), dtype=np.float32)[arena.region_of_edge].T)
+        self._outer_onehot = jnp.ones((1, len(arena.outer_segments)), jnp.float32)
+        self._start = jnp.asarray(np.asarray(arena.start, np.float32))
+        goals = np.asarray(arena.goals if self.config.goals is None else self.config.goals, np.float32)
         self._goals = jnp.asarray(goals)
         self._geodesic = (
-            build_geodesic_field(goals, clearance=self.config.geodesic_clearance)
+            build_geodesic_field(goals, clearance=self.config.geodesic_clearance, arena=arena)
             if self.config.distance == "geodesic"
             else None
         )
-        self._free_starts = jnp.asarray(free_start_points(goals)) if self.config.random_start_fraction > 0 else None
+        self._free_starts = (
+            jnp.asarray(free_start_points(goals, arena=arena)) if self.config.random_start_fraction > 0 else None
+        )
 
     # brax Env interface -------------------------------------------------------------------------
     @property
@@ -319,7 +324,7 @@ class LimoEnv(Env):
         # One draw of uniforms (start x, y, heading, goal, exploring start): auto-reset pays for it
         # on every step, so the new key and the draw come from one threefry call.
         key, u = _split_uniform(rng, 6)
-        start = jnp.asarray(map_data.START) + map_data.START_NOISE * u[:2]
+        start = self._start + self.arena.start_noise * u[:2]
         half_width = math.pi if cfg.start_heading == "uniform" else cfg.heading_noise
         heading = half_width * u[2]
         if cfg.random_start_fraction > 0:
@@ -327,7 +332,7 @@ class LimoEnv(Env):
             explore = (u[4] + 1.0) * 0.5 < cfg.random_start_fraction
             count = self._free_starts.shape[0]
             pick = jnp.minimum(jnp.floor((u[5] + 1.0) * 0.5 * count), count - 1).astype(jnp.int32)
-            start = jnp.where(explore, self._free_starts[pick] + map_data.START_NOISE * u[:2], start)
+            start = jnp.where(explore, self._free_starts[pick] + self.arena.start_noise * u[:2], start)
             heading = jnp.where(explore, math.pi * u[2], heading)
         num_goals = self._goals.shape[0]
         goal_index = jnp.minimum(jnp.floor((u[3] + 1.0) * 0.5 * num_goals), num_goals - 1).astype(jnp.int32)

@@ -17,9 +17,7 @@ from scipy import ndimage
 from scipy.sparse.csgraph import dijkstra
 
 from envs.limo import map_data
-
-GRID_MIN = -1.4
-GRID_MAX = 1.4
+from envs.limo.arena import Arena
 
 
 def _points_in_polygon(xs, ys, polygon):
@@ -34,8 +32,8 @@ def _points_in_polygon(xs, ys, polygon):
     return inside
 
 
-def free_mask(xs, ys, regions=map_data.REGION_POLYGONS):
-    free = _points_in_polygon(xs, ys, map_data.OUTER_POLYGON)
+def free_mask(xs, ys, regions=map_data.REGION_POLYGONS, boundary=map_data.OUTER_POLYGON):
+    free = _points_in_polygon(xs, ys, boundary)
     for polygon in regions:
         free &= ~_points_in_polygon(xs, ys, polygon)
     return free
@@ -43,9 +41,26 @@ def free_mask(xs, ys, regions=map_data.REGION_POLYGONS):
 
 @struct.dataclass
 class GeodesicField:
-    distances: jnp.ndarray  # (num_goals, n, n), row index = y, column index = x
-    origin: float = struct.field(pytree_node=False)
+    distances: jnp.ndarray  # (num_goals, rows, columns), row index = y, column index = x
+    origin: tuple = struct.field(pytree_node=False)  # (x, y) of cell [0, 0]
     spacing: float = struct.field(pytree_node=False)
+
+
+def grid_axes(arena: Arena, cells: int) -> tuple:
+    """(x coordinates, y coordinates) of the field's grid over the arena's bounds: `cells` points
+    along the longer side, the same spacing along the other (which ends at or just past its
+    bound)."""
+    (x0, y0), (x1, y1) = arena.bounds
+    longer = max(x1 - x0, y1 - y0)
+    spacing = longer / (cells - 1)
+
+    def axis(lo, hi):
+        if hi - lo == longer:
+            return np.linspace(lo, hi, cells)
+        n = int(np.ceil((hi - lo) / spacing - 1e-9)) + 1
+        return np.linspace(lo, lo + (n - 1) * spacing, n)
+
+    return axis(x0, x1), axis(y0, y1)
 
 
 _INSET = 1e-6  # m: far above float64 rounding on a 3 m map, far below anything physical
@@ -83,20 +98,22 @@ def _sees(starts, end, edges):
     return ~np.any(~parallel & (t >= 0) & (t <= 1) & (u >= 0) & (u <= 1), axis=1)
 
 
-def build_geodesic_field(goals=map_data.GOALS, cells: int = 141, clearance: float = 0.0) -> GeodesicField:
+def build_geodesic_field(
+    goals=map_data.GOALS, cells: int = 141, clearance: float = 0.0, arena: Arena = map_data.PAPER
+) -> GeodesicField:
     """clearance > 0 grows every region by that margin first: the shortest paths then keep that far
     from the lines instead of grazing their corners, and the field rises toward a line inside the
     margin (filled like the regions, see the module docstring)."""
-    coords = np.linspace(GRID_MIN, GRID_MAX, cells)
-    spacing = float(coords[1] - coords[0])
-    ys, xs = np.meshgrid(coords, coords, indexing="ij")
-    regions = [offset_polygon(p, -clearance) for p in map_data.REGION_POLYGONS]
-    free = free_mask(xs, ys, regions)
+    x_axis, y_axis = grid_axes(arena, cells)
+    spacing = float(x_axis[1] - x_axis[0]) if len(x_axis) >= len(y_axis) else float(y_axis[1] - y_axis[0])
+    ys, xs = np.meshgrid(y_axis, x_axis, indexing="ij")
+    regions = [offset_polygon(p, -clearance) for p in arena.region_polygons]
+    free = free_mask(xs, ys, regions, arena.boundary)
     points = np.stack([xs[free], ys[free]], axis=1)
 
-    corners = np.concatenate(regions)
+    corners = np.concatenate(regions) if regions else np.zeros((0, 2))
     inset = [_inset_edges(p) for p in regions]
-    walls = np.concatenate(inset)
+    walls = np.concatenate(inset) if inset else np.zeros((0, 4))
     corner_gap = np.linalg.norm(corners[:, None] - corners[None], axis=2)
     corner_graph = np.where(np.stack([_sees(corners, c, walls) for c in corners], 1), corner_gap, 0.0)
     point_sees_corner = np.stack([_sees(points, c, walls) for c in corners], 1)  # (N, C)
@@ -122,15 +139,19 @@ def build_geodesic_field(goals=map_data.GOALS, cells: int = 141, clearance: floa
         field[free] = np.minimum(direct, via_corner)
         field = field[near_r, near_c] + separation * spacing
         fields.append(field)
-    return GeodesicField(distances=jnp.asarray(np.stack(fields), jnp.float32), origin=GRID_MIN, spacing=spacing)
+    return GeodesicField(
+        distances=jnp.asarray(np.stack(fields), jnp.float32),
+        origin=(float(x_axis[0]), float(y_axis[0])),
+        spacing=spacing,
+    )
 
 
 def geodesic_distance(field: GeodesicField, goal_index, point):
     """Bilinear interpolation of the goal's distance field at `point` (clamped to the grid)."""
     grid = field.distances[goal_index]
-    n = grid.shape[0]
-    fx = jnp.clip((point[0] - field.origin) / field.spacing, 0.0, n - 1.000001)
-    fy = jnp.clip((point[1] - field.origin) / field.spacing, 0.0, n - 1.000001)
+    rows, columns = grid.shape
+    fx = jnp.clip((point[0] - field.origin[0]) / field.spacing, 0.0, columns - 1.000001)
+    fy = jnp.clip((point[1] - field.origin[1]) / field.spacing, 0.0, rows - 1.000001)
     c0, r0 = jnp.floor(fx).astype(jnp.int32), jnp.floor(fy).astype(jnp.int32)
     tx, ty = fx - c0, fy - r0
     top = grid[r0, c0] * (1 - tx) + grid[r0, c0 + 1] * tx
@@ -138,14 +159,18 @@ def geodesic_distance(field: GeodesicField, goal_index, point):
     return top * (1 - ty) + bottom * ty
 
 
-def free_start_points(goals, spacing: float = 0.05, line_margin: float = 0.12, goal_margin: float = 0.35):
+def free_start_points(
+    goals, spacing: float = 0.05, line_margin: float = 0.12, goal_margin: float = 0.35, arena: Arena = map_data.PAPER
+):
     """Grid points in free space at least line_margin from every line and goal_margin from every
     goal: the exploring-starts distribution (a start inside a goal circle would end at once)."""
-    coords = np.arange(GRID_MIN, GRID_MAX + 1e-9, spacing)
-    ys, xs = np.meshgrid(coords, coords, indexing="ij")
+    (x_min, y_min), (x_max, y_max) = arena.bounds
+    ys, xs = np.meshgrid(
+        np.arange(y_min, y_max + 1e-9, spacing), np.arange(x_min, x_max + 1e-9, spacing), indexing="ij"
+    )
     points = np.stack([xs.ravel(), ys.ravel()], axis=1)
-    keep = free_mask(points[:, 0], points[:, 1])
-    for x0, y0, x1, y1 in map_data.ALL_SEGMENTS.astype(np.float64):
+    keep = free_mask(points[:, 0], points[:, 1], arena.region_polygons, arena.boundary)
+    for x0, y0, x1, y1 in arena.all_segments.astype(np.float64):
         d = np.array([x1 - x0, y1 - y0])
         t = np.clip(((points - [x0, y0]) @ d) / (d @ d), 0.0, 1.0)
         keep &= np.linalg.norm(points - ([x0, y0] + t[:, None] * d), axis=1) >= line_margin

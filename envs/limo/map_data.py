@@ -22,17 +22,11 @@ START = np.array(PAPER.start, dtype=np.float32)
 START_NOISE = PAPER.start_noise  # U(-noise, noise) on each axis
 
 
-def polygon_edges(polygon) -> np.ndarray:
-    """Closed polygon -> (n, 4) segments (x0, y0, x1, y1), vertex i to vertex i + 1."""
-    vertices = np.asarray(polygon, dtype=np.float32)
-    return np.concatenate([vertices, np.roll(vertices, -1, axis=0)], axis=1)
-
-
-INNER_SEGMENTS = np.concatenate([polygon_edges(p) for p in REGION_POLYGONS])  # (20, 4)
-OUTER_SEGMENTS = polygon_edges(OUTER_POLYGON)  # (8, 4)
-ALL_SEGMENTS = np.concatenate([INNER_SEGMENTS, OUTER_SEGMENTS])  # (28, 4): what the lidar sees
+INNER_SEGMENTS = PAPER.inner_segments  # (20, 4)
+OUTER_SEGMENTS = PAPER.outer_segments  # (8, 4)
+ALL_SEGMENTS = PAPER.all_segments  # (28, 4): what the lidar sees
 # INNER_REGION_OF_EDGE[i] = index of the region polygon that inner segment i bounds.
-INNER_REGION_OF_EDGE = np.concatenate([np.full(len(p), k) for k, p in enumerate(REGION_POLYGONS)])
+INNER_REGION_OF_EDGE = PAPER.region_of_edge
 NUM_REGIONS = len(REGION_POLYGONS)
 
 assert INNER_SEGMENTS.shape == (20, 4) and OUTER_SEGMENTS.shape == (8, 4) and GOALS.shape == (8, 2)

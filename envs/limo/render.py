@@ -13,9 +13,17 @@ from matplotlib.figure import Figure
 from matplotlib.patches import Circle, Polygon
 
 from envs.limo import map_data
+from envs.limo.arena import Arena
 
 LINE_YELLOW = "#e0b000"
-VIEW_LIMIT = 1.5  # m: the 3 x 3 m frame
+VIEW_MARGIN = 0.1  # m beyond the boundary's bounds
+
+
+def _frame(ax, arena: Arena) -> None:
+    """The view: the arena's bounds and a margin (the paper's map: its 3 x 3 m frame)."""
+    (x0, y0), (x1, y1) = arena.bounds
+    ax.set_xlim(x0 - VIEW_MARGIN, x1 + VIEW_MARGIN)
+    ax.set_ylim(y0 - VIEW_MARGIN, y1 + VIEW_MARGIN)
 
 
 def render_rollout(
@@ -27,6 +35,7 @@ def render_rollout(
     lidar_points=None,
     goals=map_data.GOALS,
     goal_radius: float = 0.2,
+    arena: Arena = map_data.PAPER,
     title: Optional[str] = None,
     size_px: int = 800,
     dpi: int = 100,
@@ -43,9 +52,9 @@ def render_rollout(
     FigureCanvasAgg(figure)
     ax = figure.add_axes((0.06, 0.06, 0.9, 0.88))
 
-    outer = np.asarray(map_data.OUTER_POLYGON)
+    outer = np.asarray(arena.boundary)
     ax.add_patch(Polygon(outer, closed=True, facecolor="#f4f4f4", edgecolor="black", linewidth=2))
-    for region in map_data.REGION_POLYGONS:
+    for region in arena.region_polygons:
         ax.add_patch(
             Polygon(np.asarray(region), closed=True, facecolor="#fff3c4", edgecolor=LINE_YELLOW, linewidth=2.5)
         )
@@ -68,8 +77,7 @@ def render_rollout(
         ax.plot(*trajectory[0], marker="s", color="black", markersize=7, label="start")
         ax.plot(*trajectory[-1], marker="X", color="#1f5fbf", markersize=9, label="end")
 
-    ax.set_xlim(-VIEW_LIMIT, VIEW_LIMIT)
-    ax.set_ylim(-VIEW_LIMIT, VIEW_LIMIT)
+    _frame(ax, arena)
     ax.set_aspect("equal")
     ax.grid(True, linewidth=0.3, alpha=0.5)
     ax.legend(loc="upper center", ncol=4, fontsize=8, frameon=False, bbox_to_anchor=(0.5, 1.06))
@@ -91,6 +99,7 @@ def render_paths(
     goals=map_data.GOALS,
     goal_radius: float = 0.2,
     dpi: int = 100,
+    arena: Arena = map_data.PAPER,
 ) -> str:
     """The map with several drives, each step coloured by its duration (long actions in the open,
     short ones near lines); a goal drawn o when its drive was clean, x when not. paths: dicts of
@@ -101,8 +110,8 @@ def render_paths(
     fig = Figure(figsize=(7.5, 6.5), layout="constrained")
     FigureCanvasAgg(fig)
     ax = fig.subplots()
-    ax.add_patch(Polygon(np.asarray(map_data.OUTER_POLYGON), closed=True, fill=False, edgecolor="black", lw=2))
-    for region in map_data.REGION_POLYGONS:
+    ax.add_patch(Polygon(np.asarray(arena.boundary), closed=True, fill=False, edgecolor="black", lw=2))
+    for region in arena.region_polygons:
         ax.add_patch(Polygon(np.asarray(region), closed=True, facecolor="#fff3c4", edgecolor=LINE_YELLOW, lw=2))
     for g in np.asarray(goals):
         ax.add_patch(Circle(g, goal_radius, fill=False, edgecolor="tab:gray", lw=0.8, ls="--"))
@@ -115,8 +124,7 @@ def render_paths(
         ax.plot(*xy[1:].T, ".", color="black", ms=3)
         ax.plot(*p["goal"], "o" if p["clean"] else "x", color="tab:red", ms=9, mfc="none", mew=2)
     fig.colorbar(cm.ScalarMappable(norm=norm, cmap="viridis"), ax=ax, label="duration of the action (s)")
-    ax.set_xlim(-VIEW_LIMIT, VIEW_LIMIT)
-    ax.set_ylim(-VIEW_LIMIT, VIEW_LIMIT)
+    _frame(ax, arena)
     ax.set_aspect("equal")
     ax.set_title(title, fontsize=10)
     os.makedirs(os.path.dirname(os.path.abspath(out_path)), exist_ok=True)

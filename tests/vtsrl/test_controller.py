@@ -92,3 +92,21 @@ def test_speed_from_two_poses_is_signed_by_the_heading(heading, sign):
     start, dt = np.array([0.1, -0.2]), 0.25
     end = start + 0.05 * np.array([np.cos(0.3), np.sin(0.3)])  # 5 cm along 0.3 rad
     assert signed_speed(start, end, heading, dt) == pytest.approx(sign * 0.05 / dt, rel=1e-12)
+
+
+def test_the_controller_follows_the_map_it_is_given():
+    """On the hallway (4 x 2.4 m), (1.8, 0.0) is inside the map though outside the paper's, and the
+    virtual scan sees the hallway's lines: from (-1.5, -0.7) facing +x the box at x = -0.3 is 1.2 m
+    ahead (a hand computation), where on the paper's map that ray meets another line."""
+    from envs.limo.arena import resolve_arena
+
+    hallway = resolve_arena("hallway")
+    c = Controller(constant_policy(), goal=(1.5, 0.7), arena=hallway)
+    c.on_pose(0.0, 1.8, 0.0, 0.0, 0.0)
+    assert not c.decide(0.0).stop
+    c.on_pose(0.0, 2.1, 0.0, 0.0, 0.0)
+    assert c.decide(0.0).reason == "left the map"
+    ahead = virtual_scan(-1.5, -0.7, 0.0, hallway.all_segments)[0]
+    assert np.hypot(ahead[0] + 1.5, ahead[1] + 0.7) == pytest.approx(1.2, abs=1e-5)
+    paper_ahead = virtual_scan(-1.5, -0.7, 0.0)[0]
+    assert np.hypot(paper_ahead[0] + 1.5, paper_ahead[1] + 0.7) != pytest.approx(1.2, abs=1e-3)

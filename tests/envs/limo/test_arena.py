@@ -7,7 +7,16 @@ import numpy as np
 import pytest
 
 from envs.limo import map_data
-from envs.limo.arena import PAPER_MAP, ArenaError, arena_from_dict, load_arena, unreachable_goals, validate, write_arena
+from envs.limo.arena import (
+    PAPER_MAP,
+    ArenaError,
+    arena_from_dict,
+    load_arena,
+    points_in_polygon,
+    unreachable_goals,
+    validate,
+    write_arena,
+)
 
 # A small valid arena: a 4 x 4 m square, one square region, two goals.
 SIMPLE = {
@@ -166,3 +175,95 @@ def test_the_example_in_docs_is_a_valid_map(tmp_path):
     example = docs.split("```json\n", 1)[1].split("```", 1)[0]
     (tmp_path / "example.json").write_text(example)
     assert load_arena(tmp_path / "example.json").name == "paper"
+
+
+# ----------------------------------------------------------------------------- the env on another map
+
+
+@pytest.fixture(scope="module")
+def hallway_env():
+    from envs.limo import LimoConfig, LimoEnv
+
+    return LimoEnv(LimoConfig(map="hallway", dynamics="kinematic", distance="geodesic", random_start_fraction=0.5))
+
+
+def test_the_env_is_built_from_the_map_it_is_given(hallway_env):
+    arena = load_arena(PAPER_MAP.parent / "hallway.json")
+    np.testing.assert_array_equal(hallway_env.goals, np.asarray(arena.goals, np.float32))
+    assert hallway_env.num_goals == 6 and hallway_env.config.goal_radius == arena.goal_radius
+    assert hallway_env.geodesic_field.origin == (-2.0, -1.2)
+
+
+def test_the_lines_and_regions_are_the_maps(hallway_env):
+    """Moves judged against the hallway's lines: into its middle wall is a region entered, along
+    its lower lane nothing, past its right-hand boundary out of the map."""
+    import jax.numpy as jnp
+
+    def events(p0, p1):
+        out, line, region = hallway_env.move_events(jnp.asarray(p0), jnp.asarray(p1))
+        return bool(out), bool(line), bool(region)
+
+    assert events((0.0, -0.3), (0.0, 0.0)) == (False, True, True)
+    assert events((-1.5, -0.3), (1.5, -0.3)) == (False, False, False)
+    assert events((1.8, -0.7), (2.1, -0.7))[0] is True
+
+
+def test_the_geodesic_distance_goes_around_the_maps_wall(hallway_env):
+    """From the start to the upper-left goal the shortest way passes the wall's left end, bending
+    at its corners (-1.7, -0.15) and (-1.7, 0.15): 2 * sqrt(0.2^2 + 0.55^2) + 0.3 m (a hand
+    computation), where the straight line is 1.4 m; to within the field's grid interpolation."""
+    import jax.numpy as jnp
+
+    from envs.limo.geodesic import geodesic_distance
+
+    around = 2 * np.hypot(0.2, 0.55) + 0.3
+    got = float(geodesic_distance(hallway_env.geodesic_field, 4, jnp.asarray([-1.5, -0.7])))
+    assert got == pytest.approx(around, abs=0.02) and got > 1.4 + 0.05
+
+
+def test_exploring_starts_lie_in_the_maps_free_space(hallway_env):
+    arena = hallway_env.arena
+    starts = np.asarray(hallway_env._free_starts, np.float64)
+    (x0, y0), (x1, y1) = arena.bounds
+    assert starts[:, 0].min() >= x0 and starts[:, 0].max() <= x1 and starts[:, 1].min() >= y0
+    assert starts[:, 1].max() > 0.5 and starts[:, 0].max() > 1.5  # the upper lane and the turn too
+    for polygon in arena.region_polygons:
+        assert not points_in_polygon(starts[:, 0], starts[:, 1], polygon).any()
+
+
+def test_a_map_name_that_is_neither_bundled_nor_a_file_is_refused():
+    from envs.limo.arena import resolve_arena
+
+    with pytest.raises(ArenaError, match=r"map 'atrium': no such map file; bundled maps: hallway, paper"):
+        resolve_arena("atrium")
+
+
+def test_the_training_config_takes_a_map_and_refuses_a_bad_one_naming_it(tmp_path):
+    from vtsrl.algorithms import env_config
+    from vtsrl.config import Config
+
+    assert Config().map == "paper" and env_config(Config(map="hallway")).map == "hallway"
+    with pytest.raises(ValueError, match=r"config field 'map' = 'atrium': map 'atrium': no such map file"):
+        Config(map="atrium")
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps(with_changes(start=[2.5, 0.0])))
+    with pytest.raises(ValueError, match=r"config field 'map' = .*bad\.json: start \(2\.5, 0\.0\) lies outside"):
+        Config(map=str(bad))
+
+
+def test_a_policy_records_the_map_it_was_trained_on():
+    from vtsrl.onnx_export import metadata_props
+
+    meta = {"algo": "moseac", "static_hash": "h", "version": "v", "obs_size": 49, "action_size": 3}
+    meta.update(d_min=0.02, d_max=0.5, fixed_duration=None, hidden_sizes=[8])
+    props = metadata_props(
+        {**meta, "map": "hallway", "map_hash": load_arena(PAPER_MAP.parent / "hallway.json").content_hash()}
+    )
+    assert props["map"] == "hallway" and props["map_sha256"] == resolve_hallway_hash()
+    assert metadata_props(meta)["map"] == "paper" and metadata_props(meta)["map_sha256"] == ""
+
+
+def resolve_hallway_hash() -> str:
+    from envs.limo.arena import resolve_arena
+
+    return resolve_arena("hallway").content_hash()
