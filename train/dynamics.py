@@ -3,7 +3,7 @@ the learned dynamics models. The recipe behind the bundled models and the result
 experiments/dynamics/README.md.
 
 Commands:
-  generate      write a CSV of the ground-truth robot simulator (default or shifted robot)
+  generate      write a CSV or a ROS bag of the ground-truth robot simulator (default or shifted robot)
   fit           train a Transformer from scratch on a CSV (70/15/15 split), best epoch with orbax
   fine-tune     progressive unfreezing of a trained Transformer on another CSV
   distill       train the MLP surrogate to match a Transformer's outputs
@@ -43,11 +43,21 @@ ROBOTS = {"default": robot_sim.DEFAULT_ROBOT, "shifted": robot_sim.SHIFTED_ROBOT
 # Pieces ------------------------------------------------------------------------------------------
 
 
+# generate's output formats: the two CSV layouts, and the recordings a user's robot makes
+BAG_STORAGE = {"ros2": "sqlite3", "mcap": "mcap", "ros1": "ros1"}
+
+
 def generate_data(rows: int, seed: int, robot: str = "default", out=None, fmt: str = "ours"):
+    """The ground-truth robot simulator's drives; written to `out` as a CSV (fmt "ours" or
+    "original") or as a recorded bag (fmt "ros2", "mcap": a ROS 2 bag folder; "ros1": a .bag) that
+    the dynamics commands read as a user's recording."""
     data = robot_sim.generate(rows, seed, ROBOTS[robot])
     if out is not None:
         Path(out).parent.mkdir(parents=True, exist_ok=True)
-        dynamics_data.write_csv(out, data, fmt)
+        if fmt in BAG_STORAGE:
+            bags.write_bag(out, data, storage=BAG_STORAGE[fmt])
+        else:
+            dynamics_data.write_csv(out, data, fmt)
     return data
 
 
@@ -319,7 +329,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sub = parser.add_subparsers(dest="command", required=True)
 
-    p = sub.add_parser("generate", help="simulated robot data to CSV")
+    p = sub.add_parser("generate", help="simulated robot data to CSV or a ROS bag")
     p.add_argument("--rows", type=int, default=50_000, help="commands to simulate (default: 50000)")
     p.add_argument("--seed", type=int, default=0, help="seed of the commands and the robot's noise (default: 0)")
     p.add_argument(
@@ -330,11 +340,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--format",
-        choices=("ours", "original"),
+        choices=("ours", "original", *BAG_STORAGE),
         default="ours",
-        help="CSV layout: ours, or the original code's (default: ours)",
+        help="what to write: a CSV in our layout (ours) or the original code's (original), or a recorded bag: "
+        "ros2 (a ROS 2 bag folder, sqlite3), mcap (a ROS 2 bag folder, mcap) or ros1 (a .bag), with the pose "
+        f"on {bags.DEFAULT_POSE_TOPIC} and the commands on {bags.DEFAULT_CMD_TOPIC} (default: ours)",
     )
-    p.add_argument("--out", required=True, help="the CSV file to write")
+    p.add_argument("--out", required=True, help="the CSV file, bag folder or .bag to write")
 
     p = sub.add_parser("fit", help="train a Transformer from scratch")
     _data_flags(p)

@@ -50,7 +50,7 @@ def encode_action(env: LimoEnv, command) -> jnp.ndarray:
 
 def make_planner(env: LimoEnv, clearance: float = PLANNER_CLEARANCE, **grid) -> Callable:
     same = env.geodesic_field is not None and env.config.geodesic_clearance == clearance
-    field = env.geodesic_field if same else build_geodesic_field(env.goals, clearance=clearance)
+    field = env.geodesic_field if same else build_geodesic_field(env.goals, clearance=clearance, arena=env.arena)
     commands = jnp.asarray(candidate_commands(env, **grid))
     radius = env.config.goal_radius
     judge = evaluation_env(env)  # the evaluation's rules: chord and arc, whatever the training env judges

@@ -184,3 +184,18 @@ def test_a_drive_recorded_as_a_bag_replays_through_the_controller_to_the_same_co
         assert decision.hold == pytest.approx(hold, abs=1e-8), f"hold {k}"
         t += hold
     np.testing.assert_allclose(recorded.next_pos, drive.next_pos, atol=1e-9)
+
+
+@pytest.mark.parametrize("fmt, name", [("ros2", "drive"), ("ros1", "drive.bag")])
+def test_generate_writes_the_simulators_drive_as_a_bag_the_reader_takes(tmp_path, fmt, name):
+    """`python -m train dynamics generate --format ros2|mcap|ros1`: the first of the README's robot
+    steps without a robot. The bag reads back as the simulator's rows (the carried columns exactly)."""
+    from train import dynamics
+
+    out = tmp_path / name
+    dynamics.main(["generate", "--rows", "60", "--seed", "5", "--format", fmt, "--out", str(out)])
+    expected = robot_sim.generate(60, 5, dynamics.ROBOTS["default"])
+    got = read_bag(out)
+    assert len(got) == len(expected)
+    np.testing.assert_allclose(got.inputs[:, EXACT], expected.inputs[:, EXACT], atol=1e-6)
+    np.testing.assert_allclose(got.next_pos, expected.next_pos, atol=1e-6)
