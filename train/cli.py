@@ -3,6 +3,7 @@
 train      train MOSEAC, SEAC or SAC (every Config field is a flag; see `train --help`)
 demo       draw the map-aware planner (or a run's policy) driving to all 8 goals
 demos      save the planner's demonstrations (or --evaluate the planner beside the learners)
+maps       write random arenas that pass the map checks (docs/maps.md)
 dynamics   generate robot data, fit / fine-tune / import the Transformer dynamics model
 sweep      many (psi, seed) runs as one compiled, vmapped program
 export     the trained policy to ONNX, verified against JAX
@@ -192,13 +193,32 @@ def _train(args) -> int:
 def _demo(args) -> int:
     from train.demo import run_demo
 
-    path, paths = run_demo(args.out, args.run, args.policy_file, args.seed)
+    path, paths = run_demo(args.out, args.run, args.policy_file, args.seed, args.map)
     for p in paths:
         print(
             f"goal {tuple(float(v) for v in p['goal'])}: clean {p['clean']}, reached {p['success']}, "
             f"{len(p['durations'])} actions, {p['durations'].sum():.2f} s"
         )
     print(f"wrote {path}")
+    return 0
+
+
+def _maps(args) -> int:
+    from envs.limo.arena import write_arena
+    from envs.limo.map_generator import generate_arenas
+
+    if args.count < 1:
+        raise SystemExit(f"--count {args.count}: allowed: >= 1")
+    arenas = generate_arenas(args.count, args.seed)
+    paths = [args.out / f"{a.name}.json" for a in arenas]
+    existing = [str(p) for p in paths if p.exists()]
+    if existing:  # never overwrite: a map may hold a finished run's held-out set
+        raise SystemExit(f"refusing to overwrite {len(existing)} map file(s), e.g. {existing[0]}; choose another --out")
+    args.out.mkdir(parents=True, exist_ok=True)
+    for arena, path in zip(arenas, paths):
+        write_arena(path, arena)
+        (x0, y0), (x1, y1) = arena.bounds
+        print(f"{path}: {x1 - x0:.2f} x {y1 - y0:.2f} m, {len(arena.regions)} regions, {len(arena.goals)} goals")
     return 0
 
 
@@ -291,7 +311,16 @@ def build_parser() -> argparse.ArgumentParser:
         help=f"the run's policy file (default: {BEST_POLICY_FILE}, else {POLICY_FILE})",
     )
     demo.add_argument("--seed", type=int, default=0, help="start noise of the drives")
+    demo.add_argument(
+        "--map", default=None, help="the planner's arena: a bundled map's name or a map file (default: paper)"
+    )
     demo.set_defaults(handler=_demo)
+
+    maps = sub.add_parser("maps", help="write random arenas that pass the map checks (training or held-out sets)")
+    maps.add_argument("--count", type=int, default=20, help="arenas to write (default: 20)")
+    maps.add_argument("--seed", type=int, default=0, help="seed of the first; the others take the next seeds")
+    maps.add_argument("--out", type=Path, default=Path("maps/generated"), help="folder (default: maps/generated)")
+    maps.set_defaults(handler=_maps)
 
     demos = sub.add_parser(
         "demos",

@@ -6,8 +6,9 @@ from pathlib import Path
 from vtsrl.policy import BEST_POLICY_FILE, POLICY_FILE
 
 
-def run_demo(out_path="runs/demo.png", run=None, policy_file: str = BEST_POLICY_FILE, seed: int = 0):
-    """Draw the drives and return (the PNG's path, the per-goal paths)."""
+def run_demo(out_path="runs/demo.png", run=None, policy_file: str = BEST_POLICY_FILE, seed: int = 0, map_name=None):
+    """Draw the drives and return (the PNG's path, the per-goal paths); the planner drives on
+    `map_name` (default: the paper's), a run's policy on the map it was trained on."""
     from envs.limo import LimoEnv
     from envs.limo.render import render_paths
     from vtsrl.algorithms import env_config
@@ -17,7 +18,7 @@ def run_demo(out_path="runs/demo.png", run=None, policy_file: str = BEST_POLICY_
     if run is None:
         from vtsrl.planner import make_planner
 
-        env = LimoEnv(env_config(Config()))
+        env = LimoEnv(env_config(Config(**({} if map_name is None else {"map": map_name}))))
         paths = goal_paths(env, make_planner(env), None, seed)
         name = "map-aware planner"
     else:
