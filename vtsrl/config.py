@@ -153,6 +153,8 @@ class Config:
             for k, v in self.to_dict().items()
             if k not in ignored and not (k in ADDED_LATER and v == ADDED_LATER[k])
         }
+        if self.map != ADDED_LATER["map"]:  # a map file's content, not only its name: an edited file is another task
+            payload["map_sha256"] = resolve_arena(self.map).content_hash()
         return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:16]
 
 

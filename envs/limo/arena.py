@@ -195,18 +195,20 @@ def bundled_maps() -> list:
 
 
 @functools.lru_cache(maxsize=16)
-def _load_cached(path: str, modified: float) -> Arena:
+def _load_cached(path: str, file_sha256: str) -> Arena:
     return load_arena(path)
 
 
 def resolve_arena(map_name: str) -> Arena:
-    """A bundled map by name ("paper") or a map file by path, read and validated (cached while the
-    file is unchanged)."""
+    """A bundled map by name ("paper") or a map file by path, read and validated (cached by the
+    file's bytes, so an edited file is read again)."""
     bundled = MAPS_DIR / f"{map_name}.json"
     path = bundled if bundled.exists() else Path(map_name)
-    if not path.exists():
-        raise ArenaError(f"map {map_name!r}: no such map file; bundled maps: {', '.join(bundled_maps())}")
-    return _load_cached(str(path.resolve()), path.stat().st_mtime)
+    try:
+        content = path.read_bytes()
+    except OSError:
+        raise ArenaError(f"map {map_name!r}: no such map file; bundled maps: {', '.join(bundled_maps())}") from None
+    return _load_cached(str(path.resolve()), hashlib.sha256(content).hexdigest())
 
 
 def write_arena(path, arena: Arena) -> None:

@@ -267,3 +267,17 @@ def resolve_hallway_hash() -> str:
     from envs.limo.arena import resolve_arena
 
     return resolve_arena("hallway").content_hash()
+
+
+def test_a_map_files_content_is_part_of_the_configs_hash(tmp_path):
+    """A run on a map file resumes and exports only against the same content: editing the file
+    changes the static hash (the checkpoint then refuses it); the paper's map leaves the hash of
+    runs from before maps were files unchanged."""
+    from vtsrl.config import Config
+
+    path = tmp_path / "lab.json"
+    path.write_text(json.dumps(SIMPLE))
+    before = Config(map=str(path)).static_hash()
+    path.write_text(json.dumps(with_changes(goals=[[-1.0, -1.0], [1.5, 1.4]])))
+    assert Config(map=str(path)).static_hash() != before
+    assert Config().static_hash() == Config(map="paper").static_hash() != before
