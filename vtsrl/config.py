@@ -1,7 +1,8 @@
 """Run configuration: static `Config` (shapes and branches) and traced `HParams` (sweepable scalars).
 
-`Config` is what the user writes and what a checkpoint records. Fields listed in `SWEEPABLE` become
-`HParams` arrays passed into the compiled functions, so a sweep vmaps over them without recompiling.
+`Config` is what the user writes and what a checkpoint records. Its fields declared `traced`
+(`SWEEPABLE`) become `HParams` arrays passed into the compiled functions, so a sweep vmaps over
+them without recompiling.
 """
 
 import dataclasses
@@ -47,7 +48,7 @@ class Config:
     # Outside MOSEAC's D_min/D and SEAC's alpha_task: it pays per meter driven toward the goal
     # whatever the step's length.
     progress_shaping: float = setting(
-        50.0, "reward per meter of d_prev - d added to the algorithm's reward, whatever the step's length"
+        50.0, "reward per meter of d_prev - d added to the algorithm's reward, whatever the step's length", traced=True
     )
     charges: str = setting(
         "scaled",
@@ -82,13 +83,13 @@ class Config:
     buffer_capacity: int = setting(100_000, "replay buffer rows")
     random_steps: int = setting(2_500, "env steps of uniform random actions before learning")
     hidden_sizes: tuple = setting((256, 256), "hidden layer widths of the actor and critics")
-    gamma: float = setting(0.95, "discount per decision (per second with --discount per_second)")
-    tau: float = setting(0.005, "Polyak factor of the target critics")
-    actor_lr: float = setting(3e-4, "Adam learning rate of the actor")
-    critic_lr: float = setting(3e-4, "Adam learning rate of the critics")
-    alpha_lr: float = setting(3e-4, "Adam learning rate of the entropy temperature")
-    init_alpha: float = setting(0.12, "initial entropy temperature (target entropy: -dim(A))")
-    reward_scale: float = setting(1.0, "the learner optimises reward_scale * R (brax's reward_scaling)")
+    gamma: float = setting(0.95, "discount per decision (per second with --discount per_second)", traced=True)
+    tau: float = setting(0.005, "Polyak factor of the target critics", traced=True)
+    actor_lr: float = setting(3e-4, "Adam learning rate of the actor", traced=True)
+    critic_lr: float = setting(3e-4, "Adam learning rate of the critics", traced=True)
+    alpha_lr: float = setting(3e-4, "Adam learning rate of the entropy temperature", traced=True)
+    init_alpha: float = setting(0.12, "initial entropy temperature (target entropy: -dim(A))", traced=True)
+    reward_scale: float = setting(1.0, "the learner optimises reward_scale * R (brax's reward_scaling)", traced=True)
     relabel_fraction: float = setting(
         0.5, "share of each batch relabelled with another goal (needs progress delta or none)"
     )
@@ -110,14 +111,14 @@ class Config:
         "Algorithm 1) or previous (brax's order; less time per update)",
     )
     # SEAC reward weights
-    alpha_task: float = setting(3.0, "SEAC's weight of the task reward R_t")
-    seac_alpha_eps: float = setting(0.1, "SEAC's charge per action (energy)")
-    alpha_tau: float = setting(0.11, "SEAC's charge per second of the action (time)")
+    alpha_task: float = setting(3.0, "SEAC's weight of the task reward R_t", traced=True)
+    seac_alpha_eps: float = setting(0.1, "SEAC's charge per action (energy)", traced=True)
+    alpha_tau: float = setting(0.11, "SEAC's charge per second of the action (time)", traced=True)
     # MOSEAC scheduler
-    psi: float = setting(1e-4, "MOSEAC's step of alpha_m and alpha_eps at each trend check")
-    alpha_max: Optional[float] = setting(3.0, "MOSEAC's cap on alpha_m")
+    psi: float = setting(1e-4, "MOSEAC's step of alpha_m and alpha_eps at each trend check", traced=True)
+    alpha_max: Optional[float] = setting(3.0, "MOSEAC's cap on alpha_m", traced=True)
     k_update: int = setting(50, "MOSEAC: finished episodes (over all envs) between trend checks")
-    init_alpha_m: float = setting(1.0, "MOSEAC's initial alpha_m")
+    init_alpha_m: float = setting(1.0, "MOSEAC's initial alpha_m", traced=True)
     # host loop
     chunk_iterations: int = setting(250, "iterations per compiled chunk; the host sees only chunk ends")
     eval_every_chunks: int = setting(4, "chunks between evaluations")
@@ -327,33 +328,30 @@ def config_from_dict(values: dict) -> Config:
     return Config(**values)
 
 
-@struct.dataclass
-class HParams:
-    """The Config scalars the compiled program takes as traced inputs: a sweep may vary these
-    (SWEEPABLE) without recompiling."""
-
-    psi: jnp.ndarray
-    alpha_max: jnp.ndarray  # +inf when the cap is disabled
-    gamma: jnp.ndarray
-    tau: jnp.ndarray
-    actor_lr: jnp.ndarray
-    critic_lr: jnp.ndarray
-    alpha_lr: jnp.ndarray
-    init_alpha: jnp.ndarray
-    reward_scale: jnp.ndarray
-    alpha_task: jnp.ndarray
-    seac_alpha_eps: jnp.ndarray
-    alpha_tau: jnp.ndarray
-    init_alpha_m: jnp.ndarray
-    progress_shaping: jnp.ndarray
-
-    @classmethod
-    def from_config(cls, c: Config, **overrides) -> "HParams":
-        values = {name: getattr(c, name) for name in SWEEPABLE}
-        values.update(overrides)
-        if values["alpha_max"] is None:
-            values["alpha_max"] = math.inf
-        return cls(**{k: jnp.asarray(v, jnp.float32) for k, v in values.items()})
+# The traced settings: the Config fields declared with traced=True, in Config's order.
+SWEEPABLE = tuple(f.name for f in dataclasses.fields(Config) if f.metadata.get("traced"))
 
 
-SWEEPABLE = tuple(field.name for field in dataclasses.fields(HParams))
+def _hparams_from_config(cls, c: Config, **overrides):
+    values = {name: getattr(c, name) for name in SWEEPABLE}
+    values.update(overrides)
+    if values["alpha_max"] is None:  # no cap
+        values["alpha_max"] = math.inf
+    return cls(**{k: jnp.asarray(v, jnp.float32) for k, v in values.items()})
+
+
+# The Config scalars the compiled program takes as traced inputs (one float32 array per SWEEPABLE
+# field, alpha_max +inf for no cap), so a sweep varies them without recompiling. Built from the
+# declarations, not written out again.
+HParams = struct.dataclass(
+    type(
+        "HParams",
+        (),
+        {
+            "__module__": __name__,
+            "__doc__": "The traced Config scalars (SWEEPABLE) as float32 arrays: HParams.from_config(config).",
+            "__annotations__": {name: jnp.ndarray for name in SWEEPABLE},
+            "from_config": classmethod(_hparams_from_config),
+        },
+    )
+)

@@ -10,9 +10,11 @@ import dataclasses
 from typing import Callable, NamedTuple
 
 
-def setting(default, help: str):
-    """A config field with its meaning (and unit), which `--help` shows beside its allowed values."""
-    return dataclasses.field(default=default, metadata={"help": help})
+def setting(default, help: str, traced: bool = False):
+    """A config field with its meaning (and unit), which `--help` shows beside its allowed values;
+    `traced`: the compiled program takes it as an input array, so a sweep may vary it without
+    recompiling (vtsrl.config.HParams); otherwise it is static and fixes the program."""
+    return dataclasses.field(default=default, metadata={"help": help, **({"traced": True} if traced else {})})
 
 
 def same_as(owner, name: str, default=dataclasses.MISSING):

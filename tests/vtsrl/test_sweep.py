@@ -230,7 +230,7 @@ def test_field_that_is_not_sweepable_is_refused(field, capsys):
     with pytest.raises(ValueError, match="sweepable fields: " + ", ".join(SWEEPABLE)):
         Sweep(field, (1.0, 2.0), (0,))
     assert sweep_main(["--field", field, "--values", "1", "2"]) == 2
-    assert "sweepable fields: psi, alpha_max" in capsys.readouterr().err
+    assert "sweepable fields: " + ", ".join(SWEEPABLE) in capsys.readouterr().err and "psi" in SWEEPABLE
 
 
 def test_bad_values_are_refused_naming_the_field(capsys):
