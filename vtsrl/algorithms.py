@@ -57,11 +57,11 @@ def env_config(config: Config, **overrides) -> LimoConfig:
 
     # every setting Config takes from LimoConfig is copied (under Config's name for it); dynamics and
     # fixed_duration are named for the user there and resolved here
-    env_fields = {f.name for f in dataclasses.fields(LimoConfig)}
+    config_fields = {f.name for f in dataclasses.fields(Config)}
     values = {
-        name: getattr(config, CONFIG_NAMES.get(name, name))
-        for name in env_fields
-        if CONFIG_NAMES.get(name, name) in {f.name for f in dataclasses.fields(Config)}
+        f.name: getattr(config, CONFIG_NAMES.get(f.name, f.name))
+        for f in dataclasses.fields(LimoConfig)
+        if CONFIG_NAMES.get(f.name, f.name) in config_fields
     }
     values.update(
         dynamics=DEFAULT_DYNAMICS if config.dynamics == "default" else config.dynamics,

@@ -252,12 +252,13 @@ def _segments_cross(p, q, eps=1e-12) -> bool:
     )
 
 
-def _point_segment_distance(px, py, segments: np.ndarray) -> np.ndarray:
+def _distance_to_lines(points: np.ndarray, segments: np.ndarray) -> np.ndarray:
+    """Distance from each point (..., 2) to the nearest of the segments (S, 4)."""
     a, b = segments[:, :2], segments[:, 2:]
     ab = b - a
-    t = np.clip(np.sum((np.array([px, py]) - a) * ab, 1) / np.maximum(np.sum(ab * ab, 1), 1e-300), 0.0, 1.0)
-    nearest = a + t[:, None] * ab
-    return np.hypot(nearest[:, 0] - px, nearest[:, 1] - py)
+    offsets = points[..., None, :] - a  # (..., S, 2)
+    t = np.clip(np.sum(offsets * ab, -1) / np.maximum(np.sum(ab * ab, -1), 1e-300), 0.0, 1.0)
+    return np.min(np.linalg.norm(offsets - t[..., None] * ab, axis=-1), axis=-1)
 
 
 def segment_distance(p, q) -> float:
@@ -266,10 +267,10 @@ def segment_distance(p, q) -> float:
         return 0.0
     return float(
         min(
-            _point_segment_distance(p[0], p[1], np.asarray([q]))[0],
-            _point_segment_distance(p[2], p[3], np.asarray([q]))[0],
-            _point_segment_distance(q[0], q[1], np.asarray([p]))[0],
-            _point_segment_distance(q[2], q[3], np.asarray([p]))[0],
+            _distance_to_lines(np.asarray(p[:2], np.float64), np.asarray([q], np.float64)),
+            _distance_to_lines(np.asarray(p[2:], np.float64), np.asarray([q], np.float64)),
+            _distance_to_lines(np.asarray(q[:2], np.float64), np.asarray([p], np.float64)),
+            _distance_to_lines(np.asarray(q[2:], np.float64), np.asarray([p], np.float64)),
         )
     )
 
@@ -357,7 +358,7 @@ def validate(arena: Arena) -> None:
         for name, polygon in arena.regions:
             if points_in_polygon(x, y, polygon):
                 raise ArenaError(f"{what} {(x, y)} lies inside region {name!r}")
-        clearance = float(_point_segment_distance(x, y, lines).min())
+        clearance = float(_distance_to_lines(np.array([x, y]), lines))
         if clearance < ROBOT_WIDTH_M / 2:
             raise ArenaError(
                 f"{what} {(x, y)} is {clearance:.3f} m from a line; allowed: >= {ROBOT_WIDTH_M / 2} m (half the robot)"
@@ -385,11 +386,7 @@ def unreachable_goals(arena: Arena, cell: float = REACH_CELL_M) -> list:
         free &= ~points_in_polygon(gx, gy, polygon)
     # keep half the robot's width from every line: distance to the nearest line, per cell
     lines = np.concatenate([_edges(arena.boundary)] + [_edges(p) for p in arena.region_polygons])
-    a, b = lines[:, None, None, :2], lines[:, None, None, 2:]
-    p = np.stack([gx, gy], -1)[None]
-    ab = b - a
-    t = np.clip(np.sum((p - a) * ab, -1) / np.maximum(np.sum(ab * ab, -1), 1e-300), 0.0, 1.0)
-    nearest = np.min(np.linalg.norm(p - (a + t[..., None] * ab), axis=-1), axis=0)
+    nearest = _distance_to_lines(np.stack([gx, gy], -1), lines)
     free &= nearest >= ROBOT_WIDTH_M / 2
     labels, _ = ndimage.label(free)
 

@@ -17,25 +17,13 @@ from scipy import ndimage
 from scipy.sparse.csgraph import dijkstra
 
 from envs.limo import map_data
-from envs.limo.arena import Arena
-
-
-def _points_in_polygon(xs, ys, polygon):
-    """NumPy even-odd test for many points against one polygon."""
-    inside = np.zeros(xs.shape, bool)
-    vertices = np.asarray(polygon)
-    for (ax, ay), (bx, by) in zip(vertices, np.roll(vertices, -1, axis=0)):
-        straddles = (ay > ys) != (by > ys)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            x_at = ax + (ys - ay) * (bx - ax) / (by - ay)
-        inside ^= straddles & (xs < x_at)
-    return inside
+from envs.limo.arena import Arena, points_in_polygon
 
 
 def free_mask(xs, ys, regions=map_data.REGION_POLYGONS, boundary=map_data.OUTER_POLYGON):
-    free = _points_in_polygon(xs, ys, boundary)
+    free = points_in_polygon(xs, ys, boundary)
     for polygon in regions:
-        free &= ~_points_in_polygon(xs, ys, polygon)
+        free &= ~points_in_polygon(xs, ys, polygon)
     return free
 
 
@@ -125,7 +113,7 @@ def build_geodesic_field(
     for goal in np.asarray(goals, dtype=np.float64):
         # A goal inside a region sees out of it: leave that region's walls out of the goal's sight lines.
         goal_walls = np.concatenate(
-            [w for p, w in zip(regions, inset) if not _points_in_polygon(goal[0], goal[1], p)] or [np.zeros((0, 4))]
+            [w for p, w in zip(regions, inset) if not points_in_polygon(goal[0], goal[1], p)] or [np.zeros((0, 4))]
         )
         graph = np.zeros((len(corners) + 1,) * 2)
         graph[:-1, :-1] = corner_graph
