@@ -24,7 +24,7 @@ from typing import Callable, Optional
 import numpy as np
 
 from envs.limo import map_data
-from envs.limo.arena import Arena
+from envs.limo.arena import Arena, points_in_polygon
 
 NUM_RAYS = 20
 POSITION_SCALE = 1.5  # as LimoEnv: positions, goals and lidar points are divided by it
@@ -76,16 +76,6 @@ def signed_speed(start_xy, end_xy, heading: float, dt: float) -> float:
     dx, dy = end_xy[0] - start_xy[0], end_xy[1] - start_xy[1]
     move = float(np.hypot(dx, dy)) / dt
     return move if math.cos(math.atan2(dy, dx) - heading) >= 0 else -move
-
-
-def _inside(x: float, y: float, polygon) -> bool:
-    """Even-odd rule: is (x, y) inside the closed polygon."""
-    v = np.asarray(polygon, np.float64)
-    x0, y0, x1, y1 = v[:, 0], v[:, 1], np.roll(v[:, 0], -1), np.roll(v[:, 1], -1)
-    crosses = (y0 > y) != (y1 > y)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        at = x0 + (y - y0) * (x1 - x0) / (y1 - y0)
-    return bool(np.sum(crosses & (x < at)) % 2)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -148,7 +138,7 @@ class Controller:
         pose_t, x, y, _, _ = self.pose
         if t - pose_t > self.max_pose_age:
             return Decision(stop=True, reason=f"stale pose ({t - pose_t:.3f} s old)")
-        if not _inside(x, y, self.arena.boundary):
+        if not points_in_polygon(x, y, self.arena.boundary):
             return Decision(stop=True, reason="left the map")
         if np.hypot(x - self.goal[0], y - self.goal[1]) <= self.goal_radius:
             return Decision(stop=True, reason="goal reached")
