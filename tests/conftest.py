@@ -1,5 +1,16 @@
 import os
 import sys
 
+# One XLA compilation cache for the whole run, shared by both pytest workers and by the processes
+# tests start (they inherit the environment): the suite builds the same small learners and envs
+# in many tests, and compiling them is most of its time. A cached program is the compiled one,
+# so results are the same bit for bit. Set before JAX is imported; a run may name its own.
+os.environ.setdefault(
+    "JAX_COMPILATION_CACHE_DIR", os.path.join(os.path.dirname(__file__), "..", ".pytest_cache", "jax")
+)
+os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
+os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "0")
+os.environ.setdefault("JAX_COMPILATION_CACHE_MAX_SIZE", str(2 << 30))
+
 # The NumPy reference sits beside the env's tests; import it by name whatever pytest's import mode.
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), "envs", "limo"))
