@@ -16,6 +16,7 @@ import json
 import os
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -27,12 +28,16 @@ from jax.sharding import PartitionSpec as P
 
 from benchmarks.roofline import Roofline
 from envs.limo import LimoEnv, geometry, map_data
+from envs.limo.arena import write_arena
 from envs.limo.env import NUM_RAYS
+from envs.limo.map_generator import generate_arenas
 
 ENV_COUNTS = (1, 256, 4096, 16384)
 QUICK_ENV_COUNTS = (256, 4096)
 TARGET_CALL_SECONDS = 0.2  # steps per jitted call are chosen so a call lasts about this long
 PAIR_ENVS = 4096
+MAP_SET_ENVS = 4096
+MAP_SET_SIZE = 20  # the paper's map and generated ones
 DEVICES = 2  # host devices for the sharded rows (this machine has 2 cores)
 
 
@@ -151,11 +156,46 @@ def pair_row(repeats: int, roofline: Roofline) -> dict:
     }
 
 
+def map_set_rows(repeats: int, roofline: Roofline, num_envs: int = MAP_SET_ENVS, size: int = MAP_SET_SIZE) -> dict:
+    """Steps/s of the kinematic env on the paper's map against the same env drawing each episode's
+    map from `size` arenas (padded lines, stacked arrays), `num_envs` envs on one device,
+    the two alternating call by call, each call paired with a roofline sample."""
+    with tempfile.TemporaryDirectory() as folder:
+        for arena in generate_arenas(size - 1, seed=1000):
+            write_arena(Path(folder) / f"{arena.name}.json", arena)
+        envs = {
+            "one map": LimoEnv(dynamics="kinematic"),
+            f"{size} maps": LimoEnv(dynamics="kinematic", maps=("paper", folder)),
+        }
+        runs = {}
+        for name, env in envs.items():
+            fn, state, actions, steps = _rollout(env, num_envs, 1)
+            runs[name] = [fn, jax.block_until_ready(fn(state, actions)), actions, steps, []]
+    for _ in range(repeats + 1):  # the first round is a second warm-up, not recorded
+        for run in runs.values():
+            fn, state, actions, steps, pairs = run
+            start = time.perf_counter()
+            run[1] = jax.block_until_ready(fn(state, actions))
+            pairs.append((time.perf_counter() - start, roofline.sample()))
+    rates = {name: num_envs * run[3] / np.median(np.array(run[4][1:])[:, 0]) for name, run in runs.items()}
+    rows = {}
+    for name, run in runs.items():
+        seconds, gflops = np.array(run[4][1:]).T
+        rows[f"kinematic, {num_envs} envs, {name}"] = {
+            "steps_per_s": round(rates[name], 1),
+            "steps_per_s_per_roofline_gflops": round(float(np.median(num_envs * run[3] / seconds / gflops)), 1),
+            "vs_one_map": round(rates[name] / rates["one map"], 3),
+            "repeats": repeats,
+        }
+    return rows
+
+
 def _measure(env_counts, repeats: int) -> dict:
     roofline = Roofline()
     rows = {f"matmul roofline ({roofline.n}^2 float32, start)": {"gflops": round(roofline.gflops(repeats), 1)}}
     rows.update(pair_row(repeats, roofline))
     rows.update(env_rows(env_counts, repeats, (1, DEVICES), roofline))
+    rows.update(map_set_rows(repeats, roofline))
     rows[f"matmul roofline ({roofline.n}^2 float32, end)"] = {"gflops": round(roofline.gflops(repeats), 1)}
     return rows
 

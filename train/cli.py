@@ -48,6 +48,10 @@ def _parse_sizes(text: str):
     return tuple(int(t) for t in text.replace(",", " ").split())
 
 
+def _parse_names(text: str):
+    return tuple(t.strip() for t in text.split(",") if t.strip())
+
+
 def add_config_flags(parser: argparse.ArgumentParser) -> None:
     """One flag per Config field, typed from the field's default, defaulting to 'not given'; its help
     is the field's meaning, its allowed values and its default."""
@@ -69,6 +73,8 @@ def add_config_flags(parser: argparse.ArgumentParser) -> None:
         hint = hints[field.name]
         if field.name == "hidden_sizes":
             kind, shown = _parse_sizes, " ".join(map(str, default))
+        elif field.name == "maps":
+            kind, shown = _parse_names, "none: the one --map"
         elif typing.get_origin(hint) is typing.Union:  # Optional[float]
             kind, shown = _parse_optional_float, f"{default}; none, off or inf: no limit"
         elif isinstance(default, bool):
@@ -185,7 +191,8 @@ def _train(args) -> int:
             f"{ev['plain_success_rate']:.2%}), energy {ev['energy_mean']:.2f} actions/task, time "
             f"{ev['time_mean']:.3f} s/task over the clean successes, return {ev['return_mean']:.1f}"
         )
-        print(f"per-goal clean success: {per_goal}")
+        if not config.maps:  # over many maps the goals are hundreds: eval.json holds them
+            print(f"per-goal clean success: {per_goal}")
     print(f"wall-clock: {result.wall_seconds:.0f} s")
     return 130 if result.interrupted else 0
 

@@ -56,8 +56,13 @@ def main(argv=None) -> int:
             if p["pose_type"] not in ("PoseStamped", "Odometry"):
                 raise SystemExit(f"pose_type:={p['pose_type']}; allowed: PoseStamped, Odometry")
             policy = OnnxPolicy(p["policy"])
+            if policy.trained_maps and not p["map"]:
+                raise SystemExit(
+                    f"this policy was trained over {len(policy.trained_maps)} arenas: "
+                    "name the one it drives, map:=<file>"
+                )
             arena = resolve_arena(p["map"] or policy.map)
-            if policy.map_sha256 and arena.content_hash() != policy.map_sha256:
+            if policy.map_sha256 and not policy.trained_maps and arena.content_hash() != policy.map_sha256:
                 self.get_logger().warning(f"map {arena.name!r} is not the map {policy.map!r} the policy was trained on")
             self.controller = Controller(
                 policy,

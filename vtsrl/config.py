@@ -10,12 +10,12 @@ import hashlib
 import json
 import math
 import numbers
-from typing import Optional
+from typing import Optional, Tuple
 
 import jax.numpy as jnp
 from flax import struct
 
-from envs.limo.arena import ArenaError, resolve_arena
+from envs.limo.arena import ArenaError, combined_hash, resolve_arena, resolve_maps
 from envs.limo.config import LimoConfig, limo_rules
 from envs.limo.settings import same_as, setting
 
@@ -35,6 +35,7 @@ class Config:
     total_steps: int = setting(300_000, "env steps to train for, summed over the parallel envs")
     # environment (see envs.limo.LimoConfig)
     map: str = same_as(LimoConfig, "map")
+    maps: Tuple[str, ...] = same_as(LimoConfig, "maps")
     dynamics: str = setting(
         "default",
         "the motion model: default (the bundled Transformer), kinematic, transformer, mlp, or a model file's path",
@@ -156,12 +157,14 @@ class Config:
         }
         if self.map != ADDED_LATER["map"]:  # a map file's content, not only its name: an edited file is another task
             payload["map_sha256"] = resolve_arena(self.map).content_hash()
+        if self.maps:
+            payload["maps_sha256"] = combined_hash(resolve_maps(self.maps))
         return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:16]
 
 
 # Fields added after checkpoints existed, with the value every earlier run had: left out of
 # static_hash at that value, so those runs still resume and export.
-ADDED_LATER = {"actor_critics": "updated", "map": "paper"}
+ADDED_LATER = {"actor_critics": "updated", "map": "paper", "maps": ()}
 
 # Named sets of field values applied before the user's own: "paper" is the MOSEAC paper's literal
 # reward and networks (the default before the learnability study, kept for the reproduction), "default" is Config().
@@ -216,6 +219,10 @@ def _typed(name: str, kind, value):
         return refuse("a finite number" + (" or none" if kind is not float else ""))
     if kind is str:
         return value if isinstance(value, str) else refuse("a string")
+    if kind == Tuple[str, ...]:
+        if isinstance(value, (list, tuple)) and all(isinstance(v, str) for v in value):
+            return tuple(value)
+        return refuse("a list of map names, files or folders")
     if kind is tuple:
         if isinstance(value, (list, tuple)) and all(_is_integer(v) for v in value):
             return tuple(int(v) for v in value)
@@ -310,6 +317,10 @@ def validate(c: Config) -> None:
         resolve_arena(c.map)
     except ArenaError as error:
         raise ValueError(f"config field 'map' = {c.map!r}: {error}") from None
+    try:
+        resolve_maps(c.maps)
+    except ArenaError as error:
+        raise ValueError(f"config field 'maps' = {c.maps!r}: {error}") from None
 
 
 def allowed_values() -> dict:

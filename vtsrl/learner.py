@@ -253,7 +253,15 @@ def make_learner(config: Config, env: LimoEnv | None = None) -> Learner:
         exactly for it (it depends on positions and goal only) and the algorithm's shaping applied."""
         k_pick, k_goal = jax.random.split(key)
         pick = jax.random.uniform(k_pick, (local_batch,)) < config.relabel_fraction
-        goal_index = jax.random.randint(k_goal, (local_batch,), 0, env.num_goals)
+        if env.config.maps:
+            # A row's goal must come from its own map; the row names its goal by position only, so it
+            # is found among every map's goals (the nearest: it is one of them exactly).
+            goals = jnp.asarray(env.goals)
+            gap = jnp.sum((batch.obs[:, None, 2:4] * POSITION_SCALE - goals[None]) ** 2, axis=-1)
+            own = jnp.argmin(gap, axis=1)
+            goal_index = jax.vmap(env.same_map_goal)(own, jax.random.uniform(k_goal, (local_batch,)))
+        else:
+            goal_index = jax.random.randint(k_goal, (local_batch,), 0, env.num_goals)
         p0 = batch.obs[:, 0:2] * POSITION_SCALE
         p1 = batch.next_obs[:, 0:2] * POSITION_SCALE
         task_reward, terminated, progress = jax.vmap(env.relabeled_task_reward)(

@@ -68,6 +68,8 @@ def metadata_props(meta: dict) -> dict:
         # were files was trained on the paper's and has no hash)
         "map": meta.get("map", "paper"),
         "map_sha256": meta.get("map_hash", ""),
+        # trained over many arenas (then map_sha256 names the list): the policy is meant for others
+        "maps": json.dumps(meta.get("maps", [])),
     }
 
 

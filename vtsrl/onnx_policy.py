@@ -115,6 +115,7 @@ class OnnxPolicy:
         self.fixed_duration = None if fixed == "none" else float(fixed)
         # the arena it was trained on (exports from before maps were files: the paper's)
         self.map, self.map_sha256 = props.get("map", "paper"), props.get("map_sha256", "")
+        self.trained_maps = json.loads(props.get("maps", "[]"))  # non-empty: trained over many arenas
         if json.loads(props.get("observation_layout", "null")) != json.loads(json.dumps(OBS_LAYOUT)):
             raise PolicyFileError(
                 f"{path} was exported for another observation layout than the one this controller builds: "

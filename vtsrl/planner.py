@@ -18,7 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from envs.limo import LimoEnv
-from envs.limo.geodesic import build_geodesic_field, geodesic_distance
+from envs.limo.geodesic import geodesic_distance
 from envs.limo.kinematics import WHEELBASE_M
 from vtsrl.evaluation import evaluation_env, make_task_runner, summarize_evaluation
 
@@ -49,10 +49,8 @@ def encode_action(env: LimoEnv, command) -> jnp.ndarray:
 
 
 def make_planner(env: LimoEnv, clearance: float = PLANNER_CLEARANCE, **grid) -> Callable:
-    same = env.geodesic_field is not None and env.config.geodesic_clearance == clearance
-    field = env.geodesic_field if same else build_geodesic_field(env.goals, clearance=clearance, arena=env.arena)
+    field = env.geodesic_field_with(clearance)
     commands = jnp.asarray(candidate_commands(env, **grid))
-    radius = env.config.goal_radius
     judge = evaluation_env(env)  # the evaluation's rules: chord and arc, whatever the training env judges
 
     def score(limo, command):
@@ -61,9 +59,11 @@ def make_planner(env: LimoEnv, clearance: float = PLANNER_CLEARANCE, **grid) -> 
         heading = limo.pose.theta + turn
         p0 = jnp.stack([limo.pose.x, limo.pose.y])
         p1 = p0 + v * duration * jnp.stack([jnp.cos(heading), jnp.sin(heading)])
-        out, crossed, inside, arc_out, arc_line = judge.judged_events(p0, p1, limo.pose.theta, v * duration, turn)
+        out, crossed, inside, arc_out, arc_line = judge.judged_events(
+            p0, p1, limo.pose.theta, v * duration, turn, limo.goal_index
+        )
         bad = out | crossed | inside | arc_out | arc_line
-        reached = jnp.linalg.norm(p1 - limo.goal) <= radius
+        reached = jnp.linalg.norm(p1 - limo.goal) <= env.reach_radius(limo.goal_index)
         # among moves that reach the goal, the shortest; otherwise the nearest to it
         to_go = jnp.where(reached, duration - 1.0, geodesic_distance(field, limo.goal_index, p1))
         return to_go + VIOLATION_COST * bad

@@ -67,7 +67,8 @@ def save_policy(path: Path, learner: Learner, actor_params) -> None:
         "fixed_duration": c.fixed_duration,
         "static_hash": c.static_hash(),
         "map": c.map,
-        "map_hash": learner.env.arena.content_hash(),
+        "map_hash": learner.env.map_hash,
+        "maps": [a.name for a in learner.env.arenas] if c.maps else [],
         "version": __version__,
     }
     atomic_write(

@@ -211,6 +211,31 @@ def resolve_arena(map_name: str) -> Arena:
     return _load_cached(str(path.resolve()), hashlib.sha256(content).hexdigest())
 
 
+def map_files(names) -> tuple:
+    """Map names and paths with every folder among them replaced by its *.json files (sorted)."""
+    out = []
+    for name in names:
+        folder = Path(name)
+        if not (MAPS_DIR / f"{name}.json").exists() and folder.is_dir():
+            files = sorted(str(p) for p in folder.glob("*.json"))
+            if not files:
+                raise ArenaError(f"maps: the folder {name!r} holds no map file (*.json)")
+            out += files
+        else:
+            out.append(str(name))
+    return tuple(out)
+
+
+def resolve_maps(names) -> tuple:
+    """The arenas of several maps (names, files or folders of files), each read and validated."""
+    return tuple(resolve_arena(name) for name in map_files(names))
+
+
+def combined_hash(arenas) -> str:
+    """sha256 naming a list of arenas by their contents, in order."""
+    return hashlib.sha256("".join(a.content_hash() for a in arenas).encode()).hexdigest()
+
+
 def write_arena(path, arena: Arena) -> None:
     Path(path).write_text(json.dumps(arena.to_dict(), indent=1) + "\n")
 

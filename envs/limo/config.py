@@ -1,7 +1,7 @@
 """The env's settings (`LimoConfig`) and the rule of each: the defaults are the paper's env."""
 
 import dataclasses
-from typing import Optional, Union
+from typing import Optional, Tuple, Union
 
 from envs.limo.dynamics import DynamicsModel
 from envs.limo.settings import one_of, rule, setting
@@ -16,6 +16,11 @@ class LimoConfig:
     paper's env; vtsrl.config.Config trains on other values of some (its own defaults say which)."""
 
     map: str = setting("paper", "the arena: a bundled map's name (paper) or a map file's path (docs/maps.md)")
+    maps: Tuple[str, ...] = setting(
+        (),
+        "many arenas in one run, in place of map: bundled names, map files or folders of them (comma-separated); "
+        "each episode's goal is drawn over every map's goals and drives on its map",
+    )
     dynamics: Union[str, DynamicsModel] = setting(DEFAULT_DYNAMICS, "the motion model: a name, a file or a model")
     fixed_duration: Optional[float] = setting(
         None, "seconds of every action (fixed-rate SAC, 2 action dims); None: chosen"
@@ -86,6 +91,13 @@ def limo_rules() -> list:
         rule("max_steps", lambda c: _is_int(c.max_steps) and c.max_steps >= 1, "an integer >= 1"),
         rule("progress_scale", lambda c: c.progress_scale > 0, "> 0"),
         rule("goal_radius", lambda c: c.goal_radius is None or c.goal_radius > 0, "None or > 0"),
+        rule(
+            "maps",
+            lambda c: isinstance(c.maps, tuple) and all(isinstance(m, str) and m for m in c.maps),
+            "a tuple of map names, files or folders (empty: the one map)",
+        ),
+        rule("goals", lambda c: c.goals is None or not c.maps, "None when maps is set (each map has its goals)"),
+        rule("map", lambda c: c.map == "paper" or not c.maps, "the default (paper) when maps is set: maps names all"),
         rule(
             "goals",
             lambda c: c.goals is None or (len(c.goals) >= 1 and all(len(g) == 2 for g in c.goals)),

@@ -33,11 +33,12 @@ with contextlib.redirect_stdout(io.StringIO()):  # mujoco's optional-warp import
     from brax.envs.base import Env, State
 
 from envs.limo import geometry
-from envs.limo.arena import resolve_arena
+from envs.limo.arena import combined_hash, resolve_arena, resolve_maps
 from envs.limo.config import LimoConfig
 from envs.limo.dynamics import HISTORY_LEN, NUM_INPUT_FEATURES, make_dynamics
-from envs.limo.geodesic import build_geodesic_field, free_start_points, geodesic_distance
+from envs.limo.geodesic import build_geodesic_field, geodesic_distance, stack_geodesic_fields
 from envs.limo.kinematics import Pose, ackermann_step
+from envs.limo.map_arrays import map_arrays, stacked_map_arrays
 
 OBS_SIZE = 49
 NUM_RAYS = 20
@@ -95,25 +96,40 @@ class LimoEnv(Env):
                 f"{[f.name for f in dataclasses.fields(LimoConfig)]}"
             )
         self.config = dataclasses.replace(config, **overrides)
-        self.arena = arena = resolve_arena(self.config.map)
-        if self.config.goal_radius is None:
-            self.config = dataclasses.replace(self.config, goal_radius=arena.goal_radius)
-        self.dynamics = make_dynamics(self.config.dynamics)
-        self._inner = jnp.asarray(arena.inner_segments)
-        self._outer = jnp.asarray(arena.outer_segments)
-        self._lidar_segments = geometry.SegmentSet.from_segments(arena.all_segments)
-        self._region_onehot = jnp.asarray(np.eye(len(arena.regions), dtype=np.float32)[arena.region_of_edge].T)
-        self._outer_onehot = jnp.ones((1, len(arena.outer_segments)), jnp.float32)
-        self._start = jnp.asarray(np.asarray(arena.start, np.float32))
-        goals = np.asarray(arena.goals if self.config.goals is None else self.config.goals, np.float32)
-        self._goals = jnp.asarray(goals)
+        cfg = self.config
+        exploring = cfg.random_start_fraction > 0
+        geodesic = cfg.distance == "geodesic"
+        self.dynamics = make_dynamics(cfg.dynamics)
+        if not cfg.maps:
+            self.arenas = (resolve_arena(cfg.map),)
+            self.arena = arena = self.arenas[0]
+            if cfg.goal_radius is None:
+                self.config = dataclasses.replace(cfg, goal_radius=arena.goal_radius)
+            goals = np.asarray(arena.goals if cfg.goals is None else cfg.goals, np.float32)
+            self._goals = jnp.asarray(goals)
+            self._map = map_arrays(arena, goals, exploring)
+            self._goal_map = None  # one map: its arrays are the step's constants
+            self._goal_radius = None
+            self._geodesic = (
+                build_geodesic_field(goals, clearance=cfg.geodesic_clearance, arena=arena) if geodesic else None
+            )
+            return
+        # Many maps: one table of every map's goals; an episode's goal picks its map, so the state
+        # needs no map index and evaluation tasks spread over (map, goal) pairs as over goals.
+        self.arenas = resolve_maps(cfg.maps)
+        self.arena = self.arenas[0]
+        goals = [np.asarray(a.goals, np.float32) for a in self.arenas]
+        self._goals = jnp.asarray(np.concatenate(goals))
+        self._goal_map = jnp.asarray(np.repeat(np.arange(len(goals)), [len(g) for g in goals]), jnp.int32)
+        radius = [cfg.goal_radius or a.goal_radius for a, g in zip(self.arenas, goals) for _ in g]
+        self._goal_radius = jnp.asarray(radius, jnp.float32)
+        self._map = stacked_map_arrays(self.arenas, exploring)
         self._geodesic = (
-            build_geodesic_field(goals, clearance=self.config.geodesic_clearance, arena=arena)
-            if self.config.distance == "geodesic"
+            stack_geodesic_fields(
+                [build_geodesic_field(g, clearance=cfg.geodesic_clearance, arena=a) for a, g in zip(self.arenas, goals)]
+            )
+            if geodesic
             else None
-        )
-        self._free_starts = (
-            jnp.asarray(free_start_points(goals, arena=arena)) if self.config.random_start_fraction > 0 else None
         )
 
     # brax Env interface -------------------------------------------------------------------------
@@ -134,16 +150,37 @@ class LimoEnv(Env):
         return np.asarray(self._goals)
 
     @property
+    def goal_maps(self) -> np.ndarray:
+        """(num_goals,) the index in `arenas` of each goal's map."""
+        return np.zeros(self.num_goals, np.int32) if self._goal_map is None else np.asarray(self._goal_map)
+
+    @property
+    def map_hash(self) -> str:
+        """The content hash of the map, or of the list of maps, this env drives on."""
+        return self.arena.content_hash() if not self.config.maps else combined_hash(self.arenas)
+
+    @property
     def geodesic_field(self):
         """The goals' geodesic distance field (None unless distance="geodesic")."""
         return self._geodesic
+
+    def geodesic_field_with(self, clearance: float):
+        """The goals' geodesic field kept `clearance` from the lines: the env's own when it has that
+        one, else built (for every map's goals when there are many)."""
+        if self._geodesic is not None and self.config.geodesic_clearance == clearance:
+            return self._geodesic
+        if not self.config.maps:
+            return build_geodesic_field(np.asarray(self._goals), clearance=clearance, arena=self.arena)
+        return stack_geodesic_fields(
+            [build_geodesic_field(np.asarray(a.goals, np.float32), clearance=clearance, arena=a) for a in self.arenas]
+        )
 
     @property
     def backend(self) -> str:
         return "jax"
 
-    def reset(self, rng: jax.Array) -> State:
-        limo = self._initial_state(rng)
+    def reset(self, rng: jax.Array, goal_index=None) -> State:
+        limo = self._initial_state(rng, goal_index)
         obs = self.observe(limo)
         zero = jnp.zeros((), jnp.float32)
         metrics = {name: zero for name in METRIC_NAMES}
@@ -152,17 +189,9 @@ class LimoEnv(Env):
         return State(pipeline_state=limo, obs=obs, reward=zero, done=zero, metrics=metrics, info=info)
 
     def reset_to_goal(self, rng: jax.Array, goal_index) -> State:
-        """A reset with a chosen goal (evaluation tasks, curricula); start noise still from rng."""
-        state = self.reset(rng)
-        limo = state.pipeline_state
-        goal = self._goals[goal_index]
-        d0 = self._distance(goal_index, goal, jnp.stack([limo.pose.x, limo.pose.y]))
-        limo = limo.replace(
-            goal=goal, goal_index=jnp.asarray(goal_index, jnp.int32), start_distance=d0, last_distance=d0
-        )
-        obs = self.observe(limo)
-        metrics = dict(state.metrics, goal_index=limo.goal_index.astype(jnp.float32))
-        return state.replace(pipeline_state=limo, obs=obs, metrics=metrics, info=dict(state.info, final_obs=obs))
+        """A reset with a chosen goal (evaluation tasks, curricula): the start and its noise drawn
+        from rng as `reset` draws them, on the goal's map."""
+        return self.reset(rng, jnp.asarray(goal_index, jnp.int32))
 
     def step(self, state: State, action: jax.Array) -> State:
         cfg = self.config
@@ -183,10 +212,10 @@ class LimoEnv(Env):
         p0 = jnp.stack([limo.pose.x, limo.pose.y])
         p1 = jnp.stack([pose.x, pose.y])
         out_of_map, crossed_line, in_region, arc_out, arc_line = self.judged_events(
-            p0, p1, limo.pose.theta, pose.v * duration, turn
+            p0, p1, limo.pose.theta, pose.v * duration, turn, limo.goal_index
         )
         distance = self._distance(limo.goal_index, limo.goal, p1)
-        reached = jnp.linalg.norm(p1 - limo.goal) <= cfg.goal_radius
+        reached = jnp.linalg.norm(p1 - limo.goal) <= self.reach_radius(limo.goal_index)
         delta_progress = limo.last_distance - distance
         progress = limo.start_distance - distance if cfg.progress == "paper" else delta_progress
         on_line = crossed_line | in_region
@@ -241,38 +270,39 @@ class LimoEnv(Env):
             info=info,
         )
 
-    def move_events(self, p0, p1):
-        """(out_of_map, crossed_line, in_region) of a move p0 -> p1 on the map: what R_t charges.
-        Public so that a loop driving another simulator (experiments.paper.fidelity) judges its
-        moves by the env's own rules."""
+    def move_events(self, p0, p1, goal_index=0):
+        """(out_of_map, crossed_line, in_region) of a move p0 -> p1 on the map (with many maps: on
+        goal_index's map): what R_t charges. Public so that a loop driving another simulator
+        (experiments.paper.fidelity) judges its moves by the env's own rules."""
+        m = self._map_of(goal_index)
         out_of_map = (
-            jnp.any(geometry.segment_crossings(p0, p1, self._outer))
-            | ~geometry.inside_polygons(p1, self._outer, self._outer_onehot)[0]
+            jnp.any(geometry.segment_crossings(p0, p1, m.outer))
+            | ~geometry.inside_polygons(p1, m.outer, m.outer_onehot)[0]
         )
-        crossed_line = jnp.any(geometry.segment_crossings(p0, p1, self._inner))
-        in_region = jnp.any(geometry.inside_polygons(p1, self._inner, self._region_onehot))
+        crossed_line = jnp.any(geometry.segment_crossings(p0, p1, m.inner))
+        in_region = jnp.any(geometry.inside_polygons(p1, m.inner, m.region_onehot))
         return out_of_map, crossed_line, in_region
 
-    def judged_events(self, p0, p1, theta0, length, turn):
+    def judged_events(self, p0, p1, theta0, length, turn, goal_index=0):
         """(out_of_map, crossed_line, in_region, arc_out_of_map, arc_on_line) of a move from p0 heading
         theta0 to p1, driven along an arc of `length` m turning by `turn` rad, by the config's rules:
         with line_check="chord_and_arc" the arc's touches count as the move's (arc_on_line in
         crossed_line). The arc's own verdict is False unless the config judges arcs."""
         cfg = self.config
-        out_of_map, crossed_line, in_region = self.move_events(p0, p1)
+        out_of_map, crossed_line, in_region = self.move_events(p0, p1, goal_index)
         # zeros_like: under shard_map the flags must vary over the same axes as the move's
         arc_out, arc_line = jnp.zeros_like(out_of_map), jnp.zeros_like(out_of_map)
         if cfg.judge_arc or cfg.line_check == "chord_and_arc":
-            arc_out, arc_line = self.path_events(arc_points(p0, theta0, length, turn, ARC_POINTS))
+            arc_out, arc_line = self.path_events(arc_points(p0, theta0, length, turn, ARC_POINTS), goal_index)
         if cfg.line_check == "chord_and_arc":
             out_of_map, crossed_line = out_of_map | arc_out, crossed_line | arc_line
         return out_of_map, crossed_line, in_region, arc_out, arc_line
 
-    def path_events(self, points):
+    def path_events(self, points, goal_index=0):
         """(out_of_map, on_line) of a path through `points` (K, 2), its first point the start: any of
         its pieces crosses the boundary or a line, or any point lies outside the map or in a region."""
         p0, p1 = points[:-1], points[1:]
-        out, line, region = jax.vmap(self.move_events)(p0, p1)
+        out, line, region = jax.vmap(self.move_events, in_axes=(0, 0, None))(p0, p1, goal_index)
         return jnp.any(out), jnp.any(line | region)
 
     def charge(self, out_of_map, on_line):
@@ -288,7 +318,7 @@ class LimoEnv(Env):
             raise ValueError("goal relabeling needs LimoConfig.progress='delta' or 'none' (got 'paper')")
         goal = self._goals[goal_index]
         progress = self._distance(goal_index, goal, p0) - self._distance(goal_index, goal, p1)
-        reached = jnp.linalg.norm(p1 - goal) <= self.config.goal_radius
+        reached = jnp.linalg.norm(p1 - goal) <= self.reach_radius(goal_index)
         reward, _, terminated = self.task_reward(out_of_map, on_line, reached, progress)
         return reward, terminated, progress
 
@@ -314,28 +344,50 @@ class LimoEnv(Env):
         duration = cfg.d_min + (action[0] + 1.0) * 0.5 * (cfg.d_max - cfg.d_min)
         return duration, action[1], action[2]
 
+    def _map_of(self, goal_index):
+        """The arrays of the map goal_index lies on (with one map, the map's constants)."""
+        return self._map if self._goal_map is None else self._map.select(self._goal_map[goal_index])
+
+    def reach_radius(self, goal_index):
+        """The distance at which goal_index counts as reached."""
+        return self.config.goal_radius if self._goal_radius is None else self._goal_radius[goal_index]
+
+    def same_map_goal(self, goal_index, u):
+        """A goal on goal_index's map, picked by u in [0, 1): for relabeling a transition with
+        another goal it could have had (with one map, any goal)."""
+        if self._goal_map is None:
+            return jnp.minimum(jnp.floor(u * self.num_goals), self.num_goals - 1).astype(jnp.int32)
+        goal_map = self._goal_map[goal_index]
+        first = jnp.searchsorted(self._goal_map, goal_map, side="left")
+        count = jnp.searchsorted(self._goal_map, goal_map, side="right") - first
+        return (first + jnp.minimum(jnp.floor(u * count), count - 1)).astype(jnp.int32)
+
     def _distance(self, goal_index, goal, point):
         if self._geodesic is not None:
             return geodesic_distance(self._geodesic, goal_index, point)
         return jnp.linalg.norm(point - goal)
 
-    def _initial_state(self, rng) -> LimoState:
+    def _initial_state(self, rng, goal_index=None) -> LimoState:
+        """A fresh start; its goal drawn from rng unless given (then the draws of the start are the
+        same as they would have been)."""
         cfg = self.config
         # One draw of uniforms (start x, y, heading, goal, exploring start): auto-reset pays for it
         # on every step, so the new key and the draw come from one threefry call.
         key, u = _split_uniform(rng, 6)
-        start = self._start + self.arena.start_noise * u[:2]
+        if goal_index is None:
+            num_goals = self._goals.shape[0]
+            goal_index = jnp.minimum(jnp.floor((u[3] + 1.0) * 0.5 * num_goals), num_goals - 1).astype(jnp.int32)
+        m = self._map_of(goal_index)
+        start = m.start + m.start_noise * u[:2]
         half_width = math.pi if cfg.start_heading == "uniform" else cfg.heading_noise
         heading = half_width * u[2]
         if cfg.random_start_fraction > 0:
             # exploring starts: anywhere in free space, any heading (training only; see LimoConfig)
             explore = (u[4] + 1.0) * 0.5 < cfg.random_start_fraction
-            count = self._free_starts.shape[0]
+            count = m.free_count
             pick = jnp.minimum(jnp.floor((u[5] + 1.0) * 0.5 * count), count - 1).astype(jnp.int32)
-            start = jnp.where(explore, self._free_starts[pick] + self.arena.start_noise * u[:2], start)
+            start = jnp.where(explore, m.free_starts[pick] + m.start_noise * u[:2], start)
             heading = jnp.where(explore, math.pi * u[2], heading)
-        num_goals = self._goals.shape[0]
-        goal_index = jnp.minimum(jnp.floor((u[3] + 1.0) * 0.5 * num_goals), num_goals - 1).astype(jnp.int32)
         goal = self._goals[goal_index]
         d0 = self._distance(goal_index, goal, start)
         zero = jnp.zeros((), jnp.float32)
@@ -359,13 +411,12 @@ class LimoEnv(Env):
         (zeros elsewhere), which under vmap casts rays for those envs alone."""
         cfg = self.config
         position = jnp.stack([limo.pose.x, limo.pose.y])
+        segments = self._map_of(limo.goal_index).lidar
         if lidar_where is None:
-            lidar = geometry.lidar_points(
-                position, limo.pose.theta, NUM_RAYS, self._lidar_segments, cfg.lidar_max_range
-            )
+            lidar = geometry.lidar_points(position, limo.pose.theta, NUM_RAYS, segments, cfg.lidar_max_range)
         else:
             lidar = geometry.lidar_points_where(
-                lidar_where, position, limo.pose.theta, NUM_RAYS, self._lidar_segments, cfg.lidar_max_range
+                lidar_where, position, limo.pose.theta, NUM_RAYS, segments, cfg.lidar_max_range
             )
         return jnp.concatenate(
             [

@@ -34,6 +34,34 @@ class GeodesicField:
     spacing: float = struct.field(pytree_node=False)
 
 
+@struct.dataclass
+class StackedGeodesicField:
+    """The goals of many maps in one array: goal g's grid is distances[g] on its own map's origin and
+    spacing. Smaller grids are padded by repeating their last row and column, which reads as the
+    clamp at the grid's edge does."""
+
+    distances: jnp.ndarray  # (num_goals, rows, columns) over every map's goals
+    origin: jnp.ndarray  # (num_goals, 2)
+    spacing: jnp.ndarray  # (num_goals,)
+
+
+def stack_geodesic_fields(fields) -> StackedGeodesicField:
+    """One field over the goals of several maps' fields, in their order."""
+    rows = max(f.distances.shape[1] for f in fields)
+    columns = max(f.distances.shape[2] for f in fields)
+    grids, origins, spacings = [], [], []
+    for f in fields:
+        d = np.asarray(f.distances)
+        grids.append(np.pad(d, ((0, 0), (0, rows - d.shape[1]), (0, columns - d.shape[2])), mode="edge"))
+        origins += [f.origin] * d.shape[0]
+        spacings += [f.spacing] * d.shape[0]
+    return StackedGeodesicField(
+        distances=jnp.asarray(np.concatenate(grids), jnp.float32),
+        origin=jnp.asarray(origins, jnp.float32),
+        spacing=jnp.asarray(spacings, jnp.float32),
+    )
+
+
 def grid_axes(arena: Arena, cells: int) -> tuple:
     """(x coordinates, y coordinates) of the field's grid over the arena's bounds: `cells` points
     along the longer side, the same spacing along the other (which ends at or just past its
@@ -138,8 +166,11 @@ def geodesic_distance(field: GeodesicField, goal_index, point):
     """Bilinear interpolation of the goal's distance field at `point` (clamped to the grid)."""
     grid = field.distances[goal_index]
     rows, columns = grid.shape
-    fx = jnp.clip((point[0] - field.origin[0]) / field.spacing, 0.0, columns - 1.000001)
-    fy = jnp.clip((point[1] - field.origin[1]) / field.spacing, 0.0, rows - 1.000001)
+    origin, spacing = field.origin, field.spacing
+    if isinstance(field, StackedGeodesicField):
+        origin, spacing = origin[goal_index], spacing[goal_index]
+    fx = jnp.clip((point[0] - origin[0]) / spacing, 0.0, columns - 1.000001)
+    fy = jnp.clip((point[1] - origin[1]) / spacing, 0.0, rows - 1.000001)
     c0, r0 = jnp.floor(fx).astype(jnp.int32), jnp.floor(fy).astype(jnp.int32)
     tx, ty = fx - c0, fy - r0
     top = grid[r0, c0] * (1 - tx) + grid[r0, c0 + 1] * tx

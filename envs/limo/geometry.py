@@ -101,6 +101,61 @@ class SegmentSet:
         return cls(tuple(families), jnp.asarray(seg[sorted(general)].reshape(-1, 4), jnp.float32))
 
 
+def stack_segment_sets(segment_lists) -> SegmentSet:
+    """One SegmentSet for many maps: each array leaf gains a leading map axis, so
+    `jax.tree.map(lambda a: a[i], stacked)` is map i's set and a traced index picks one per env.
+    The families are the directions shared by two or more segments over all maps (their static
+    normals are then the same for every map); a map's lines are padded with empty spans and its
+    general segments with zero-length ones, which no ray hits."""
+    lists = [np.asarray(s, np.float32).reshape(-1, 4).astype(np.float64) for s in segment_lists]
+    if not lists:
+        raise ValueError("stack_segment_sets needs at least one segment list")
+    directions: list = []  # (unit, [(map, row), ...])
+    for k, seg in enumerate(lists):
+        d = seg[:, 2:4] - seg[:, 0:2]
+        length = np.linalg.norm(d, axis=1)
+        unit = d / np.where(length > 0, length, 1.0)[:, None]
+        unit[(unit[:, 0] < 0) | ((unit[:, 0] == 0) & (unit[:, 1] < 0))] *= -1.0
+        for i in range(len(seg)):
+            if length[i] == 0:
+                continue
+            match = next((g for g in directions if np.abs(g[0] - unit[i]).max() < 1e-6), None)
+            if match is None:
+                directions.append((unit[i], [(k, i)]))
+            else:
+                match[1].append((k, i))
+    shared = [(u, members) for u, members in directions if len(members) >= 2]
+    in_family = {member for _, members in shared for member in members}
+    families = []
+    for unit, members in shared:
+        per_map = [
+            _line_family(lists[k][[i for m, i in members if m == k]], unit) if any(m == k for m, _ in members) else None
+            for k in range(len(lists))
+        ]
+        lines = max(f.offset.shape[0] for f in per_map if f is not None)
+        width = max(f.lo.shape[0] for f in per_map if f is not None)
+        offset = np.zeros((len(lists), lines, 1), np.float32)
+        lo = np.full((len(lists), width, lines, 1), np.inf, np.float32)
+        hi = np.full((len(lists), width, lines, 1), -np.inf, np.float32)
+        for k, f in enumerate(per_map):
+            if f is None:
+                continue
+            n_lines, n_slots = f.offset.shape[0], f.lo.shape[0]
+            offset[k, :n_lines] = np.asarray(f.offset)
+            lo[k, :n_slots, :n_lines] = np.asarray(f.lo)
+            hi[k, :n_slots, :n_lines] = np.asarray(f.hi)
+        static = per_map[next(k for k, f in enumerate(per_map) if f is not None)]
+        families.append(
+            LineFamily(static.normal, static.tangent, jnp.asarray(offset), jnp.asarray(lo), jnp.asarray(hi))
+        )
+    general = [seg[[i for i in range(len(seg)) if (k, i) not in in_family]] for k, seg in enumerate(lists)]
+    count = max(len(g) for g in general)
+    padded = np.zeros((len(lists), count, 4), np.float32)  # zero-length segments at the origin: never hit
+    for k, g in enumerate(general):
+        padded[k, : len(g)] = g
+    return SegmentSet(tuple(families), jnp.asarray(padded))
+
+
 def _line_family(seg, tangent) -> LineFamily:
     normal = np.array([-tangent[1], tangent[0]])
     offsets = np.float32(seg[:, 0:2] @ normal)

@@ -71,6 +71,18 @@ def test_bench_env_rows_run():
     assert pair["ns_per_pair"] > 0
 
 
+def test_bench_map_set_rows_run():
+    """The many-maps row on a tiny case (4 envs, the paper's map and one generated): both envs timed,
+    the ratio taken against the one-map env."""
+    from benchmarks import bench_env
+    from benchmarks.roofline import Roofline
+
+    rows = bench_env.map_set_rows(1, Roofline(n=128), num_envs=4, size=2)
+    one, many = rows["kinematic, 4 envs, one map"], rows["kinematic, 4 envs, 2 maps"]
+    assert one["vs_one_map"] == 1 and many["steps_per_s"] > 0
+    assert many["vs_one_map"] == pytest.approx(many["steps_per_s"] / one["steps_per_s"], abs=1e-3)
+
+
 def test_gpu_check_without_a_gpu_says_so_and_exits_0():
     """`python -m benchmarks.gpu` (make bench-gpu) on a CPU-only jax: a line saying so, exit 0."""
     import os

@@ -54,7 +54,9 @@ def test_config_flags_show_meaning_allowed_values_and_default():
     for field in dataclasses.fields(Config):
         text = by_dest[field.name].help
         assert text.startswith(field.metadata["help"]), field.name
-        assert f"(default: {getattr(defaults, field.name)}" in text or field.name == "hidden_sizes", field.name
+        assert f"(default: {getattr(defaults, field.name)}" in text or field.name in ("hidden_sizes", "maps"), (
+            field.name
+        )
         if field.name in allowed:
             assert f"Allowed: {allowed[field.name]}" in text, field.name
         assert ("Sweepable" in text) == (field.name in SWEEPABLE), field.name

@@ -100,7 +100,7 @@ def test_a_field_added_later_keeps_the_hash_earlier_runs_recorded():
     default changed the carry itself (demonstration rows, two more replay fields, a per-episode line
     count), so those checkpoints cannot be restored and must be refused by the hash, whatever their
     field values: the earlier config no longer hashes to it. Within today's layout ADDED_LATER still
-    leaves actor_critics="updated" (and map="paper") out of the payload (recomputed here with
+    leaves actor_critics="updated" (and map="paper", maps=()) out of the payload (recomputed here with
     hashlib) and another value changes it. Catches the ADDED_LATER rule dropped or inverted, and old
     runs let through."""
     import hashlib
@@ -108,8 +108,8 @@ def test_a_field_added_later_keeps_the_hash_earlier_runs_recorded():
 
     assert _earlier_config().static_hash() != "093e03d8d2fa35ab"
     config = _earlier_config(actor_critics="updated")
-    # actor_critics and map at the values every earlier run had are left out (ADDED_LATER)
-    ignored = {"total_steps", "eval_every_chunks", "checkpoint_every_chunks", "devices", "actor_critics", "map"}
+    # actor_critics, map and maps at the values every earlier run had are left out (ADDED_LATER)
+    ignored = {"total_steps", "eval_every_chunks", "checkpoint_every_chunks", "devices", "actor_critics", "map", "maps"}
     payload = {k: v for k, v in config.to_dict().items() if k not in ignored}
     expected = hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:16]
     assert config.static_hash() == expected

@@ -223,7 +223,7 @@ def test_the_geodesic_distance_goes_around_the_maps_wall(hallway_env):
 
 def test_exploring_starts_lie_in_the_maps_free_space(hallway_env):
     arena = hallway_env.arena
-    starts = np.asarray(hallway_env._free_starts, np.float64)
+    starts = np.asarray(hallway_env._map.free_starts, np.float64)
     (x0, y0), (x1, y1) = arena.bounds
     assert starts[:, 0].min() >= x0 and starts[:, 0].max() <= x1 and starts[:, 1].min() >= y0
     assert starts[:, 1].max() > 0.5 and starts[:, 0].max() > 1.5  # the upper lane and the turn too
