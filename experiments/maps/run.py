@@ -33,7 +33,7 @@ from vtsrl.policy import read_policy, unflatten
 
 HERE = Path(__file__).parent
 TRAIN_DIR, HELD_OUT_DIR = HERE / "train", HERE / "held_out"
-RUNS, RESULTS = HERE / "runs", HERE / "results"
+RUNS, RESULTS = HERE / "trained", HERE / "results"
 TRAIN_COUNT, TRAIN_SEED = 40, 1000
 HELD_OUT_COUNT, HELD_OUT_SEED = 20, 0
 EVAL_TASKS_PER_GOAL = 5
