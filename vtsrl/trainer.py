@@ -66,7 +66,7 @@ def save_policy(path: Path, learner: Learner, actor_params) -> None:
         "d_max": c.d_max,
         "fixed_duration": c.fixed_duration,
         "static_hash": c.static_hash(),
-        "map": c.map,
+        "map": "" if c.maps else c.map,  # over many maps: no one map, `maps` names them
         "map_hash": learner.env.map_hash,
         "maps": [a.name for a in learner.env.arenas] if c.maps else [],
         "version": __version__,
