@@ -81,6 +81,24 @@ def _paired(timed, roofline: Roofline, repeats: int):
     return float(np.median(seconds)), float(np.median(gflops)), pairs
 
 
+def _interleaved(rollouts: dict, repeats: int, roofline: Roofline) -> dict:
+    """{name: (steps per call, seconds (repeats,), roofline GFLOP/s (repeats,))} of each rollout
+    (fn, state, actions, steps), compiled and warmed, then called in turn, each call followed by a
+    roofline sample, so all of them are compared under the same load. The first round is a
+    second warm-up, not recorded."""
+    runs = {
+        name: [fn, jax.block_until_ready(fn(state, actions)), actions, steps, []]
+        for name, (fn, state, actions, steps) in rollouts.items()
+    }
+    for _ in range(repeats + 1):
+        for run in runs.values():
+            fn, state, actions, steps, pairs = run
+            start = time.perf_counter()
+            run[1] = jax.block_until_ready(fn(state, actions))
+            pairs.append((time.perf_counter() - start, roofline.sample()))
+    return {name: (run[3], *np.array(run[4][1:]).T) for name, run in runs.items()}
+
+
 def env_rows(env_counts, repeats: int, device_counts=(1, 2), roofline: Roofline = None) -> dict:
     """Steps/s for every (num_envs, devices), the device counts interleaved call by call (and each
     call paired with a roofline sample), so they are compared under the same load."""
@@ -91,19 +109,8 @@ def env_rows(env_counts, repeats: int, device_counts=(1, 2), roofline: Roofline 
     device_counts = [d for d in device_counts if d <= len(jax.devices())]
     rows = {}
     for n in env_counts:
-        runs = {}
-        for d in device_counts:
-            if n % d == 0:
-                fn, state, actions, steps = _rollout(env, n, d)
-                runs[d] = [fn, jax.block_until_ready(fn(state, actions)), actions, steps, []]  # compiled, warm
-        for _ in range(repeats + 1):  # the first round is a second warm-up, not recorded
-            for d, run in runs.items():
-                fn, state, actions, steps, pairs = run
-                start = time.perf_counter()
-                run[1] = jax.block_until_ready(fn(state, actions))
-                pairs.append((time.perf_counter() - start, roofline.sample()))
-        for d, (_, _, _, steps, pairs) in runs.items():
-            seconds, gflops = np.array(pairs[1:]).T
+        timed = _interleaved({d: _rollout(env, n, d) for d in device_counts if n % d == 0}, repeats, roofline)
+        for d, (steps, seconds, gflops) in timed.items():
             rate = n * steps / np.median(seconds)
             label = f"{d} device{'s' if d > 1 else ''}" + (" (shard_map)" if d > 1 else "")
             rows[f"kinematic, {n} envs, {label}"] = {
@@ -167,23 +174,14 @@ def map_set_rows(repeats: int, roofline: Roofline, num_envs: int = MAP_SET_ENVS,
             "one map": LimoEnv(dynamics="kinematic"),
             f"{size} maps": LimoEnv(dynamics="kinematic", maps=("paper", folder)),
         }
-        runs = {}
-        for name, env in envs.items():
-            fn, state, actions, steps = _rollout(env, num_envs, 1)
-            runs[name] = [fn, jax.block_until_ready(fn(state, actions)), actions, steps, []]
-    for _ in range(repeats + 1):  # the first round is a second warm-up, not recorded
-        for run in runs.values():
-            fn, state, actions, steps, pairs = run
-            start = time.perf_counter()
-            run[1] = jax.block_until_ready(fn(state, actions))
-            pairs.append((time.perf_counter() - start, roofline.sample()))
-    rates = {name: num_envs * run[3] / np.median(np.array(run[4][1:])[:, 0]) for name, run in runs.items()}
+        rollouts = {name: _rollout(env, num_envs, 1) for name, env in envs.items()}
+    timed = _interleaved(rollouts, repeats, roofline)
+    rates = {name: num_envs * steps / np.median(seconds) for name, (steps, seconds, _) in timed.items()}
     rows = {}
-    for name, run in runs.items():
-        seconds, gflops = np.array(run[4][1:]).T
+    for name, (steps, seconds, gflops) in timed.items():
         rows[f"kinematic, {num_envs} envs, {name}"] = {
             "steps_per_s": round(rates[name], 1),
-            "steps_per_s_per_roofline_gflops": round(float(np.median(num_envs * run[3] / seconds / gflops)), 1),
+            "steps_per_s_per_roofline_gflops": round(float(np.median(num_envs * steps / seconds / gflops)), 1),
             "vs_one_map": round(rates[name] / rates["one map"], 3),
             "repeats": repeats,
         }

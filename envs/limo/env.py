@@ -105,32 +105,24 @@ class LimoEnv(Env):
             self.arena = arena = self.arenas[0]
             if cfg.goal_radius is None:
                 self.config = dataclasses.replace(cfg, goal_radius=arena.goal_radius)
-            goals = np.asarray(arena.goals if cfg.goals is None else cfg.goals, np.float32)
+            (goals,) = self._goals_by_map()
             self._goals = jnp.asarray(goals)
             self._map = map_arrays(arena, goals, exploring)
             self._goal_map = None  # one map: its arrays are the step's constants
             self._goal_radius = None
-            self._geodesic = (
-                build_geodesic_field(goals, clearance=cfg.geodesic_clearance, arena=arena) if geodesic else None
-            )
+            self._geodesic = self._built_geodesic_field(cfg.geodesic_clearance) if geodesic else None
             return
         # Many maps: one table of every map's goals; an episode's goal picks its map, so the state
         # needs no map index and evaluation tasks spread over (map, goal) pairs as over goals.
         self.arenas = resolve_maps(cfg.maps)
         self.arena = self.arenas[0]
-        goals = [np.asarray(a.goals, np.float32) for a in self.arenas]
+        goals = self._goals_by_map()
         self._goals = jnp.asarray(np.concatenate(goals))
         self._goal_map = jnp.asarray(np.repeat(np.arange(len(goals)), [len(g) for g in goals]), jnp.int32)
         radius = [cfg.goal_radius or a.goal_radius for a, g in zip(self.arenas, goals) for _ in g]
         self._goal_radius = jnp.asarray(radius, jnp.float32)
         self._map = stacked_map_arrays(self.arenas, exploring)
-        self._geodesic = (
-            stack_geodesic_fields(
-                [build_geodesic_field(g, clearance=cfg.geodesic_clearance, arena=a) for a, g in zip(self.arenas, goals)]
-            )
-            if geodesic
-            else None
-        )
+        self._geodesic = self._built_geodesic_field(cfg.geodesic_clearance) if geodesic else None
 
     # brax Env interface -------------------------------------------------------------------------
     @property
@@ -169,11 +161,21 @@ class LimoEnv(Env):
         one, else built (for every map's goals when there are many)."""
         if self._geodesic is not None and self.config.geodesic_clearance == clearance:
             return self._geodesic
+        return self._built_geodesic_field(clearance)
+
+    def _goals_by_map(self) -> list:
+        """Each map's goals (float32 NumPy, read from the config and arenas: the env may be built
+        while JAX traces)."""
         if not self.config.maps:
-            return build_geodesic_field(np.asarray(self._goals), clearance=clearance, arena=self.arena)
-        return stack_geodesic_fields(
-            [build_geodesic_field(np.asarray(a.goals, np.float32), clearance=clearance, arena=a) for a in self.arenas]
-        )
+            cfg = self.config
+            return [np.asarray(self.arena.goals if cfg.goals is None else cfg.goals, np.float32)]
+        return [np.asarray(a.goals, np.float32) for a in self.arenas]
+
+    def _built_geodesic_field(self, clearance: float):
+        fields = [
+            build_geodesic_field(g, clearance=clearance, arena=a) for a, g in zip(self.arenas, self._goals_by_map())
+        ]
+        return fields[0] if not self.config.maps else stack_geodesic_fields(fields)
 
     @property
     def backend(self) -> str:
@@ -356,11 +358,11 @@ class LimoEnv(Env):
         """A goal on goal_index's map, picked by u in [0, 1): for relabeling a transition with
         another goal it could have had (with one map, any goal)."""
         if self._goal_map is None:
-            return jnp.minimum(jnp.floor(u * self.num_goals), self.num_goals - 1).astype(jnp.int32)
+            return _pick(u, self.num_goals)
         goal_map = self._goal_map[goal_index]
         first = jnp.searchsorted(self._goal_map, goal_map, side="left")
         count = jnp.searchsorted(self._goal_map, goal_map, side="right") - first
-        return (first + jnp.minimum(jnp.floor(u * count), count - 1)).astype(jnp.int32)
+        return first + _pick(u, count)
 
     def _distance(self, goal_index, goal, point):
         if self._geodesic is not None:
@@ -376,7 +378,7 @@ class LimoEnv(Env):
         key, u = _split_uniform(rng, 6)
         if goal_index is None:
             num_goals = self._goals.shape[0]
-            goal_index = jnp.minimum(jnp.floor((u[3] + 1.0) * 0.5 * num_goals), num_goals - 1).astype(jnp.int32)
+            goal_index = _pick((u[3] + 1.0) * 0.5, num_goals)
         m = self._map_of(goal_index)
         start = m.start + m.start_noise * u[:2]
         half_width = math.pi if cfg.start_heading == "uniform" else cfg.heading_noise
@@ -385,7 +387,7 @@ class LimoEnv(Env):
             # exploring starts: anywhere in free space, any heading (training only; see LimoConfig)
             explore = (u[4] + 1.0) * 0.5 < cfg.random_start_fraction
             count = m.free_count
-            pick = jnp.minimum(jnp.floor((u[5] + 1.0) * 0.5 * count), count - 1).astype(jnp.int32)
+            pick = _pick((u[5] + 1.0) * 0.5, count)
             start = jnp.where(explore, m.free_starts[pick] + m.start_noise * u[:2], start)
             heading = jnp.where(explore, math.pi * u[2], heading)
         goal = self._goals[goal_index]
@@ -450,6 +452,11 @@ def _split_uniform(key, n):
     words = jax.random.key_data(keys[1:]).reshape(-1)[:n]
     unit = jax.lax.bitcast_convert_type((words >> 9) | np.uint32(0x3F800000), jnp.float32) - 1.0
     return keys[0], 2.0 * unit - 1.0
+
+
+def _pick(unit, count):
+    """The index in [0, count) that unit in [0, 1) falls on (count - 1 at unit's rounding up to 1)."""
+    return jnp.minimum(jnp.floor(unit * count), count - 1).astype(jnp.int32)
 
 
 def _wrap_angle(theta):

@@ -75,10 +75,7 @@ class SegmentSet:
     @classmethod
     def from_segments(cls, segments) -> "SegmentSet":
         seg = np.asarray(segments, np.float32).reshape(-1, 4).astype(np.float64)
-        d = seg[:, 2:4] - seg[:, 0:2]
-        length = np.linalg.norm(d, axis=1)
-        unit = d / np.where(length > 0, length, 1.0)[:, None]
-        unit[(unit[:, 0] < 0) | ((unit[:, 0] == 0) & (unit[:, 1] < 0))] *= -1.0  # one sign per direction
+        length, unit = _unit_directions(seg)
         # Directions within 1e-6 share a family (the map's are exact; float32 endpoints make
         # others differ by ~1e-8, and 1e-6 rad moves a 3 m segment's end by 3e-6 m); a
         # zero-length segment has none and goes to the general pairs, where it never hits.
@@ -101,6 +98,16 @@ class SegmentSet:
         return cls(tuple(families), jnp.asarray(seg[sorted(general)].reshape(-1, 4), jnp.float32))
 
 
+def _unit_directions(seg):
+    """(length (S,), unit direction (S, 2)) of segments (S, 4), each direction with one sign
+    (x > 0, or y > 0 along the y axis) so that parallel segments share it; zero-length ones get 0."""
+    d = seg[:, 2:4] - seg[:, 0:2]
+    length = np.linalg.norm(d, axis=1)
+    unit = d / np.where(length > 0, length, 1.0)[:, None]
+    unit[(unit[:, 0] < 0) | ((unit[:, 0] == 0) & (unit[:, 1] < 0))] *= -1.0
+    return length, unit
+
+
 def stack_segment_sets(segment_lists) -> SegmentSet:
     """One SegmentSet for many maps: each array leaf gains a leading map axis, so
     `jax.tree.map(lambda a: a[i], stacked)` is map i's set and a traced index picks one per env.
@@ -112,10 +119,7 @@ def stack_segment_sets(segment_lists) -> SegmentSet:
         raise ValueError("stack_segment_sets needs at least one segment list")
     directions: list = []  # (unit, [(map, row), ...])
     for k, seg in enumerate(lists):
-        d = seg[:, 2:4] - seg[:, 0:2]
-        length = np.linalg.norm(d, axis=1)
-        unit = d / np.where(length > 0, length, 1.0)[:, None]
-        unit[(unit[:, 0] < 0) | ((unit[:, 0] == 0) & (unit[:, 1] < 0))] *= -1.0
+        length, unit = _unit_directions(seg)
         for i in range(len(seg)):
             if length[i] == 0:
                 continue

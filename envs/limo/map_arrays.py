@@ -52,9 +52,9 @@ def map_arrays(arena: Arena, goals, exploring_starts: bool) -> MapArrays:
     )
 
 
-def _padded(arrays, rows: int, fill=0.0) -> np.ndarray:
-    """(len(arrays), rows, ...) with each array's rows first and `fill` after."""
-    out = np.full((len(arrays), rows) + arrays[0].shape[1:], fill, np.float32)
+def _padded(arrays, rows: int) -> np.ndarray:
+    """(len(arrays), rows, ...) with each array's rows first and zeros after."""
+    out = np.zeros((len(arrays), rows) + arrays[0].shape[1:], np.float32)
     for k, a in enumerate(arrays):
         out[k, : len(a)] = a
     return out

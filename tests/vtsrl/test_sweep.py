@@ -12,6 +12,7 @@ import math
 import jax
 import numpy as np
 import pytest
+import tiny_config
 
 from train.sweep import main as sweep_main
 from vtsrl import checkpoint
@@ -29,22 +30,7 @@ from vtsrl.sweep import (
 from vtsrl.trainer import train
 
 # Short episodes and k_update=2 so that MOSEAC's scheduler acts within the budget and psi matters.
-TINY = dict(
-    dynamics="kinematic",
-    demo_fraction=0.0,
-    num_envs=8,
-    updates_per_iteration=1,
-    hidden_sizes=(32, 32),
-    batch_size=32,
-    random_steps=64,
-    chunk_iterations=20,
-    eval_tasks=16,
-    eval_every_chunks=1,
-    checkpoint_every_chunks=1,
-    k_update=2,
-    max_episode_steps=10,
-    buffer_capacity=2048,
-)
+TINY = dict(tiny_config.TINY, k_update=2, max_episode_steps=10, buffer_capacity=2048)
 CONFIG = Config(algo="moseac", total_steps=8 * (8 + 40), **TINY)  # warmup 8 + 2 chunks
 PSIS = (1e-4, 0.05)
 SWEEP = Sweep("psi", PSIS, (0, 1))
