@@ -10,7 +10,10 @@ os.environ.setdefault(
 )
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "0")
-os.environ.setdefault("JAX_COMPILATION_CACHE_MAX_SIZE", str(2 << 30))
+# No size cap: with one, every write lists and stats the whole cache folder to evict by age, so a
+# suite of a few thousand programs slowed as it went (its later tests ran 2-3x slower than alone).
+# The suite's cache is tens of megabytes.
+os.environ.setdefault("JAX_COMPILATION_CACHE_MAX_SIZE", "-1")
 
 # The NumPy reference sits beside the env's tests; import it by name whatever pytest's import mode.
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), "envs", "limo"))

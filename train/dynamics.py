@@ -12,6 +12,8 @@ Commands:
   bundle        the recipe of the shipped models: data, fit, float16 export, distillation
   distill-bundled  the MLP step of that recipe alone, from the bundled Transformer
   shift-study   the fine-tuning comparison on the shifted robot: (a) none, (b) fine-tuned, (c) scratch
+  drive         an exported policy drives the simulated robot (the ROS node's controller); the drive
+                recorded as a bag that fit / fine-tune / evaluate read as they are
 
 bundle, distill-bundled and shift-study write their models, data and results.json into a new folder
 (`--out`, default runs/dynamics-<time>/). Only `--replace-committed` writes the bundled models that
@@ -28,11 +30,13 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from envs.dynamics_pipeline import bags, distill, dynamics_data, dynamics_fit, robot_sim
+from envs.dynamics_pipeline import bags, distill, dynamics_data, dynamics_fit, policy_drives, robot_sim
 from envs.dynamics_pipeline.model_files import save_variables
 from envs.dynamics_pipeline.torch_import import convert_state_dict
 from envs.limo import mlp_dynamics
+from envs.limo.arena import resolve_arena
 from envs.limo.dynamics_models import BUNDLED_MLP, BUNDLED_TRANSFORMER, load_variables, model_kind
+from vtsrl.onnx_policy import OnnxPolicy
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "experiments" / "dynamics" / "results.json"
@@ -59,6 +63,29 @@ def generate_data(rows: int, seed: int, robot: str = "default", out=None, fmt: s
         else:
             dynamics_data.write_csv(out, data, fmt)
     return data
+
+
+def drive_command(args) -> int:
+    """`drive`: the figures of the drive printed as JSON; the bag written only if --out is new."""
+    if Path(args.out).exists():
+        print(f"error: --out {args.out} already exists: name a new bag", file=sys.stderr)
+        return 2
+    if args.tasks_per_goal < 1:
+        print(f"error: --tasks-per-goal {args.tasks_per_goal}; allowed: 1 or more", file=sys.stderr)
+        return 2
+    try:
+        policy = OnnxPolicy(args.policy)
+        if policy.trained_maps and not args.map:
+            raise ValueError(f"{args.policy} was trained over {len(policy.trained_maps)} arenas: name one with --map")
+        arena = resolve_arena(args.map or policy.map)
+    except (OSError, ValueError) as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+    drives = policy_drives.drive_tasks(policy, args.tasks_per_goal, args.seed, ROBOTS[args.robot], arena)
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    policy_drives.write_drives(args.out, drives, storage=BAG_STORAGE[args.format])
+    print(json.dumps({**policy_drives.summary(drives), "map": arena.name, "robot": args.robot, "bag": str(args.out)}))
+    return 0
 
 
 def splits(data):
@@ -316,7 +343,8 @@ def _data_flags(p):
     p.add_argument(
         "--cmd-topic",
         default=bags.DEFAULT_CMD_TOPIC,
-        help="a bag's command topic: geometry_msgs/Twist or TwistStamped (default: %(default)s)",
+        help="a bag's command topic: geometry_msgs/Twist or TwistStamped, or ackermann_msgs/AckermannDrive or "
+        "AckermannDriveStamped (default: %(default)s)",
     )
 
 
@@ -348,11 +376,33 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--out", required=True, help="the CSV file, bag folder or .bag to write")
 
+    p = sub.add_parser("drive", help="a policy.onnx drives the simulated robot; the drive recorded as a bag")
+    p.add_argument("--policy", required=True, help="the exported policy (policy.onnx, from make export)")
+    p.add_argument("--out", required=True, help="the bag to write: a new ROS 2 bag folder, or a new .bag for ros1")
+    p.add_argument(
+        "--format",
+        choices=tuple(BAG_STORAGE),
+        default="ros2",
+        help="ros2 (a ROS 2 bag folder, sqlite3), mcap (a ROS 2 bag folder, mcap) or ros1 (a .bag) (default: ros2)",
+    )
+    p.add_argument(
+        "--robot", choices=sorted(ROBOTS), default="default", help="which simulated robot (default: default)"
+    )
+    p.add_argument("--tasks-per-goal", type=int, default=4, help="drives to each of the map's goals (default: 4)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the start poses and the tracker's noise (default: 0)")
+    p.add_argument("--map", default="", help="the arena: a bundled name or a map file (default: the policy's map)")
+
     p = sub.add_parser("fit", help="train a Transformer from scratch")
     _data_flags(p)
     p.add_argument("--out", required=True, help="orbax checkpoint directory (best validation epoch)")
     p.add_argument(
         "--max-epochs", type=int, default=200, help="epochs at most; early stopping on validation (default: 200)"
+    )
+    p.add_argument(
+        "--max-minutes",
+        type=float,
+        default=None,
+        help="wall-clock budget: no epoch starts that would end after it (default: none)",
     )
     p.add_argument("--seed", type=int, default=0, help=SEED_HELP)
 
@@ -465,11 +515,13 @@ def main(argv=None) -> int:
             f"writing to {outputs.results.parent}" + (" (the committed files)" if args.replace_committed else ""),
             file=sys.stderr,
         )
+    if args.command == "drive":
+        return drive_command(args)
     if args.command == "generate":
         data = generate_data(args.rows, args.seed, args.robot, args.out, args.format)
         print(f"wrote {len(data)} rows to {args.out}")
     elif args.command == "fit":
-        result, test = fit_transformer(args.data, args.out, args.max_epochs, args.seed)
+        result, test = fit_transformer(args.data, args.out, args.max_epochs, args.seed, max_minutes=args.max_minutes)
         print(
             json.dumps(
                 {

@@ -4,7 +4,8 @@ no ROS install). Reads ROS 2 bags (a folder with sqlite3 or mcap storage) and RO
 What a drive holds: the robot's pose on `pose_topic` (`geometry_msgs/PoseStamped`, as an
 OptiTrack/VRPN bridge publishes it, or `nav_msgs/Odometry`) and the commands on `cmd_topic`
 (`geometry_msgs/Twist` or `TwistStamped`: linear.x the target speed, angular.z the steering, the
-paper's YawSpeed). Each command is held until the next: that interval is one row, with the pose at
+paper's YawSpeed; or `ackermann_msgs/AckermannDriveStamped` / `AckermannDrive`: speed and
+steering_angle). Each command is held until the next: that interval is one row, with the pose at
 its start as the input and the pose at its end as the target. The speed V at the start comes from
 the odometry's twist, or else from the pose's displacement over the interval before (0 at the
 start of a drive). A pause in the commands longer than `max_command_gap` ends a drive: its
@@ -20,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 from rosbags.highlevel import AnyReader
-from rosbags.typesys import Stores, get_typestore
+from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 from envs.dynamics_pipeline.dynamics_data import DataError, DynamicsData
 from envs.limo.kinematics import WHEELBASE_M
@@ -29,13 +30,27 @@ from vtsrl.controller import signed_speed, yaw_of
 DEFAULT_POSE_TOPIC = "/vrpn_client_node/limo/pose"
 DEFAULT_CMD_TOPIC = "/cmd_vel"
 POSE_TYPES = ("geometry_msgs/msg/PoseStamped", "nav_msgs/msg/Odometry")
-CMD_TYPES = ("geometry_msgs/msg/Twist", "geometry_msgs/msg/TwistStamped")
+CMD_TYPES = (
+    "geometry_msgs/msg/Twist",
+    "geometry_msgs/msg/TwistStamped",
+    "ackermann_msgs/msg/AckermannDriveStamped",
+    "ackermann_msgs/msg/AckermannDrive",
+)
+# ackermann_msgs is not in rosbags' bundled stores; its two messages, as ROS defines them
+ACKERMANN_DEFINITIONS = {
+    "ackermann_msgs/msg/AckermannDrive": "float32 steering_angle\nfloat32 steering_angle_velocity\n"
+    "float32 speed\nfloat32 acceleration\nfloat32 jerk\n",
+    "ackermann_msgs/msg/AckermannDriveStamped": "std_msgs/Header header\nackermann_msgs/AckermannDrive drive\n",
+}
 MAX_POSE_AGE_S = 0.05  # a pose this close to a command's start or end stands for the pose there
 MAX_COMMAND_GAP_S = 1.0
 
 
 def _typestore():
-    return get_typestore(Stores.ROS2_HUMBLE)
+    store = get_typestore(Stores.ROS2_HUMBLE)
+    for name, text in ACKERMANN_DEFINITIONS.items():
+        store.register(get_types_from_msg(text, name))
+    return store
 
 
 def _stamp(msg, bag_ns: int) -> float:
@@ -70,6 +85,9 @@ def _messages(path: Path, pose_topic: str, cmd_topic: str):
                 pose = msg.pose.pose if connection.msgtype.endswith("Odometry") else msg.pose
                 speed = msg.twist.twist.linear.x if connection.msgtype.endswith("Odometry") else math.nan
                 poses.append((t, pose.position.x, pose.position.y, yaw_of(pose.orientation), speed))
+            elif connection.msgtype.startswith("ackermann_msgs"):
+                drive = msg.drive if connection.msgtype.endswith("Stamped") else msg
+                cmds.append((t, drive.speed, drive.steering_angle))
             else:
                 twist = msg.twist if connection.msgtype.endswith("Stamped") else msg
                 cmds.append((t, twist.linear.x, twist.angular.z))
@@ -137,6 +155,58 @@ def read_bag(
     )
 
 
+COMMAND_TYPES = {
+    "Twist": "geometry_msgs/msg/Twist",
+    "AckermannDriveStamped": "ackermann_msgs/msg/AckermannDriveStamped",
+}
+
+
+def message_builders(pose_type: str = "PoseStamped", cmd_type: str = "Twist"):
+    """(pose(ns, x, y, yaw, speed), command(ns, v, steering), pose msgtype, command msgtype): the
+    messages a recorder writes, PoseStamped as an OptiTrack/VRPN bridge publishes it or Odometry
+    with its speed; the command as a Twist or an AckermannDriveStamped."""
+    if pose_type not in ("PoseStamped", "Odometry"):
+        raise ValueError(f"pose_type={pose_type!r}; allowed: PoseStamped, Odometry")
+    if cmd_type not in COMMAND_TYPES:
+        raise ValueError(f"cmd_type={cmd_type!r}; allowed: {', '.join(COMMAND_TYPES)}")
+    types = _typestore().types
+    Header, Time = types["std_msgs/msg/Header"], types["builtin_interfaces/msg/Time"]
+    Point, Quaternion = types["geometry_msgs/msg/Point"], types["geometry_msgs/msg/Quaternion"]
+    Pose, Vector3, Twist = (
+        types["geometry_msgs/msg/Pose"],
+        types["geometry_msgs/msg/Vector3"],
+        types["geometry_msgs/msg/Twist"],
+    )
+
+    def header(ns):
+        return Header(stamp=Time(sec=ns // 10**9, nanosec=ns % 10**9), frame_id="map")
+
+    def twist(v, steering):
+        return Twist(linear=Vector3(x=float(v), y=0.0, z=0.0), angular=Vector3(x=0.0, y=0.0, z=float(steering)))
+
+    def pose_msg(ns, x, y, yaw, speed):
+        pose = Pose(position=Point(x=float(x), y=float(y), z=0.0),
+                    orientation=Quaternion(x=0.0, y=0.0, z=math.sin(yaw / 2), w=math.cos(yaw / 2)))  # fmt: skip
+        if pose_type == "PoseStamped":
+            return types["geometry_msgs/msg/PoseStamped"](header=header(ns), pose=pose)
+        covariance = np.zeros(36, np.float64)
+        return types["nav_msgs/msg/Odometry"](
+            header=header(ns), child_frame_id="base_link",
+            pose=types["geometry_msgs/msg/PoseWithCovariance"](pose=pose, covariance=covariance),
+            twist=types["geometry_msgs/msg/TwistWithCovariance"](twist=twist(speed, 0.0), covariance=covariance),
+        )  # fmt: skip
+
+    def command(ns, v, steering):
+        if cmd_type == "Twist":
+            return twist(v, steering)
+        drive = types["ackermann_msgs/msg/AckermannDrive"](steering_angle=float(steering), steering_angle_velocity=0.0,
+                                                            speed=float(v), acceleration=0.0, jerk=0.0)  # fmt: skip
+        return types["ackermann_msgs/msg/AckermannDriveStamped"](header=header(ns), drive=drive)
+
+    msgtype = "geometry_msgs/msg/PoseStamped" if pose_type == "PoseStamped" else "nav_msgs/msg/Odometry"
+    return pose_msg, command, msgtype, COMMAND_TYPES[cmd_type]
+
+
 def write_bag(
     path,
     data: DynamicsData,
@@ -145,58 +215,27 @@ def write_bag(
     cmd_topic: str = DEFAULT_CMD_TOPIC,
     pose_type: str = "PoseStamped",
     gap: float = 2.0,
+    cmd_type: str = "Twist",
 ) -> None:
     """`data` as a recorded drive in a new bag: ROS 2 (`storage` "sqlite3" or "mcap", `path` a
     folder) or ROS 1 (`storage` "ros1", `path` a .bag). Each row is a pose at its start and the
     command it held; a segment's last row also gets the pose at its end, and segments are `gap`
     seconds apart (a pause, as between two recorded drives). The robot simulator's drives written
     this way are what a user's recording looks like to `read_bag`."""
-    if pose_type not in ("PoseStamped", "Odometry"):
-        raise ValueError(f"pose_type={pose_type!r}; allowed: PoseStamped, Odometry")
-    store = _typestore()
-    types = store.types
-    Header, Time = types["std_msgs/msg/Header"], types["builtin_interfaces/msg/Time"]
-    Point, Quaternion = types["geometry_msgs/msg/Point"], types["geometry_msgs/msg/Quaternion"]
-    Pose, Vector3, Twist = (
-        types["geometry_msgs/msg/Pose"],
-        types["geometry_msgs/msg/Vector3"],
-        types["geometry_msgs/msg/Twist"],
-    )
-    pose_msgtype = "geometry_msgs/msg/PoseStamped" if pose_type == "PoseStamped" else "nav_msgs/msg/Odometry"
-
-    def header(ns):
-        return Header(stamp=Time(sec=ns // 10**9, nanosec=ns % 10**9), frame_id="map")
-
-    def pose_msg(ns, x, y, yaw, speed):
-        pose = Pose(position=Point(x=x, y=y, z=0.0),
-                    orientation=Quaternion(x=0.0, y=0.0, z=math.sin(yaw / 2), w=math.cos(yaw / 2)))  # fmt: skip
-        if pose_type == "PoseStamped":
-            return types["geometry_msgs/msg/PoseStamped"](header=header(ns), pose=pose)
-        covariance = np.zeros(36, np.float64)
-        twist = Twist(linear=Vector3(x=speed, y=0.0, z=0.0), angular=Vector3(x=0.0, y=0.0, z=0.0))
-        return types["nav_msgs/msg/Odometry"](
-            header=header(ns), child_frame_id="base_link",
-            pose=types["geometry_msgs/msg/PoseWithCovariance"](pose=pose, covariance=covariance),
-            twist=types["geometry_msgs/msg/TwistWithCovariance"](twist=twist, covariance=covariance),
-        )  # fmt: skip
-
+    pose_msg, command, pose_msgtype, cmd_msgtype = message_builders(pose_type, cmd_type)
     messages, ns = [], 10**9
     x = data.inputs
     for k in range(len(data)):
         last = k == len(data) - 1 or data.segment[k + 1] != data.segment[k]
         messages.append((ns, pose_topic, pose_msg(ns, x[k, 0], x[k, 1], x[k, 3], x[k, 2])))
-        cmd = Twist(linear=Vector3(x=x[k, 5], y=0.0, z=0.0), angular=Vector3(x=0.0, y=0.0, z=x[k, 6]))
-        messages.append((ns, cmd_topic, cmd))
+        messages.append((ns, cmd_topic, command(ns, x[k, 5], x[k, 6])))
         ns += int(round(x[k, 4] * 1e9))
         if last:  # the pose after the segment's last command, and a stop command that ends its interval
             heading = x[k, 3]
             messages.append((ns, pose_topic, pose_msg(ns, data.next_pos[k, 0], data.next_pos[k, 1], heading, 0.0)))
-            messages.append(
-                (ns, cmd_topic, Twist(linear=Vector3(x=0.0, y=0.0, z=0.0), angular=Vector3(x=0.0, y=0.0, z=0.0)))
-            )
+            messages.append((ns, cmd_topic, command(ns, 0.0, 0.0)))
             ns += int(round(gap * 1e9))
-    topics = {pose_topic: pose_msgtype, cmd_topic: "geometry_msgs/msg/Twist"}
-    write_messages(path, storage, topics, messages)
+    write_messages(path, storage, {pose_topic: pose_msgtype, cmd_topic: cmd_msgtype}, messages)
 
 
 def write_messages(path, storage: str, topics: dict, messages: list) -> None:

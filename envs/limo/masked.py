@@ -49,8 +49,12 @@ def compute_where(fn, tiers=TIERS):
 def _batched(fn, tiers, treedef, flags):
     """h(mask (n,), *leaves): leaves[i] has the leading batch axis n where flags[i]."""
 
-    def call(leaves, rows):
-        """vmap(fn) over `rows` of the batched leaves (None: all of them)."""
+    def call(leaves, rows, n):
+        """vmap(fn) over `rows` of the batched leaves (None: all n of them)."""
+        if not any(flags):  # only the mask is batched: every row's fn is the same, computed once
+            out = fn(*jax.tree.unflatten(treedef, leaves))
+            size = n if rows is None else rows.shape[0]
+            return jax.tree.map(lambda y: jnp.broadcast_to(y, (size,) + y.shape), out)
         picked = [leaf[rows] if flag and rows is not None else leaf for leaf, flag in zip(leaves, flags)]
         axes = jax.tree.unflatten(treedef, [0 if flag else None for flag in flags])
         return jax.vmap(fn, in_axes=tuple(axes))(*jax.tree.unflatten(treedef, picked))
@@ -66,12 +70,12 @@ def _batched(fn, tiers, treedef, flags):
             def run():
                 rows = jnp.nonzero(mask, size=size, fill_value=0)[0]
                 slot = jnp.clip(jnp.cumsum(mask) - 1, 0, size - 1)  # each row's place among the masked
-                return masked(jax.tree.map(lambda y: y[slot], call(leaves, rows)))
+                return masked(jax.tree.map(lambda y: y[slot], call(leaves, rows, n)))
 
             return run
 
         sizes = sorted({math.floor(n * f) for f in tiers if 0 < math.floor(n * f) < n})
-        branches = [compact(s) for s in sizes] + [lambda: masked(call(leaves, None))]
+        branches = [compact(s) for s in sizes] + [lambda: masked(call(leaves, None, n))]
         if len(branches) == 1:
             return branches[0]()
         count = jnp.sum(mask, dtype=jnp.int32)

@@ -40,16 +40,23 @@ def _one_step(env, x, y, theta, action):
 
 def _corner_clip():
     """A 0.5 s turning step near the enclosed region's corner at (0.5, 0): the arc swings into the
-    region while the chord (along the final heading) stays outside. Found by search, checked below
-    with the NumPy arc."""
+    region while the chord (along the final heading) stays outside. Found by search over a grid of
+    starts (one vmapped step, not one eager step per point), checked below with the NumPy arc."""
     env = LimoEnv(dynamics="kinematic", judge_arc=True)
-    for x in np.linspace(0.1, 0.45, 15):
-        for y in np.linspace(-0.35, -0.05, 13):
-            for steer in (-1.0, 1.0):
-                nxt = _one_step(env, x, y, 0.0, [1.0, 1.0, steer])
-                if nxt.metrics["arc_on_line"] > 0 and nxt.metrics["crossed_line"] + nxt.metrics["in_region"] == 0:
-                    return x, y, steer
-    raise AssertionError("no corner-clipping move found")
+    xs, ys, steers = np.meshgrid(np.linspace(0.1, 0.45, 15), np.linspace(-0.35, -0.05, 13), [-1.0, 1.0], indexing="ij")
+    xs, ys, steers = (a.ravel().astype(np.float32) for a in (xs, ys, steers))
+
+    def step_from(x, y, steer):
+        return _one_step(env, x, y, 0.0, jnp.stack([1.0, 1.0, steer]))
+
+    metrics = jax.jit(jax.vmap(step_from))(xs, ys, steers).metrics
+    found = np.flatnonzero(
+        (np.asarray(metrics["arc_on_line"]) > 0)
+        & (np.asarray(metrics["crossed_line"]) + np.asarray(metrics["in_region"]) == 0)
+    )
+    assert found.size, "no corner-clipping move found"
+    i = found[0]  # the first in the same order as a loop over x, then y, then steer
+    return float(xs[i]), float(ys[i]), float(steers[i])
 
 
 def test_an_arc_that_clips_a_region_is_charged_only_when_arcs_are_judged():

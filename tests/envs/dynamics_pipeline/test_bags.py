@@ -48,6 +48,19 @@ def test_a_recorded_drive_reads_back_as_its_rows(tmp_path, drives, storage, pose
         assert np.abs(back.inputs[~starts, 2] - drives.inputs[~starts, 2]).max() < 0.1
 
 
+@pytest.mark.parametrize("storage", ["sqlite3", "ros1"])
+def test_ackermann_commands_read_as_the_same_rows_as_twists(tmp_path, drives, storage):
+    """Catches speed and steering swapped (or not read) for an AckermannDriveStamped command topic:
+    its float32 speed and steering_angle are the rows' V_target and steering."""
+    twist, ackermann = bag_path(tmp_path, storage, "twist"), bag_path(tmp_path, storage, "ackermann")
+    write_bag(twist, drives, storage=storage)
+    write_bag(ackermann, drives, storage=storage, cmd_type="AckermannDriveStamped")
+    a, b = read_bag(twist), read_bag(ackermann)
+    assert len(a) == len(b) == len(drives)
+    np.testing.assert_allclose(b.inputs[:, 5:7], drives.inputs[:, 5:7].astype(np.float32), atol=1e-7)
+    np.testing.assert_allclose(b.inputs[:, [0, 1, 3, 4]], a.inputs[:, [0, 1, 3, 4]], atol=1e-12)
+
+
 def test_a_missing_topic_is_named_with_what_the_bag_has(tmp_path, drives):
     path = bag_path(tmp_path, "sqlite3")
     write_bag(path, drives, cmd_topic="/limo/cmd")

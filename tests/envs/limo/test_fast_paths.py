@@ -109,6 +109,23 @@ def test_compute_where_unbatched_and_nested():
     )
 
 
+def test_compute_where_with_only_the_mask_batched():
+    """Catches vmap being handed no batched argument: envs stepped from one shared state with only
+    their done flags differing (every arg but the mask unbatched) get where(mask, fn(args), 0)."""
+    rng = np.random.default_rng(2)
+    origin, heading = rng.uniform(-1.3, 1.3, 2).astype(np.float32), np.float32(0.4)
+    for n, share in ((64, 0.03), (64, 0.5), (5, 1.0)):
+        mask = rng.random(n) < share
+        in_axes = (0, None, None)
+        got = jax.jit(jax.vmap(_lidar_fast, in_axes=in_axes))(mask, origin, heading)
+        assert_same(got, jax.jit(jax.vmap(_lidar_plain, in_axes=in_axes))(mask, origin, heading))
+        expected = np.asarray(jax.jit(_lidar_plain)(True, origin, heading))
+        # one env's rays, unbatched: the same up to float32 rounding (the batched kernels fuse differently)
+        np.testing.assert_allclose(
+            np.asarray(got)[mask], np.broadcast_to(expected, (mask.sum(),) + expected.shape), atol=1e-6
+        )
+
+
 def test_compute_where_generic_pytree():
     fn = lambda x, p: {"a": x * p["w"], "b": jnp.sin(x).sum()}  # noqa: E731
     g = compute_where(fn)

@@ -1,0 +1,99 @@
+"""Step 4 on the simulated robot: a policy drives it through the ROS node's controller and the drive
+is recorded as a bag that the dynamics reader takes as it is."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+pytest.importorskip("rosbags")
+
+from envs.dynamics_pipeline import policy_drives  # noqa: E402
+from envs.dynamics_pipeline.bags import read_bag  # noqa: E402
+from envs.limo import map_data  # noqa: E402
+from envs.limo.arena import points_in_polygon, segment_distance  # noqa: E402
+from vtsrl.controller import POSITION_SCALE  # noqa: E402
+
+
+class Pursuit:
+    """A hand-written policy with an exported policy's interface: it steers toward the goal (read
+    from the observation, as the network does) at half speed, each command held 0.25 s."""
+
+    d_min, d_max, fixed_duration = 0.02, 0.5, None
+
+    def act(self, obs):
+        x, y, gx, gy = obs[0, :4] * POSITION_SCALE
+        heading = obs[0, 5] * math.pi
+        error = (math.atan2(gy - y, gx - x) - heading + math.pi) % (2 * math.pi) - math.pi
+        return np.array([[0.25, 0.5, float(np.clip(1.5 * error, -1.0, 1.0))]], np.float32)
+
+
+def _path_touches_a_line(poses) -> bool:
+    """Independent of the module's judge: every consecutive pair of true positions, through the
+    arena's helpers on plain tuples."""
+    for (x0, y0), (x1, y1) in zip(poses[:-1], poses[1:]):
+        if any(segment_distance((x0, y0, x1, y1), tuple(s)) == 0.0 for s in map_data.PAPER.inner_segments):
+            return True
+        if any(points_in_polygon(x1, y1, p) for p in map_data.PAPER.region_polygons):
+            return True
+    return False
+
+
+def test_a_drive_is_recorded_as_the_rows_the_reader_takes(tmp_path):
+    """Catches a recorder whose commands, holds or poses do not line up with what the controller
+    decided: every decision comes back as one row, its command, its hold and its start pose."""
+    drives = policy_drives.drive_tasks(Pursuit(), tasks_per_goal=1, seed=3)
+    assert len(drives) == len(map_data.PAPER.goals)
+    path = tmp_path / "drive"
+    policy_drives.write_drives(path, drives, storage="sqlite3")
+    back = read_bag(path)
+    assert len(back) == sum(d.decisions for d in drives)
+    assert len(np.unique(back.segment)) == len(drives)  # the pause between drives ends each history
+    commands = np.concatenate([np.asarray(d.commands[:-1]) for d in drives])
+    np.testing.assert_allclose(back.inputs[:, 5:7], commands[:, 1:], atol=1e-12)
+    np.testing.assert_allclose(back.inputs[:, 4], 0.25, atol=1e-6)  # each command held for its 0.25 s
+    starts = {(round(p[0], 6)): p for p in drives[0].poses}
+    first = drives[0]
+    for k, (t, _, _) in enumerate(first.commands[:-1]):
+        np.testing.assert_allclose(back.inputs[k, [0, 1, 3]], np.asarray(starts[round(t, 6)])[[1, 2, 3]], atol=1e-9)
+    # the tracker's pose at 100 Hz: about 25 poses per decision
+    assert len(first.poses) == pytest.approx(first.decisions * 25 + 1, abs=first.decisions)
+
+
+def test_the_pursuit_reaches_goals_and_the_judge_agrees_with_an_independent_one():
+    """Catches a judge that calls a path through a region clean (or a clean one not): straight
+    pursuit from the start pocket cuts through regions to some goals and not to others."""
+    rng = np.random.default_rng(0)
+    verdicts = []
+    for goal in map_data.PAPER.goals:
+        drive = policy_drives.drive_one(Pursuit(), goal, np.random.default_rng(rng.integers(1 << 30)))
+        truth = drive.path
+        # the tracked poses are the true ones plus the tracker's noise (0.3 mm per axis)
+        assert np.abs(np.asarray([p[1:3] for p in drive.poses]) - np.asarray(truth)).max() < 6 * 0.0003
+        reached = drive.reason == "goal reached"
+        verdicts.append(drive.clean)
+        assert drive.clean == (reached and not _path_touches_a_line(truth))
+        assert drive.seconds == pytest.approx(0.25 * drive.decisions)
+    assert any(verdicts) and not all(verdicts)
+
+
+def test_the_command_refuses_an_existing_bag_and_prints_its_figures(tmp_path, capsys, monkeypatch):
+    from train import dynamics
+
+    monkeypatch.setattr(dynamics, "OnnxPolicy", lambda path: _named(Pursuit(), map="paper", trained_maps=[]))
+    out = tmp_path / "drive"
+    assert dynamics.main(["drive", "--policy", "p.onnx", "--out", str(out), "--tasks-per-goal", "1"]) == 0
+    figures = json.loads(capsys.readouterr().out)
+    assert figures["tasks"] == 8 and 0.0 <= figures["clean_success_rate"] <= figures["goal_reached_rate"]
+    assert len(read_bag(out)) == figures["commands"]
+    written = sorted(p.name for p in out.iterdir())
+    assert dynamics.main(["drive", "--policy", "p.onnx", "--out", str(out)]) == 2
+    assert "already exists" in capsys.readouterr().err
+    assert sorted(p.name for p in out.iterdir()) == written  # the first recording untouched
+
+
+def _named(policy, **attributes):
+    for name, value in attributes.items():
+        setattr(policy, name, value)
+    return policy
