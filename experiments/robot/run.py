@@ -32,31 +32,34 @@ def steps(out: Path, a) -> list:
     py = ["python", "-m", "train"]
     train = ["train", "--algo", "moseac", "--minutes", str(a.train_minutes), "--total-steps", "5000000"]
     target = ["--target-success", "0.9"]  # and every goal >= 0.75
+
+    def policy_round(train_name, export_name, drive_name, model, n):
+        """Train on `model` into moseac-<n>, export it, drive the robot with it into drive-<n + 1>."""
+        run_dir = f"{out}/moseac-{n}"
+        return [
+            (train_name, py + train + ["--dynamics", model, "--run-dir", run_dir] + target,
+             Path(run_dir) / "policy.npz"),
+            (export_name, py + ["export", "--run", run_dir], Path(run_dir) / "policy.onnx"),
+            (drive_name, py + ["dynamics", "drive", "--policy", f"{run_dir}/policy.onnx",
+                               "--tasks-per-goal", str(a.tasks_per_goal), "--out", f"{out}/drive-{n + 1}"],
+             out / f"drive-{n + 1}"),
+        ]  # fmt: skip
+
     return [
         ("1. record a drive", py + ["dynamics", "generate", "--rows", str(a.rows), "--seed", "0",
                                     "--format", "ros2", "--out", f"{out}/drive-1"], out / "drive-1"),
         ("2. fit the dynamics model on it", py + ["dynamics", "fit", "--data", f"{out}/drive-1",
                                                   "--out", f"{out}/model-1", "--max-epochs", str(a.fit_epochs),
                                                   "--max-minutes", str(a.fit_minutes)], out / "model-1"),
-        ("3. train MOSEAC in the env that uses it", py + train + ["--dynamics", f"{out}/model-1",
-                                                                  "--run-dir", f"{out}/moseac-1"] + target,
-         out / "moseac-1" / "policy.npz"),
-        ("3. export it", py + ["export", "--run", f"{out}/moseac-1"], out / "moseac-1" / "policy.onnx"),
-        ("4. drive the robot with it, recorded", py + ["dynamics", "drive", "--policy", f"{out}/moseac-1/policy.onnx",
-                                                       "--tasks-per-goal", str(a.tasks_per_goal),
-                                                       "--out", f"{out}/drive-2"], out / "drive-2"),
+        *policy_round("3. train MOSEAC in the env that uses it", "3. export it", "4. drive the robot with it, recorded",
+                      f"{out}/model-1", 1),
         ("5. fine-tune the model on that recording", py + ["dynamics", "fine-tune", "--init", f"{out}/model-1",
                                                            "--data", f"{out}/drive-2",
                                                            "--out", f"{out}/model-2.msgpack",
                                                            "--max-epochs-per-stage", str(a.fine_tune_epochs)],
          out / "model-2.msgpack"),
-        ("5. train again on the fine-tuned model", py + train + ["--dynamics", f"{out}/model-2.msgpack",
-                                                                 "--run-dir", f"{out}/moseac-2"] + target,
-         out / "moseac-2" / "policy.npz"),
-        ("5. export it", py + ["export", "--run", f"{out}/moseac-2"], out / "moseac-2" / "policy.onnx"),
-        ("5. drive the robot with it, recorded", py + ["dynamics", "drive", "--policy", f"{out}/moseac-2/policy.onnx",
-                                                       "--tasks-per-goal", str(a.tasks_per_goal),
-                                                       "--out", f"{out}/drive-3"], out / "drive-3"),
+        *policy_round("5. train again on the fine-tuned model", "5. export it", "5. drive the robot with it, recorded",
+                      f"{out}/model-2.msgpack", 2),
     ]  # fmt: skip
 
 
