@@ -2,7 +2,7 @@
 moments, each time continued with the README's resume command and nothing else, then checked
 against the same run left alone.
 
-    python -m benchmarks.faults                  # 30 kills of a run, 10 of a sweep
+    python -m benchmarks.faults                  # 30 kills of a run, 30 of a sweep
     python -m benchmarks.faults --kills 40 --sweep-kills 0 --out benchmarks/results/faults
 
 A quarter of the kills land at a time drawn uniformly over start-up and compilation (up to the
@@ -237,7 +237,7 @@ def markdown(report: dict) -> str:
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--kills", type=int, default=30, help="SIGKILLs of the training run")
-    parser.add_argument("--sweep-kills", type=int, default=10, help="SIGKILLs of the sweep (0: none)")
+    parser.add_argument("--sweep-kills", type=int, default=30, help="SIGKILLs of the sweep (0: none)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the kill times")
     parser.add_argument("--out", type=Path, default=None, help="report folder (default: a new runs/faults-<time>/)")
     args = parser.parse_args(argv)

@@ -65,11 +65,13 @@ def generate_data(rows: int, seed: int, robot: str = "default", out=None, fmt: s
     return data
 
 
+# The commands whose --out is one new file or folder: a rerun from the shell history must not
+# replace a recording or a fitted model.
+WRITES_NEW_OUT = ("generate", "drive", "fit", "fine-tune", "distill", "import-torch")
+
+
 def drive_command(args) -> int:
     """`drive`: the figures of the drive printed as JSON; the bag written only if --out is new."""
-    if Path(args.out).exists():
-        print(f"error: --out {args.out} already exists: name a new bag", file=sys.stderr)
-        return 2
     if args.tasks_per_goal < 1:
         print(f"error: --tasks-per-goal {args.tasks_per_goal}; allowed: 1 or more", file=sys.stderr)
         return 2
@@ -500,6 +502,9 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    if args.command in WRITES_NEW_OUT and Path(args.out).exists():
+        print(f"error: --out {args.out} already exists: name a new one (nothing was written)", file=sys.stderr)
+        return 2
     if hasattr(args, "pose_topic"):  # a recording given: read once, on the topics named
         try:
             args.data = _data(args.data, args.pose_topic, args.cmd_topic)

@@ -12,6 +12,7 @@ One epoch is one jitted call: a permutation, then `lax.scan` over its batches.
 import dataclasses
 import functools
 import math
+import sys
 import time
 from pathlib import Path
 from typing import Callable, Optional
@@ -208,7 +209,7 @@ def fit(
     best = val_loss_fn(variables, val)
     best_vars, history, since_best = variables, [], 0
     bar = tqdm(range(cfg.max_epochs), desc=desc, unit="epoch", dynamic_ncols=True)
-    epochs = 0
+    epochs, saved = 0, False
     start = time.monotonic()
     for _ in bar:
         epoch_start = time.monotonic()
@@ -222,6 +223,7 @@ def fit(
             best, best_vars, since_best = val_loss, current, 0
             if checkpoint_dir is not None:
                 save_variables(Path(checkpoint_dir), best_vars)
+                saved = True
         else:
             since_best += 1
         if loss_fn is None:  # the position MSE: show it as RMSE in mm
@@ -238,6 +240,10 @@ def fit(
         if cfg.max_seconds is not None and (now - start) + (now - epoch_start) > cfg.max_seconds:
             break  # the next epoch, as long as this one, would end past the budget
     bar.close()
+    if checkpoint_dir is not None and not saved:
+        # No epoch beat the starting variables: they are the best found, and the caller reads the file.
+        print(f"{desc}: no epoch improved on the starting model's validation loss; saving it", file=sys.stderr)
+        save_variables(Path(checkpoint_dir), best_vars)
     return FitResult(variables=best_vars, best_val_loss=best, epochs=epochs, history=tuple(history))
 
 

@@ -1,6 +1,7 @@
 """ROS bags in: real bags (ROS 2 with sqlite3 and mcap storage, ROS 1) written with the rosbags
 writer from the ground-truth robot simulator's drives, read back by the reader a user runs."""
 
+import jax
 import numpy as np
 import pytest
 
@@ -212,3 +213,42 @@ def test_generate_writes_the_simulators_drive_as_a_bag_the_reader_takes(tmp_path
     assert len(got) == len(expected)
     np.testing.assert_allclose(got.inputs[:, EXACT], expected.inputs[:, EXACT], atol=1e-6)
     np.testing.assert_allclose(got.next_pos, expected.next_pos, atol=1e-6)
+
+
+def test_a_model_is_fit_on_one_bag_and_fine_tuned_on_another_by_the_commands_a_user_runs(tmp_path, capsys):
+    """Steps 2 and 5 of the robot workflow on real files: a ROS 1 bag of the robot as it was, an
+    mcap bag of it changed (the shifted robot), each read by the reader a user runs. The fitted and
+    the fine-tuned models are files the env loads (train --dynamics), and neither command replaces
+    an existing model."""
+    import json
+
+    from envs.limo.dynamics import make_dynamics
+    from envs.limo.dynamics_models import load_variables
+    from train import dynamics
+
+    def printed():
+        return json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+
+    first, second = tmp_path / "drive-1.bag", tmp_path / "drive-2"
+    write_bag(first, robot_sim.generate(3000, seed=3, num_robots=2), storage="ros1")
+    write_bag(second, robot_sim.generate(3000, seed=4, robot=robot_sim.SHIFTED_ROBOT, num_robots=2), storage="mcap")
+    model, tuned = tmp_path / "model-1", tmp_path / "model-2.msgpack"
+
+    assert dynamics.main(["fit", "--data", str(first), "--out", str(model), "--max-epochs", "1"]) == 0
+    fit = printed()
+    assert fit["epochs"] == 1 and fit["test_rmse_mm"] < fit["nominal_rmse_mm"]
+
+    flags = ["--init", str(model), "--data", str(second), "--out", str(tuned), "--max-epochs-per-stage", "1"]
+    assert dynamics.main(["fine-tune", *flags]) == 0
+    tuned_figures = printed()
+    # on the changed robot's held-out rows the fine-tuned model beats the model it started from
+    assert tuned_figures["test_rmse_mm"] < tuned_figures["test_rmse_mm_before"]
+
+    fitted, fine_tuned = load_variables(model), load_variables(tuned)
+    assert jax.tree.structure(fitted) == jax.tree.structure(fine_tuned)
+    assert any(not np.array_equal(a, b) for a, b in zip(jax.tree.leaves(fitted), jax.tree.leaves(fine_tuned)))
+    assert type(make_dynamics(str(tuned))).__name__ == type(make_dynamics("transformer")).__name__
+
+    written = tuned.read_bytes()
+    assert dynamics.main(["fine-tune", *flags]) == 2  # the same command again: refused, nothing replaced
+    assert "already exists" in capsys.readouterr().err and tuned.read_bytes() == written

@@ -93,8 +93,8 @@ def test_fit_lowers_the_loss_and_checkpoints_the_best_epoch(windows, tmp_path):
     assert after == pytest.approx(result.best_val_loss, rel=1e-5)
 
 
-def test_early_stopping_waits_patience_epochs():
-    # A model with nothing to train never improves: the fit stops after exactly `patience` epochs.
+def _never_improving():
+    """A model with nothing to train (its output ignores its one parameter) and windows for it."""
     rng = np.random.default_rng(0)
     window = rng.normal(size=(256, 10, 7)).astype(np.float32)
     window[:, :, 4] = 0.1  # a valid duration
@@ -103,9 +103,25 @@ def test_early_stopping_waits_patience_epochs():
         0.0 * variables["params"]["b"][0] + jnp.zeros(window.shape[0]),
         jnp.zeros(window.shape[0]),
     )
-    variables = {"params": {"b": jnp.zeros(1)}}
+    return fixed, {"params": {"b": jnp.full(1, 0.25)}, "norm": {"scale": jnp.ones(1)}}, w
+
+
+def test_early_stopping_waits_patience_epochs():
+    fixed, variables, w = _never_improving()
     result = df.fit(fixed, variables, w, w, jax.random.key(0), df.FitConfig(max_epochs=50, patience=4))
     assert result.epochs == 4
+
+
+def test_a_fit_that_never_improves_still_writes_its_checkpoint(tmp_path, capsys):
+    """The caller (the fit command, then train --dynamics) reads the file: with no better epoch the
+    starting variables are the best found, and they are what is written."""
+    from envs.limo.dynamics_models import load_variables
+
+    fixed, variables, w = _never_improving()
+    out = tmp_path / "model.msgpack"
+    df.fit(fixed, variables, w, w, jax.random.key(0), df.FitConfig(max_epochs=2, patience=4), checkpoint_dir=out)
+    assert np.asarray(load_variables(out)["params"]["b"]).tolist() == [0.25]
+    assert "no epoch improved" in capsys.readouterr().err
 
 
 def test_frozen_groups_get_no_update_and_no_weight_decay(windows):
