@@ -77,7 +77,7 @@ from envs.limo.brax_wrappers import device_put_replicated, device_put_replicated
 from vtsrl.algorithms import env_config
 from vtsrl.config import Config, HParams
 from vtsrl.evaluation import make_evaluator, summarize_evaluation
-from vtsrl.learner import make_learner
+from vtsrl.learner import jit_chunk, make_learner
 
 # The easy task (tests/vtsrl/test_learner.py::test_learns_an_easy_variant): one goal just outside the start
 # pocket, round the corner, 100-step episodes. The full task is learned by neither SAC within the
@@ -237,7 +237,7 @@ def run_vtsrl_sac(
     state, _ = jax.jit(functools.partial(learner.run_chunk, learn=False, iterations=learner.warmup_iterations))(
         state, hp
     )
-    chunk = jax.jit(functools.partial(learner.run_chunk, learn=True))
+    chunk = jit_chunk(learner)
     times, callback_seconds = [], 0.0  # on_segment's own time, not charged to training
     while int(state.iteration) < learner.total_iterations:
         t0 = time.perf_counter()

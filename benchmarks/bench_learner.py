@@ -14,7 +14,7 @@ import jax
 
 from benchmarks.roofline import Roofline
 from vtsrl.config import Config, HParams, preset_config
-from vtsrl.learner import make_learner
+from vtsrl.learner import jit_chunk, make_learner
 
 
 def _timed_chunk(config: Config, iterations: int):
@@ -23,7 +23,7 @@ def _timed_chunk(config: Config, iterations: int):
     hp = HParams.from_config(config)
     state = jax.jit(learner.init)(jax.random.PRNGKey(0), hp)
     state, _ = jax.jit(partial(learner.run_chunk, learn=False, iterations=learner.warmup_iterations))(state, hp)
-    chunk = jax.jit(partial(learner.run_chunk, learn=True, iterations=iterations))
+    chunk = jit_chunk(learner, iterations=iterations)
     holder = [jax.block_until_ready(chunk(state, hp)[0])]  # compile and warm up
 
     def timed():

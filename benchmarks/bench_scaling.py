@@ -47,7 +47,7 @@ from benchmarks.roofline import Roofline
 from envs.limo import LimoEnv
 from vtsrl.algorithms import env_config
 from vtsrl.config import Config, HParams
-from vtsrl.learner import make_learner
+from vtsrl.learner import jit_chunk, make_learner
 from vtsrl.replay import buffer_capacity as rounded_capacity
 from vtsrl.sweep import Sweep, carry_bytes, programs, run_configs, stack, static_config
 
@@ -140,7 +140,7 @@ def child_learner(
     hp = HParams.from_config(config)
     state = jax.jit(learner.init)(jax.random.PRNGKey(0), hp)
     state, _ = jax.jit(partial(learner.run_chunk, learn=False, iterations=learner.warmup_iterations))(state, hp)
-    chunk = jax.jit(partial(learner.run_chunk, learn=True, iterations=iterations))
+    chunk = jit_chunk(learner, iterations=iterations)
     holder = {"state": state}
 
     def once():

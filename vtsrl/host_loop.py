@@ -41,8 +41,9 @@ class Cadence:
 class LoopEnd:
     """How the loop ended: `reason` is "done" (total reached), "deadline", "target" (on_chunk asked
     to stop) or "interrupted" (a stop request or a second signal); `state` is the carry of the last
-    completed chunk, and `evaluation` the last one made in this loop (None if none was), which is
-    the last chunk's when the loop is "done": the last chunk is always evaluated."""
+    completed chunk (None after a second signal while a chunk ran that was donated its input), and
+    `evaluation` the last one made in this loop (None if none was), which is the last chunk's when
+    the loop is "done": the last chunk is always evaluated."""
 
     state: Any
     reason: str
@@ -87,9 +88,15 @@ def run_chunks(
                 save_checkpoint(state)
             if reached:
                 return LoopEnd(state, "target", evaluation)
-    except KeyboardInterrupt:  # a second signal: the last completed chunk is what stands
-        return LoopEnd(state, "interrupted", evaluation)
+    except KeyboardInterrupt:  # a second signal: the last completed chunk stands, if it still exists
+        return LoopEnd(state if alive(state) else None, "interrupted", evaluation)
     return LoopEnd(state, "done", evaluation)
+
+
+def alive(state) -> bool:
+    """False when `state`'s arrays were donated to a chunk that was still running: the carry of the
+    last completed chunk is gone, and the checkpoint on disk is what stands."""
+    return not any(getattr(leaf, "is_deleted", lambda: False)() for leaf in jax.tree.leaves(state))
 
 
 def starts_over(run_dir: Path, what: str = "run") -> bool:

@@ -13,6 +13,7 @@ every env's episodes through `all_gather`), key and counters stay identical on e
 one device nothing is wrapped: the program is the plain one.
 """
 
+import functools
 import math
 from typing import Callable, NamedTuple
 
@@ -411,6 +412,13 @@ def make_learner(config: Config, env: LimoEnv | None = None) -> Learner:
         devices=devices,
         mesh=mesh,
     )
+
+
+def jit_chunk(learner: Learner, learn: bool = True, iterations: int | None = None):
+    """`learner.run_chunk` compiled as training runs it: donated its carry, so the replay buffer is
+    written in place rather than copied whole on every call (a copy that grows with its capacity).
+    The carry passed in is gone once the call starts; keep only the one it returns."""
+    return jax.jit(functools.partial(learner.run_chunk, learn=learn, iterations=iterations), donate_argnums=0)
 
 
 def summarize_chunk(metrics: dict, num_envs: int) -> dict:

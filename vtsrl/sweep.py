@@ -33,7 +33,7 @@ from vtsrl import __version__, checkpoint
 from vtsrl.config import SWEEPABLE, Config, HParams
 from vtsrl.evaluation import make_evaluator, summarize_evaluation
 from vtsrl.files import read_jsonl, write_text_atomic
-from vtsrl.host_loop import Cadence, run_chunks, starts_over
+from vtsrl.host_loop import Cadence, alive, run_chunks, starts_over
 from vtsrl.learner import Learner, make_learner, summarize_chunk
 from vtsrl.stopping import stop_on_signals
 from vtsrl.trainer import evaluation_row, save_policy
@@ -43,8 +43,8 @@ _RUN_LENGTH_FIELDS = ("total_steps", "eval_every_chunks", "checkpoint_every_chun
 # Checkpoint step = group * _GROUP_STRIDE + iteration: one manager holds the carry of whichever group
 # runs, and the step says which, whatever total_steps a resumed sweep asks for.
 _GROUP_STRIDE = 10**9
-# While a chunk runs its input and output carries are both alive: the input is not donated, so an
-# interrupt can still save the last completed chunk.
+# A chunk is donated its input carry, so the output reuses it; the second carry's worth stands for
+# the chunk's temporaries and the evaluation's.
 CARRIES_ALIVE = 2
 
 
@@ -134,7 +134,8 @@ def programs(static: Config) -> Programs:
         warmup=jax.jit(
             jax.vmap(functools.partial(learner.run_chunk, learn=False, iterations=learner.warmup_iterations))
         ),
-        chunk=jax.jit(jax.vmap(functools.partial(learner.run_chunk, learn=True))),
+        # donated, as in a single run: the stacked replay buffers are updated in place
+        chunk=jax.jit(jax.vmap(functools.partial(learner.run_chunk, learn=True)), donate_argnums=0),
         evaluate=jax.jit(jax.vmap(evaluator)),
     )
 
@@ -401,10 +402,12 @@ def run_sweep(
                 _write_final(run_dir, sweep, members, state, per_task, learner)
         except KeyboardInterrupt:
             interrupted = True
-            if held is not None:
+            if held is not None and held[1] is not None and alive(held[1]):
                 group, state = held
                 print(f"\ninterrupted: saving the last completed chunk of group {group + 1} to {ckpt_dir}")
                 checkpoint.save(ckpt_dir, step_of(group, int(state.iteration[0])), state, config, progs.learner.devices)
+            elif held is not None:  # stopped at once inside a chunk, which had been given the carry
+                print(f"\nstopped at once: the last checkpoint in {ckpt_dir} stands; continue with --resume")
         finally:
             if bar is not None:
                 bar.close()

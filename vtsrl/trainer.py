@@ -24,7 +24,7 @@ from vtsrl.config import Config, HParams
 from vtsrl.evaluation import make_evaluator, summarize_evaluation
 from vtsrl.files import atomic_write, read_jsonl, write_text_atomic
 from vtsrl.host_loop import Cadence, run_chunks, starts_over
-from vtsrl.learner import Learner, make_learner, summarize_chunk
+from vtsrl.learner import Learner, jit_chunk, make_learner, summarize_chunk
 from vtsrl.policy import BEST_POLICY_FILE, POLICY_FILE
 from vtsrl.run_files import RunExists, refuse_to_overwrite  # noqa: F401 (RunExists: for callers)
 from vtsrl.stopping import stop_on_signals
@@ -168,7 +168,8 @@ def train(
     n = config.num_envs
     init = jax.jit(learner.init)
     warmup = jax.jit(partial(learner.run_chunk, learn=False, iterations=learner.warmup_iterations))
-    chunk = jax.jit(partial(learner.run_chunk, learn=True))
+    # Donated its carry: a second signal while a chunk runs leaves the last checkpoint as what stands.
+    chunk = jit_chunk(learner)
     evaluate = jax.jit(make_evaluator(learner.env, learner.sac.actor, config.eval_seed, config.eval_tasks))
     logger = _Logger(run_dir, tensorboard, enabled=lead)
 
@@ -263,6 +264,15 @@ def train(
                 bar.close()
             logger.close()
     state, evaluation, interrupted = end.state, end.evaluation, end.reason == "interrupted"
+    if state is None:  # stopped at once inside a chunk, which had been given the carry
+        at = checkpoint.latest_step(ckpt_dir)
+        print(
+            f"\nstopped at once: the last checkpoint ({'none yet' if at is None else f'iteration {at}'}) "
+            f"in {ckpt_dir} stands; continue with --resume"
+        )
+        return RunResult(
+            run_dir=run_dir, state=None, evaluation=None, interrupted=True, wall_seconds=time.perf_counter() - started
+        )
     if interrupted:
         print(f"\ninterrupted: saving the last completed chunk (iteration {int(state.iteration)}) to {ckpt_dir}")
 

@@ -89,6 +89,42 @@ def test_a_second_signal_inside_a_chunk_keeps_the_last_completed_chunk():
     assert end.evaluation == {"at": 25}
 
 
+@pytest.mark.parametrize("donated", [False, True])
+def test_a_second_signal_inside_a_chunk_that_was_donated_its_carry_leaves_no_state(donated):
+    """With a real compiled chunk: a donated carry is gone once the chunk starts, so the loop must
+    not hand it back as the last completed chunk (saving it would fail inside the library); an
+    undonated one is handed back whole."""
+    import jax
+    import jax.numpy as jnp
+
+    compiled = jax.jit(lambda x: x + 10, donate_argnums=0 if donated else ())
+    calls = []
+
+    def chunk(state):
+        calls.append(1)
+        if len(calls) == 3:
+            compiled(state)  # the chunk takes the carry; the signal comes while it runs
+            raise KeyboardInterrupt("SIGINT")
+        return compiled(state), {"iterations": 10}
+
+    end = run_chunks(
+        jnp.full((4,), 5),
+        chunk,
+        iteration_of=lambda state: int(state[0]),
+        total=65,
+        cadence=CADENCE,
+        evaluate=lambda state: None,
+        on_chunk=lambda *args: False,
+        save_checkpoint=lambda state: None,
+        stop=StopRequest(),
+    )
+    assert end.reason == "interrupted"
+    if donated:
+        assert end.state is None
+    else:
+        assert end.state.tolist() == [25] * 4
+
+
 def test_a_passed_deadline_runs_no_further_chunk():
     end, _, _, seen = drive(deadline=0.0)  # time.perf_counter() is past 0 already
     assert end.reason == "deadline" and end.state == 5 and seen == []

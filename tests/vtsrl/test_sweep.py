@@ -169,6 +169,37 @@ def test_resume_is_bit_exact(straight, tmp_path):
         run_sweep(CONFIG, SWEEP, run_dir=tmp_path / "resumed", progress=False)
 
 
+def test_a_second_signal_inside_a_chunk_leaves_the_last_checkpoint_and_the_resume_ends_bit_exact(
+    straight, tmp_path, monkeypatch, capsys
+):
+    """The sweep's chunk is donated the stacked carries: stopped at once inside chunk 2, nothing is
+    saved over chunk 1's checkpoint (whose carry is gone), and the resume ends as the sweep left alone."""
+    import vtsrl.sweep as sweep_module
+
+    real_loop = sweep_module.run_chunks
+
+    def loop_stopped_in_chunk_2(state, chunk, **kwargs):
+        calls = []
+
+        def chunk_then_signal(state):
+            calls.append(1)
+            if len(calls) == 2:
+                chunk(state)
+                raise KeyboardInterrupt("SIGINT")
+            return chunk(state)
+
+        return real_loop(state, chunk_then_signal, **kwargs)
+
+    monkeypatch.setattr(sweep_module, "run_chunks", loop_stopped_in_chunk_2)
+    stopped = run_sweep(CONFIG, SWEEP, run_dir=tmp_path / "resumed", progress=False)
+    monkeypatch.undo()
+    assert stopped.interrupted and "the last checkpoint" in capsys.readouterr().out
+    assert checkpoint.latest_step(tmp_path / "resumed" / "checkpoints") == 28  # chunk 1's
+    resumed = run_sweep(CONFIG, SWEEP, run_dir=tmp_path / "resumed", resume=True, progress=False)
+    for a, b in zip(jax.tree.leaves(straight.states[0]), jax.tree.leaves(resumed.states[0]), strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
 def test_time_limit_stops_with_a_checkpoint_and_resume_finishes(straight, tmp_path):
     stopped = run_sweep(CONFIG, SWEEP, run_dir=tmp_path / "stopped", progress=False, max_seconds=0.0)
     assert stopped.best is None and stopped.table is None

@@ -49,6 +49,39 @@ def test_resume_is_bit_exact(tmp_path):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
 
 
+def test_a_second_signal_inside_a_chunk_leaves_the_last_checkpoint_and_the_resume_ends_bit_exact(
+    tmp_path, monkeypatch, capsys
+):
+    """The chunk is donated the carry (the replay is updated in place), so a stop at once while it
+    runs cannot save that carry: nothing is written over the last checkpoint, the run says so, and
+    its resume ends as the run left alone does."""
+    config = Config(algo="moseac", total_steps=8 * (8 + 80), **{**TINY, "checkpoint_every_chunks": 2})
+    straight = train(config, run_dir=tmp_path / "straight", progress=False, tensorboard=False)
+    real_loop = trainer_module.run_chunks
+
+    def loop_stopped_in_chunk_3(state, chunk, **kwargs):
+        calls = []
+
+        def chunk_then_signal(state):
+            calls.append(1)
+            if len(calls) == 3:
+                chunk(state)
+                raise KeyboardInterrupt("SIGINT")
+            return chunk(state)
+
+        return real_loop(state, chunk_then_signal, **kwargs)
+
+    monkeypatch.setattr(trainer_module, "run_chunks", loop_stopped_in_chunk_3)
+    stopped = train(config, run_dir=tmp_path / "resumed", progress=False, tensorboard=False)
+    monkeypatch.undo()
+    assert stopped.interrupted and stopped.state is None
+    assert "the last checkpoint (iteration 48)" in capsys.readouterr().out  # chunk 2's; chunk 3 never ended
+    assert checkpoint.latest_step(tmp_path / "resumed" / "checkpoints") == 48
+    resumed = train(config, run_dir=tmp_path / "resumed", resume=True, progress=False, tensorboard=False)
+    for a, b in zip(jax.tree.leaves(straight.state), jax.tree.leaves(resumed.state), strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
 def test_a_resumed_run_evaluates_at_the_same_iterations_as_the_run_left_alone(tmp_path, monkeypatch):
     """Evaluation cadence counts chunks from the run's start: a run stopped after an odd number of
     chunks and resumed logs the same rows (evaluations included) as the run left alone."""
