@@ -36,7 +36,6 @@ import subprocess
 import sys
 import tempfile
 import time
-from functools import partial
 from pathlib import Path
 
 import jax
@@ -139,7 +138,7 @@ def child_learner(
     carry, replay = carry_bytes(learner, config)
     hp = HParams.from_config(config)
     state = jax.jit(learner.init)(jax.random.PRNGKey(0), hp)
-    state, _ = jax.jit(partial(learner.run_chunk, learn=False, iterations=learner.warmup_iterations))(state, hp)
+    state, _ = jit_chunk(learner, learn=False, iterations=learner.warmup_iterations)(state, hp)
     chunk = jit_chunk(learner, iterations=iterations)
     holder = {"state": state}
 

@@ -132,7 +132,8 @@ def programs(static: Config) -> Programs:
         learner=learner,
         init=jax.jit(jax.vmap(learner.init)),
         warmup=jax.jit(
-            jax.vmap(functools.partial(learner.run_chunk, learn=False, iterations=learner.warmup_iterations))
+            jax.vmap(functools.partial(learner.run_chunk, learn=False, iterations=learner.warmup_iterations)),
+            donate_argnums=0,
         ),
         # donated, as in a single run: the stacked replay buffers are updated in place
         chunk=jax.jit(jax.vmap(functools.partial(learner.run_chunk, learn=True)), donate_argnums=0),

@@ -12,7 +12,6 @@ import dataclasses
 import json
 import math
 import time
-from functools import partial
 from pathlib import Path
 from typing import Optional
 
@@ -167,7 +166,7 @@ def train(
     hp = HParams.from_config(config)
     n = config.num_envs
     init = jax.jit(learner.init)
-    warmup = jax.jit(partial(learner.run_chunk, learn=False, iterations=learner.warmup_iterations))
+    warmup = jit_chunk(learner, learn=False, iterations=learner.warmup_iterations)
     # Donated its carry: a second signal while a chunk runs leaves the last checkpoint as what stands.
     chunk = jit_chunk(learner)
     evaluate = jax.jit(make_evaluator(learner.env, learner.sac.actor, config.eval_seed, config.eval_tasks))
