@@ -48,6 +48,12 @@ def _scaling(quick, out):  # memory and time vs num_envs, replay size, sweep wid
     return bench_scaling(quick, out=out)["rows"]
 
 
+def _update_profile(quick, out):  # one update's time per XLA op; also writes out/update_profile.md
+    from benchmarks.update_profile import bench_update_profile
+
+    return bench_update_profile(quick, out=out)
+
+
 def _soak(quick):  # random, extreme and NaN actions: no NaN or inf anywhere in the env's outputs
     from benchmarks.bench_soak import bench_soak
 
@@ -60,6 +66,7 @@ REGISTRY = {
     "env": _env,
     "dynamics": _dynamics,
     "learner": _learner,
+    "update_profile": _update_profile,
     "sweep": _sweep,
     "peer": _peer,
     "scaling": _scaling,
