@@ -223,3 +223,36 @@ def test_probe_the_update_learns_a_one_step_task_in_seconds():
     assert before[0] > 0.2 and before[1] > 0.5  # the task is not solved by the initial networks
     assert after[0] < 0.1, f"actor: mean |a0 - target| {after[0]:.3f} (was {before[0]:.3f})"
     assert after[1] < 0.15, f"critic: mean |Q - r| {after[1]:.3f} (was {before[1]:.3f})"
+
+
+def test_the_update_reports_each_loss_of_the_sac_formulas_computed_here_in_numpy():
+    """Random networks (no pinning, so the twin critics differ row by row), gamma and reward_scale
+    apart, some terminal rows. The critic loss, the actor loss (against the critics just updated)
+    and the temperature's loss are recomputed in NumPy from the networks' outputs on the same
+    sampled actions. Catches the actor loss's Q with the wrong sign or the min over both critics
+    and rows, the entropy term divided, the temperature loss's target entropy or log-prob with the
+    wrong sign or divided, and gamma or reward_scale dropped from the update's call."""
+    scale, gamma, alpha = 3.0, 0.9, 0.2
+    config, sac, hp, state = _setup(reward_scale=scale, gamma=gamma, init_alpha=alpha)
+    state = state.replace(target_critic_params=jax.tree.map(lambda x: 0.5 * x, state.critic_params))
+    terminal = (jnp.arange(ROWS) % 3 == 0).astype(jnp.float32)
+    batch = _batch(config.action_size, terminal=terminal)
+    key = jax.random.PRNGKey(7)
+    new_state, metrics = _update(sac, hp)(state, batch, key)
+    k_critic, k_actor = jax.random.split(key)
+    f64 = lambda x: np.asarray(x, np.float64)
+
+    next_action, next_log_prob = sample_action(k_critic, *sac.actor.apply(state.actor_params, batch.next_obs))
+    next_q = f64(sac.critic.apply(state.target_critic_params, batch.next_obs, next_action)).min(axis=1)
+    target = scale * f64(batch.reward) + gamma * (1 - f64(terminal)) * (next_q - alpha * f64(next_log_prob))
+    q = f64(sac.critic.apply(state.critic_params, batch.obs, batch.action))
+    assert q.shape == (ROWS, 2) and not np.allclose(q[:, 0], q[:, 1])
+    critic = 0.5 * np.mean(np.sum((q - target[:, None]) ** 2, axis=1))
+    assert float(metrics["critic_loss"]) == pytest.approx(critic, rel=1e-4)
+
+    action, log_prob = sample_action(k_actor, *sac.actor.apply(state.actor_params, batch.obs))
+    q_new = f64(sac.critic.apply(new_state.critic_params, batch.obs, action)).min(axis=1)
+    log_prob = f64(log_prob)
+    assert float(metrics["actor_loss"]) == pytest.approx(np.mean(alpha * log_prob - q_new), rel=1e-4, abs=1e-6)
+    temperature = np.mean(alpha * (-log_prob - sac.target_entropy))
+    assert float(metrics["alpha_loss"]) == pytest.approx(temperature, rel=1e-4, abs=1e-6)
