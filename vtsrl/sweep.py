@@ -33,7 +33,7 @@ from vtsrl import __version__, checkpoint
 from vtsrl.config import SWEEPABLE, Config, HParams
 from vtsrl.evaluation import make_evaluator, summarize_evaluation
 from vtsrl.files import read_jsonl, write_text_atomic
-from vtsrl.host_loop import Cadence, alive, run_chunks, starts_over
+from vtsrl.host_loop import Cadence, run_chunks, starts_over
 from vtsrl.learner import Learner, make_learner, summarize_chunk
 from vtsrl.stopping import stop_on_signals
 from vtsrl.trainer import evaluation_row, save_policy
@@ -403,11 +403,11 @@ def run_sweep(
                 _write_final(run_dir, sweep, members, state, per_task, learner)
         except KeyboardInterrupt:
             interrupted = True
-            if held is not None and held[1] is not None and alive(held[1]):
+            if held is not None and held[1] is not None:
                 group, state = held
                 print(f"\ninterrupted: saving the last completed chunk of group {group + 1} to {ckpt_dir}")
                 checkpoint.save(ckpt_dir, step_of(group, int(state.iteration[0])), state, config, progs.learner.devices)
-            elif held is not None:  # stopped at once inside a chunk, which had been given the carry
+            elif held is not None:  # run_chunks gave None: stopped inside a chunk that took the carry
                 print(f"\nstopped at once: the last checkpoint in {ckpt_dir} stands; continue with --resume")
         finally:
             if bar is not None:

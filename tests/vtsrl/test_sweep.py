@@ -13,6 +13,7 @@ import jax
 import numpy as np
 import pytest
 import tiny_config
+from stopped_at_once import loop_signalled_in_chunk
 
 from train.sweep import main as sweep_main
 from vtsrl import checkpoint
@@ -176,21 +177,7 @@ def test_a_second_signal_inside_a_chunk_leaves_the_last_checkpoint_and_the_resum
     saved over chunk 1's checkpoint (whose carry is gone), and the resume ends as the sweep left alone."""
     import vtsrl.sweep as sweep_module
 
-    real_loop = sweep_module.run_chunks
-
-    def loop_stopped_in_chunk_2(state, chunk, **kwargs):
-        calls = []
-
-        def chunk_then_signal(state):
-            calls.append(1)
-            if len(calls) == 2:
-                chunk(state)
-                raise KeyboardInterrupt("SIGINT")
-            return chunk(state)
-
-        return real_loop(state, chunk_then_signal, **kwargs)
-
-    monkeypatch.setattr(sweep_module, "run_chunks", loop_stopped_in_chunk_2)
+    monkeypatch.setattr(sweep_module, "run_chunks", loop_signalled_in_chunk(sweep_module.run_chunks, 2))
     stopped = run_sweep(CONFIG, SWEEP, run_dir=tmp_path / "resumed", progress=False)
     monkeypatch.undo()
     assert stopped.interrupted and "the last checkpoint" in capsys.readouterr().out

@@ -13,6 +13,7 @@ from pathlib import Path
 import jax
 import numpy as np
 import pytest
+from stopped_at_once import loop_signalled_in_chunk
 from tiny_config import TINY
 
 from vtsrl import checkpoint
@@ -57,21 +58,7 @@ def test_a_second_signal_inside_a_chunk_leaves_the_last_checkpoint_and_the_resum
     its resume ends as the run left alone does."""
     config = Config(algo="moseac", total_steps=8 * (8 + 80), **{**TINY, "checkpoint_every_chunks": 2})
     straight = train(config, run_dir=tmp_path / "straight", progress=False, tensorboard=False)
-    real_loop = trainer_module.run_chunks
-
-    def loop_stopped_in_chunk_3(state, chunk, **kwargs):
-        calls = []
-
-        def chunk_then_signal(state):
-            calls.append(1)
-            if len(calls) == 3:
-                chunk(state)
-                raise KeyboardInterrupt("SIGINT")
-            return chunk(state)
-
-        return real_loop(state, chunk_then_signal, **kwargs)
-
-    monkeypatch.setattr(trainer_module, "run_chunks", loop_stopped_in_chunk_3)
+    monkeypatch.setattr(trainer_module, "run_chunks", loop_signalled_in_chunk(trainer_module.run_chunks, 3))
     stopped = train(config, run_dir=tmp_path / "resumed", progress=False, tensorboard=False)
     monkeypatch.undo()
     assert stopped.interrupted and stopped.state is None
