@@ -119,7 +119,8 @@ def bench_learner(quick: bool = False) -> dict:
         base, dynamics="kinematic", num_envs=1, updates_per_iteration=16, random_steps=256, buffer_capacity=10_000
     )
     seconds = _chunk_seconds(config, max(2, iterations // 4), repeats)
-    rows["SAC update alone (256x3 nets, batch 256)"] = {
+    nets = "x".join(str(h) for h in config.hidden_sizes)
+    rows[f"SAC update in training, stepping negligible ({nets} nets, batch {config.batch_size})"] = {
         "updates_per_s": max(2, iterations // 4) * 16 / seconds,
         "roofline_gflops": roofline.gflops(3),
         "iterations": max(2, iterations // 4),

@@ -39,8 +39,8 @@ RUNTIME = re.compile(
 )
 
 
-def _batch(rows: int, obs_size: int, action_size: int) -> Transition:
-    k = jax.random.split(jax.random.key(0), 4)
+def _batch(rows: int, obs_size: int, action_size: int, key=None) -> Transition:
+    k = jax.random.split(jax.random.key(0) if key is None else key, 4)
     fields = dict(
         obs=jax.random.normal(k[0], (rows, obs_size)),
         action=jax.random.uniform(k[1], (rows, action_size), minval=-1, maxval=1),
@@ -156,6 +156,59 @@ def profile(batch_size: int, calls: int) -> dict:
     }
 
 
+def update_chunk(sac, hp: HParams, updates: int):
+    """(state, batches, key) -> state after `updates` updates in one `lax.scan`, the i-th on
+    batches[i] with the i-th of `updates` keys split from `key`."""
+
+    def chunk(state, batches, key):
+        def body(state, xs):
+            batch, k = xs
+            return update(sac, state, batch, k, hp)[0], None
+
+        return jax.lax.scan(body, state, (batches, jax.random.split(key, updates)))[0]
+
+    return chunk
+
+
+def in_a_chunk(batch_size: int, updates: int = 20, repeats: int = 7) -> dict:
+    """One update's time and share of the matmul rate as training runs it: `updates` updates in one
+    compiled `lax.scan` (a training chunk's shape, so no call is dispatched per update), each on a
+    batch of its own. Every timed chunk is followed by a matmul sample; the ratio is the median of
+    the per-pair ratios, so a machine that slows down mid-run slows both sides of a pair."""
+    config = Config(batch_size=batch_size)
+    sac = make_sac(config)
+    hp = HParams.from_config(config)
+    obs_size, action_size = 49, 3
+    state = init_sac(sac, jax.random.key(1), obs_size, action_size, hp)
+    batches = jax.vmap(lambda k: _batch(batch_size, obs_size, action_size, k))(
+        jax.random.split(jax.random.key(5), updates)
+    )
+    one = jax.jit(lambda s, b, k: update(sac, s, b, k, hp)[0]).lower(
+        state, _batch(batch_size, obs_size, action_size), jax.random.key(2)
+    )
+    cost = one.compile().cost_analysis()
+    flops = float((cost[0] if isinstance(cost, (list, tuple)) else cost).get("flops", 0.0))
+
+    run = jax.jit(update_chunk(sac, hp, updates), donate_argnums=0)
+    state = jax.tree.map(jnp.copy, state)  # init_sac's target critics share the critics' buffers: donate each once
+    holder = [jax.block_until_ready(run(state, batches, jax.random.key(3)))]  # compile and warm up
+
+    def timed():
+        start = time.perf_counter()
+        holder[0] = jax.block_until_ready(run(holder[0], batches, jax.random.key(4)))
+        return time.perf_counter() - start
+
+    pairs = Roofline().paired(timed, repeats=repeats)
+    return {
+        "updates_per_chunk": updates,
+        "repeats": repeats,
+        "xla_flops": flops,
+        "update_seconds": statistics.median(s for s, _ in pairs) / updates,
+        "roofline_gflops": statistics.median(g for _, g in pairs),
+        "update_over_roofline": statistics.median(flops * updates / s / 1e9 / g for s, g in pairs),
+    }
+
+
 def markdown(r: dict, command: str) -> str:
     lines = [
         "# One SAC update, per op",
@@ -171,6 +224,17 @@ def markdown(r: dict, command: str) -> str:
         f"{r['dot_seconds'] * 1e3:.2f} ms of it"
         + (f" at {r['dots_gflops']:.1f} GFLOP/s" if r["dots_gflops"] else "")
         + "; the rest is everything between them.",
+    ]
+    if "in_a_chunk" in r:
+        c = r["in_a_chunk"]
+        lines.append(
+            f"- As training runs it ({c['updates_per_chunk']} updates in one compiled `lax.scan`, each on a "
+            f"batch of its own, median of {c['repeats']} chunks, each followed by a matmul sample): "
+            f"{c['update_seconds'] * 1e3:.2f} ms per update, **{c['update_over_roofline']:.2f} of the matmul "
+            f"rate** ({c['roofline_gflops']:.1f} GFLOP/s beside it). A call of its own (above) also pays "
+            "the call's dispatch, which a chunk pays once for all its updates."
+        )
+    lines += [
         "",
         "| op | ms per update | share of the ops | events per update | dot MFLOP | GFLOP/s |",
         "|---|---|---|---|---|---|",
@@ -190,6 +254,7 @@ def markdown(r: dict, command: str) -> str:
 def bench_update_profile(quick: bool = False, out: Path | None = None) -> dict:
     """`make bench`'s row; the per-op table goes to out/update_profile.md (and .json)."""
     result = profile(256, 5 if quick else 50)
+    result["in_a_chunk"] = in_a_chunk(256, repeats=3 if quick else 7)
     if out is not None:
         write(result, Path(out), "python -m benchmarks --only update_profile")
     return {
@@ -197,6 +262,8 @@ def bench_update_profile(quick: bool = False, out: Path | None = None) -> dict:
             "ms_per_update": result["update_seconds"] * 1e3,
             "mflop_xla": result["xla_flops"] / 1e6,
             "update_over_roofline": result["update_over_roofline"],
+            "ms_per_update_in_a_chunk": result["in_a_chunk"]["update_seconds"] * 1e3,
+            "in_a_chunk_over_roofline": result["in_a_chunk"]["update_over_roofline"],
             "dot_share_of_op_time": result["dot_seconds"] / result["op_seconds"],
             "dots_gflops": result["dots_gflops"],
             "roofline_gflops": result["roofline_gflops"],
@@ -218,6 +285,7 @@ def main(argv=None) -> None:
     args = parser.parse_args(argv)
     out = args.out or Path("runs") / f"profile-{time.strftime('%Y%m%d-%H%M%S')}"
     result = profile(args.batch, args.calls)
+    result["in_a_chunk"] = in_a_chunk(args.batch)
     command = "python -m benchmarks.update_profile" + (f" --batch {args.batch}" if args.batch != 256 else "")
     write(result, out, command)
     print(markdown(result, command))
