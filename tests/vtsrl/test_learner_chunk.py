@@ -129,3 +129,21 @@ def test_a_learning_chunk_acts_from_the_actor_and_counts_its_updates(chunk):
         for a, b in zip(jax.tree.leaves(after.sac.critic_params), jax.tree.leaves(before.sac.critic_params))
     ]
     assert max(moved) > 0
+
+
+def test_the_donated_chunk_training_runs_computes_the_same_bits_as_one_that_is_not(chunk):
+    """Donating the carry (`jit_chunk`) lets XLA write the replay and the networks in place; it
+    must not change a single bit of what is computed, or every result since donation would differ
+    from the same run before it. Two learning chunks from the same state, every leaf compared."""
+    from vtsrl.learner import jit_chunk
+
+    learner, hp, state, _ = chunk
+    undonated = jax.jit(partial(learner.run_chunk, learn=True, iterations=3))
+    donated = jit_chunk(learner, iterations=3)
+    want, got = state, jax.tree.map(jnp.copy, state)  # the fixture's state stays whole for the other tests
+    for _ in range(2):
+        want = undonated(want, hp)[0]
+        got = donated(got, hp)[0]
+    for (path, a), b in zip(jax.tree_util.tree_flatten_with_path(want)[0], jax.tree.leaves(got), strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b), err_msg=jax.tree_util.keystr(path))
+    assert not np.array_equal(np.asarray(want.updates), np.asarray(state.updates))  # the chunks learned
