@@ -13,7 +13,7 @@ from pathlib import Path
 from train.cli import add_config_flags, config_from_args
 from vtsrl.checkpoint import CheckpointDamaged, CheckpointMismatch
 from vtsrl.config import SWEEPABLE
-from vtsrl.sweep import Sweep, check_field, parse_value, run_configs, run_sweep
+from vtsrl.sweep import Sweep, check_field, parse_value, plan_sweep, run_configs, run_sweep
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -33,6 +33,12 @@ def _parser() -> argparse.ArgumentParser:
         type=float,
         default=None,
         help="memory the stacked carries may use (default: what the device has free)",
+    )
+    parser.add_argument(
+        "--plan",
+        action="store_true",
+        help="print how the runs are grouped to fit memory (the compiled programs' own peak) and stop: "
+        "nothing trained, nothing written",
     )
     add_config_flags(parser)
     return parser
@@ -61,6 +67,12 @@ def main(argv=None) -> int:
     except ValueError as error:
         return fail(error)
     budget = int(args.memory_mib * 2**20) if args.memory_mib else None
+    if args.plan:
+        try:
+            plan_sweep(config, sweep, budget)
+        except MemoryError as error:
+            return fail(error)
+        return 0
     try:
         result = run_sweep(
             config,

@@ -43,8 +43,9 @@ _RUN_LENGTH_FIELDS = ("total_steps", "eval_every_chunks", "checkpoint_every_chun
 # Checkpoint step = group * _GROUP_STRIDE + iteration: one manager holds the carry of whichever group
 # runs, and the step says which, whatever total_steps a resumed sweep asks for.
 _GROUP_STRIDE = 10**9
-# A chunk is donated its input carry, so the output reuses it; the second carry's worth stands for
-# the chunk's temporaries and the evaluation's.
+# The first guess at a run's memory while a chunk runs, in carries: the chunk is donated its input,
+# so the output reuses it; the second carry's worth stands for the temporaries. The plan is then
+# checked (and resized) against the compiled programs' own memory analysis (`fit_group_size`).
 CARRIES_ALIVE = 2
 
 
@@ -113,6 +114,7 @@ class Programs(NamedTuple):
     warmup: Callable  # (state, hps) -> (state, metrics); uniform random actions
     chunk: Callable  # (state, hps) -> (state, metrics (G,) each)
     evaluate: Callable  # stacked actor params -> per-task arrays (G, tasks)
+    peak_bytes: dict  # {group size: the compiled programs' peak memory}, filled as sweeps plan
 
 
 def static_config(config: Config) -> Config:
@@ -138,6 +140,7 @@ def programs(static: Config) -> Programs:
         # donated, as in a single run: the stacked replay buffers are updated in place
         chunk=jax.jit(jax.vmap(functools.partial(learner.run_chunk, learn=True)), donate_argnums=0),
         evaluate=jax.jit(jax.vmap(evaluator)),
+        peak_bytes={},
     )
 
 
@@ -174,16 +177,65 @@ def available_memory(device=None) -> tuple:
     return _host_available(), "host RAM available"
 
 
-def plan_groups(num_runs: int, bytes_per_run: int, budget: int) -> tuple:
-    """(groups, group size): the fewest sequential groups whose carries fit the budget, sizes balanced."""
-    fits = budget // (CARRIES_ALIVE * bytes_per_run)
+def plan_groups(num_runs: int, bytes_per_run: int, budget: int, carries: float = CARRIES_ALIVE) -> tuple:
+    """(groups, group size): the fewest sequential groups whose runs, `carries` times `bytes_per_run`
+    each, fit the budget, sizes balanced."""
+    needed = int(math.ceil(carries * bytes_per_run))
+    fits = budget // needed
     if fits < 1:
         raise MemoryError(
-            f"one run needs {_mib(CARRIES_ALIVE * bytes_per_run)} ({CARRIES_ALIVE} carries of "
-            f"{_mib(bytes_per_run)}), only {_mib(budget)} available; lower buffer_capacity or num_envs"
+            f"one run needs {_mib(needed)} ({carries:g} x {_mib(bytes_per_run)}), only {_mib(budget)} "
+            "available; lower buffer_capacity or num_envs"
         )
     groups = -(-num_runs // fits)
     return groups, -(-num_runs // groups)
+
+
+def compiled_peak_bytes(progs: "Programs", state, hps) -> int:
+    """The most memory the compiled chunk or evaluation of this group size holds at once, by XLA's
+    own analysis of the compiled programs: the chunk's inputs and outputs (less what the donated
+    input shares with them) and temporaries; the evaluation's, beside the whole carry it leaves
+    alive. Abstract `state` and `hps` suffice; the programs compiled here are the ones jit reuses."""
+    chunk = progs.chunk.lower(state, hps).compile().memory_analysis()
+    chunk_bytes = (
+        chunk.argument_size_in_bytes + chunk.output_size_in_bytes - chunk.alias_size_in_bytes + chunk.temp_size_in_bytes
+    )
+    evaluate = progs.evaluate.lower(state.sac.actor_params).compile().memory_analysis()
+    evaluate_bytes = _tree_bytes(state) + evaluate.output_size_in_bytes + evaluate.temp_size_in_bytes
+    return int(max(chunk_bytes, evaluate_bytes))
+
+
+def _group_hps_and_keys(configs: list, members: list, size: int) -> tuple:
+    """(stacked HParams, stacked keys) of a group: padding repeats its last run, so every group has
+    one shape (one compilation)."""
+    padded = members + [members[-1]] * (size - len(members))
+    hps = stack([HParams.from_config(configs[r]) for r in padded])
+    return hps, jnp.stack([jax.random.PRNGKey(configs[r].seed) for r in padded])
+
+
+def _group_peak_bytes(progs: "Programs", configs: list, size: int) -> int:
+    if size not in progs.peak_bytes:
+        hps, keys = _group_hps_and_keys(configs, list(range(min(size, len(configs)))), size)
+        progs.peak_bytes[size] = compiled_peak_bytes(progs, jax.eval_shape(progs.init, keys, hps), hps)
+    return progs.peak_bytes[size]
+
+
+def fit_group_size(num_runs: int, size: int, peak_of: Callable, budget: int) -> tuple:
+    """(groups, group size, peak bytes): the first plan's `size` kept if `peak_of(size)` (the
+    compiled programs' peak for a group of that size) fits the budget, else shrunk to what the
+    measured bytes per run allow until it fits. The programs measured at the size kept are the
+    ones the sweep runs, so a plan that fits costs no extra compilation."""
+    peak = peak_of(size)
+    while peak > budget:
+        if size == 1:
+            raise MemoryError(
+                f"one run's compiled programs need {_mib(peak)}, only {_mib(budget)} available; "
+                "lower buffer_capacity or num_envs"
+            )
+        _, smaller = plan_groups(num_runs, peak / size, budget, carries=1)
+        size = min(smaller, size - 1)
+        peak = peak_of(size)
+    return -(-num_runs // size), size, peak
 
 
 def _mib(n: int) -> str:
@@ -227,6 +279,55 @@ def _check_same_sweep(run_dir: Path, sweep: Sweep) -> dict:
     return recorded
 
 
+def plan_sweep(config: Config, sweep: Sweep, memory_budget: Optional[int] = None, group_size=None) -> dict:
+    """How the sweep's runs are grouped to fit memory, printed and returned: the carries' bytes, the
+    budget, and the compiled programs' peak for the group size chosen (compiling the programs the
+    sweep then runs). `group_size` given (a resume: the checkpoint's) is kept as it is."""
+    configs = run_configs(config, sweep)
+    progs = programs(static_config(config))
+    per_run, replay = carry_bytes(make_learner(config, env=progs.learner.env), config)
+    peak = None
+    if group_size is not None:
+        budget, measured = None, "as recorded"
+    else:
+        budget, measured = (memory_budget, "given budget") if memory_budget is not None else available_memory()
+        if progs.peak_bytes:  # an earlier sweep of these programs measured them: the most per run
+            _, group_size = plan_groups(
+                len(configs), max(b / k for k, b in progs.peak_bytes.items()), budget, carries=1
+            )
+        else:
+            _, group_size = plan_groups(len(configs), per_run, budget)
+        if progs.learner.devices == 1:
+            # (split over devices, the programs are lowered for sharded inputs: the first guess stands)
+            _, group_size, peak = fit_group_size(
+                len(configs), group_size, lambda size: _group_peak_bytes(progs, configs, size), budget
+            )
+    groups = -(-len(configs) // group_size)
+    planned = (
+        f"the compiled programs hold {_mib(peak)} at most for a group of {group_size} "
+        f"({peak / (group_size * per_run):.2f} carries per run)"
+        if peak is not None
+        else f"for {CARRIES_ALIVE} carries per run while a chunk runs"
+        if budget is not None
+        else "the checkpoint's grouping"
+    )
+    print(
+        f"sweep of {sweep.field} over {len(sweep.values)} values x {len(sweep.seeds)} seeds = {len(configs)} runs: "
+        f"stacked carries need {_mib(per_run * len(configs))} ({_mib(per_run)} per run, replay {_mib(replay)}); "
+        f"{measured}: {'-' if budget is None else _mib(budget)}; {planned} -> {groups} group(s) of {group_size}"
+    )
+    return {
+        "bytes_per_run": per_run,
+        "replay_bytes_per_run": replay,
+        "stacked_bytes": per_run * len(configs),
+        "budget_bytes": budget,
+        "groups": groups,
+        "group_size": group_size,
+        "compiled_peak_bytes": peak,
+        "carries_per_run": None if peak is None else peak / (group_size * per_run),
+    }
+
+
 def run_sweep(
     config: Config,
     sweep: Sweep,
@@ -244,7 +345,6 @@ def run_sweep(
     progs = programs(static_config(config))
     learner = make_learner(config, env=progs.learner.env)  # only for this config's run length
     n, total = config.num_envs, learner.total_iterations
-    per_run, replay = carry_bytes(learner, config)
 
     if resume and starts_over(run_dir, "sweep"):
         resume = False
@@ -257,7 +357,6 @@ def run_sweep(
         checkpoint.check_compatible(ckpt_dir, config, progs.learner.devices)
         # the recorded grouping, not a new plan: the checkpoint holds a carry of that group size
         group_size = _check_same_sweep(run_dir, sweep)["group_size"]
-        groups, budget, measured = -(-len(configs) // group_size), None, "as recorded"
         first_group, at = divmod(restore_step, _GROUP_STRIDE)
         trained_for = json.loads((run_dir / "config.json").read_text())["config"]["total_steps"]
         if first_group > 0 and trained_for != config.total_steps:
@@ -269,22 +368,8 @@ def run_sweep(
         if checkpoint.latest_step(ckpt_dir) is not None:
             raise FileExistsError(f"{run_dir} already holds a sweep checkpoint: resume it or choose another folder")
         first_group, restore_step = 0, None
-        budget, measured = (memory_budget, "given budget") if memory_budget is not None else available_memory()
-        groups, group_size = plan_groups(len(configs), per_run, budget)
-    memory = {
-        "bytes_per_run": per_run,
-        "replay_bytes_per_run": replay,
-        "stacked_bytes": per_run * len(configs),
-        "budget_bytes": budget,
-        "groups": groups,
-        "group_size": group_size,
-    }
-    print(
-        f"sweep of {sweep.field} over {len(sweep.values)} values x {len(sweep.seeds)} seeds = {len(configs)} runs: "
-        f"stacked carries need {_mib(per_run * len(configs))} ({_mib(per_run)} per run, replay {_mib(replay)}); "
-        f"{measured}: {'-' if budget is None else _mib(budget)}, for {CARRIES_ALIVE} carries per run while a chunk "
-        f"runs -> {groups} group(s) of {group_size}"
-    )
+    memory = plan_sweep(config, sweep, memory_budget, group_size=group_size if resume else None)
+    groups, group_size = memory["groups"], memory["group_size"]
 
     run_dir.mkdir(parents=True, exist_ok=True)
     checkpoint.write_json_atomic(
@@ -333,10 +418,7 @@ def run_sweep(
         try:
             for group in range(first_group, groups):
                 members = list(range(group * group_size, min((group + 1) * group_size, len(configs))))
-                # padding repeats the group's last run, so every group has one shape (one compilation)
-                padded = members + [members[-1]] * (group_size - len(members))
-                hps = stack([HParams.from_config(configs[r]) for r in padded])
-                keys = jnp.stack([jax.random.PRNGKey(configs[r].seed) for r in padded])
+                hps, keys = _group_hps_and_keys(configs, members, group_size)
                 state = progs.init(keys, hps)
                 if group == first_group and restore_step is not None:
                     state, _ = checkpoint.restore(

@@ -22,6 +22,7 @@ from vtsrl.sweep import (
     CARRIES_ALIVE,
     Sweep,
     available_memory,
+    fit_group_size,
     plan_groups,
     programs,
     run_configs,
@@ -130,17 +131,18 @@ def test_other_values_do_not_recompile(straight, tmp_path):
 
 
 def test_grouped_sweep_equals_one_group(straight, tmp_path):
-    """7 runs with room for 4 per group: 2 groups of 4, the second padded; same program, same results."""
+    """7 runs with room for 4 per group (by the compiled programs' peak for 4, which the first sweep
+    measured): 2 groups of 4, the second padded; same program, same results."""
     values = (0.05, 3e-4, 1e-3, 3e-3, 1e-2, 2e-2, 1e-4)
-    per_run = straight.memory["bytes_per_run"]
     grouped = run_sweep(
         CONFIG,
         Sweep("psi", values, (0,)),
         run_dir=tmp_path / "grouped",
         progress=False,
-        memory_budget=4 * CARRIES_ALIVE * per_run + 1,
+        memory_budget=straight.memory["compiled_peak_bytes"] + 1,
     )
     assert (grouped.memory["groups"], grouped.memory["group_size"]) == (2, 4)
+    assert grouped.memory["compiled_peak_bytes"] == straight.memory["compiled_peak_bytes"]
     assert _cache_sizes()["chunk"] == 1
     rows = _rows(grouped.run_dir)
     # (psi 0.05, seed 0) ran in group 1 and (psi 1e-4, seed 0) in the padded group 2
@@ -246,6 +248,48 @@ def test_bad_values_are_refused_naming_the_field(capsys):
         Sweep("gamma", (0.9, None), (0,))
     assert sweep_main(["--field", "psi", "--values", "1e-4", "--psi", "1e-3"]) == 2
     assert "swept field" in capsys.readouterr().err
+
+
+def test_the_compiled_peak_holds_at_least_the_carries_and_is_what_the_plan_reports(straight):
+    """XLA's peak for the group must cover the stacked carries the chunk is donated (it holds them
+    whole); the reported carries per run are that peak over the carries' own bytes."""
+    m = straight.memory
+    stacked = m["group_size"] * m["bytes_per_run"]
+    assert m["compiled_peak_bytes"] >= stacked
+    assert m["carries_per_run"] == pytest.approx(m["compiled_peak_bytes"] / stacked)
+
+
+def test_cli_plan_prints_the_grouping_and_trains_nothing_and_a_budget_too_small_is_refused(straight, tmp_path, capsys):
+    flags = ["--algo", "moseac", "--steps", str(CONFIG.total_steps)]
+    for name, value in TINY.items():
+        flags += [f"--{name.replace('_', '-')}", ",".join(map(str, value)) if isinstance(value, tuple) else str(value)]
+    run_dir = tmp_path / "planned"
+    sweep = ["--field", "psi", "--values", "1e-4", "0.05", "--seeds", "2", "--run-dir", str(run_dir), "--plan"]
+    assert sweep_main(sweep + flags) == 0
+    out = capsys.readouterr().out
+    peak = straight.memory["compiled_peak_bytes"] / 2**20
+    assert f"the compiled programs hold {peak:,.1f} MiB at most for a group of 4" in out and "1 group(s) of 4" in out
+    assert not run_dir.exists()
+    assert sweep_main(sweep + flags + ["--memory-mib", "0.5"]) == 2
+    err = capsys.readouterr().err
+    assert "one run needs" in err and "only 0.5 MiB available" in err
+
+
+def test_fit_group_size_keeps_a_plan_that_fits_and_shrinks_one_that_does_not():
+    """Against a peak of 10 + 100 K bytes for a group of K: a first plan that fits is measured once
+    and kept; one that does not is shrunk to the largest size that fits (here 4: 410 <= 450 < 510);
+    a single run that does not fit is refused, naming what it needs."""
+    measured = []
+
+    def peak_of(size):
+        measured.append(size)
+        return 10 + 100 * size
+
+    assert fit_group_size(8, 4, peak_of, 450) == (2, 4, 410) and measured == [4]
+    measured.clear()
+    assert fit_group_size(8, 8, peak_of, 450) == (2, 4, 410) and measured == [8, 4]
+    with pytest.raises(MemoryError, match="compiled programs need .* available"):
+        fit_group_size(3, 1, lambda size: 110 * size, 100)
 
 
 def test_plan_groups_takes_the_fewest_balanced_groups():
