@@ -139,7 +139,10 @@ def programs(static: Config) -> Programs:
         ),
         # donated, as in a single run: the stacked replay buffers are updated in place
         chunk=jax.jit(jax.vmap(functools.partial(learner.run_chunk, learn=True)), donate_argnums=0),
-        evaluate=jax.jit(jax.vmap(evaluator)),
+        # one run after another, not vmapped: each run's loop stops when its own tasks have ended
+        # (vmapped, every run steps until the slowest task of any run ends), and each run is
+        # evaluated by the single run's program, so its figures are the single run's to the bit
+        evaluate=jax.jit(lambda actor_params: jax.lax.map(evaluator, actor_params)),
         peak_bytes={},
     )
 

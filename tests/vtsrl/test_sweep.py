@@ -18,6 +18,7 @@ from stopped_at_once import loop_signalled_in_chunk
 from train.sweep import main as sweep_main
 from vtsrl import checkpoint
 from vtsrl.config import SWEEPABLE, Config
+from vtsrl.evaluation import make_evaluator
 from vtsrl.sweep import (
     CARRIES_ALIVE,
     Sweep,
@@ -110,6 +111,22 @@ def test_memory_estimate_is_the_carry_and_outputs_are_complete(straight):
         tuple(json.loads((d / "evals" / f"run-{r:03d}.json").read_text())["per_task"]["goal_index"]) for r in range(4)
     }
     assert len(goals) == 1
+
+
+def test_the_sweeps_evaluation_of_each_run_is_the_single_runs_to_the_bit(straight):
+    """Each run of a sweep is evaluated by the single run's own evaluator program, one run after
+    another, so a sweep's figures are what a single run reports for the same policy: caught here,
+    runs mixed up or evaluated on other tasks. (Vmapped over runs, the default networks' batched
+    matmuls also rounded differently from the single run's, by more than 1e-4 in a task's time or
+    return; these small ones happen not to.)"""
+    progs = programs(static_config(CONFIG))
+    params = straight.states[0].sac.actor_params
+    swept = jax.device_get(progs.evaluate(params))
+    single = jax.jit(make_evaluator(progs.learner.env, progs.learner.sac.actor, CONFIG.eval_seed, CONFIG.eval_tasks))
+    for run in range(len(SWEEP.runs)):
+        alone = jax.device_get(single(jax.tree.map(lambda x: x[run], params)))
+        for key, value in alone.items():
+            np.testing.assert_array_equal(swept[key][run], value, err_msg=f"run {run}: {key}")
 
 
 def _cache_sizes():
