@@ -17,3 +17,20 @@ os.environ.setdefault("JAX_COMPILATION_CACHE_MAX_SIZE", "-1")
 
 # The NumPy reference sits beside the env's tests; import it by name whatever pytest's import mode.
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), "envs", "limo"))
+
+
+import pytest  # noqa: E402
+
+
+@pytest.fixture(autouse=True)
+def _trace_afresh_in_mutation_stats():
+    """mutmut's stats run learns which tests reach a mutated function from the calls it sees, and
+    runs only those tests against that function's mutants. A function inside a jitted program is
+    called only when the program is traced, which jit's caches do once per process: every later
+    test that runs the same program would count as not reaching it. So in that run (and only
+    there), every test starts with empty caches and traces afresh."""
+    if os.environ.get("MUTANT_UNDER_TEST") == "stats":
+        import jax
+
+        jax.clear_caches()
+    yield
