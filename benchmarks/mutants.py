@@ -43,6 +43,7 @@ TESTS = (
     "tests/vtsrl/test_learner.py",
     "tests/vtsrl/test_learner_batches.py",
     "tests/vtsrl/test_clean_success.py",
+    "tests/vtsrl/test_update_order.py",
 )
 LEFT_OUT = (
     "end_to_end",

@@ -231,7 +231,8 @@ def test_the_update_reports_each_loss_of_the_sac_formulas_computed_here_in_numpy
     and the temperature's loss are recomputed in NumPy from the networks' outputs on the same
     sampled actions. Catches the actor loss's Q with the wrong sign or the min over both critics
     and rows, the entropy term divided, the temperature loss's target entropy or log-prob with the
-    wrong sign or divided, and gamma or reward_scale dropped from the update's call."""
+    wrong sign or divided, gamma or reward_scale dropped from the update's call, and the entropy
+    reported with the wrong sign."""
     scale, gamma, alpha = 3.0, 0.9, 0.2
     config, sac, hp, state = _setup(reward_scale=scale, gamma=gamma, init_alpha=alpha)
     state = state.replace(target_critic_params=jax.tree.map(lambda x: 0.5 * x, state.critic_params))
@@ -256,3 +257,39 @@ def test_the_update_reports_each_loss_of_the_sac_formulas_computed_here_in_numpy
     assert float(metrics["actor_loss"]) == pytest.approx(np.mean(alpha * log_prob - q_new), rel=1e-4, abs=1e-6)
     temperature = np.mean(alpha * (-log_prob - sac.target_entropy))
     assert float(metrics["alpha_loss"]) == pytest.approx(temperature, rel=1e-4, abs=1e-6)
+    assert float(metrics["entropy"]) == pytest.approx(-np.mean(log_prob), rel=1e-4, abs=1e-6)
+
+
+@pytest.mark.parametrize("layer_norm", [True, False])
+def test_the_critics_make_sac_builds_follow_the_configs_layer_norm_recomputed_in_numpy(layer_norm):
+    """make_sac's twin critics are two MLPs on (obs, action), with LayerNorm before each hidden
+    ReLU exactly when Config.critic_layer_norm says so. Recomputed in NumPy from the parameters
+    (the LayerNorm scales and offsets moved off 1 and 0 so that they count). Catches the config's
+    flag dropped on the way to the critic, and either critic reading the other's layers."""
+    config = Config(hidden_sizes=(16, 16), critic_layer_norm=layer_norm)
+    sac = make_sac(config)
+    obs = np.asarray(jax.random.normal(jax.random.PRNGKey(3), (5, OBS)))
+    action = np.asarray(jax.random.uniform(jax.random.PRNGKey(4), (5, config.action_size), minval=-1, maxval=1))
+    params = sac.critic.init(jax.random.PRNGKey(5), obs, action)
+    leaves, treedef = jax.tree_util.tree_flatten(params)
+    keys = jax.random.split(jax.random.PRNGKey(6), len(leaves))
+    params = jax.tree_util.tree_unflatten(
+        treedef, [leaf + 0.3 * jax.random.normal(k, leaf.shape) for leaf, k in zip(leaves, keys)]
+    )
+    names = {name for mlp in params["params"].values() for name in mlp}
+    assert any(name.startswith("LayerNorm") for name in names) == layer_norm
+
+    def mlp(p):
+        x = np.concatenate([obs, action], axis=1).astype(np.float64)
+        for layer in range(len(config.hidden_sizes)):
+            x = x @ np.asarray(p[f"Dense_{layer}"]["kernel"], np.float64) + np.asarray(p[f"Dense_{layer}"]["bias"])
+            if layer_norm:
+                norm = p[f"LayerNorm_{layer}"]
+                x = (x - x.mean(axis=1, keepdims=True)) / np.sqrt(x.var(axis=1, keepdims=True) + 1e-6)
+                x = x * np.asarray(norm["scale"]) + np.asarray(norm["bias"])
+            x = np.maximum(x, 0.0)
+        last = p[f"Dense_{len(config.hidden_sizes)}"]
+        return (x @ np.asarray(last["kernel"], np.float64) + np.asarray(last["bias"]))[:, 0]
+
+    want = np.stack([mlp(params["params"]["MLP_0"]), mlp(params["params"]["MLP_1"])], axis=1)
+    np.testing.assert_allclose(np.asarray(sac.critic.apply(params, obs, action)), want, rtol=1e-4, atol=1e-5)
