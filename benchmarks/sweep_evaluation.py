@@ -23,21 +23,18 @@ from benchmarks.roofline import Roofline
 from vtsrl.config import config_from_dict
 from vtsrl.evaluation import make_evaluator
 from vtsrl.policy import read_policy, unflatten
+from vtsrl.run_files import read_run_config
+from vtsrl.sweep import programs as sweep_programs
+from vtsrl.sweep import static_config
 
 
 def compare(sweep_dir: Path, repeats: int = 2) -> dict:
-    recorded = json.loads((sweep_dir / "config.json").read_text())["config"]
-    config = config_from_dict({k: tuple(v) if isinstance(v, list) else v for k, v in recorded.items()})
+    config = config_from_dict(read_run_config(sweep_dir))
     files = sorted((sweep_dir / "policies").glob("run-*.npz"))
     params = jax.tree.map(lambda *x: jnp.stack(x), *[unflatten(read_policy(f)[0]) for f in files])
-    from vtsrl.learner import make_learner
-
-    learner = make_learner(config)
-    evaluator = make_evaluator(learner.env, learner.sac.actor, config.eval_seed, config.eval_tasks)
-    programs = {
-        "vmapped": jax.jit(jax.vmap(evaluator)),
-        "run by run": jax.jit(lambda p: jax.lax.map(evaluator, p)),
-    }
+    sweep = sweep_programs(static_config(config))
+    evaluator = make_evaluator(sweep.learner.env, sweep.learner.sac.actor, config.eval_seed, config.eval_tasks)
+    programs = {"vmapped": jax.jit(jax.vmap(evaluator)), "run by run": sweep.evaluate}
     results = {name: jax.device_get(f(params)) for name, f in programs.items()}  # compile, warm up
     single = jax.jit(evaluator)
     alone = [jax.device_get(single(jax.tree.map(lambda x: x[j], params))) for j in range(len(files))]

@@ -86,13 +86,20 @@ def dot_flops(hlo_text: str) -> dict:
     return flops, per_op
 
 
-def profile(batch_size: int, calls: int) -> dict:
+OBS_SIZE, ACTION_SIZE = 49, 3  # the default env's observation and MOSEAC's action
+
+
+def _default_update(batch_size: int) -> tuple:
+    """(config, sac, hp, state) of the default config's update at this batch size."""
     config = Config(batch_size=batch_size)
     sac = make_sac(config)
     hp = HParams.from_config(config)
-    obs_size, action_size = 49, 3
-    state = init_sac(sac, jax.random.key(1), obs_size, action_size, hp)
-    batch = _batch(batch_size, obs_size, action_size)
+    return config, sac, hp, init_sac(sac, jax.random.key(1), OBS_SIZE, ACTION_SIZE, hp)
+
+
+def profile(batch_size: int, calls: int) -> dict:
+    config, sac, hp, state = _default_update(batch_size)
+    batch = _batch(batch_size, OBS_SIZE, ACTION_SIZE)
     step = jax.jit(lambda s, b, k: update(sac, s, b, k, hp)[0])
     compiled = step.lower(state, batch, jax.random.key(2)).compile()
     hlo = compiled.as_text()
@@ -170,25 +177,16 @@ def update_chunk(sac, hp: HParams, updates: int):
     return chunk
 
 
-def in_a_chunk(batch_size: int, updates: int = 20, repeats: int = 7) -> dict:
+def in_a_chunk(batch_size: int, flops: float, updates: int = 20, repeats: int = 7) -> dict:
     """One update's time and share of the matmul rate as training runs it: `updates` updates in one
     compiled `lax.scan` (a training chunk's shape, so no call is dispatched per update), each on a
-    batch of its own. Every timed chunk is followed by a matmul sample; the ratio is the median of
-    the per-pair ratios, so a machine that slows down mid-run slows both sides of a pair."""
-    config = Config(batch_size=batch_size)
-    sac = make_sac(config)
-    hp = HParams.from_config(config)
-    obs_size, action_size = 49, 3
-    state = init_sac(sac, jax.random.key(1), obs_size, action_size, hp)
-    batches = jax.vmap(lambda k: _batch(batch_size, obs_size, action_size, k))(
+    batch of its own; `flops` is one update's (XLA's count, from `profile`). Every timed chunk is
+    followed by a matmul sample; the ratio is the median of the per-pair ratios, so a machine that
+    slows down mid-run slows both sides of a pair."""
+    _, sac, hp, state = _default_update(batch_size)
+    batches = jax.vmap(lambda k: _batch(batch_size, OBS_SIZE, ACTION_SIZE, k))(
         jax.random.split(jax.random.key(5), updates)
     )
-    one = jax.jit(lambda s, b, k: update(sac, s, b, k, hp)[0]).lower(
-        state, _batch(batch_size, obs_size, action_size), jax.random.key(2)
-    )
-    cost = one.compile().cost_analysis()
-    flops = float((cost[0] if isinstance(cost, (list, tuple)) else cost).get("flops", 0.0))
-
     run = jax.jit(update_chunk(sac, hp, updates), donate_argnums=0)
     state = jax.tree.map(jnp.copy, state)  # init_sac's target critics share the critics' buffers: donate each once
     holder = [jax.block_until_ready(run(state, batches, jax.random.key(3)))]  # compile and warm up
@@ -254,7 +252,7 @@ def markdown(r: dict, command: str) -> str:
 def bench_update_profile(quick: bool = False, out: Path | None = None) -> dict:
     """`make bench`'s row; the per-op table goes to out/update_profile.md (and .json)."""
     result = profile(256, 5 if quick else 50)
-    result["in_a_chunk"] = in_a_chunk(256, repeats=3 if quick else 7)
+    result["in_a_chunk"] = in_a_chunk(256, result["xla_flops"], repeats=3 if quick else 7)
     if out is not None:
         write(result, Path(out), "python -m benchmarks --only update_profile")
     return {
@@ -285,7 +283,7 @@ def main(argv=None) -> None:
     args = parser.parse_args(argv)
     out = args.out or Path("runs") / f"profile-{time.strftime('%Y%m%d-%H%M%S')}"
     result = profile(args.batch, args.calls)
-    result["in_a_chunk"] = in_a_chunk(args.batch)
+    result["in_a_chunk"] = in_a_chunk(args.batch, result["xla_flops"])
     command = "python -m benchmarks.update_profile" + (f" --batch {args.batch}" if args.batch != 256 else "")
     write(result, out, command)
     print(markdown(result, command))

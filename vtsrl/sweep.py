@@ -288,7 +288,8 @@ def plan_sweep(config: Config, sweep: Sweep, memory_budget: Optional[int] = None
     sweep then runs). `group_size` given (a resume: the checkpoint's) is kept as it is."""
     configs = run_configs(config, sweep)
     progs = programs(static_config(config))
-    per_run, replay = carry_bytes(make_learner(config, env=progs.learner.env), config)
+    # the programs' learner has this config's shapes (static_config keeps them): no second learner
+    per_run, replay = carry_bytes(progs.learner, config)
     peak = None
     if group_size is not None:
         budget, measured = None, "as recorded"
@@ -306,14 +307,15 @@ def plan_sweep(config: Config, sweep: Sweep, memory_budget: Optional[int] = None
                 len(configs), group_size, lambda size: _group_peak_bytes(progs, configs, size), budget
             )
     groups = -(-len(configs) // group_size)
-    planned = (
-        f"the compiled programs hold {_mib(peak)} at most for a group of {group_size} "
-        f"({peak / (group_size * per_run):.2f} carries per run)"
-        if peak is not None
-        else f"for {CARRIES_ALIVE} carries per run while a chunk runs"
-        if budget is not None
-        else "the checkpoint's grouping"
-    )
+    if peak is not None:
+        planned = (
+            f"the compiled programs hold {_mib(peak)} at most for a group of {group_size} "
+            f"({peak / (group_size * per_run):.2f} carries per run)"
+        )
+    elif budget is not None:
+        planned = f"for {CARRIES_ALIVE} carries per run while a chunk runs"
+    else:
+        planned = "the checkpoint's grouping"
     print(
         f"sweep of {sweep.field} over {len(sweep.values)} values x {len(sweep.seeds)} seeds = {len(configs)} runs: "
         f"stacked carries need {_mib(per_run * len(configs))} ({_mib(per_run)} per run, replay {_mib(replay)}); "

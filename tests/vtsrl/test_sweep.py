@@ -129,6 +129,14 @@ def test_the_sweeps_evaluation_of_each_run_is_the_single_runs_to_the_bit(straigh
             np.testing.assert_array_equal(swept[key][run], value, err_msg=f"run {run}: {key}")
 
 
+def _cli_flags() -> list:
+    """CONFIG as `train sweep` flags: the same static config, so the CLI's sweeps reuse the programs."""
+    flags = ["--algo", "moseac", "--steps", str(CONFIG.total_steps)]
+    for name, value in TINY.items():
+        flags += [f"--{name.replace('_', '-')}", ",".join(map(str, value)) if isinstance(value, tuple) else str(value)]
+    return flags
+
+
 def _cache_sizes():
     progs = programs(static_config(CONFIG))
     return {name: getattr(progs, name)._cache_size() for name in ("init", "warmup", "chunk", "evaluate")}
@@ -217,9 +225,7 @@ def test_time_limit_stops_with_a_checkpoint_and_resume_finishes(straight, tmp_pa
 
 
 def test_cli_sweeps_alpha_max_with_no_cap(straight, tmp_path, capsys):
-    flags = ["--algo", "moseac", "--steps", str(CONFIG.total_steps)]
-    for name, value in TINY.items():
-        flags += [f"--{name.replace('_', '-')}", ",".join(map(str, value)) if isinstance(value, tuple) else str(value)]
+    flags = _cli_flags()
     assert (
         sweep_main(
             [
@@ -277,9 +283,7 @@ def test_the_compiled_peak_holds_at_least_the_carries_and_is_what_the_plan_repor
 
 
 def test_cli_plan_prints_the_grouping_and_trains_nothing_and_a_budget_too_small_is_refused(straight, tmp_path, capsys):
-    flags = ["--algo", "moseac", "--steps", str(CONFIG.total_steps)]
-    for name, value in TINY.items():
-        flags += [f"--{name.replace('_', '-')}", ",".join(map(str, value)) if isinstance(value, tuple) else str(value)]
+    flags = _cli_flags()
     run_dir = tmp_path / "planned"
     sweep = ["--field", "psi", "--values", "1e-4", "0.05", "--seeds", "2", "--run-dir", str(run_dir), "--plan"]
     assert sweep_main(sweep + flags) == 0
