@@ -22,10 +22,10 @@ def run_demo(out_path="runs/demo.png", run=None, policy_file: str = BEST_POLICY_
         paths = goal_paths(env, make_planner(env), None, seed)
         name = "map-aware planner"
     else:
-        from vtsrl.networks import Actor, deterministic_action
+        from vtsrl.networks import deterministic_action
         from vtsrl.onnx_evaluation import run_config
         from vtsrl.onnx_export import load_run
-        from vtsrl.policy import unflatten
+        from vtsrl.policy import actor_of, unflatten
 
         run = Path(run)
         if not (run / policy_file).exists():
@@ -33,7 +33,7 @@ def run_demo(out_path="runs/demo.png", run=None, policy_file: str = BEST_POLICY_
         config = run_config(run)
         env = LimoEnv(env_config(config))
         flat, meta = load_run(run, policy_file)
-        actor = Actor(tuple(meta["hidden_sizes"]), int(meta["action_size"]))
+        actor = actor_of(meta)
         paths = goal_paths(env, lambda p, s: deterministic_action(actor.apply(p, s.obs)[0]), unflatten(flat), seed)
         name = f"{config.algo} ({run.name}, {policy_file})"
     clean = sum(p["clean"] for p in paths)

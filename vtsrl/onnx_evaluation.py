@@ -15,7 +15,7 @@ import numpy as np
 
 from vtsrl.onnx_export import ONNX_FILE, ExportError, load_run
 from vtsrl.onnx_policy import OnnxPolicy
-from vtsrl.policy import POLICY_FILE, encode_action, unflatten
+from vtsrl.policy import POLICY_FILE, actor_of, encode_action, unflatten
 
 TIME_TOLERANCE_S = 1e-4  # float32 sums of up to 500 durations, in two different orders of rounding
 
@@ -74,7 +74,6 @@ def run_jax(run_dir, num_tasks=None, eval_seed=None, policy_file: str = POLICY_F
     import jax
 
     from vtsrl.evaluation import make_evaluator
-    from vtsrl.networks import Actor
 
     run_dir = Path(run_dir)
     flat, meta = load_run(run_dir, policy_file)
@@ -82,7 +81,7 @@ def run_jax(run_dir, num_tasks=None, eval_seed=None, policy_file: str = POLICY_F
     env = run_eval_env(config)
     evaluate = make_evaluator(
         env,
-        Actor(tuple(meta["hidden_sizes"]), int(meta["action_size"])),
+        actor_of(meta),
         config.eval_seed if eval_seed is None else eval_seed,
         num_tasks or config.eval_tasks,
     )

@@ -95,6 +95,13 @@ def encode_action(robot, meta: dict) -> np.ndarray:
     return np.concatenate([a0, robot[..., 1:]], axis=-1).astype(np.float32)
 
 
+def actor_of(meta: dict):
+    """The training code's Actor of the shape a policy file's metadata describes."""
+    from vtsrl.networks import Actor
+
+    return Actor(tuple(meta["hidden_sizes"]), int(meta["action_size"]))
+
+
 def reference_action(flat: dict, meta: dict):
     """-> obs (B, obs_size) -> robot-unit action, through the training code's own Actor."""
     import jax

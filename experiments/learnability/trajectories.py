@@ -12,10 +12,10 @@ from envs.limo import LimoEnv
 from envs.limo.render import render_paths
 from vtsrl.algorithms import env_config
 from vtsrl.evaluation import goal_paths
-from vtsrl.networks import Actor, deterministic_action
+from vtsrl.networks import deterministic_action
 from vtsrl.onnx_evaluation import run_config
 from vtsrl.onnx_export import load_run
-from vtsrl.policy import POLICY_FILE, unflatten
+from vtsrl.policy import POLICY_FILE, actor_of, unflatten
 
 
 def rollouts(run_dir: Path, policy_file: str = POLICY_FILE, seed: int = 0):
@@ -23,7 +23,7 @@ def rollouts(run_dir: Path, policy_file: str = POLICY_FILE, seed: int = 0):
 
     config = run_config(run_dir)
     flat, meta = load_run(run_dir, policy_file)
-    actor = Actor(tuple(meta["hidden_sizes"]), int(meta["action_size"]))
+    actor = actor_of(meta)
     env = LimoEnv(env_config(config))
     act = lambda params, state: deterministic_action(actor.apply(params, state.obs)[0])
     return config, goal_paths(env, act, unflatten(flat), seed)

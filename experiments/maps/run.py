@@ -28,8 +28,7 @@ from vtsrl.algorithms import env_config
 from vtsrl.checkpoint import write_json_atomic
 from vtsrl.config import Config
 from vtsrl.evaluation import make_evaluator, task_outcomes
-from vtsrl.networks import Actor
-from vtsrl.policy import read_policy, unflatten
+from vtsrl.policy import actor_of, read_policy, unflatten
 
 HERE = Path(__file__).parent
 TRAIN_DIR, HELD_OUT_DIR = HERE / "train", HERE / "held_out"
@@ -89,7 +88,7 @@ def held_out_env() -> LimoEnv:
 def evaluate_policy(path: Path, env: LimoEnv) -> dict:
     """Per-task arrays of the policy file on EVAL_TASKS_PER_GOAL tasks per held-out goal."""
     flat, meta = read_policy(path)
-    actor = Actor(tuple(meta["hidden_sizes"]), int(meta["action_size"]))
+    actor = actor_of(meta)
     params = jax.tree.map(jax.numpy.asarray, unflatten(flat))
     evaluate = jax.jit(make_evaluator(env, actor, EVAL_SEED, EVAL_TASKS_PER_GOAL * env.num_goals))
     return {k: np.asarray(v) for k, v in evaluate(params).items()}

@@ -50,10 +50,10 @@ from envs.dynamics_pipeline.robot_sim import DEFAULT_ROBOT, robot_step
 from envs.limo.kinematics import Pose
 from vtsrl.checkpoint import write_json_atomic
 from vtsrl.evaluation import advance_tasks, start_tasks, task_set
-from vtsrl.networks import Actor, deterministic_action
+from vtsrl.networks import deterministic_action
 from vtsrl.onnx_evaluation import run_config, run_eval_env
 from vtsrl.onnx_export import load_run
-from vtsrl.policy import POLICY_FILE, decode_action, unflatten
+from vtsrl.policy import POLICY_FILE, actor_of, decode_action, unflatten
 
 PAPER = {"ate_m": 0.036, "dtw": 0.531, "control_mae": 0.002, "control_mse": 4.49e-5}
 
@@ -165,7 +165,7 @@ def load_policy(run_dir: Path, policy_file: str = POLICY_FILE):
 
     config = run_config(run_dir)
     flat, meta = load_run(run_dir, policy_file)
-    actor, params = Actor(tuple(meta["hidden_sizes"]), int(meta["action_size"])), unflatten(flat)
+    actor, params = actor_of(meta), unflatten(flat)
     act = jax.jit(lambda obs: deterministic_action(actor.apply(params, obs)[0]))
     return config, run_eval_env(config), meta, act
 
