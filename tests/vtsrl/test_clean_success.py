@@ -7,6 +7,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from fixture_scope import module_except_in_mutation_stats
 
 from envs.limo import LimoEnv, map_data
 from envs.limo.env import arc_points
@@ -117,7 +118,7 @@ def test_planner_drives_every_goal_cleanly():
     assert 3.0 <= s["energy_mean"] <= 8.0  # a few long moves per task, as the study measured
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope=module_except_in_mutation_stats)
 def demo_rows():
     env = LimoEnv(dynamics="kinematic", progress="none", line_crossing="terminate", line_check="chord_and_arc")
     return env, demonstrations.generate(env, jax.random.PRNGKey(3), tasks_per_goal=2, explore_share=0.5)

@@ -11,6 +11,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from fixture_scope import module_except_in_mutation_stats
 
 from vtsrl import checkpoint
 from vtsrl.config import PRESETS, Config, HParams, preset_config
@@ -39,7 +40,7 @@ def _warm(config):
     return learner, hp, state
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope=module_except_in_mutation_stats)
 def moseac():
     return _warm(Config(algo="moseac", relabel_fraction=0.0, **SMALL))
 

@@ -11,6 +11,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from fixture_scope import module_except_in_mutation_stats
 
 from envs.limo import LimoEnv
 from vtsrl.algorithms import env_config
@@ -63,7 +64,7 @@ def _episodes(rows):
     return done, running, acc
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope=module_except_in_mutation_stats)
 def chunk():
     env = LimoEnv(env_config(CONFIG, goals=((0.25, 0.0), (0.6, -0.2))))  # near goals: some episodes succeed
     learner = make_learner(CONFIG, env)

@@ -8,6 +8,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from fixture_scope import module_except_in_mutation_stats
 
 from vtsrl.config import Config, HParams
 from vtsrl.replay import Transition
@@ -34,7 +35,7 @@ def _max_diff(a, b):
     return max(float(jnp.abs(x - y).max()) for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)))
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope=module_except_in_mutation_stats)
 def stepped():
     """{order: (new state with reward r1, new state with reward r2)} from one common start."""
     out = {}
