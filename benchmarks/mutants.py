@@ -57,6 +57,14 @@ LEFT_OUT = (
     "clips_a_region",
     "reproduces_the_env_reward",
 )
+# Slow tests run only against the mutants the fast tests leave alive, one process per mutant, after
+# mutmut: the multi-device learner (two virtual host devices in a child process, minutes), which the
+# fast tests on one device cannot reach.
+SLOW_TESTS = ("tests/vtsrl/test_multidevice.py::test_two_devices_match_and_devices_1_is_the_plain_program",)
+# What the mutated copy imports (mutmut's trampoline) without mutmut's own pytest shadowing the venv's:
+# a folder of links to these packages alone goes on the slow tests' PYTHONPATH (a child process the
+# test starts imports the mutated code too, so it must find the trampoline from the environment).
+TRAMPOLINE_PACKAGES = ("mutmut", "libcst")
 # Imported by the fork server before it forks workers (imports only: no XLA computation yet).
 PRELOAD = ("numpy", "scipy.stats", "jax", "jax.numpy", "flax.linen", "optax", "hypothesis", "orbax.checkpoint")
 
@@ -105,6 +113,43 @@ def mutmut(work: Path, tool_dir: Path, *args, capture=False):
     )
 
 
+def trampoline_path(tool_dir: Path) -> Path:
+    """A folder holding links to TRAMPOLINE_PACKAGES (and their metadata) from tool_dir."""
+    folder = tool_dir.parent / "vtsrl-mutmut-trampoline"
+    folder.mkdir(exist_ok=True)
+    for package in TRAMPOLINE_PACKAGES:
+        for source in [tool_dir / package, *tool_dir.glob(f"{package}-*.dist-info")]:
+            link = folder / source.name
+            if source.exists() and not link.is_symlink():
+                link.symlink_to(source)
+    return folder
+
+
+def run_slow_tests(work: Path, tool_dir: Path, names, tests, results_file: Path) -> dict:
+    """{mutant: "killed" | "survived"} of `tests` run against each of `names` in the mutated copy,
+    one pytest process each (mutmut's switch: MUTANT_UNDER_TEST names the active mutant). Results
+    are written after every mutant and kept: a stopped pass goes on where it was."""
+    results = json.loads(results_file.read_text()) if results_file.exists() else {}
+    env = dict(os.environ, PYTHONPATH=str(trampoline_path(tool_dir)), PYTHONDONTWRITEBYTECODE="1")
+    command = [sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider", *tests]
+    # the unmutated code must pass, or a failure would say nothing about a mutant
+    clean = subprocess.run(command, cwd=work / "mutants", env=dict(env, MUTANT_UNDER_TEST=""), capture_output=True)
+    if clean.returncode:
+        sys.exit(f"the slow tests fail on the unmutated copy:\n{clean.stdout.decode()[-3000:]}")
+    for name in names:
+        if name in results:
+            continue
+        started = time.perf_counter()
+        proc = subprocess.run(command, cwd=work / "mutants", env=dict(env, MUTANT_UNDER_TEST=name), capture_output=True)
+        results[name] = {
+            "status": "survived" if proc.returncode == 0 else "killed",
+            "seconds": round(time.perf_counter() - started, 1),
+        }
+        results_file.write_text(json.dumps(results, indent=2, sort_keys=True))
+        print(f"{name}: {results[name]['status']} by the slow tests ({results[name]['seconds']} s)", flush=True)
+    return results
+
+
 def parse_results(text: str) -> dict:
     """{mutant name: status} from `mutmut results --all true`."""
     out = {}
@@ -113,6 +158,9 @@ def parse_results(text: str) -> dict:
         if m:
             out[m.group(1)] = m.group(2).strip()
     return out
+
+
+SLOW_KILLED = "killed by slow tests"  # a fast-test survivor that a slow test fails on
 
 
 def write_report(
@@ -125,40 +173,57 @@ def write_report(
     reasons: dict,
     notes: str = "",
     commit: str = "?",
+    workers: int = 1,
+    slow_tests=(),
 ) -> dict:
     by_module = {}
     for name, status in statuses.items():
         module = name.split(".")[1] if name.startswith("vtsrl.") else name.split(".")[0]
         by_module.setdefault(module, {}).setdefault(status, 0)
         by_module[module][status] += 1
-    killed = sum(1 for s in statuses.values() if s in ("killed", "timeout"))
+    fast_killed = sum(1 for s in statuses.values() if s in ("killed", "timeout"))
+    slow_killed = sum(1 for s in statuses.values() if s == SLOW_KILLED)
+    killed = fast_killed + slow_killed
     survived = sorted(n for n, s in statuses.items() if s == "survived")
     untested = sorted(n for n, s in statuses.items() if s == "no tests")
     tested = killed + len(survived)
     score = 100.0 * killed / tested if tested else float("nan")
+    fast_score = 100.0 * fast_killed / tested if tested else float("nan")
     lines = [
         "# Mutation testing of the learner (`make mutants`)",
         "",
         f"mutmut 3 ({MUTMUT}) over `vtsrl/{{{','.join(modules)}}}.py` at commit `{commit}`, "
         f"tests: {', '.join(f'`{t}`' for t in tests)} without whole training runs (`-k` leaves out "
-        f"{', '.join(LEFT_OUT)}). "
-        f"{time.strftime('%Y-%m-%d')}, one worker on one core"
+        f"{', '.join(LEFT_OUT)})"
+        + (
+            f"; then, against the fast tests' survivors only, {', '.join(f'`{t}`' for t in slow_tests)}"
+            if slow_tests
+            else ""
+        )
+        + f". {time.strftime('%Y-%m-%d')}, {workers} worker(s)"
         + (f", {seconds / 60:.0f} min." if seconds == seconds else "."),
         "",
-        f"**Score: {killed} of {tested} tested mutants killed ({score:.1f} %)**; "
-        f"{len(untested)} mutants reached by no selected test (not in the score).",
+        f"**Score: {killed} of {tested} tested mutants killed ({score:.1f} %)**"
+        + (
+            f", {fast_killed} ({fast_score:.1f} %) by the fast tests, {slow_killed} more by the slow tests"
+            if slow_tests
+            else ""
+        )
+        + f"; {len(untested)} mutants reached by no selected test (not in the score).",
         "",
-        "| module | mutants | killed | survived | timeout | no tests | not run | other | score | complete |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| module | mutants | killed | killed by slow tests | survived | timeout | no tests | not run | other | score "
+        "| complete |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for module in sorted(by_module):
         c = by_module[module]
-        known = ("killed", "survived", "timeout", "no tests", "not checked")
+        known = ("killed", SLOW_KILLED, "survived", "timeout", "no tests", "not checked")
         other = sum(v for k, v in c.items() if k not in known)
-        done = c.get("killed", 0) + c.get("timeout", 0)
+        done = c.get("killed", 0) + c.get("timeout", 0) + c.get(SLOW_KILLED, 0)
         tried = done + c.get("survived", 0)
         lines.append(
-            f"| {module} | {sum(c.values())} | {c.get('killed', 0)} | {c.get('survived', 0)} | "
+            f"| {module} | {sum(c.values())} | {c.get('killed', 0)} | {c.get(SLOW_KILLED, 0)} | "
+            f"{c.get('survived', 0)} | "
             f"{c.get('timeout', 0)} | {c.get('no tests', 0)} | {c.get('not checked', 0)} | {other} | "
             + (f"{100.0 * done / tried:.1f} %" if tried else "-")
             + " | "
@@ -215,6 +280,19 @@ def main(argv=None):
     )
     parser.add_argument("--report-only", action="store_true", help="rewrite the report from the last run in --work")
     parser.add_argument(
+        "--slow-tests",
+        nargs="*",
+        default=list(SLOW_TESTS),
+        metavar="TEST",
+        help="run after mutmut against each survivor, one process per mutant (default: the two-device "
+        "learner test; none: skip)",
+    )
+    parser.add_argument(
+        "--slow-only",
+        action="store_true",
+        help="only run --slow-tests against the survivors of the last run in --work (kept results are kept)",
+    )
+    parser.add_argument(
         "--resume",
         action="store_true",
         help="keep --work and its results: refresh only its tests/ from HEAD (mutmut then re-tests "
@@ -241,14 +319,14 @@ def main(argv=None):
     tests = [t for t in args.tests if (ROOT / t).exists()]
     started = time.perf_counter()
     modules_file, seconds_file = work / ".mutated-modules", work / ".run-seconds"
-    if (args.report_only or args.resume) and not (work / "mutants").exists():
+    if (args.report_only or args.resume or args.slow_only) and not (work / "mutants").exists():
         sys.exit(f"no earlier run in {work}")
-    if args.report_only or args.resume:
+    if args.report_only or args.resume or args.slow_only:
         args.modules = modules_file.read_text().split() if modules_file.exists() else args.modules
     head = subprocess.run(
         ["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True
     ).stdout.strip()
-    if not args.report_only:
+    if not (args.report_only or args.slow_only):
         install_mutmut(tool_dir)
         if args.resume and args.keep_tests:
             pass
@@ -274,6 +352,18 @@ def main(argv=None):
             f.write(f"{time.perf_counter() - started:.0f}\n")
     seconds = sum(float(x) for x in seconds_file.read_text().split()) if seconds_file.exists() else float("nan")
     statuses = parse_results(mutmut(work, tool_dir, "results", "--all", "true", capture=True).stdout)
+    slow_file = work / ".slow-test-results.json"
+    if args.slow_tests and not args.report_only:
+        started = time.perf_counter()
+        survivors = sorted(n for n, st in statuses.items() if st == "survived")
+        run_slow_tests(work, tool_dir, survivors, args.slow_tests, slow_file)
+        with seconds_file.open("a") as f:
+            f.write(f"{time.perf_counter() - started:.0f}\n")
+        seconds = sum(float(x) for x in seconds_file.read_text().split())
+    slow = json.loads(slow_file.read_text()) if slow_file.exists() and args.slow_tests else {}
+    for name, result in slow.items():
+        if statuses.get(name) == "survived" and result["status"] == "killed":
+            statuses[name] = SLOW_KILLED
     diffs = {
         n: mutmut(work, tool_dir, "show", n, capture=True).stdout.split("\n", 1)[-1]
         for n, s in statuses.items()
@@ -285,7 +375,19 @@ def main(argv=None):
     commit = marker.read_text().strip() if marker.exists() else "?"
     if tests_marker.exists():
         commit += f" (tests as at `{tests_marker.read_text().strip()}`)"
-    summary = write_report(args.report, statuses, diffs, args.modules, tests, seconds, reasons, notes, commit)
+    summary = write_report(
+        args.report,
+        statuses,
+        diffs,
+        args.modules,
+        tests,
+        seconds,
+        reasons,
+        notes,
+        commit,
+        workers=args.workers,
+        slow_tests=args.slow_tests if slow else (),
+    )
     print(
         f"{summary['killed']} of {summary['tested']} killed ({summary['score']:.1f} %); "
         f"{len(summary['survived'])} survived; report: {args.report}"

@@ -142,9 +142,27 @@ def test_the_donated_chunk_training_runs_computes_the_same_bits_as_one_that_is_n
     undonated = jax.jit(partial(learner.run_chunk, learn=True, iterations=3))
     donated = jit_chunk(learner, iterations=3)
     want, got = state, jax.tree.map(jnp.copy, state)  # the fixture's state stays whole for the other tests
+    passed_in = got
     for _ in range(2):
         want = undonated(want, hp)[0]
         got = donated(got, hp)[0]
+    # donated indeed: the carry passed in is gone (an undonated call would keep it whole)
+    assert passed_in.replay.data.obs.is_deleted() and passed_in.sac.actor_params is not None
+    assert not want.replay.data.obs.is_deleted()
     for (path, a), b in zip(jax.tree_util.tree_flatten_with_path(want)[0], jax.tree.leaves(got), strict=True):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b), err_msg=jax.tree_util.keystr(path))
     assert not np.array_equal(np.asarray(want.updates), np.asarray(state.updates))  # the chunks learned
+
+
+def test_a_warmup_chunk_compiled_for_training_steps_the_envs_and_learns_nothing(chunk):
+    """`jit_chunk(learner, learn=False)` (the trainer's warmup): the envs step, the replay fills,
+    and no update runs, so every network and the update counter are as they were. Catches the
+    warmup compiled as a learning chunk."""
+    from vtsrl.learner import jit_chunk
+
+    learner, hp, state, _ = chunk
+    after = jit_chunk(learner, learn=False, iterations=2)(jax.tree.map(jnp.copy, state), hp)[0]
+    assert int(after.iteration) == int(state.iteration) + 2 and int(after.replay.size) == int(state.replay.size) + 2 * N
+    assert int(after.updates) == int(state.updates)
+    for a, b in zip(jax.tree.leaves(after.sac), jax.tree.leaves(state.sac), strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))

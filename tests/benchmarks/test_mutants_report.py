@@ -1,0 +1,62 @@
+"""make mutants' bookkeeping (no mutation run): the slow tests' pass over the survivors and the
+report's counts."""
+
+import json
+
+from benchmarks import mutants
+
+STATUSES = {
+    "vtsrl.learner.x_a__mutmut_1": "killed",
+    "vtsrl.learner.x_a__mutmut_2": "timeout",
+    "vtsrl.learner.x_a__mutmut_3": mutants.SLOW_KILLED,
+    "vtsrl.learner.x_a__mutmut_4": "survived",
+    "vtsrl.sac.x_b__mutmut_1": "killed",
+    "vtsrl.sac.x_b__mutmut_2": "no tests",
+    "vtsrl.sac.x_b__mutmut_3": "not checked",
+}
+
+
+def test_the_report_counts_slow_kills_as_kills_and_names_them_apart(tmp_path):
+    """4 killed of 5 tested (80 %), 3 by the fast tests (60 %); learner 3 of 4, sac 1 of 1. Catches
+    a slow kill counted as a survivor or left out of the tested, and the modules' rows mixed up."""
+    path = tmp_path / "report.md"
+    summary = mutants.write_report(
+        path,
+        STATUSES,
+        {"vtsrl.learner.x_a__mutmut_4": "- a\n+ b"},
+        ["learner", "sac"],
+        ["tests/t.py"],
+        120.0,
+        {"vtsrl.learner.x_a__mutmut_4": "Equivalent: because."},
+        workers=2,
+        slow_tests=["tests/slow.py"],
+    )
+    assert (summary["killed"], summary["tested"], summary["survived"]) == (4, 5, ["vtsrl.learner.x_a__mutmut_4"])
+    text = path.read_text()
+    assert "**Score: 4 of 5 tested mutants killed (80.0 %)**, 3 (60.0 %) by the fast tests, 1 more by the slow" in text
+    assert "| learner | 4 | 1 | 1 | 1 | 1 | 0 | 0 | 0 | 75.0 % | yes |" in text
+    assert "| sac | 3 | 1 | 0 | 0 | 0 | 1 | 1 | 0 | 100.0 % | no |" in text
+    assert "2 worker(s), 2 min" in text and "`tests/slow.py`" in text
+    assert "Equivalent: because." in text and "+ b" in text
+
+
+def test_slow_tests_run_once_per_survivor_with_it_switched_on_and_the_results_kept(tmp_path):
+    """A slow test that fails only when MUTANT_UNDER_TEST names the 'bad' mutant: it is killed,
+    the other survives; a second pass reuses the stored results instead of running them again.
+    Catches the mutant's name not reaching the test's process and results not kept."""
+    (tmp_path / "work" / "mutants").mkdir(parents=True)
+    (tmp_path / "work" / "mutants" / "test_slow.py").write_text(
+        "import os\n\ndef test_slow():\n    assert os.environ['MUTANT_UNDER_TEST'] != 'm.bad'\n"
+    )
+    (tmp_path / "tool").mkdir()
+    results_file = tmp_path / "work" / "slow.json"
+    out = mutants.run_slow_tests(
+        tmp_path / "work", tmp_path / "tool", ["m.bad", "m.good"], ["test_slow.py"], results_file
+    )
+    assert {k: v["status"] for k, v in out.items()} == {"m.bad": "killed", "m.good": "survived"}
+    assert json.loads(results_file.read_text()) == out
+    results_file.write_text(json.dumps({k: {**v, "status": "kept"} for k, v in out.items()}))
+    again = mutants.run_slow_tests(
+        tmp_path / "work", tmp_path / "tool", ["m.bad", "m.good"], ["test_slow.py"], results_file
+    )
+    assert {v["status"] for v in again.values()} == {"kept"}
