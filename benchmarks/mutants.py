@@ -125,6 +125,14 @@ def trampoline_path(tool_dir: Path) -> Path:
     return folder
 
 
+def slow_test_candidates(statuses: dict, reasons: dict) -> list:
+    """The survivors a slow test could still kill: those not already shown equivalent (no test can
+    tell an equivalent mutant apart, and each slow run costs minutes)."""
+    return sorted(
+        n for n, st in statuses.items() if st == "survived" and not reasons.get(n, "").startswith("Equivalent")
+    )
+
+
 def run_slow_tests(work: Path, tool_dir: Path, names, tests, results_file: Path) -> dict:
     """{mutant: "killed" | "survived"} of `tests` run against each of `names` in the mutated copy,
     one pytest process each (mutmut's switch: MUTANT_UNDER_TEST names the active mutant). Results
@@ -355,8 +363,8 @@ def main(argv=None):
     slow_file = work / ".slow-test-results.json"
     if args.slow_tests and not args.report_only:
         started = time.perf_counter()
-        survivors = sorted(n for n, st in statuses.items() if st == "survived")
-        run_slow_tests(work, tool_dir, survivors, args.slow_tests, slow_file)
+        reasons = json.loads(args.reasons.read_text()) if args.reasons.exists() else {}
+        run_slow_tests(work, tool_dir, slow_test_candidates(statuses, reasons), args.slow_tests, slow_file)
         with seconds_file.open("a") as f:
             f.write(f"{time.perf_counter() - started:.0f}\n")
         seconds = sum(float(x) for x in seconds_file.read_text().split())

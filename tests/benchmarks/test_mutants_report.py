@@ -60,3 +60,17 @@ def test_slow_tests_run_once_per_survivor_with_it_switched_on_and_the_results_ke
         tmp_path / "work", tmp_path / "tool", ["m.bad", "m.good"], ["test_slow.py"], results_file
     )
     assert {v["status"] for v in again.values()} == {"kept"}
+
+
+def test_slow_tests_skip_the_survivors_already_shown_equivalent():
+    """Only survivors go to the slow tests, and of those only the ones no reason calls equivalent.
+    Catches a killed or untested mutant sent to the slow tests, or an equivalent one run for minutes."""
+    reasons = {
+        "vtsrl.learner.x_a__mutmut_4": "Equivalent: because.",
+        "vtsrl.learner.x_a__mutmut_5": "Not equivalent: a gap.",
+    }
+    statuses = {**STATUSES, "vtsrl.learner.x_a__mutmut_5": "survived", "vtsrl.learner.x_a__mutmut_6": "survived"}
+    assert mutants.slow_test_candidates(statuses, reasons) == [
+        "vtsrl.learner.x_a__mutmut_5",
+        "vtsrl.learner.x_a__mutmut_6",
+    ]
