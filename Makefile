@@ -15,12 +15,12 @@ TRAIN_FLAGS := $(if $(HZ),--hz $(HZ)) $(if $(STEPS),--steps $(STEPS)) $(if $(ENV
 PSI ?= 1e-5 3e-5 1e-4 3e-4 1e-3
 SEEDS ?= 3
 
-.PHONY: help venv test lint mutants train sweep export bench bench-gpu demo dynamics finetune paper clean
+.PHONY: help venv test test-slow lint mutants train sweep export bench bench-gpu demo dynamics finetune paper clean
 
 help:
 	@echo "make train ALGO=moseac|seac|sac [HZ=20] [STEPS=N] [ENVS=N] [SEED=N] [ARGS='--field value ...'] [GPU=1]"
 	@echo "               GPU=1 (any target): install JAX's CUDA plugin into .venv first, so JAX runs on the GPU"
-	@echo "make test      run the test suite"
+	@echo "make test      run the test suite, less the tests marked slow (make test-slow runs those; CI runs both)"
 	@echo "make lint      ruff: lint and format check (configured in pyproject.toml)"
 	@echo "make sweep PSI=\"1e-5 1e-4\" SEEDS=3   one vmapped program over psi values and seeds"
 	@echo "make export RUN=runs/<run> [BEST=1]  policy.onnx (BEST=1: policy_best.onnx) beside the run, verified"
@@ -44,10 +44,16 @@ $(STAMP): pyproject.toml
 venv: $(STAMP)
 
 # Two pytest workers (pytest-xdist), each test file on one worker so that its module fixtures are
-# built once; TEST_WORKERS=1 runs them in one process.
+# built once; TEST_WORKERS=1 runs them in one process. make test leaves out the tests marked slow
+# (whole commands run end to end, two devices in a child process: a minute or more each), so that it
+# stays within minutes; make test-slow runs just those, and CI runs both.
 TEST_WORKERS ?= 2
+PYTEST_WORKERS = $(if $(filter-out 1,$(TEST_WORKERS)),-n $(TEST_WORKERS) --dist loadfile)
 test: $(STAMP)
-	$(PY) -m pytest -q $(if $(filter-out 1,$(TEST_WORKERS)),-n $(TEST_WORKERS) --dist loadfile)
+	$(PY) -m pytest -q -m "not slow" $(PYTEST_WORKERS)
+
+test-slow: $(STAMP)
+	$(PY) -m pytest -q -m slow $(PYTEST_WORKERS)
 
 lint: $(STAMP)
 	$(PY) -m ruff check .

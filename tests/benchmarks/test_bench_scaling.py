@@ -43,6 +43,7 @@ def test_largest_fitting_by_hand():
     assert largest_fitting(10.0, 7.0, 100.0) == 12
 
 
+@pytest.mark.slow
 def test_quick_end_to_end(tmp_path):
     env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
     result = subprocess.run(

@@ -95,6 +95,7 @@ def test_wrap_for_brax_needs_the_envs_own_reset():
     np.testing.assert_array_equal(state.info["truncation"], [1, 1])
 
 
+@pytest.mark.slow
 def test_brax_sac_runs_and_our_evaluator_scores_its_policy():
     config = peer.peer_config(
         True, total_steps=160, num_envs=4, batch_size=16, random_steps=64, hidden_sizes=(16,), buffer_capacity=1000

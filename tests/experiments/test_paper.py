@@ -90,6 +90,7 @@ def test_tables_pool_seeds_and_pair_by_seed_and_task():
     assert any("35, -7.904" in line for line in lines)  # the paper's figures stand beside ours
 
 
+@pytest.mark.slow
 def test_tiny_moseac_sweep_gives_both_arms(tmp_path):
     tiny = dict(
         dynamics="kinematic",

@@ -209,6 +209,7 @@ def tiny_run(tmp_path_factory):
     return run_dir
 
 
+@pytest.mark.slow
 def test_a_nominal_robot_reproduces_the_kinematic_env_and_the_default_robot_does_not(tiny_run):
     from envs.dynamics_pipeline.robot_sim import DEFAULT_ROBOT, RobotParams
     from vtsrl.evaluation import task_set
@@ -256,6 +257,7 @@ def test_a_nominal_robot_reproduces_the_kinematic_env_and_the_default_robot_does
     assert len(drive["obs"]) == len(drive["durations"]) == int(rate["steps"])
 
 
+@pytest.mark.slow
 def test_the_cli_writes_a_report_with_every_metric(tiny_run, tmp_path, capsys):
     out = tmp_path / "fidelity.json"
     assert fidelity.main([str(tiny_run), "--tasks", "4", "--out", str(out)]) == 0

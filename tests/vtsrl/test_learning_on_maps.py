@@ -7,6 +7,7 @@ evaluations within ten chunks."""
 from functools import partial
 
 import jax
+import pytest
 
 from envs.limo import LimoEnv
 from vtsrl.algorithms import env_config
@@ -15,6 +16,7 @@ from vtsrl.evaluation import make_evaluator, summarize_evaluation
 from vtsrl.learner import make_learner
 
 
+@pytest.mark.slow
 def test_the_default_learner_drives_cleanly_round_the_hallways_box():
     config = Config(
         map="hallway",

@@ -22,7 +22,6 @@ def _success_rate(summary: dict) -> float:
     return summary["clean_success_rate"] if "clean_success_rate" in summary else summary["success_rate"]
 
 
-@pytest.mark.slow
 @pytest.mark.parametrize("algo", ["moseac", "seac"])
 def test_a_variable_rate_learner_solves_an_easy_variant(algo):
     """Untrained the policy fails (< 0.5); after 8 chunks of learning it solves >= 90 % of the

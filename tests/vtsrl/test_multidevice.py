@@ -141,6 +141,7 @@ def child(out: Path) -> None:
     (out / "report.json").write_text(json.dumps(report))
 
 
+@pytest.mark.slow
 def test_two_devices_match_and_devices_1_is_the_plain_program(tmp_path):
     env = dict(os.environ)
     # XLA's CPU collectives abort when one device reaches a rendezvous over 40 s (the default)

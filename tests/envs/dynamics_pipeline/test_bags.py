@@ -215,6 +215,7 @@ def test_generate_writes_the_simulators_drive_as_a_bag_the_reader_takes(tmp_path
     np.testing.assert_allclose(got.next_pos, expected.next_pos, atol=1e-6)
 
 
+@pytest.mark.slow
 def test_a_model_is_fit_on_one_bag_and_fine_tuned_on_another_by_the_commands_a_user_runs(tmp_path, capsys):
     """Steps 2 and 5 of the robot workflow on real files: a ROS 1 bag of the robot as it was, an
     mcap bag of it changed (the shifted robot), each read by the reader a user runs. The fitted and

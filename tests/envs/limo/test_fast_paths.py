@@ -167,6 +167,7 @@ def test_auto_reset_step_equals_the_plain_version(monkeypatch):
     np.testing.assert_array_equal(np.asarray(done), np.asarray(plain[2]))
 
 
+@pytest.mark.slow
 def test_compute_where_under_shard_map_on_two_devices():
     """Per-device batches under shard_map take the compact path and agree with one device."""
     script = textwrap.dedent("""
