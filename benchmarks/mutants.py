@@ -50,7 +50,9 @@ LEFT_OUT = (
     "resume_is_bit_exact",
     "another_config",
     "relabeling_learner",
-    "learns",
+    # whole names where a word would match more (-k takes substrings): the learning tests
+    "test_learns_an_easy_variant",
+    "test_probe_the_update_learns_a_one_step_task",
     "stop_signal",
     # the env's own checks in those files (they reach none of the modules mutated here), tens
     # of seconds each in the stats and clean runs

@@ -74,3 +74,25 @@ def test_slow_tests_skip_the_survivors_already_shown_equivalent():
         "vtsrl.learner.x_a__mutmut_5",
         "vtsrl.learner.x_a__mutmut_6",
     ]
+
+
+def test_the_fast_set_leaves_out_just_the_whole_runs_and_learning_tests():
+    """The tests of TESTS that -k LEFT_OUT deselects, against a list written by hand. Catches a
+    keyword that matches a test by accident (a test named '..._learns_nothing' once fell to the
+    keyword 'learns', so mutmut never ran it against the function it guards)."""
+    import subprocess
+    import sys
+
+    keyword = " and ".join(f"not {name}" for name in mutants.LEFT_OUT)
+    collect = [sys.executable, "-m", "pytest", "--collect-only", "-q", "-p", "no:cacheprovider", *mutants.TESTS]
+    every = subprocess.run(collect, cwd=mutants.ROOT, capture_output=True, text=True, check=True).stdout
+    kept = subprocess.run([*collect, "-k", keyword], cwd=mutants.ROOT, capture_output=True, text=True).stdout
+    names = {line.strip() for line in every.splitlines() if "::" in line}
+    left_out = names - {line.strip() for line in kept.splitlines() if "::" in line}
+    assert left_out == {
+        "tests/vtsrl/test_learner.py::test_learns_an_easy_variant",
+        "tests/vtsrl/test_learner.py::test_relabeling_learner_trains_with_finite_losses",
+        "tests/vtsrl/test_learner.py::test_relabeled_task_reward_with_the_true_goal_reproduces_the_env_reward",
+        "tests/vtsrl/test_sac_update.py::test_probe_the_update_learns_a_one_step_task_in_seconds",
+        "tests/vtsrl/test_clean_success.py::test_an_arc_that_clips_a_region_is_charged_only_when_arcs_are_judged",
+    }

@@ -154,7 +154,7 @@ def test_the_donated_chunk_training_runs_computes_the_same_bits_as_one_that_is_n
     assert not np.array_equal(np.asarray(want.updates), np.asarray(state.updates))  # the chunks learned
 
 
-def test_a_warmup_chunk_compiled_for_training_steps_the_envs_and_learns_nothing(chunk):
+def test_a_warmup_chunk_compiled_for_training_steps_the_envs_and_leaves_the_networks_alone(chunk):
     """`jit_chunk(learner, learn=False)` (the trainer's warmup): the envs step, the replay fills,
     and no update runs, so every network and the update counter are as they were. Catches the
     warmup compiled as a learning chunk."""
