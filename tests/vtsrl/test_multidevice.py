@@ -5,7 +5,9 @@ script) started with XLA_FLAGS=--xla_force_host_platform_device_count=2. It trai
 trainer with devices = 0 (all, here 2) and, beside it, devices = 1; this process (one device)
 trains the plain program meanwhile. The checks: parameters and the other replicated state the same
 on both devices, finite metrics, every env's steps in the replay, the warmup identical to one
-device's, the sharded checkpoint restored exactly, and devices = 1 bit-identical to the plain run.
+device's, the sharded checkpoint restored exactly, devices = 1 bit-identical to the plain run, and each
+device drawing its own randomness (two devices given the same envs and rows still step apart,
+which catches the per-device key left unfolded: on one device that changes nothing).
 """
 
 import dataclasses
@@ -121,6 +123,25 @@ def child(out: Path) -> None:
     except checkpoint.CheckpointMismatch as error:
         report["other_count_refused"] = str(error)
 
+    # Each device draws its own randomness (its key folded with its index): with device 1's envs and
+    # replay rows made copies of device 0's, one learning iteration still acts and samples apart.
+    from vtsrl.learner import jit_chunk
+
+    def mirrored(leaf):
+        if not (
+            isinstance(leaf.sharding, jax.sharding.NamedSharding) and tuple(leaf.sharding.spec)[:1] == ("devices",)
+        ):
+            return leaf
+        x = np.array(leaf)
+        half = x.shape[0] // NUM_DEVICES
+        x[half:] = x[:half]
+        return jax.device_put(x, leaf.sharding)
+
+    twin = jax.tree.map(mirrored, state)
+    report["mirrored_equal"] = bool(np.array_equal(*np.split(np.asarray(twin.env_state.obs), NUM_DEVICES)))
+    stepped = jit_chunk(make_learner(config), iterations=1)(twin, HParams.from_config(config))[0]
+    halves = np.split(np.asarray(stepped.env_state.obs), NUM_DEVICES)
+    report["devices_draw_apart"] = not np.array_equal(halves[0], halves[1])
     one = _direct_run(dataclasses.replace(config, devices=1))
     np.savez(out / "one_device.npz", *[np.asarray(x) for x in jax.tree.leaves(one)])
     # the replay of the 2-device run in one device's row order (iteration-major, envs in order)
@@ -195,6 +216,7 @@ def test_two_devices_match_and_devices_1_is_the_plain_program(tmp_path):
         ), row
     assert report["restored_equal"] and report["restored_sharding"]
     assert "split over 2 device(s), this run has 1" in report["other_count_refused"]
+    assert report["mirrored_equal"] and report["devices_draw_apart"]
 
     # devices = 1 in the 2-device process is the plain program: bit-identical carry
     with np.load(tmp_path / "one_device.npz") as one:
