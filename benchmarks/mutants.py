@@ -71,9 +71,14 @@ TRAMPOLINE_PACKAGES = ("mutmut", "libcst")
 PRELOAD = ("numpy", "scipy.stats", "jax", "jax.numpy", "flax.linen", "optax", "hypothesis", "orbax.checkpoint")
 
 
+def left_out_keyword() -> str:
+    """pytest's -k expression that leaves LEFT_OUT out of the fast set."""
+    return " and ".join(f"not {name}" for name in LEFT_OUT)
+
+
 def setup_cfg(modules, tests) -> str:
     lines = "\n    ".join
-    keyword = " and ".join(f"not {name}" for name in LEFT_OUT)
+    keyword = left_out_keyword()
     return f"""[mutmut]
 source_paths = vtsrl/
 only_mutate =
@@ -360,16 +365,15 @@ def main(argv=None):
         mutmut(work, tool_dir, "run", "--max-children", str(args.workers), *args.only)
         with seconds_file.open("a") as f:
             f.write(f"{time.perf_counter() - started:.0f}\n")
-    seconds = sum(float(x) for x in seconds_file.read_text().split()) if seconds_file.exists() else float("nan")
     statuses = parse_results(mutmut(work, tool_dir, "results", "--all", "true", capture=True).stdout)
+    reasons = json.loads(args.reasons.read_text()) if args.reasons.exists() else {}
     slow_file = work / ".slow-test-results.json"
     if args.slow_tests and not args.report_only:
         started = time.perf_counter()
-        reasons = json.loads(args.reasons.read_text()) if args.reasons.exists() else {}
         run_slow_tests(work, tool_dir, slow_test_candidates(statuses, reasons), args.slow_tests, slow_file)
         with seconds_file.open("a") as f:
             f.write(f"{time.perf_counter() - started:.0f}\n")
-        seconds = sum(float(x) for x in seconds_file.read_text().split())
+    seconds = sum(float(x) for x in seconds_file.read_text().split()) if seconds_file.exists() else float("nan")
     slow = json.loads(slow_file.read_text()) if slow_file.exists() and args.slow_tests else {}
     for name, result in slow.items():
         if statuses.get(name) == "survived" and result["status"] == "killed":
@@ -379,7 +383,6 @@ def main(argv=None):
         for n, s in statuses.items()
         if s == "survived"
     }
-    reasons = json.loads(args.reasons.read_text()) if args.reasons.exists() else {}
     notes = args.notes.read_text() if args.notes.exists() else ""
     marker, tests_marker = work / ".mutated-commit", work / ".tests-commit"
     commit = marker.read_text().strip() if marker.exists() else "?"

@@ -2,6 +2,8 @@
 report's counts."""
 
 import json
+import subprocess
+import sys
 
 from benchmarks import mutants
 
@@ -80,13 +82,11 @@ def test_the_fast_set_leaves_out_just_the_whole_runs_and_learning_tests():
     """The tests of TESTS that -k LEFT_OUT deselects, against a list written by hand. Catches a
     keyword that matches a test by accident (a test named '..._learns_nothing' once fell to the
     keyword 'learns', so mutmut never ran it against the function it guards)."""
-    import subprocess
-    import sys
-
-    keyword = " and ".join(f"not {name}" for name in mutants.LEFT_OUT)
     collect = [sys.executable, "-m", "pytest", "--collect-only", "-q", "-p", "no:cacheprovider", *mutants.TESTS]
     every = subprocess.run(collect, cwd=mutants.ROOT, capture_output=True, text=True, check=True).stdout
-    kept = subprocess.run([*collect, "-k", keyword], cwd=mutants.ROOT, capture_output=True, text=True).stdout
+    kept = subprocess.run(
+        [*collect, "-k", mutants.left_out_keyword()], cwd=mutants.ROOT, capture_output=True, text=True
+    ).stdout
     names = {line.strip() for line in every.splitlines() if "::" in line}
     left_out = names - {line.strip() for line in kept.splitlines() if "::" in line}
     assert left_out == {

@@ -25,7 +25,7 @@ import pytest
 
 from vtsrl import checkpoint
 from vtsrl.config import Config, HParams
-from vtsrl.learner import make_learner, resolve_devices
+from vtsrl.learner import DEVICE_AXIS, jit_chunk, make_learner, resolve_devices
 
 ROOT = Path(__file__).resolve().parents[2]
 NUM_DEVICES = 2
@@ -125,11 +125,9 @@ def child(out: Path) -> None:
 
     # Each device draws its own randomness (its key folded with its index): with device 1's envs and
     # replay rows made copies of device 0's, one learning iteration still acts and samples apart.
-    from vtsrl.learner import jit_chunk
-
     def mirrored(leaf):
         if not (
-            isinstance(leaf.sharding, jax.sharding.NamedSharding) and tuple(leaf.sharding.spec)[:1] == ("devices",)
+            isinstance(leaf.sharding, jax.sharding.NamedSharding) and tuple(leaf.sharding.spec)[:1] == (DEVICE_AXIS,)
         ):
             return leaf
         x = np.array(leaf)
