@@ -111,10 +111,24 @@ def install_mutmut(tool_dir: Path) -> None:
         )
 
 
+def compile_cache_env(work: Path) -> dict:
+    """JAX's persistent compilation cache, shared by every mutant's tests: a program whose HLO a
+    mutant leaves unchanged (the env, the references, every branch the mutant is not in) is loaded,
+    not compiled again. A mutant that changes a program changes its HLO, so it is always compiled.
+    tests/conftest.py sets the same, but too late here: mutmut's workers import jax before it runs,
+    and jax reads these when it is imported."""
+    return {
+        "JAX_COMPILATION_CACHE_DIR": str(work / ".jax-compilation-cache"),
+        "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0",
+        "JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES": "0",
+        "JAX_COMPILATION_CACHE_MAX_SIZE": "-1",
+    }
+
+
 def mutmut(work: Path, tool_dir: Path, *args, capture=False):
     # appended, not prepended: the venv's own pytest and friends stay the ones imported
     code = f"import sys; sys.path.append({str(tool_dir)!r}); from mutmut.__main__ import cli; cli()"
-    env = dict(os.environ, PYTHONDONTWRITEBYTECODE="1")
+    env = dict(os.environ, PYTHONDONTWRITEBYTECODE="1", **compile_cache_env(work))
     return subprocess.run(
         [sys.executable, "-c", code, *args], cwd=work, env=env, check=not capture, capture_output=capture, text=True
     )
@@ -145,7 +159,9 @@ def run_slow_tests(work: Path, tool_dir: Path, names, tests, results_file: Path)
     one pytest process each (mutmut's switch: MUTANT_UNDER_TEST names the active mutant). Results
     are written after every mutant and kept: a stopped pass goes on where it was."""
     results = json.loads(results_file.read_text()) if results_file.exists() else {}
-    env = dict(os.environ, PYTHONPATH=str(trampoline_path(tool_dir)), PYTHONDONTWRITEBYTECODE="1")
+    env = dict(
+        os.environ, PYTHONPATH=str(trampoline_path(tool_dir)), PYTHONDONTWRITEBYTECODE="1", **compile_cache_env(work)
+    )
     command = [sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider", *tests]
     # the unmutated code must pass, or a failure would say nothing about a mutant
     clean = subprocess.run(command, cwd=work / "mutants", env=dict(env, MUTANT_UNDER_TEST=""), capture_output=True)
