@@ -349,7 +349,7 @@ def main(argv=None):
         sys.exit("--work must lie outside the checkout: mutants are never written into it")
     tests = [t for t in args.tests if (ROOT / t).exists()]
     started = time.perf_counter()
-    modules_file, seconds_file = work / ".mutated-modules", work / ".run-seconds"
+    modules_file, seconds_file, workers_file = work / ".mutated-modules", work / ".run-seconds", work / ".workers"
     if (args.report_only or args.resume or args.slow_only) and not (work / "mutants").exists():
         sys.exit(f"no earlier run in {work}")
     if args.report_only or args.resume or args.slow_only:
@@ -378,6 +378,8 @@ def main(argv=None):
             modules_file.write_text(" ".join(args.modules))
         # the same setup.cfg on a resume (the same modules, tests and options), so mutmut keeps its results
         (work / "setup.cfg").write_text(setup_cfg(args.modules, tests))
+        # the report names the run's workers, also when it is rewritten later by --report-only
+        workers_file.write_text(str(args.workers))
         mutmut(work, tool_dir, "run", "--max-children", str(args.workers), *args.only)
         with seconds_file.open("a") as f:
             f.write(f"{time.perf_counter() - started:.0f}\n")
@@ -414,7 +416,7 @@ def main(argv=None):
         reasons,
         notes,
         commit,
-        workers=args.workers,
+        workers=int(workers_file.read_text()) if workers_file.exists() else args.workers,
         slow_tests=args.slow_tests if slow else (),
     )
     print(

@@ -25,7 +25,7 @@ import numpy as np
 from vtsrl import __version__
 from vtsrl.files import atomic_write
 from vtsrl.onnx_policy import OBS_LAYOUT, robot_session  # noqa: F401 (OBS_LAYOUT: for callers)
-from vtsrl.policy import BEST_POLICY_FILE, POLICY_FILE, PolicyFileError, dense_name, read_policy
+from vtsrl.policy import BEST_POLICY_FILE, POLICY_FILE, PolicyFileError, dense_name, layer_sizes, read_policy, unflatten
 
 ONNX_FILE = "policy.onnx"
 # --policy NAME -> (the trainer's file in the run folder, the export's default name beside it)
@@ -134,7 +134,7 @@ def build_module(meta: dict):
     class DeployedPolicy(nn.Module):
         def __init__(self):
             super().__init__()
-            sizes = [int(meta["obs_size"]), *map(int, meta["hidden_sizes"]), 2 * int(meta["action_size"])]
+            sizes = layer_sizes(meta)
             self.layers = nn.ModuleList(nn.Linear(i, o) for i, o in zip(sizes[:-1], sizes[1:]))
             self.action_size = int(meta["action_size"])
             self.fixed = meta["fixed_duration"] is not None
@@ -215,8 +215,6 @@ def rollout_observations(flat: dict, meta: dict, count: int = 1024, seed: int = 
     """(>= count, obs_size) observations from kinematic-env rollouts of the policy's own stochastic
     actions, so the check sees the states the robot will meet (not random noise)."""
     import jax
-
-    from vtsrl.policy import unflatten
 
     collect = _rollout_program(
         tuple(meta["hidden_sizes"]),

@@ -51,7 +51,7 @@ def read_policy(path) -> tuple[dict, dict]:
     missing = [k for k in META_KEYS if k not in meta]
     if missing:
         raise PolicyFileError(f"{path}: metadata lacks {missing}")
-    sizes = [int(meta["obs_size"]), *map(int, meta["hidden_sizes"]), 2 * int(meta["action_size"])]
+    sizes = layer_sizes(meta)
     for layer, (fan_in, fan_out) in enumerate(zip(sizes[:-1], sizes[1:])):
         for leaf, shape in (("kernel", (fan_in, fan_out)), ("bias", (fan_out,))):
             name = f"{dense_name(layer)}/{leaf}"
@@ -60,6 +60,12 @@ def read_policy(path) -> tuple[dict, dict]:
             if arrays[name].shape != shape:
                 raise PolicyFileError(f"{path}: {name} has shape {arrays[name].shape}, expected {shape}")
     return arrays, meta
+
+
+def layer_sizes(meta: dict) -> list:
+    """The actor's widths, input to output, that a policy file's metadata describes (the last layer
+    gives a mean and a log-std per action dim)."""
+    return [int(meta["obs_size"]), *map(int, meta["hidden_sizes"]), 2 * int(meta["action_size"])]
 
 
 def unflatten(flat: dict) -> dict:
