@@ -14,6 +14,7 @@ that has run XLA is not safe to fork. One worker by default (`--workers`).
 """
 
 import argparse
+import concurrent.futures
 import json
 import os
 import re
@@ -154,10 +155,10 @@ def slow_test_candidates(statuses: dict, reasons: dict) -> list:
     )
 
 
-def run_slow_tests(work: Path, tool_dir: Path, names, tests, results_file: Path) -> dict:
+def run_slow_tests(work: Path, tool_dir: Path, names, tests, results_file: Path, workers: int = 1) -> dict:
     """{mutant: "killed" | "survived"} of `tests` run against each of `names` in the mutated copy,
-    one pytest process each (mutmut's switch: MUTANT_UNDER_TEST names the active mutant). Results
-    are written after every mutant and kept: a stopped pass goes on where it was."""
+    one pytest process each (mutmut's switch: MUTANT_UNDER_TEST names the active mutant), `workers`
+    at a time. Results are written as each mutant ends and kept: a stopped pass goes on where it was."""
     results = json.loads(results_file.read_text()) if results_file.exists() else {}
     env = dict(
         os.environ, PYTHONPATH=str(trampoline_path(tool_dir)), PYTHONDONTWRITEBYTECODE="1", **compile_cache_env(work)
@@ -167,17 +168,19 @@ def run_slow_tests(work: Path, tool_dir: Path, names, tests, results_file: Path)
     clean = subprocess.run(command, cwd=work / "mutants", env=dict(env, MUTANT_UNDER_TEST=""), capture_output=True)
     if clean.returncode:
         sys.exit(f"the slow tests fail on the unmutated copy:\n{clean.stdout.decode()[-3000:]}")
-    for name in names:
-        if name in results:
-            continue
+
+    def run_one(name):
         started = time.perf_counter()
         proc = subprocess.run(command, cwd=work / "mutants", env=dict(env, MUTANT_UNDER_TEST=name), capture_output=True)
-        results[name] = {
-            "status": "survived" if proc.returncode == 0 else "killed",
-            "seconds": round(time.perf_counter() - started, 1),
-        }
-        results_file.write_text(json.dumps(results, indent=2, sort_keys=True))
-        print(f"{name}: {results[name]['status']} by the slow tests ({results[name]['seconds']} s)", flush=True)
+        return name, proc.returncode, time.perf_counter() - started
+
+    with concurrent.futures.ThreadPoolExecutor(max_workers=workers) as pool:
+        pending = [pool.submit(run_one, name) for name in names if name not in results]
+        for done in concurrent.futures.as_completed(pending):  # written here only: one writer
+            name, returncode, seconds = done.result()
+            results[name] = {"status": "survived" if returncode == 0 else "killed", "seconds": round(seconds, 1)}
+            results_file.write_text(json.dumps(results, indent=2, sort_keys=True))
+            print(f"{name}: {results[name]['status']} by the slow tests ({results[name]['seconds']} s)", flush=True)
     return results
 
 
@@ -295,7 +298,9 @@ def main(argv=None):
     parser.add_argument(
         "--work", type=Path, default=Path("/tmp/vtsrl-mutants"), help="the copy mutated and tested (deleted first)"
     )
-    parser.add_argument("--workers", type=int, default=1)
+    parser.add_argument(
+        "--workers", type=int, default=1, help="mutants tested at a time, by mutmut and by the slow-test pass"
+    )
     parser.add_argument("--report", type=Path, default=ROOT / "benchmarks" / "results" / "mutants.md")
     parser.add_argument(
         "--reasons",
@@ -388,7 +393,9 @@ def main(argv=None):
     slow_file = work / ".slow-test-results.json"
     if args.slow_tests and not args.report_only:
         started = time.perf_counter()
-        run_slow_tests(work, tool_dir, slow_test_candidates(statuses, reasons), args.slow_tests, slow_file)
+        run_slow_tests(
+            work, tool_dir, slow_test_candidates(statuses, reasons), args.slow_tests, slow_file, args.workers
+        )
         with seconds_file.open("a") as f:
             f.write(f"{time.perf_counter() - started:.0f}\n")
     seconds = sum(float(x) for x in seconds_file.read_text().split()) if seconds_file.exists() else float("nan")

@@ -44,8 +44,9 @@ def test_the_report_counts_slow_kills_as_kills_and_names_them_apart(tmp_path):
 
 def test_slow_tests_run_once_per_survivor_with_it_switched_on_and_the_results_kept(tmp_path):
     """A slow test that fails only when MUTANT_UNDER_TEST names the 'bad' mutant: it is killed,
-    the other survives; a second pass reuses the stored results instead of running them again.
-    Catches the mutant's name not reaching the test's process and results not kept."""
+    the other survives, two at a time; a second pass reuses the stored results instead of running them
+    again. Catches the mutant's name not reaching the test's process, results not kept, and results
+    of parallel runs crossed (each mutant's status is its own)."""
     (tmp_path / "work" / "mutants").mkdir(parents=True)
     (tmp_path / "work" / "mutants" / "test_slow.py").write_text(
         "import os\n\ndef test_slow():\n    assert os.environ['MUTANT_UNDER_TEST'] != 'm.bad'\n"
@@ -53,7 +54,7 @@ def test_slow_tests_run_once_per_survivor_with_it_switched_on_and_the_results_ke
     (tmp_path / "tool").mkdir()
     results_file = tmp_path / "work" / "slow.json"
     out = mutants.run_slow_tests(
-        tmp_path / "work", tmp_path / "tool", ["m.bad", "m.good"], ["test_slow.py"], results_file
+        tmp_path / "work", tmp_path / "tool", ["m.bad", "m.good"], ["test_slow.py"], results_file, workers=2
     )
     assert {k: v["status"] for k, v in out.items()} == {"m.bad": "killed", "m.good": "survived"}
     assert json.loads(results_file.read_text()) == out
