@@ -38,6 +38,7 @@ TESTS = (
     "tests/vtsrl/test_evaluation_mutants.py",
     "tests/vtsrl/test_learner_parts.py",
     "tests/vtsrl/test_learner_chunk.py",
+    "tests/vtsrl/test_learner_keys.py",
     "tests/vtsrl/test_sac_update.py",
     "tests/vtsrl/test_scheduler.py",
     "tests/vtsrl/test_evaluator.py",

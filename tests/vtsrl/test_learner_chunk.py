@@ -3,7 +3,8 @@ rows the chunk itself wrote to the replay (one row per env per iteration, in ord
 logged sums, the per-env episode trackers, the counters; and in a learning chunk the actions taken
 from the actor (pinned to a known action) and the update count. Catches the chunk metrics and
 trackers read from the wrong field, not reset at an episode's end, or summed over the wrong steps,
-the learning chunk acting at random or from the wrong actor output, and the update counter."""
+the learning chunk acting at random or from the wrong actor output, and the iteration and update
+counters (their values, and their integer type)."""
 
 from functools import partial
 
@@ -102,6 +103,8 @@ def test_the_chunks_sums_and_the_episode_trackers_match_the_rows_it_wrote(chunk)
     np.testing.assert_array_equal(np.asarray(state.episodes.steps), left["steps"])
     np.testing.assert_array_equal(np.asarray(state.episodes.line_steps), left["lines"])
     assert (int(state.iteration), int(state.updates), int(state.replay.size)) == (T, 0, T * N)
+    # counted in integers: a float32 counter stops counting at 2**24 iterations
+    assert state.iteration.dtype == state.updates.dtype == np.int32
     assert state.replay.data.obs.shape[0] == 200  # buffer_capacity 204 rounded down to a multiple of 8
     # warmup acts uniformly in [-1, 1]^3
     assert rows.action.min() >= -1 and rows.action.max() <= 1 and rows.action.min() < -0.9 < 0.9 < rows.action.max()
