@@ -104,7 +104,8 @@ def test_every_key_of_a_learning_iteration_is_consumed_once(learner, monkeypatch
     names = [name for name, _ in consumed]
     # what one learning iteration must draw: the teeth of the check below
     assert names.count("update") == G and names.count("sample") == G and names.count("sample_rows") == G
-    assert names.count("sample_action") == 1 and names.count("jax.random.split") >= 1 + 1 + G  # carry, updates, relabels
+    # splits: the carry's, the updates' and each update's relabelling
+    assert names.count("sample_action") == 1 and names.count("jax.random.split") >= 1 + 1 + G
     keys = [key for _, key in consumed]
     twice = {key for key in keys if keys.count(key) > 1}
     assert not twice, [name for name, key in consumed if key in twice]
