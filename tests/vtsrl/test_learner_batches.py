@@ -106,18 +106,45 @@ def test_seac_reward_and_the_collected_reward_of_the_replay():
     )
 
 
+def _goal_indices(obs, goals):
+    """Each row's goal (obs[:, 2:4], scaled by 1.5) as an index into `goals`, checked to be one."""
+    goal = obs[:, 2:4] * 1.5
+    index = np.argmin(np.linalg.norm(goal[:, None] - goals[None], axis=2), axis=1)
+    np.testing.assert_allclose(goal, goals[index], atol=1e-5)
+    return index
+
+
+def _goals_before_relabeling(batch, state, goals):
+    """The goal each batch row had where it is stored (replay or demonstrations): the row found by
+    every field that relabeling leaves alone (obs and next_obs without their goal, the action)."""
+    stored = jax.tree.map(
+        lambda a, b: np.concatenate([a, b]),
+        jax.tree.map(lambda x: x[: int(state.replay.size)], _np(state.replay.data)),
+        _np(state.demos),
+    )
+    key = lambda t: np.concatenate(
+        [np.delete(t.obs, [2, 3], axis=1), np.delete(t.next_obs, [2, 3], axis=1), t.action], axis=1
+    ).round(5)
+    where = {row.tobytes(): i for i, row in enumerate(key(stored))}
+    found = [where.get(row.tobytes()) for row in key(batch)]
+    assert None not in found, "a batch row is in neither the replay nor the demonstrations"
+    return _goal_indices(stored.obs[np.asarray(found)], goals)
+
+
 def test_relabeled_rows_carry_the_new_goal_and_its_reward():
-    """relabel_fraction 1: every row (online and demonstration) gets a goal of the map, written into
-    obs and next_obs, and R_t, progress, terminal and the learner's reward recomputed for it
-    (Euclidean distance here, so NumPy recomputes them); catches a relabeled row that keeps the old
-    goal in obs or stores the raw R_t as its reward."""
+    """relabel_fraction 1: every row (online and demonstration) gets a goal of the map, drawn from
+    all of them, written into obs and next_obs, and R_t, progress, terminal and the learner's reward
+    recomputed for it (Euclidean distance here, so NumPy recomputes them); catches relabeling
+    skipped (the rows keep the goals they were stored with), a goal never drawn, a relabeled row
+    that keeps the old goal in obs or stores the raw R_t as its reward."""
     learner, hp, state = _warm(Config(algo="moseac", relabel_fraction=1.0, **SMALL))
     batch = _np(jax.jit(learner.draw_batch)(state, jax.random.PRNGKey(8), hp))
     env, c = learner.env, learner.config
     goals = env.goals.astype(np.float64)
-    goal = batch.obs[:, 2:4] * 1.5
-    index = np.argmin(np.linalg.norm(goal[:, None] - goals[None], axis=2), axis=1)
-    np.testing.assert_allclose(goal, goals[index], atol=1e-5)
+    index = _goal_indices(batch.obs, goals)
+    before = _goals_before_relabeling(batch, state, goals)
+    # a new goal drawn uniformly is the stored one for about 1 row in num_goals
+    assert np.mean(index != before) > 0.5 and set(index.tolist()) == set(range(env.num_goals))
     np.testing.assert_array_equal(batch.next_obs[:, 2:4], batch.obs[:, 2:4])
     p0, p1 = batch.obs[:, 0:2] * 1.5, batch.next_obs[:, 0:2] * 1.5
     progress = np.linalg.norm(p0 - goals[index], axis=1) - np.linalg.norm(p1 - goals[index], axis=1)
@@ -130,7 +157,23 @@ def test_relabeled_rows_carry_the_new_goal_and_its_reward():
     factor = np.where(reached & ~line & ~out, 1.0, c.d_min / batch.duration)  # the goal's +500 unscaled
     expected = task_reward * factor - 0.1 + 50.0 * progress  # alpha_m 1, alpha_eps 0.1 at start
     np.testing.assert_allclose(batch.reward, expected, rtol=1e-4, atol=1e-3)
-    assert len(set(index.tolist())) >= 6 and reached.any()
+    assert reached.any()
+
+
+def test_relabeled_rows_on_many_maps_keep_to_their_own_map():
+    """With many maps a row's new goal must be one of its own map's goals (the walls and lines its
+    positions were driven among): the row's map is found from its stored goal, the new goal drawn
+    within that map. Catches the search for the stored goal computed wrongly (a row given another
+    map's goal) and the draw made over every map's goals."""
+    config = Config(algo="moseac", relabel_fraction=1.0, demo_fraction=0.0, maps=("paper", "hallway"), **SMALL)
+    learner, hp, state = _warm(config)
+    batch = _np(jax.jit(learner.draw_batch)(state, jax.random.PRNGKey(8), hp))
+    goals, maps = learner.env.goals.astype(np.float64), learner.env.goal_maps
+    index = _goal_indices(batch.obs, goals)
+    before = _goals_before_relabeling(batch, state, goals)
+    assert set(maps[before].tolist()) == {0, 1} and (index != before).any()  # the check below has teeth
+    np.testing.assert_array_equal(maps[index], maps[before])
+    np.testing.assert_array_equal(batch.next_obs[:, 2:4], batch.obs[:, 2:4])
 
 
 def test_the_previous_default_is_a_preset_and_its_checkpoints_are_refused(tmp_path):
