@@ -160,6 +160,20 @@ def test_relabeled_rows_carry_the_new_goal_and_its_reward():
     assert reached.any()
 
 
+def test_half_relabeled_the_rows_not_picked_keep_their_goal():
+    """relabel_fraction 0.5: about half the rows get a new goal; the others keep the goal they were
+    stored with, in obs and next_obs alike, and every goal is one of the map's. Catches the rows not
+    picked given a corrupted goal, or every row relabeled or none."""
+    learner, hp, state = _warm(Config(algo="moseac", relabel_fraction=0.5, **SMALL))
+    batch = _np(jax.jit(learner.draw_batch)(state, jax.random.PRNGKey(8), hp))
+    goals = learner.env.goals.astype(np.float64)
+    index = _goal_indices(batch.obs, goals)
+    before = _goals_before_relabeling(batch, state, goals)
+    np.testing.assert_array_equal(batch.next_obs[:, 2:4], batch.obs[:, 2:4])
+    # half picked, and of those 7 in 8 given another of the 8 goals: about 0.44 of the rows change
+    assert 0.2 < np.mean(index != before) < 0.7
+
+
 def test_relabeled_rows_on_many_maps_keep_to_their_own_map():
     """With many maps a row's new goal must be one of its own map's goals (the walls and lines its
     positions were driven among): the row's map is found from its stored goal, the new goal drawn
