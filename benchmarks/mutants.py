@@ -330,6 +330,12 @@ def main(argv=None):
         help="only run --slow-tests against the survivors of the last run in --work (kept results are kept)",
     )
     parser.add_argument(
+        "--refresh-tests",
+        action="store_true",
+        help="with --slow-only: first copy HEAD's tests/ into the mutated copy, so tests written since "
+        "the run (named in --slow-tests) can be run against its survivors",
+    )
+    parser.add_argument(
         "--resume",
         action="store_true",
         help="keep --work and its results: refresh only its tests/ from HEAD (mutmut then re-tests "
@@ -392,6 +398,10 @@ def main(argv=None):
     statuses = parse_results(mutmut(work, tool_dir, "results", "--all", "true", capture=True).stdout)
     reasons = json.loads(args.reasons.read_text()) if args.reasons.exists() else {}
     slow_file = work / ".slow-test-results.json"
+    if args.slow_only and args.refresh_tests:
+        archive = subprocess.run(["git", "archive", "HEAD", "tests"], cwd=ROOT, check=True, capture_output=True).stdout
+        subprocess.run(["tar", "-x", "-C", str(work / "mutants")], input=archive, check=True)
+        (work / ".slow-tests-commit").write_text(head)
     if args.slow_tests and not args.report_only:
         started = time.perf_counter()
         run_slow_tests(
@@ -414,6 +424,9 @@ def main(argv=None):
     commit = marker.read_text().strip() if marker.exists() else "?"
     if tests_marker.exists():
         commit += f" (tests as at `{tests_marker.read_text().strip()}`)"
+    slow_marker = work / ".slow-tests-commit"
+    if slow and slow_marker.exists():
+        commit += f" (the slow tests' pass with the tests of `{slow_marker.read_text().strip()}`)"
     summary = write_report(
         args.report,
         statuses,
