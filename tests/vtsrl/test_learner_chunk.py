@@ -3,8 +3,9 @@ rows the chunk itself wrote to the replay (one row per env per iteration, in ord
 logged sums, the per-env episode trackers, the counters; and in a learning chunk the actions taken
 from the actor (pinned to a known action) and the update count. Catches the chunk metrics and
 trackers read from the wrong field, not reset at an episode's end, or summed over the wrong steps,
-the learning chunk acting at random or from the wrong actor output, and the iteration and update
-counters (their values, and their integer type)."""
+the learning chunk acting at random or from the wrong actor output, the iteration and update
+counters (their values, and their integer type), and the collected reward of a success without
+MOSEAC's unscaled goal reward."""
 
 from functools import partial
 
@@ -76,7 +77,7 @@ def chunk():
 
 
 def test_the_chunks_sums_and_the_episode_trackers_match_the_rows_it_wrote(chunk):
-    learner, _, state, m = chunk
+    learner, hp, state, m = chunk
     rows = jax.tree.map(lambda x: np.asarray(x)[: T * N].reshape((T, N) + x.shape[1:]), state.replay.data)
     done, running, left = _episodes(rows)
     success = (rows.terminal > 0) & (rows.charge == 0)
@@ -110,6 +111,11 @@ def test_the_chunks_sums_and_the_episode_trackers_match_the_rows_it_wrote(chunk)
     assert rows.action.min() >= -1 and rows.action.max() <= 1 and rows.action.min() < -0.9 < 0.9 < rows.action.max()
     assert abs(rows.action.mean()) < 0.15
     assert int(state.scheduler.episodes) == done.sum()  # MOSEAC's scheduler saw every finished episode
+    # the collected reward (what the scheduler averages) of a success holds MOSEAC's unscaled goal
+    # reward, alpha_m * 500 whatever the last step's length (alpha_m only grows from its start); the
+    # rest of that step is -alpha_eps (at most 0.1) and the progress shaping
+    rest = rows.reward[success] - CONFIG.progress_shaping * rows.progress[success]
+    assert (rest >= 500.0 * float(hp.init_alpha_m) - 0.11).all(), rest
 
 
 def test_a_learning_chunk_acts_from_the_actor_and_counts_its_updates(chunk):
