@@ -20,7 +20,7 @@ from vtsrl.algorithms import env_config
 from vtsrl.config import Config, HParams
 from vtsrl.learner import make_learner
 
-G = 2  # updates per iteration: their keys must differ from each other too
+G = 3  # updates per iteration (not 2, split's default count): their keys must differ from each other too
 CONFIG = Config(
     algo="moseac",
     dynamics="kinematic",
@@ -87,7 +87,7 @@ def learner(monkeypatch):
 def test_every_key_of_a_learning_iteration_is_consumed_once(learner, monkeypatch):
     """Catches a replay, demonstration or relabelling draw keyed like another draw or like the
     update's noise (a fold_in index shared), the action noise keyed like the updates, the per-update
-    keys not split apart, and the carry's key reused for the next iteration."""
+    keys not split apart or split into the wrong count, and the carry's key reused for the next iteration."""
     hp = HParams.from_config(CONFIG)
     state = jax.jit(learner.init)(jax.random.PRNGKey(3), hp)
     state, _ = jax.jit(partial(learner.run_chunk, learn=False, iterations=3))(state, hp)  # replay holds rows
