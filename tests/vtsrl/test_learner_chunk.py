@@ -129,7 +129,7 @@ def test_a_learning_chunk_acts_from_the_actor_and_counts_its_updates(chunk):
         "bias": jnp.asarray(np.r_[np.arctanh(PINNED), [-3.0] * 3], jnp.float32),
     }
     before = state.replace(sac=state.sac.replace(actor_params=params))
-    after, m = jax.jit(partial(learner.run_chunk, learn=True))(before, hp)
+    after, m = jax.jit(learner.run_chunk)(before, hp)  # learning is run_chunk's default
     actions = np.asarray(after.replay.data.action[T * N : (T + 2) * N])
     np.testing.assert_allclose(actions, np.broadcast_to(PINNED, actions.shape), atol=0.05)
     assert (int(after.iteration), int(after.updates)) == (T + 2, 2 * G)
