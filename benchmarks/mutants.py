@@ -22,6 +22,7 @@ import shutil
 import subprocess
 import sys
 import time
+from fnmatch import fnmatch
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -353,7 +354,7 @@ def main(argv=None):
         default=(),
         metavar="PATTERN",
         help="run only these mutants (fnmatch patterns, e.g. 'vtsrl.replay.*'); they are re-run "
-        "even if they have a result",
+        "even if they have a result; with --slow-only, the survivors given to the slow tests",
     )
     args = parser.parse_args(argv)
     work, tool_dir = args.work.resolve(), args.work.resolve().parent / "vtsrl-mutmut-tool"
@@ -404,9 +405,10 @@ def main(argv=None):
         (work / ".slow-tests-commit").write_text(head)
     if args.slow_tests and not args.report_only:
         started = time.perf_counter()
-        run_slow_tests(
-            work, tool_dir, slow_test_candidates(statuses, reasons), args.slow_tests, slow_file, args.workers
-        )
+        candidates = [
+            n for n in slow_test_candidates(statuses, reasons) if not args.only or any(fnmatch(n, p) for p in args.only)
+        ]
+        run_slow_tests(work, tool_dir, candidates, args.slow_tests, slow_file, args.workers)
         with seconds_file.open("a") as f:
             f.write(f"{time.perf_counter() - started:.0f}\n")
     seconds = sum(float(x) for x in seconds_file.read_text().split()) if seconds_file.exists() else float("nan")
