@@ -42,6 +42,16 @@ def test_devices_resolve_to_the_config_count_or_all(four_devices):
         resolve_devices(Config(devices=8, num_envs=8, batch_size=32))
 
 
+def test_on_a_single_device_asking_for_two_is_refused_with_the_message(monkeypatch):
+    """The laptop case: JAX sees one device, devices 2 is refused naming the range and the device's
+    platform. Catches the message built from a device that is not there (an IndexError instead)."""
+    monkeypatch.setattr(jax, "device_count", lambda: 1)
+    monkeypatch.setattr(jax, "process_count", lambda: 1)
+    monkeypatch.setattr(jax, "devices", lambda: [SimpleNamespace(platform="cpu")])
+    with pytest.raises(ValueError, match=r"'devices' = 2 is out of range; allowed: 0 \(all\) or 1\.\.1 .*1 cpu"):
+        resolve_devices(Config(devices=2, num_envs=8, batch_size=32))
+
+
 def test_on_several_hosts_only_all_devices_are_allowed(four_devices):
     """Two processes: devices 2 is refused naming the hosts, 0 and 4 pass. Catches the host count
     compared with `> 2`, the device comparison inverted, the message lost."""
