@@ -363,10 +363,13 @@ def main(argv=None):
     tests = [t for t in args.tests if (ROOT / t).exists()]
     started = time.perf_counter()
     modules_file, seconds_file, workers_file = work / ".mutated-modules", work / ".run-seconds", work / ".workers"
+    tests_file = work / ".fast-tests"
     if (args.report_only or args.resume or args.slow_only) and not (work / "mutants").exists():
         sys.exit(f"no earlier run in {work}")
     if args.report_only or args.resume or args.slow_only:
         args.modules = modules_file.read_text().split() if modules_file.exists() else args.modules
+        # the report names the tests mutmut ran, not today's list
+        tests = tests_file.read_text().split() if tests_file.exists() else tests
     head = subprocess.run(
         ["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True
     ).stdout.strip()
@@ -393,6 +396,7 @@ def main(argv=None):
         (work / "setup.cfg").write_text(setup_cfg(args.modules, tests))
         # the report names the run's workers, also when it is rewritten later by --report-only
         workers_file.write_text(str(args.workers))
+        tests_file.write_text("\n".join(tests))
         mutmut(work, tool_dir, "run", "--max-children", str(args.workers), *args.only)
         with seconds_file.open("a") as f:
             f.write(f"{time.perf_counter() - started:.0f}\n")
@@ -428,7 +432,7 @@ def main(argv=None):
         commit += f" (tests as at `{tests_marker.read_text().strip()}`)"
     slow_marker = work / ".slow-tests-commit"
     if slow and slow_marker.exists():
-        commit += f" (the slow tests' pass with the tests of `{slow_marker.read_text().strip()}`)"
+        commit += f" (the slow tests' pass with the tests of {slow_marker.read_text().strip()})"
     summary = write_report(
         args.report,
         statuses,
