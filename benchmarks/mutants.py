@@ -15,6 +15,7 @@ that has run XLA is not safe to fork. One worker by default (`--workers`).
 
 import argparse
 import concurrent.futures
+import configparser
 import json
 import os
 import re
@@ -105,6 +106,19 @@ forkserver_warmup = import
 preload_modules =
     {lines(PRELOAD)}
 """
+
+
+def extract_head(into: Path, *paths: str) -> None:
+    """HEAD's committed files (all, or only `paths`) written into `into`."""
+    archive = subprocess.run(["git", "archive", "HEAD", *paths], cwd=ROOT, check=True, capture_output=True).stdout
+    subprocess.run(["tar", "-x", "-C", str(into)], input=archive, check=True)
+
+
+def fast_tests_of(work: Path) -> list:
+    """The fast tests a run in `work` gave mutmut, read from the setup.cfg it ran with."""
+    parser = configparser.ConfigParser()
+    parser.read(work / "setup.cfg")
+    return parser.get("mutmut", "pytest_add_cli_args_test_selection", fallback="").split()
 
 
 def install_mutmut(tool_dir: Path) -> None:
@@ -363,13 +377,12 @@ def main(argv=None):
     tests = [t for t in args.tests if (ROOT / t).exists()]
     started = time.perf_counter()
     modules_file, seconds_file, workers_file = work / ".mutated-modules", work / ".run-seconds", work / ".workers"
-    tests_file = work / ".fast-tests"
     if (args.report_only or args.resume or args.slow_only) and not (work / "mutants").exists():
         sys.exit(f"no earlier run in {work}")
     if args.report_only or args.resume or args.slow_only:
         args.modules = modules_file.read_text().split() if modules_file.exists() else args.modules
         # the report names the tests mutmut ran, not today's list
-        tests = tests_file.read_text().split() if tests_file.exists() else tests
+        tests = fast_tests_of(work) or tests
     head = subprocess.run(
         ["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True
     ).stdout.strip()
@@ -379,24 +392,19 @@ def main(argv=None):
             pass
         elif args.resume:
             # the tests as committed now (the mutated sources stay those of the first run)
-            archive = subprocess.run(
-                ["git", "archive", "HEAD", "tests"], cwd=ROOT, check=True, capture_output=True
-            ).stdout
-            subprocess.run(["tar", "-x", "-C", str(work)], input=archive, check=True)
+            extract_head(work, "tests")
             (work / ".tests-commit").write_text(head)
         else:
             if work.exists():
                 shutil.rmtree(work)
             work.mkdir(parents=True)
-            archive = subprocess.run(["git", "archive", "HEAD"], cwd=ROOT, check=True, capture_output=True).stdout
-            subprocess.run(["tar", "-x", "-C", str(work)], input=archive, check=True)
+            extract_head(work)
             (work / ".mutated-commit").write_text(head)
             modules_file.write_text(" ".join(args.modules))
         # the same setup.cfg on a resume (the same modules, tests and options), so mutmut keeps its results
         (work / "setup.cfg").write_text(setup_cfg(args.modules, tests))
         # the report names the run's workers, also when it is rewritten later by --report-only
         workers_file.write_text(str(args.workers))
-        tests_file.write_text("\n".join(tests))
         mutmut(work, tool_dir, "run", "--max-children", str(args.workers), *args.only)
         with seconds_file.open("a") as f:
             f.write(f"{time.perf_counter() - started:.0f}\n")
@@ -404,8 +412,7 @@ def main(argv=None):
     reasons = json.loads(args.reasons.read_text()) if args.reasons.exists() else {}
     slow_file = work / ".slow-test-results.json"
     if args.slow_only and args.refresh_tests:
-        archive = subprocess.run(["git", "archive", "HEAD", "tests"], cwd=ROOT, check=True, capture_output=True).stdout
-        subprocess.run(["tar", "-x", "-C", str(work / "mutants")], input=archive, check=True)
+        extract_head(work / "mutants", "tests")
         (work / ".slow-tests-commit").write_text(head)
     if args.slow_tests and not args.report_only:
         started = time.perf_counter()

@@ -111,6 +111,6 @@ def test_every_key_of_a_learning_iteration_is_consumed_once(learner, monkeypatch
     assert not twice, [name for name, key in consumed if key in twice]
     # the next iteration's key is new too
     assert np.asarray(after.key).tobytes() not in set(keys) | {np.asarray(state.key).tobytes()}
-    assert int(after.updates) == int(state.updates) + G and after.sac is not None
+    assert int(after.updates) == int(state.updates) + G
     for a in jax.tree.leaves(after.sac.critic_params):
         assert jnp.all(jnp.isfinite(a))
