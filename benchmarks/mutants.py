@@ -121,6 +121,14 @@ def fast_tests_of(work: Path) -> list:
     return parser.get("mutmut", "pytest_add_cli_args_test_selection", fallback="").split()
 
 
+def mutated_modules_of(work: Path) -> list:
+    """The modules a run in `work` mutated, read from the setup.cfg it ran with."""
+    parser = configparser.ConfigParser()
+    parser.read(work / "setup.cfg")
+    paths = parser.get("mutmut", "only_mutate", fallback="").split()
+    return [Path(p).stem for p in paths]
+
+
 def install_mutmut(tool_dir: Path) -> None:
     if not (tool_dir / "mutmut").exists():
         subprocess.run(
@@ -151,6 +159,19 @@ def mutmut(work: Path, tool_dir: Path, *args, capture=False):
     )
 
 
+def generate_mutants(work: Path, tool_dir: Path, workers: int) -> None:
+    """mutmut's mutants of `work` written into work/mutants, none of them tested: the first steps of
+    `mutmut run` (its command line has no way to stop there; mutmut is pinned to one version)."""
+    code = (
+        f"import os, sys; sys.path.append({str(tool_dir)!r}); from mutmut import __main__ as m; "
+        "m.set_mutant_under_test('mutant_generation'); m.config(); "
+        "os.makedirs(m.get_mutants_dir(), exist_ok=True); m.copy_src_dir(); m.copy_also_copy_files(); "
+        f"m.setup_source_paths(); m.store_lines_covered_by_tests(); m.create_mutants({workers})"
+    )
+    env = dict(os.environ, PYTHONDONTWRITEBYTECODE="1")
+    subprocess.run([sys.executable, "-c", code], cwd=work, env=env, check=True)
+
+
 def trampoline_path(tool_dir: Path) -> Path:
     """A folder holding links to TRAMPOLINE_PACKAGES (and their metadata) from tool_dir."""
     folder = tool_dir.parent / "vtsrl-mutmut-trampoline"
@@ -168,6 +189,16 @@ def slow_test_candidates(statuses: dict, reasons: dict) -> list:
     tell an equivalent mutant apart, and each slow run costs minutes)."""
     return sorted(
         n for n, st in statuses.items() if st == "survived" and not reasons.get(n, "").startswith("Equivalent")
+    )
+
+
+def listed_survivors(names, reasons: dict, patterns) -> list:
+    """Of `names`, the survivors of an earlier run as `reasons` lists them (it holds a reason for
+    every survivor), that `patterns` name, less those shown equivalent."""
+    return sorted(
+        n
+        for n in names
+        if n in reasons and any(fnmatch(n, p) for p in patterns) and not reasons[n].startswith("Equivalent")
     )
 
 
@@ -342,7 +373,8 @@ def main(argv=None):
     parser.add_argument(
         "--slow-only",
         action="store_true",
-        help="only run --slow-tests against the survivors of the last run in --work (kept results are kept)",
+        help="only run --slow-tests against the survivors of the last run in --work (kept results are "
+        "kept); on a new --work, against the survivors listed in --reasons that --only names",
     )
     parser.add_argument(
         "--refresh-tests",
@@ -376,16 +408,31 @@ def main(argv=None):
         sys.exit("--work must lie outside the checkout: mutants are never written into it")
     tests = [t for t in args.tests if (ROOT / t).exists()]
     started = time.perf_counter()
-    modules_file, seconds_file, workers_file = work / ".mutated-modules", work / ".run-seconds", work / ".workers"
-    if (args.report_only or args.resume or args.slow_only) and not (work / "mutants").exists():
+    seconds_file, workers_file = work / ".run-seconds", work / ".workers"
+    # the slow tests against survivors of a run whose copy is gone: they are read from --reasons
+    slow_on_new_copy = args.slow_only and not (work / "mutants").exists()
+    if slow_on_new_copy and not args.only:
+        sys.exit(
+            f"--slow-only: no earlier run in {work}; to give survivors listed in --reasons to the slow "
+            "tests on a new copy, name them with --only"
+        )
+    if (args.report_only or args.resume) and not (work / "mutants").exists():
         sys.exit(f"no earlier run in {work}")
-    if args.report_only or args.resume or args.slow_only:
-        args.modules = modules_file.read_text().split() if modules_file.exists() else args.modules
+    if args.report_only or args.resume or (args.slow_only and not slow_on_new_copy):
+        args.modules = mutated_modules_of(work) or args.modules
         # the report names the tests mutmut ran, not today's list
         tests = fast_tests_of(work) or tests
     head = subprocess.run(
         ["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True
     ).stdout.strip()
+    if slow_on_new_copy:
+        install_mutmut(tool_dir)
+        work.mkdir(parents=True, exist_ok=True)
+        extract_head(work)
+        (work / ".mutated-commit").write_text(head)
+        (work / "setup.cfg").write_text(setup_cfg(args.modules, tests))
+        workers_file.write_text(str(args.workers))
+        generate_mutants(work, tool_dir, args.workers)
     if not (args.report_only or args.slow_only):
         install_mutmut(tool_dir)
         if args.resume and args.keep_tests:
@@ -400,7 +447,6 @@ def main(argv=None):
             work.mkdir(parents=True)
             extract_head(work)
             (work / ".mutated-commit").write_text(head)
-            modules_file.write_text(" ".join(args.modules))
         # the same setup.cfg on a resume (the same modules, tests and options), so mutmut keeps its results
         (work / "setup.cfg").write_text(setup_cfg(args.modules, tests))
         # the report names the run's workers, also when it is rewritten later by --report-only
@@ -410,6 +456,13 @@ def main(argv=None):
             f.write(f"{time.perf_counter() - started:.0f}\n")
     statuses = parse_results(mutmut(work, tool_dir, "results", "--all", "true", capture=True).stdout)
     reasons = json.loads(args.reasons.read_text()) if args.reasons.exists() else {}
+    if slow_on_new_copy or (args.slow_only and (work / ".survivors-from-reasons").exists()):
+        # this copy's mutants were never given to the fast tests: its report is of the named
+        # survivors of the earlier run alone (the same commit's code: mutmut names mutants by position)
+        (work / ".survivors-from-reasons").write_text("")
+        statuses = dict.fromkeys(listed_survivors(statuses, reasons, args.only), "survived")
+        if not statuses:
+            sys.exit(f"--only matches no survivor listed in {args.reasons}")
     slow_file = work / ".slow-test-results.json"
     if args.slow_only and args.refresh_tests:
         extract_head(work / "mutants", "tests")

@@ -79,6 +79,38 @@ def test_slow_tests_skip_the_survivors_already_shown_equivalent():
     ]
 
 
+def test_survivors_of_a_gone_copy_are_read_from_the_reasons_that_only_names():
+    """A new copy's mutants were never tested: the slow tests get those --reasons lists (the earlier
+    run's survivors) that an --only pattern names, less the equivalent ones. Catches an unlisted
+    (killed) mutant sent to the slow tests, a pattern ignored, and an equivalent one run for minutes."""
+    names = ["vtsrl.learner.x_a__mutmut_1", "vtsrl.learner.x_a__mutmut_4", "vtsrl.learner.x_a__mutmut_5"]
+    names += ["vtsrl.learner.x_a__mutmut_6", "vtsrl.sac.x_b__mutmut_7"]
+    reasons = {
+        "vtsrl.learner.x_a__mutmut_4": "Equivalent: because.",
+        "vtsrl.learner.x_a__mutmut_5": "Multi-device only: a gap the slow test may see.",
+        "vtsrl.learner.x_a__mutmut_6": "Multi-device only: another.",
+        "vtsrl.sac.x_b__mutmut_7": "Multi-device only: a third.",
+    }
+    assert mutants.listed_survivors(names, reasons, ["vtsrl.learner.*"]) == [
+        "vtsrl.learner.x_a__mutmut_5",
+        "vtsrl.learner.x_a__mutmut_6",
+    ]
+    assert mutants.listed_survivors(names, reasons, ["*_6", "vtsrl.sac.*"]) == [
+        "vtsrl.learner.x_a__mutmut_6",
+        "vtsrl.sac.x_b__mutmut_7",
+    ]
+
+
+def test_a_runs_modules_and_fast_tests_are_read_back_from_the_setup_cfg_it_wrote(tmp_path):
+    """A later --report-only or --slow-only names the modules and tests the run used, from the one
+    setup.cfg mutmut ran with. Catches the two drifting apart (a report naming today's test list, or
+    every module, for a run of one)."""
+    (tmp_path / "setup.cfg").write_text(mutants.setup_cfg(["scheduler", "replay"], ["tests/a.py", "tests/b.py"]))
+    assert mutants.mutated_modules_of(tmp_path) == ["scheduler", "replay"]
+    assert mutants.fast_tests_of(tmp_path) == ["tests/a.py", "tests/b.py"]
+    assert mutants.mutated_modules_of(tmp_path / "nowhere") == []
+
+
 def test_the_fast_set_leaves_out_just_the_whole_runs_and_learning_tests():
     """The tests of TESTS that -k LEFT_OUT deselects, against a list written by hand. Catches a
     keyword that matches a test by accident (a test named '..._learns_nothing' once fell to the

@@ -25,7 +25,7 @@ import pytest
 
 from vtsrl import checkpoint
 from vtsrl.config import Config, HParams
-from vtsrl.learner import DEVICE_AXIS, jit_chunk, make_learner, resolve_devices
+from vtsrl.learner import DEVICE_AXIS, make_learner, resolve_devices
 
 ROOT = Path(__file__).resolve().parents[2]
 NUM_DEVICES = 2
@@ -137,9 +137,15 @@ def child(out: Path) -> None:
 
     twin = jax.tree.map(mirrored, state)
     report["mirrored_equal"] = bool(np.array_equal(*np.split(np.asarray(twin.env_state.obs), NUM_DEVICES)))
-    stepped = jit_chunk(make_learner(config), iterations=1)(twin, HParams.from_config(config))[0]
+    # run_chunk called without `learn`, as a user would: it learns by default on many devices too
+    learner = make_learner(config)
+    stepped = jax.jit(partial(learner.run_chunk, iterations=1))(twin, HParams.from_config(config))[0]
+    # the learner names the mesh its state lives on, for a user placing arrays beside it
+    report["learner_mesh"] = [list(learner.mesh.axis_names), learner.mesh.devices.size]
+    report["state_on_learner_mesh"] = state.env_state.obs.sharding.mesh == learner.mesh
     halves = np.split(np.asarray(stepped.env_state.obs), NUM_DEVICES)
     report["devices_draw_apart"] = not np.array_equal(halves[0], halves[1])
+    report["default_chunk_updates"] = int(stepped.updates) - int(twin.updates)
     one = _direct_run(dataclasses.replace(config, devices=1))
     np.savez(out / "one_device.npz", *[np.asarray(x) for x in jax.tree.leaves(one)])
     # the replay of the 2-device run in one device's row order (iteration-major, envs in order)
@@ -154,7 +160,7 @@ def child(out: Path) -> None:
                 ],
                 axis=1,
             ).reshape((-1,) + getattr(replay, name).shape[1:])
-            for name in ("obs", "action", "reward", "task_reward", "duration", "next_obs", "terminal")
+            for name in ("obs", "action", "reward", "task_reward", "duration", "next_obs", "terminal", "on_line")
         },
     )
     (out / "report.json").write_text(json.dumps(report))
@@ -215,6 +221,8 @@ def test_two_devices_match_and_devices_1_is_the_plain_program(tmp_path):
     assert report["restored_equal"] and report["restored_sharding"]
     assert "split over 2 device(s), this run has 1" in report["other_count_refused"]
     assert report["mirrored_equal"] and report["devices_draw_apart"]
+    assert report["default_chunk_updates"] == CONFIG["updates_per_iteration"]
+    assert report["learner_mesh"] == [[DEVICE_AXIS], NUM_DEVICES] and report["state_on_learner_mesh"]
 
     # devices = 1 in the 2-device process is the plain program: bit-identical carry
     with np.load(tmp_path / "one_device.npz") as one:
@@ -234,6 +242,23 @@ def test_two_devices_match_and_devices_1_is_the_plain_program(tmp_path):
                 atol=1e-6,
                 err_msg=name,
             )
+        # A chunk's logged means are over both devices' envs: its mean duration, task reward and
+        # line-step fraction are those of the replay rows it wrote (catches the chunk's sums not
+        # added over devices, which logs one device's sum as if it were all envs').
+        span = CONFIG["chunk_iterations"] * CONFIG["num_envs"]
+        assert [row["env_steps"] for row in report["rows"]] == list(
+            range(rows + span, ITERATIONS * CONFIG["num_envs"] + 1, span)
+        )
+        for row in report["rows"]:
+            written = slice(row["env_steps"] - span, row["env_steps"])
+            for logged, stored in (
+                ("mean_duration", "duration"),
+                ("mean_task_reward", "task_reward"),
+                ("line_step_fraction", "on_line"),
+            ):
+                np.testing.assert_allclose(
+                    row[logged], np.mean(two[stored][written]), rtol=1e-5, atol=1e-6, err_msg=logged
+                )
 
 
 def test_device_count_is_validated():
