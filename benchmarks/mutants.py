@@ -380,7 +380,8 @@ def main(argv=None):
         "--refresh-tests",
         action="store_true",
         help="with --slow-only: first copy HEAD's tests/ into the mutated copy, so tests written since "
-        "the run (named in --slow-tests) can be run against its survivors",
+        "the run (named in --slow-tests) can be run against its survivors (those the older tests left "
+        "alive are run again)",
     )
     parser.add_argument(
         "--resume",
@@ -472,6 +473,13 @@ def main(argv=None):
         candidates = [
             n for n in slow_test_candidates(statuses, reasons) if not args.only or any(fnmatch(n, p) for p in args.only)
         ]
+        if args.slow_only and args.refresh_tests and slow_file.exists():
+            # survivors of the older tests are tried again with the new ones; kills stay kills
+            kept = json.loads(slow_file.read_text())
+            again = {n for n in candidates if kept.get(n, {}).get("status") == "survived"}
+            slow_file.write_text(
+                json.dumps({n: r for n, r in kept.items() if n not in again}, indent=2, sort_keys=True)
+            )
         run_slow_tests(work, tool_dir, candidates, args.slow_tests, slow_file, args.workers)
         with seconds_file.open("a") as f:
             f.write(f"{time.perf_counter() - started:.0f}\n")
