@@ -256,6 +256,7 @@ def write_report(
     commit: str = "?",
     workers: int = 1,
     slow_tests=(),
+    survivors_only: bool = False,
 ) -> dict:
     by_module = {}
     for name, status in statuses.items():
@@ -273,13 +274,19 @@ def write_report(
     lines = [
         "# Mutation testing of the learner (`make mutants`)",
         "",
-        f"mutmut 3 ({MUTMUT}) over `vtsrl/{{{','.join(modules)}}}.py` at commit `{commit}`, "
-        f"tests: {', '.join(f'`{t}`' for t in tests)} without whole training runs (`-k` leaves out "
-        f"{', '.join(LEFT_OUT)})"
-        + (
-            f"; then, against the fast tests' survivors only, {', '.join(f'`{t}`' for t in slow_tests)}"
-            if slow_tests
-            else ""
+        (
+            f"mutmut 3 ({MUTMUT}) mutants of `vtsrl/{{{','.join(modules)}}}.py` at commit `{commit}`: "
+            "only the survivors of an earlier run's fast tests (listed with their reasons in "
+            f"mutants-reasons.json), given to {', '.join(f'`{t}`' for t in slow_tests)} alone"
+            if survivors_only
+            else f"mutmut 3 ({MUTMUT}) over `vtsrl/{{{','.join(modules)}}}.py` at commit `{commit}`, "
+            f"tests: {', '.join(f'`{t}`' for t in tests)} without whole training runs (`-k` leaves out "
+            f"{', '.join(LEFT_OUT)})"
+            + (
+                f"; then, against the fast tests' survivors only, {', '.join(f'`{t}`' for t in slow_tests)}"
+                if slow_tests
+                else ""
+            )
         )
         + f". {time.strftime('%Y-%m-%d')}, {workers} worker(s)"
         + (f", {seconds / 60:.0f} min." if seconds == seconds else "."),
@@ -287,7 +294,7 @@ def write_report(
         f"**Score: {killed} of {tested} tested mutants killed ({score:.1f} %)**"
         + (
             f", {fast_killed} ({fast_score:.1f} %) by the fast tests, {slow_killed} more by the slow tests"
-            if slow_tests
+            if slow_tests and not survivors_only
             else ""
         )
         + f"; {len(untested)} mutants reached by no selected test (not in the score).",
@@ -457,11 +464,14 @@ def main(argv=None):
             f.write(f"{time.perf_counter() - started:.0f}\n")
     statuses = parse_results(mutmut(work, tool_dir, "results", "--all", "true", capture=True).stdout)
     reasons = json.loads(args.reasons.read_text()) if args.reasons.exists() else {}
-    if slow_on_new_copy or (args.slow_only and (work / ".survivors-from-reasons").exists()):
-        # this copy's mutants were never given to the fast tests: its report is of the named
-        # survivors of the earlier run alone (the same commit's code: mutmut names mutants by position)
-        (work / ".survivors-from-reasons").write_text("")
-        statuses = dict.fromkeys(listed_survivors(statuses, reasons, args.only), "survived")
+    from_reasons = work / ".survivors-from-reasons"
+    if slow_on_new_copy:
+        # fixed here: a reason judged later (say, equivalent) must not drop a mutant from this report
+        from_reasons.write_text("\n".join(listed_survivors(statuses, reasons, args.only)))
+    if from_reasons.exists():
+        # this copy's mutants were never given to the fast tests: its report is of the survivors of
+        # the earlier run it was made for alone (the same commit's code: mutmut names mutants by position)
+        statuses = {n: "survived" for n in from_reasons.read_text().split() if n in statuses}
         if not statuses:
             sys.exit(f"--only matches no survivor listed in {args.reasons}")
     slow_file = work / ".slow-test-results.json"
@@ -513,6 +523,7 @@ def main(argv=None):
         commit,
         workers=int(workers_file.read_text()) if workers_file.exists() else args.workers,
         slow_tests=args.slow_tests if slow else (),
+        survivors_only=from_reasons.exists(),
     )
     print(
         f"{summary['killed']} of {summary['tested']} killed ({summary['score']:.1f} %); "

@@ -42,6 +42,20 @@ def test_the_report_counts_slow_kills_as_kills_and_names_them_apart(tmp_path):
     assert "Equivalent: because." in text and "+ b" in text
 
 
+def test_a_report_of_an_earlier_runs_survivors_says_so_and_credits_no_fast_test(tmp_path):
+    """A copy made only to give an earlier run's survivors to the slow tests: the header says they
+    went to the slow tests alone, without a fast-test share (no fast test ran on that copy)."""
+    path = tmp_path / "report.md"
+    statuses = {"vtsrl.learner.x_a__mutmut_3": mutants.SLOW_KILLED, "vtsrl.learner.x_a__mutmut_4": "survived"}
+    summary = mutants.write_report(
+        path, statuses, {}, ["learner"], ["tests/t.py"], 60.0, {}, slow_tests=["tests/slow.py"], survivors_only=True
+    )
+    text = path.read_text()
+    assert (summary["killed"], summary["tested"]) == (1, 2)
+    assert "only the survivors of an earlier run's fast tests" in text and "given to `tests/slow.py` alone" in text
+    assert "by the fast tests" not in text and "`tests/t.py`" not in text
+
+
 def test_slow_tests_run_once_per_survivor_with_it_switched_on_and_the_results_kept(tmp_path):
     """A slow test that fails only when MUTANT_UNDER_TEST names the 'bad' mutant: it is killed,
     the other survives, two at a time; a second pass reuses the stored results instead of running them
