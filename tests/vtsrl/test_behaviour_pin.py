@@ -5,7 +5,8 @@ goal relabeling, MOSEAC's scheduler) must give the carry recorded in data/pinned
 Restructuring the code must leave this run bit-identical; a change that means to alter what is
 learned rewrites the record on purpose (`python tests/vtsrl/test_behaviour_pin.py --record`) and says why
 in its commit. XLA compiles for the CPU it runs on, and two CPU kinds round differently from the
-first update on, so the record holds one entry per CPU model (each recorded from the same code);
+first update on, so the record holds one entry per CPU kind (its model name with family and model
+numbers; the first two entries by model name alone), each recorded from code that passed on those before it;
 on a CPU without one the test is skipped, naming it. Floats are compared to a relative 1e-6,
 integers exactly; `sha256` is the bit-exact digest.
 """
@@ -76,23 +77,30 @@ def digest(state) -> dict:
     return {"leaves": leaves, "sha256": sha.hexdigest()}
 
 
-def cpu_model() -> str:
+def cpu_kinds() -> list:
+    """This CPU's record keys, most specific first: the model name with its family and model
+    numbers (one name, "AMD EPYC" say, covers generations that XLA compiles for differently, with
+    AVX-512 or without), then the model name alone (the records made before the numbers were kept)."""
+    fields = {}
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
+            key, _, value = line.partition(":")
+            fields.setdefault(key.strip(), value.strip())
     except OSError:
         pass
-    return platform.processor() or platform.machine()
+    name = fields.get("model name") or platform.processor() or platform.machine()
+    if "cpu family" in fields and "model" in fields:
+        return [f"{name} (family {fields['cpu family']}, model {fields['model']})", name]
+    return [name]
 
 
 def recorded_digest() -> dict:
     pinned = json.loads(RECORD.read_text())
     assert pinned["config"] == json.loads(json.dumps(CONFIG)) and pinned["chunks"] == CHUNKS
-    model = cpu_model()
-    if model not in pinned["by_cpu"]:
-        pytest.skip(f"no record for this CPU ({model}); recorded: {sorted(pinned['by_cpu'])}")
-    return pinned["by_cpu"][model]
+    for kind in cpu_kinds():
+        if kind in pinned["by_cpu"]:
+            return pinned["by_cpu"][kind]
+    pytest.skip(f"no record for this CPU ({cpu_kinds()[0]}); recorded: {sorted(pinned['by_cpu'])}")
 
 
 def assert_matches(now: dict, record: dict) -> None:
@@ -141,6 +149,6 @@ if __name__ == "__main__":
         raise SystemExit("pass --record to write the record (only for a change meant to alter what is learned)")
     RECORD.parent.mkdir(exist_ok=True)
     pinned = json.loads(RECORD.read_text()) if RECORD.exists() else {"config": CONFIG, "chunks": CHUNKS, "by_cpu": {}}
-    pinned["by_cpu"][cpu_model()] = digest(pinned_carry())
+    pinned["by_cpu"][cpu_kinds()[0]] = digest(pinned_carry())
     RECORD.write_text(json.dumps(pinned, indent=1) + "\n")
     print(f"recorded {RECORD}")
