@@ -114,19 +114,30 @@ def extract_head(into: Path, *paths: str) -> None:
     subprocess.run(["tar", "-x", "-C", str(into)], input=archive, check=True)
 
 
-def fast_tests_of(work: Path) -> list:
-    """The fast tests a run in `work` gave mutmut, read from the setup.cfg it ran with."""
+def _run_setting(work: Path, option: str) -> list:
+    """One list option of the setup.cfg a run in `work` gave mutmut (empty if there is none)."""
     parser = configparser.ConfigParser()
     parser.read(work / "setup.cfg")
-    return parser.get("mutmut", "pytest_add_cli_args_test_selection", fallback="").split()
+    return parser.get("mutmut", option, fallback="").split()
+
+
+def fast_tests_of(work: Path) -> list:
+    """The fast tests a run in `work` gave mutmut, read from the setup.cfg it ran with."""
+    return _run_setting(work, "pytest_add_cli_args_test_selection")
 
 
 def mutated_modules_of(work: Path) -> list:
     """The modules a run in `work` mutated, read from the setup.cfg it ran with."""
-    parser = configparser.ConfigParser()
-    parser.read(work / "setup.cfg")
-    paths = parser.get("mutmut", "only_mutate", fallback="").split()
-    return [Path(p).stem for p in paths]
+    return [Path(p).stem for p in _run_setting(work, "only_mutate")]
+
+
+def new_work_copy(work: Path, head: str) -> None:
+    """`work` emptied and filled with HEAD's committed files, the commit named in it."""
+    if work.exists():
+        shutil.rmtree(work)
+    work.mkdir(parents=True)
+    extract_head(work)
+    (work / ".mutated-commit").write_text(head)
 
 
 def install_mutmut(tool_dir: Path) -> None:
@@ -274,14 +285,13 @@ def write_report(
     lines = [
         "# Mutation testing of the learner (`make mutants`)",
         "",
-        (
-            f"mutmut 3 ({MUTMUT}) mutants of `vtsrl/{{{','.join(modules)}}}.py` at commit `{commit}`: "
-            "only the survivors of an earlier run's fast tests (listed with their reasons in "
+        f"mutmut 3 ({MUTMUT}) over `vtsrl/{{{','.join(modules)}}}.py` at commit `{commit}`"
+        + (
+            ": only the survivors of an earlier run's fast tests (listed with their reasons in "
             f"mutants-reasons.json), given to {', '.join(f'`{t}`' for t in slow_tests)} alone"
             if survivors_only
-            else f"mutmut 3 ({MUTMUT}) over `vtsrl/{{{','.join(modules)}}}.py` at commit `{commit}`, "
-            f"tests: {', '.join(f'`{t}`' for t in tests)} without whole training runs (`-k` leaves out "
-            f"{', '.join(LEFT_OUT)})"
+            else f", tests: {', '.join(f'`{t}`' for t in tests)} without whole training runs (`-k` leaves "
+            f"out {', '.join(LEFT_OUT)})"
             + (
                 f"; then, against the fast tests' survivors only, {', '.join(f'`{t}`' for t in slow_tests)}"
                 if slow_tests
@@ -435,9 +445,7 @@ def main(argv=None):
     ).stdout.strip()
     if slow_on_new_copy:
         install_mutmut(tool_dir)
-        work.mkdir(parents=True, exist_ok=True)
-        extract_head(work)
-        (work / ".mutated-commit").write_text(head)
+        new_work_copy(work, head)
         (work / "setup.cfg").write_text(setup_cfg(args.modules, tests))
         workers_file.write_text(str(args.workers))
         generate_mutants(work, tool_dir, args.workers)
@@ -450,11 +458,7 @@ def main(argv=None):
             extract_head(work, "tests")
             (work / ".tests-commit").write_text(head)
         else:
-            if work.exists():
-                shutil.rmtree(work)
-            work.mkdir(parents=True)
-            extract_head(work)
-            (work / ".mutated-commit").write_text(head)
+            new_work_copy(work, head)
         # the same setup.cfg on a resume (the same modules, tests and options), so mutmut keeps its results
         (work / "setup.cfg").write_text(setup_cfg(args.modules, tests))
         # the report names the run's workers, also when it is rewritten later by --report-only
@@ -478,18 +482,17 @@ def main(argv=None):
     if args.slow_only and args.refresh_tests:
         extract_head(work / "mutants", "tests")
         (work / ".slow-tests-commit").write_text(head)
+        if slow_file.exists():
+            # survivors of the older tests are tried again with the new ones; kills stay kills
+            kept = json.loads(slow_file.read_text())
+            slow_file.write_text(
+                json.dumps({n: r for n, r in kept.items() if r["status"] != "survived"}, indent=2, sort_keys=True)
+            )
     if args.slow_tests and not args.report_only:
         started = time.perf_counter()
         candidates = [
             n for n in slow_test_candidates(statuses, reasons) if not args.only or any(fnmatch(n, p) for p in args.only)
         ]
-        if args.slow_only and args.refresh_tests and slow_file.exists():
-            # survivors of the older tests are tried again with the new ones; kills stay kills
-            kept = json.loads(slow_file.read_text())
-            again = {n for n in candidates if kept.get(n, {}).get("status") == "survived"}
-            slow_file.write_text(
-                json.dumps({n: r for n, r in kept.items() if n not in again}, indent=2, sort_keys=True)
-            )
         run_slow_tests(work, tool_dir, candidates, args.slow_tests, slow_file, args.workers)
         with seconds_file.open("a") as f:
             f.write(f"{time.perf_counter() - started:.0f}\n")

@@ -97,10 +97,11 @@ def cpu_kinds() -> list:
 def recorded_digest() -> dict:
     pinned = json.loads(RECORD.read_text())
     assert pinned["config"] == json.loads(json.dumps(CONFIG)) and pinned["chunks"] == CHUNKS
-    for kind in cpu_kinds():
+    kinds = cpu_kinds()
+    for kind in kinds:
         if kind in pinned["by_cpu"]:
             return pinned["by_cpu"][kind]
-    pytest.skip(f"no record for this CPU ({cpu_kinds()[0]}); recorded: {sorted(pinned['by_cpu'])}")
+    pytest.skip(f"no record for this CPU ({kinds[0]}); recorded: {sorted(pinned['by_cpu'])}")
 
 
 def assert_matches(now: dict, record: dict) -> None:
