@@ -30,7 +30,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from envs.dynamics_pipeline import bags, distill, dynamics_data, dynamics_fit, policy_drives, robot_sim
+from envs.dynamics_pipeline import bags, distill, dynamics_data, dynamics_fit, policy_drives, recording, robot_sim
 from envs.dynamics_pipeline.model_files import save_variables
 from envs.dynamics_pipeline.torch_import import convert_state_dict
 from envs.limo import mlp_dynamics
@@ -41,7 +41,7 @@ from vtsrl.onnx_policy import OnnxPolicy
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "experiments" / "dynamics" / "results.json"
 RESULTS_FILE = "results.json"
-ROBOTS = {"default": robot_sim.DEFAULT_ROBOT, "shifted": robot_sim.SHIFTED_ROBOT}
+ROBOTS = robot_sim.ROBOTS
 
 
 # Pieces ------------------------------------------------------------------------------------------
@@ -51,15 +51,17 @@ ROBOTS = {"default": robot_sim.DEFAULT_ROBOT, "shifted": robot_sim.SHIFTED_ROBOT
 BAG_STORAGE = {"ros2": "sqlite3", "mcap": "mcap", "ros1": "ros1"}
 
 
-def generate_data(rows: int, seed: int, robot: str = "default", out=None, fmt: str = "ours"):
-    """The ground-truth robot simulator's drives; written to `out` as a CSV (fmt "ours" or
-    "original") or as a recorded bag (fmt "ros2", "mcap": a ROS 2 bag folder; "ros1": a .bag) that
-    the dynamics commands read as a user's recording."""
-    data = robot_sim.generate(rows, seed, ROBOTS[robot])
+def generate_data(rows: int, seed: int, robot="default", out=None, fmt: str = "ours"):
+    """The ground-truth robot simulator's drives (`robot` a name, a robot file or RobotParams) as
+    rows; written to `out` as a CSV of the rows (fmt "ours" or "original") or as the recorded bag
+    (fmt "ros2", "mcap": a ROS 2 bag folder; "ros1": a .bag) that the dynamics commands read as a
+    user's recording."""
+    drive = robot_sim.generate_recording(rows, seed, robot_sim.load_robot(robot))
+    data = recording.rows(drive, source="the simulated recording")
     if out is not None:
         Path(out).parent.mkdir(parents=True, exist_ok=True)
         if fmt in BAG_STORAGE:
-            bags.write_bag(out, data, storage=BAG_STORAGE[fmt])
+            bags.write_recording(out, drive, storage=BAG_STORAGE[fmt])
         else:
             dynamics_data.write_csv(out, data, fmt)
     return data
@@ -80,10 +82,11 @@ def drive_command(args) -> int:
         if policy.trained_maps and not args.map:
             raise ValueError(f"{args.policy} was trained over {len(policy.trained_maps)} arenas: name one with --map")
         arena = resolve_arena(args.map or policy.map)
+        robot = robot_sim.load_robot(args.robot)
     except (OSError, ValueError) as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
-    drives = policy_drives.drive_tasks(policy, args.tasks_per_goal, args.seed, ROBOTS[args.robot], arena)
+    drives = policy_drives.drive_tasks(policy, args.tasks_per_goal, args.seed, robot, arena)
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     policy_drives.write_drives(args.out, drives, storage=BAG_STORAGE[args.format])
     print(json.dumps({**policy_drives.summary(drives), "map": arena.name, "robot": args.robot, "bag": str(args.out)}))
@@ -96,7 +99,11 @@ def splits(data):
 
 def _data(path_or_data, pose_topic: str = bags.DEFAULT_POSE_TOPIC, cmd_topic: str = bags.DEFAULT_CMD_TOPIC):
     """Rows from a DynamicsData, a CSV (either layout), or a ROS bag (a ROS 2 bag folder or a ROS 1
-    .bag, its pose and commands on these topics: envs.dynamics_pipeline.bags)."""
+    .bag, its pose and commands on these topics: envs.dynamics_pipeline.bags); a list of them pooled
+    in its order (the last one's end is the held-out split)."""
+    if isinstance(path_or_data, (list, tuple)):
+        parts = [_data(p, pose_topic, cmd_topic) for p in path_or_data]
+        return parts[0] if len(parts) == 1 else dynamics_data.concatenate(parts)
     if isinstance(path_or_data, dynamics_data.DynamicsData):
         return path_or_data
     if Path(path_or_data).suffix.lower() == ".csv":
@@ -133,10 +140,12 @@ def fit_transformer(data, out_dir, max_epochs: int = 200, seed: int = 0, cfg=Non
     return result, test
 
 
-def fine_tune_transformer(init, data, out_dir, max_epochs_per_stage: int = 200, seed: int = 0):
+def fine_tune_transformer(init, data, out_dir, max_epochs_per_stage: int = 200, seed: int = 0, max_minutes=None):
     train, val, test = splits(_data(data))
     variables = load_variables(init) if not isinstance(init, dict) else init
-    cfg = dynamics_fit.FitConfig(max_epochs=max_epochs_per_stage)
+    cfg = dynamics_fit.FitConfig(
+        max_epochs=max_epochs_per_stage, max_seconds=None if max_minutes is None else 60.0 * max_minutes
+    )
     result, stages = dynamics_fit.fine_tune(
         dynamics_fit.TRANSFORMER_APPLY, variables, train, val, jax.random.key(seed), cfg, checkpoint_dir=out_dir
     )
@@ -332,11 +341,14 @@ def recipe_outputs(args) -> Outputs:
     return outputs
 
 
-DATA_HELP = "the recording: a CSV, a ROS 2 bag folder (sqlite3 or mcap) or a ROS 1 .bag"
+DATA_HELP = (
+    "the recording: a CSV, a ROS 2 bag folder (sqlite3 or mcap) or a ROS 1 .bag; several are pooled in their "
+    "order, the last one's end held out"
+)
 
 
 def _data_flags(p):
-    p.add_argument("--data", required=True, help=DATA_HELP)
+    p.add_argument("--data", required=True, nargs="+", help=DATA_HELP)
     p.add_argument(
         "--pose-topic",
         default=bags.DEFAULT_POSE_TOPIC,
@@ -351,6 +363,10 @@ def _data_flags(p):
 
 
 SEED_HELP = "seed of the split and the initialisation (default: 0)"
+ROBOT_HELP = (
+    "the simulated robot: default, shifted (another floor and motor, for fine-tuning studies), or a JSON file "
+    "of its floor patches and motor constants (docs/robot.md) (default: default)"
+)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -362,12 +378,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("generate", help="simulated robot data to CSV or a ROS bag")
     p.add_argument("--rows", type=int, default=50_000, help="commands to simulate (default: 50000)")
     p.add_argument("--seed", type=int, default=0, help="seed of the commands and the robot's noise (default: 0)")
-    p.add_argument(
-        "--robot",
-        choices=sorted(ROBOTS),
-        default="default",
-        help="which simulated robot: default, or a shifted one for fine-tuning studies (default: default)",
-    )
+    p.add_argument("--robot", default="default", help=ROBOT_HELP)
     p.add_argument(
         "--format",
         choices=("ours", "original", *BAG_STORAGE),
@@ -387,9 +398,7 @@ def build_parser() -> argparse.ArgumentParser:
         default="ros2",
         help="ros2 (a ROS 2 bag folder, sqlite3), mcap (a ROS 2 bag folder, mcap) or ros1 (a .bag) (default: ros2)",
     )
-    p.add_argument(
-        "--robot", choices=sorted(ROBOTS), default="default", help="which simulated robot (default: default)"
-    )
+    p.add_argument("--robot", default="default", help=ROBOT_HELP)
     p.add_argument("--tasks-per-goal", type=int, default=4, help="drives to each of the map's goals (default: 4)")
     p.add_argument("--seed", type=int, default=0, help="seed of the start poses and the tracker's noise (default: 0)")
     p.add_argument("--map", default="", help="the arena: a bundled name or a map file (default: the policy's map)")
@@ -417,6 +426,12 @@ def build_parser() -> argparse.ArgumentParser:
         type=int,
         default=200,
         help="epochs at most per unfreezing stage; early stopping on validation (default: 200)",
+    )
+    p.add_argument(
+        "--max-minutes",
+        type=float,
+        default=None,
+        help="wall-clock budget of the whole fine-tune: no epoch starts that would end after it (default: none)",
     )
     p.add_argument("--seed", type=int, default=0, help=SEED_HELP)
 
@@ -523,7 +538,12 @@ def main(argv=None) -> int:
     if args.command == "drive":
         return drive_command(args)
     if args.command == "generate":
-        data = generate_data(args.rows, args.seed, args.robot, args.out, args.format)
+        try:
+            robot = robot_sim.load_robot(args.robot)
+        except robot_sim.RobotError as error:
+            print(f"error: {error}", file=sys.stderr)
+            return 2
+        data = generate_data(args.rows, args.seed, robot, args.out, args.format)
         print(f"wrote {len(data)} rows to {args.out}")
     elif args.command == "fit":
         result, test = fit_transformer(args.data, args.out, args.max_epochs, args.seed, max_minutes=args.max_minutes)
@@ -539,7 +559,7 @@ def main(argv=None) -> int:
         )
     elif args.command == "fine-tune":
         result, stages, test = fine_tune_transformer(
-            args.init, args.data, args.out, args.max_epochs_per_stage, args.seed
+            args.init, args.data, args.out, args.max_epochs_per_stage, args.seed, args.max_minutes
         )
         before = load_variables(args.init) if not isinstance(args.init, dict) else args.init
         print(

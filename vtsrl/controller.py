@@ -7,10 +7,15 @@ when the pose is stale (no pose for longer than `max_pose_age`: a lost tracker m
 last command running). NumPy only, plus onnxruntime through `vtsrl.onnx_policy`.
 
     controller = Controller(OnnxPolicy("policy.onnx"), goal=(1.2, 1.2), d_min=0.02, d_max=0.5)
-    controller.on_pose(t, x, y, heading, speed)        # from the tracker / odometry callbacks
+    controller.on_pose(t, x, y, heading)               # from the tracker's callback, at its rate
     decision = controller.decide(t)                    # when the last command's hold has run out
     if decision.stop: publish zero and end; else: publish (decision.v, decision.steering) and
     call decide again after decision.hold seconds (a one-shot timer)
+
+The observation's speed is the mean speed of the last hold, measured from the poses at the last
+two decisions (`hold_speed`, the heading change summed over the poses between them): the speed the
+env's step moves with, so the policy sees on the robot the quantity it was trained on, not the
+odometry's instantaneous speed, which a lagging motor makes different.
 
 The lidar part of the observation is the virtual scan of the known map (the env's own, so a policy
 sees on the robot what it saw in training); a node with a real scan can pass its 20 points to
@@ -32,10 +37,12 @@ LIDAR_MAX_RANGE = 4.0
 GOAL_RADIUS = 0.2
 
 
-def virtual_scan(x: float, y: float, heading: float, segments=map_data.ALL_SEGMENTS, max_range=LIDAR_MAX_RANGE):
-    """(NUM_RAYS, 2) hit points of rays from (x, y), ray k at heading + k * 2 pi / NUM_RAYS, on the
-    map's segments; the point at max_range where a ray hits nothing."""
-    angles = heading + np.arange(NUM_RAYS) * (2.0 * np.pi / NUM_RAYS)
+def virtual_scan(
+    x: float, y: float, heading: float, segments=map_data.ALL_SEGMENTS, max_range=LIDAR_MAX_RANGE, rays: int = NUM_RAYS
+):
+    """(rays, 2) hit points of rays from (x, y), ray k at heading + k * 2 pi / rays, on the map's
+    segments; the point at max_range where a ray hits nothing."""
+    angles = heading + np.arange(rays) * (2.0 * np.pi / rays)
     d = np.stack([np.cos(angles), np.sin(angles)], axis=1)  # (R, 2)
     p, q = np.asarray(segments[:, :2], np.float64), np.asarray(segments[:, 2:], np.float64)
     e = q - p  # (S, 2)
@@ -70,18 +77,29 @@ def yaw_of(q) -> float:
     return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
 
 
-def signed_speed(start_xy, end_xy, heading: float, dt: float) -> float:
-    """Speed over an interval from two positions (a PoseStamped carries no twist): the distance over
-    dt, negative when the move points against `heading` (reversing)."""
-    dx, dy = end_xy[0] - start_xy[0], end_xy[1] - start_xy[1]
-    move = float(np.hypot(dx, dy)) / dt
-    return move if math.cos(math.atan2(dy, dx) - heading) >= 0 else -move
+def hold_speed(start_xy, start_heading, end_xy, turn, dt):
+    """The mean speed (m/s) over a hold, from the poses at its start and end: the signed length of
+    the arc of constant curvature from the start pose to the end point turning by `turn` (the chord
+    over sinc(turn / 2)), negative when the chord points against the mean heading (reversing), over
+    the hold's dt. This is the speed the env's Ackermann step moves with and its observation holds.
+    NumPy, elementwise over leading axes."""
+    d = np.asarray(end_xy, np.float64) - np.asarray(start_xy, np.float64)
+    turn = np.asarray(turn, np.float64)
+    mid = np.asarray(start_heading, np.float64) + 0.5 * turn
+    along = d[..., 0] * np.cos(mid) + d[..., 1] * np.sin(mid)
+    arc = np.hypot(d[..., 0], d[..., 1]) / np.maximum(np.sinc(turn / (2.0 * np.pi)), 1e-3)
+    return np.where(along >= 0.0, arc, -arc) / dt
+
+
+def wrapped(angle):
+    """The angle in [-pi, pi)."""
+    return (angle + math.pi) % (2.0 * math.pi) - math.pi
 
 
 @dataclasses.dataclass(frozen=True)
 class Decision:
     stop: bool
-    reason: str = ""  # why the robot stops: "goal reached", "left the map", "stale pose", "no pose yet"
+    reason: str = ""  # why the robot stops: "goal reached", "left the map", "stale pose", "no pose yet", ...
     v: float = 0.0  # m/s
     steering: float = 0.0  # rad
     hold: float = 0.0  # s: how long to hold (v, steering) before deciding again
@@ -107,41 +125,72 @@ class Controller:
         self.d_min, self.d_max, self.fixed_duration = d_min, d_max, fixed_duration
         self.goal_radius, self.max_pose_age = goal_radius, max_pose_age
         self.arena, self._segments = arena, arena.all_segments
-        self.pose = None  # (t, x, y, heading, speed)
+        self.pose = None  # (t, x, y, heading)
         self.last_duration = d_min  # the observation's "0 at the start": (D - d_min) / (d_max - d_min) = 0
         self.last_command = np.zeros(2)
+        self.speed = 0.0  # the mean speed of the last hold (0 from rest, as the env's reset)
+        self._decided_at = None  # the pose at the last decision
+        self._turn = 0.0  # the heading change since then, summed pose to pose
+        self.fault = None  # a tracker fault that stops the robot for good
 
-    def on_pose(self, t: float, x: float, y: float, heading: float, speed: float) -> None:
-        self.pose = (float(t), float(x), float(y), float(heading), float(speed))
+    def on_pose(self, t: float, x: float, y: float, heading: float) -> None:
+        """A tracked pose. One that is not finite (a tracker's glitch) is not taken: it is a fault
+        the robot stops on (`stop_reason`)."""
+        if not all(math.isfinite(float(v)) for v in (t, x, y, heading)):
+            self.fault = f"pose not finite (t={t}, x={x}, y={y}, heading={heading})"
+            return
+        if self.pose is not None:
+            self._turn += wrapped(float(heading) - self.pose[3])
+        self.pose = (float(t), float(x), float(y), float(heading))
+
+    def stop_reason(self, t: float) -> Optional[str]:
+        """Why the robot must stand still at time t, or None: no pose yet, a pose not finite, the
+        pose stale (older than max_pose_age), the pose outside the map, the goal reached. A node
+        checks it on every pose and on a watchdog between poses, not only when a hold ends."""
+        if self.fault is not None:
+            return self.fault
+        if self.pose is None:
+            return "no pose yet"
+        pose_t, x, y, _ = self.pose
+        if t - pose_t > self.max_pose_age:
+            return f"stale pose ({t - pose_t:.3f} s old)"
+        if not points_in_polygon(x, y, self.arena.boundary):
+            return "left the map"
+        if np.hypot(x - self.goal[0], y - self.goal[1]) <= self.goal_radius:
+            return "goal reached"
+        return None
 
     def observation(self, lidar_points=None) -> np.ndarray:
-        _, x, y, heading, speed = self.pose
+        _, x, y, heading = self.pose
         points = (
             virtual_scan(x, y, heading, self._segments)
             if lidar_points is None
             else np.asarray(lidar_points, np.float64)
         )
-        wrapped = (heading + math.pi) % (2.0 * math.pi) - math.pi
         return np.concatenate(
             [
                 np.array([x, y]) / POSITION_SCALE,
                 self.goal / POSITION_SCALE,
-                [speed, wrapped / math.pi, (self.last_duration - self.d_min) / (self.d_max - self.d_min)],
+                [self.speed, wrapped(heading) / math.pi, (self.last_duration - self.d_min) / (self.d_max - self.d_min)],
                 self.last_command,
                 points.reshape(-1) / POSITION_SCALE,
             ]
         ).astype(np.float32)
 
+    def _measure_hold(self) -> None:
+        """The mean speed of the hold that ends now, from the pose at its decision to this one."""
+        if self._decided_at is not None:
+            t0, x0, y0, heading0 = self._decided_at
+            span = self.pose[0] - t0
+            if span > 0:  # no pose since the last decision: the robot's last measure stands
+                self.speed = float(hold_speed((x0, y0), heading0, self.pose[1:3], self._turn, span))
+        self._decided_at, self._turn = self.pose, 0.0
+
     def decide(self, t: float, lidar_points=None) -> Decision:
-        if self.pose is None:
-            return Decision(stop=True, reason="no pose yet")
-        pose_t, x, y, _, _ = self.pose
-        if t - pose_t > self.max_pose_age:
-            return Decision(stop=True, reason=f"stale pose ({t - pose_t:.3f} s old)")
-        if not points_in_polygon(x, y, self.arena.boundary):
-            return Decision(stop=True, reason="left the map")
-        if np.hypot(x - self.goal[0], y - self.goal[1]) <= self.goal_radius:
-            return Decision(stop=True, reason="goal reached")
+        reason = self.stop_reason(t)
+        if reason is not None:
+            return Decision(stop=True, reason=reason)
+        self._measure_hold()
         obs = self.observation(lidar_points)
         action = np.asarray(self.act(obs[None]), np.float64)[0]
         if self.fixed_duration is None:

@@ -19,7 +19,7 @@ import numpy as np
 
 from envs.limo import LimoEnv
 from envs.limo.geodesic import geodesic_distance
-from envs.limo.kinematics import WHEELBASE_M
+from envs.limo.kinematics import WHEELBASE_M, arc_end
 from vtsrl.evaluation import evaluation_env, make_task_runner, summarize_evaluation
 
 VIOLATION_COST = 100.0  # m of distance-to-go: larger than any path on the map
@@ -56,9 +56,8 @@ def make_planner(env: LimoEnv, clearance: float = PLANNER_CLEARANCE, **grid) -> 
     def score(limo, command):
         duration, v, steer = command[0], command[1], command[2]
         turn = (v / WHEELBASE_M) * jnp.tan(steer) * duration
-        heading = limo.pose.theta + turn
         p0 = jnp.stack([limo.pose.x, limo.pose.y])
-        p1 = p0 + v * duration * jnp.stack([jnp.cos(heading), jnp.sin(heading)])
+        p1 = jnp.stack(arc_end(limo.pose.x, limo.pose.y, limo.pose.theta, v * duration, turn, xp=jnp))
         out, crossed, inside, arc_out, arc_line = judge.judged_events(
             p0, p1, limo.pose.theta, v * duration, turn, limo.goal_index
         )

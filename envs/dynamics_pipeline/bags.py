@@ -1,15 +1,15 @@
-"""ROS bags in and out: a recorded drive as the dynamics model's rows, with `rosbags` (pure Python,
-no ROS install). Reads ROS 2 bags (a folder with sqlite3 or mcap storage) and ROS 1 `.bag` files.
+"""ROS bags in and out: a recorded drive as a `Recording` and as the dynamics model's rows, with
+`rosbags` (pure Python, no ROS install). Reads ROS 2 bags (a folder with sqlite3 or mcap storage)
+and ROS 1 `.bag` files.
 
 What a drive holds: the robot's pose on `pose_topic` (`geometry_msgs/PoseStamped`, as an
-OptiTrack/VRPN bridge publishes it, or `nav_msgs/Odometry`) and the commands on `cmd_topic`
-(`geometry_msgs/Twist` or `TwistStamped`: linear.x the target speed, angular.z the steering, the
-paper's YawSpeed; or `ackermann_msgs/AckermannDriveStamped` / `AckermannDrive`: speed and
-steering_angle). Each command is held until the next: that interval is one row, with the pose at
-its start as the input and the pose at its end as the target. The speed V at the start comes from
-the odometry's twist, or else from the pose's displacement over the interval before (0 at the
-start of a drive). A pause in the commands longer than `max_command_gap` ends a drive: its
-interval is no row, and the next command starts a new history (a new Episode).
+OptiTrack/VRPN bridge publishes it, or `nav_msgs/Odometry`) at the tracker's rate, and the
+commands on `cmd_topic` (`geometry_msgs/Twist` or `TwistStamped`: linear.x the target speed,
+angular.z the steering, the paper's YawSpeed; or `ackermann_msgs/AckermannDriveStamped` /
+`AckermannDrive`: speed and steering_angle). `envs.dynamics_pipeline.recording.rows` makes the rows:
+each command held until the next is one row, its speed the mean speed of the interval before,
+measured from the poses (the heading change summed through the poses between commands, so a bag
+needs its poses at the tracker's rate, not only at the commands).
 
 A bag missing a topic, carrying another message type on it, with stamps that go backwards, or
 without a pose near a command's start or end, is refused with a DataError naming the topic and
@@ -23,9 +23,10 @@ import numpy as np
 from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
+from envs.dynamics_pipeline import recording
 from envs.dynamics_pipeline.dynamics_data import DataError, DynamicsData
-from envs.limo.kinematics import WHEELBASE_M
-from vtsrl.controller import signed_speed, yaw_of
+from envs.dynamics_pipeline.recording import MAX_COMMAND_GAP_S, MAX_POSE_AGE_S, Recording
+from vtsrl.controller import yaw_of
 
 DEFAULT_POSE_TOPIC = "/vrpn_client_node/limo/pose"
 DEFAULT_CMD_TOPIC = "/cmd_vel"
@@ -42,8 +43,6 @@ ACKERMANN_DEFINITIONS = {
     "float32 speed\nfloat32 acceleration\nfloat32 jerk\n",
     "ackermann_msgs/msg/AckermannDriveStamped": "std_msgs/Header header\nackermann_msgs/AckermannDrive drive\n",
 }
-MAX_POSE_AGE_S = 0.05  # a pose this close to a command's start or end stands for the pose there
-MAX_COMMAND_GAP_S = 1.0
 
 
 def _typestore():
@@ -106,14 +105,8 @@ def _check_sorted(times: np.ndarray, topic: str, path: Path):
         )
 
 
-def read_bag(
-    path,
-    pose_topic: str = DEFAULT_POSE_TOPIC,
-    cmd_topic: str = DEFAULT_CMD_TOPIC,
-    max_pose_age: float = MAX_POSE_AGE_S,
-    max_command_gap: float = MAX_COMMAND_GAP_S,
-) -> DynamicsData:
-    """The rows of a recorded drive (see the module docstring); DataError naming what is wrong."""
+def read_recording(path, pose_topic: str = DEFAULT_POSE_TOPIC, cmd_topic: str = DEFAULT_CMD_TOPIC) -> Recording:
+    """The poses and commands of a bag, checked: DataError naming the topic and what was found."""
     path = Path(path)
     if not path.exists():
         raise DataError(f"{path} does not exist")
@@ -122,37 +115,19 @@ def read_bag(
         if times.size < 2:
             raise DataError(f"{path}: topic {topic} has {times.size} message(s); a drive needs more")
         _check_sorted(times, topic, path)
+    return Recording(poses, cmds)
 
-    def pose_at(t: float, what: str, i: int) -> np.ndarray:
-        j = int(np.searchsorted(poses[:, 0], t + 1e-9, side="right")) - 1  # the latest pose at or before t
-        if j < 0 or t - poses[j, 0] > max_pose_age:
-            raise DataError(
-                f"{path}: topic {pose_topic}: no pose within {max_pose_age} s before the {what} of command {i} "
-                f"(t = {t:.6f} s); the nearest earlier one is "
-                + ("none" if j < 0 else f"{t - poses[j, 0]:.3f} s earlier")
-            )
-        return poses[j]
 
-    rows, segment, episode, v_prev, prev_delta = [], [], 0, 0.0, 0.0
-    for i in range(len(cmds) - 1):
-        t0, v_cmd, delta = cmds[i]
-        dt = cmds[i + 1, 0] - t0
-        if dt > max_command_gap or dt <= 0:
-            episode, v_prev, prev_delta = episode + 1, 0.0, 0.0  # a pause ends the drive
-            continue
-        start, end = pose_at(t0, "start", i), pose_at(t0 + dt, "end", i)
-        speed = start[4] if np.isfinite(start[4]) else v_prev
-        yaw_rate = speed / WHEELBASE_M * math.tan(prev_delta)
-        rows.append([start[1], start[2], speed, start[3], dt, v_cmd, delta, end[1], end[2], yaw_rate])
-        segment.append(episode)
-        v_prev = signed_speed(start[1:3], end[1:3], end[3], dt)
-        prev_delta = delta
-    if not rows:
-        raise DataError(f"{path}: topic {cmd_topic}: no command interval of {max_command_gap} s or less")
-    table = np.asarray(rows, np.float64)
-    return DynamicsData(
-        inputs=table[:, :7], next_pos=table[:, 7:9], yaw_rate=table[:, 9], segment=np.asarray(segment, np.int64)
-    )
+def read_bag(
+    path,
+    pose_topic: str = DEFAULT_POSE_TOPIC,
+    cmd_topic: str = DEFAULT_CMD_TOPIC,
+    max_pose_age: float = MAX_POSE_AGE_S,
+    max_command_gap: float = MAX_COMMAND_GAP_S,
+) -> DynamicsData:
+    """The rows of a recorded drive (see the module docstring); DataError naming what is wrong."""
+    drive = read_recording(path, pose_topic, cmd_topic)
+    return recording.rows(drive, max_pose_age, max_command_gap, str(path), pose_topic, cmd_topic)
 
 
 COMMAND_TYPES = {
@@ -207,54 +182,68 @@ def message_builders(pose_type: str = "PoseStamped", cmd_type: str = "Twist"):
     return pose_msg, command, msgtype, COMMAND_TYPES[cmd_type]
 
 
-def write_bag(
+def write_recording(
     path,
-    data: DynamicsData,
+    drive: Recording,
     storage: str = "sqlite3",
     pose_topic: str = DEFAULT_POSE_TOPIC,
     cmd_topic: str = DEFAULT_CMD_TOPIC,
     pose_type: str = "PoseStamped",
-    gap: float = 2.0,
     cmd_type: str = "Twist",
 ) -> None:
-    """`data` as a recorded drive in a new bag: ROS 2 (`storage` "sqlite3" or "mcap", `path` a
-    folder) or ROS 1 (`storage` "ros1", `path` a .bag). Each row is a pose at its start and the
-    command it held; a segment's last row also gets the pose at its end, and segments are `gap`
-    seconds apart (a pause, as between two recorded drives). The robot simulator's drives written
-    this way are what a user's recording looks like to `read_bag`."""
+    """A recording as a new bag: ROS 2 (`storage` "sqlite3" or "mcap", `path` a folder) or ROS 1
+    (`storage` "ros1", `path` a .bag), what a user's recorder writes; at a tie in time the pose
+    comes first, as a tracker's callback would."""
     pose_msg, command, pose_msgtype, cmd_msgtype = message_builders(pose_type, cmd_type)
-    messages, ns = [], 10**9
-    x = data.inputs
-    for k in range(len(data)):
-        last = k == len(data) - 1 or data.segment[k + 1] != data.segment[k]
-        messages.append((ns, pose_topic, pose_msg(ns, x[k, 0], x[k, 1], x[k, 3], x[k, 2])))
-        messages.append((ns, cmd_topic, command(ns, x[k, 5], x[k, 6])))
-        ns += int(round(x[k, 4] * 1e9))
-        if last:  # the pose after the segment's last command, and a stop command that ends its interval
-            heading = x[k, 3]
-            messages.append((ns, pose_topic, pose_msg(ns, data.next_pos[k, 0], data.next_pos[k, 1], heading, 0.0)))
-            messages.append((ns, cmd_topic, command(ns, 0.0, 0.0)))
-            ns += int(round(gap * 1e9))
-    write_messages(path, storage, {pose_topic: pose_msgtype, cmd_topic: cmd_msgtype}, messages)
+    stamp = lambda t: int(round(t * 1e9))  # noqa: E731
+    speed = np.nan_to_num(drive.poses[:, 4])
+    messages = [(stamp(p[0]), 0, pose_topic, pose_msg(stamp(p[0]), p[1], p[2], p[3], v))
+                for p, v in zip(drive.poses, speed)]  # fmt: skip
+    messages += [(stamp(c[0]), 1, cmd_topic, command(stamp(c[0]), c[1], c[2])) for c in drive.commands]
+    messages.sort(key=lambda m: m[:2])
+    write_messages(
+        path, storage, {pose_topic: pose_msgtype, cmd_topic: cmd_msgtype}, [(m[0], m[2], m[3]) for m in messages]
+    )
+
+
+class BagWriter:
+    """A new bag written message by message, as a recorder on the robot writes it: `topics`
+    {topic: msgtype}; `storage` "sqlite3" or "mcap" (a ROS 2 bag folder) or "ros1" (a .bag file).
+    Use as a context manager, or call close(): the bag is complete once closed."""
+
+    def __init__(self, path, storage: str, topics: dict):
+        if storage not in ("sqlite3", "mcap", "ros1"):
+            raise ValueError(f"storage={storage!r}; allowed: sqlite3, mcap, ros1")
+        self.store, self.topics, path = _typestore(), dict(topics), Path(path)
+        if storage == "ros1":
+            from rosbags.rosbag1 import Writer
+
+            self.writer, self.serialize = Writer(path), self.store.serialize_ros1
+        else:
+            from rosbags.rosbag2 import StoragePlugin, Writer
+
+            plugin = StoragePlugin.SQLITE3 if storage == "sqlite3" else StoragePlugin.MCAP
+            self.writer, self.serialize = Writer(path, version=9, storage_plugin=plugin), self.store.serialize_cdr
+        self.writer.open()
+        self.connections = {
+            topic: self.writer.add_connection(topic, msgtype, typestore=self.store) for topic, msgtype in topics.items()
+        }
+
+    def write(self, stamp_ns: int, topic: str, msg) -> None:
+        self.writer.write(self.connections[topic], stamp_ns, self.serialize(msg, self.topics[topic]))
+
+    def close(self) -> None:
+        self.writer.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
 
 
 def write_messages(path, storage: str, topics: dict, messages: list) -> None:
-    """Messages [(stamp ns, topic, message)] into a new bag: `topics` {topic: msgtype}; `storage`
-    "sqlite3" or "mcap" (a ROS 2 bag folder) or "ros1" (a .bag file)."""
-    if storage not in ("sqlite3", "mcap", "ros1"):
-        raise ValueError(f"storage={storage!r}; allowed: sqlite3, mcap, ros1")
-    store = _typestore()
-    path = Path(path)
-    if storage == "ros1":
-        from rosbags.rosbag1 import Writer
-
-        writer, serialize = Writer(path), store.serialize_ros1
-    else:
-        from rosbags.rosbag2 import StoragePlugin, Writer
-
-        plugin = StoragePlugin.SQLITE3 if storage == "sqlite3" else StoragePlugin.MCAP
-        writer, serialize = Writer(path, version=9, storage_plugin=plugin), store.serialize_cdr
-    with writer:
-        conns = {topic: writer.add_connection(topic, msgtype, typestore=store) for topic, msgtype in topics.items()}
+    """Messages [(stamp ns, topic, message)] into a new bag (see BagWriter)."""
+    with BagWriter(path, storage, topics) as writer:
         for stamp, topic, msg in messages:
-            writer.write(conns[topic], stamp, serialize(msg, topics[topic]))
+            writer.write(stamp, topic, msg)

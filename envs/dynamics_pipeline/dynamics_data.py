@@ -3,8 +3,8 @@
 Two CSV formats, told apart by their header:
 - the original's: PosX, PosY, LinearSpeed, AngularSpeed, ControlDuration, LineSpeed, YawSpeed,
   NextPosX, NextPosY. It has no heading; we reconstruct the heading at the start of each row by
-  inverting the Ackermann step on that row's own displacement (theta_new is the direction of travel,
-  theta = theta_new - s * tan(delta) / L with s the signed distance). Where the robot moved less than
+  inverting the Ackermann step on that row's own displacement (the chord of an arc of curvature
+  tan(delta) / L points along the mean heading: `reconstruct_heading`). Where the robot moved less than
   `MIN_MOVE_FOR_HEADING` the direction is noise, so the previous row's end heading is carried.
   Rows continue one another when a row's PosX/PosY is within `CONTINUITY_TOL` of the previous row's
   NextPosX/NextPosY (the original records the same OptiTrack reading as both).
@@ -60,6 +60,18 @@ class DynamicsData:
         return DynamicsData(
             self.inputs[start:stop], self.next_pos[start:stop], self.yaw_rate[start:stop], self.segment[start:stop]
         )
+
+
+def concatenate(parts) -> DynamicsData:
+    """Recordings pooled in the order given, each segment its own history."""
+    parts = list(parts)
+    offsets = np.cumsum([0] + [int(p.segment.max()) + 1 if len(p) else 0 for p in parts[:-1]])
+    return DynamicsData(
+        inputs=np.concatenate([p.inputs for p in parts]),
+        next_pos=np.concatenate([p.next_pos for p in parts]),
+        yaw_rate=np.concatenate([p.yaw_rate for p in parts]),
+        segment=np.concatenate([p.segment + o for p, o in zip(parts, offsets)]),
+    )
 
 
 def write_csv(path, data: DynamicsData, fmt: str = "ours") -> None:
@@ -154,17 +166,23 @@ def segments_by_continuity(pos, next_pos, tol: float = CONTINUITY_TOL) -> np.nda
 
 
 def reconstruct_heading(pos, next_pos, speed, v_target, dt, delta, segment) -> np.ndarray:
-    """Start heading of each row from its displacement, inverting the nominal Ackermann step."""
+    """Start heading of each row from its displacement: the row's path is an arc of curvature
+    tan(delta) / L, whose chord points along the mean heading, so the start heading is the chord's
+    direction less half the turn, 2 arcsin(chord * curvature / 2) (the branch of turns up to a half
+    circle; a longer turn in one row cannot be told from its displacement alone)."""
     d = next_pos - pos
     dist = np.linalg.norm(d, axis=1)
     # Reversing, travel points opposite the heading. Whether the robot reversed is the sign of its
-    # speed after the step (the next row's LinearSpeed): the motor lags, so the command's sign can
+    # speed over the step (the next row's LinearSpeed): the motor lags, so the command's sign can
     # differ. The last row of a segment has no next row and falls back on the command.
     v_after = np.concatenate([speed[1:], [0.0]])
     same_segment = np.concatenate([segment[1:] == segment[:-1], [False]])
     sign = np.where(same_segment & (v_after != 0), np.sign(v_after), np.where(v_target < 0, -1.0, 1.0))
-    theta_end = np.arctan2(sign * d[:, 1], sign * d[:, 0])
-    theta = theta_end - sign * dist * np.tan(delta) / WHEELBASE_M
+    chord_direction = np.arctan2(sign * d[:, 1], sign * d[:, 0])
+    curvature = np.tan(delta) / WHEELBASE_M
+    turn = sign * 2.0 * np.arcsin(np.clip(0.5 * dist * curvature, -1.0, 1.0))
+    theta = chord_direction - 0.5 * turn
+    theta_end = theta + turn
     out = np.zeros(len(pos))
     carried = 0.0
     for i in range(len(pos)):  # a carry from row to row: a short host loop, once per file

@@ -100,16 +100,25 @@ def nominal_apply(variables, window, valid, train=False, key=None):
 def required_power(data: Windows, mu_k: float = 0.0) -> np.ndarray:
     """The P that makes the Ackermann step of each window's last row land on its target, given mu_k.
 
-    The step moves along the new heading by V_new * dt, so V_new = +-|target| / dt (the sign from the
-    projection on that heading), and P = M * ((V_new - V_target) / dt + mu_k * g). The new heading
-    itself is taken with V_new ~ V_target, which only matters where the robot turns hard.
+    The step drives an arc of curvature k = tan(delta) / L whose chord c points along the mean
+    heading, so its length is 2 arcsin(k c / 2) / k (turns up to a half circle), V_new is that
+    length over dt (negative where the chord points back against the mean heading), and
+    P = M * ((V_new - V_target) / dt + mu_k * g).
     """
     last = data.window[:, -1].astype(np.float64)
     v_target, dt = last[:, 5], last[:, 4]
     target = data.target.astype(np.float64)
-    heading_new = last[:, 3] + (v_target / WHEELBASE_M) * np.tan(last[:, 6]) * dt
-    along = np.cos(heading_new) * target[:, 0] + np.sin(heading_new) * target[:, 1]
-    v_new = np.sign(along) * np.linalg.norm(target, axis=1) / dt
+    chord = np.linalg.norm(target, axis=1)
+    k = np.tan(last[:, 6]) / WHEELBASE_M
+    bent = np.abs(k * chord) > 1e-9
+    length = np.where(bent, 2.0 * np.arcsin(np.clip(0.5 * k * chord, -1.0, 1.0)) / np.where(bent, k, 1.0), chord)
+    forward = (
+        np.cos(last[:, 3] + 0.5 * k * length) * target[:, 0] + np.sin(last[:, 3] + 0.5 * k * length) * target[:, 1]
+    )
+    backward = (
+        np.cos(last[:, 3] - 0.5 * k * length) * target[:, 0] + np.sin(last[:, 3] - 0.5 * k * length) * target[:, 1]
+    )
+    v_new = np.where(forward >= -backward, length, -length) / dt
     return MASS_KG * ((v_new - v_target) / dt + mu_k * GRAVITY)
 
 
@@ -249,6 +258,7 @@ def fit(
 
 # The paper's unfreezing order: the output layer first, then one more layer at a time toward the input.
 TRANSFORMER_UNFREEZE_ORDER = ("output_fc", "layer_2", "layer_1", "layer_0", "input_fc")
+UNFREEZES_WITH = {"position_embedding": "input_fc"}  # parameters outside the order, and the stage they join
 
 
 def fine_tune(
@@ -264,17 +274,32 @@ def fine_tune(
 ) -> tuple[FitResult, list]:
     """Progressive unfreezing: stage k trains the last k+1 groups of `order`, each stage with early
     stopping and starting from the best so far; the lowest validation loss over all stages wins.
+    `cfg.max_seconds` bounds the whole fine-tune: a stage gets what the earlier ones left.
     Returns (result, [(stage groups, best val loss, epochs), ...])."""
     stages = []
     best = None
     current = variables
     total_epochs = 0
+    deadline = None if cfg.max_seconds is None else time.monotonic() + cfg.max_seconds
     for k in range(1, len(order) + 1):
+        if deadline is not None and time.monotonic() >= deadline:
+            break  # the budget is spent: the stages so far stand
         groups = order[:k]
-        trainable = {name: jax.tree.map(lambda _: name in groups, sub) for name, sub in variables["params"].items()}
+        trainable = {
+            name: jax.tree.map(lambda _: UNFREEZES_WITH.get(name, name) in groups, sub)
+            for name, sub in variables["params"].items()
+        }
         key, stage_key = jax.random.split(key)
+        stage_cfg = cfg if deadline is None else dataclasses.replace(cfg, max_seconds=deadline - time.monotonic())
         result = fit(
-            apply_fn, current, train, val, stage_key, cfg, trainable=trainable, desc=f"{desc} [{'+'.join(groups)}]"
+            apply_fn,
+            current,
+            train,
+            val,
+            stage_key,
+            stage_cfg,
+            trainable=trainable,
+            desc=f"{desc} [{'+'.join(groups)}]",
         )
         total_epochs += result.epochs
         stages.append((groups, result.best_val_loss, result.epochs))

@@ -18,7 +18,7 @@ import re
 import jax.numpy as jnp
 import numpy as np
 
-from envs.limo.dynamics import NUM_INPUT_FEATURES
+from envs.limo.dynamics import HISTORY_LEN, NUM_INPUT_FEATURES
 from envs.limo.transformer import D_MODEL, NUM_LAYERS
 
 _LAYER_KEY = re.compile(r"(?:^|\.)layers\.(\d+)\.(.+)$")
@@ -53,6 +53,7 @@ def convert_state_dict(state_dict) -> dict:
         return {"kernel": jnp.asarray(others[hits[0] + ".weight"].T), "bias": jnp.asarray(others[hits[0] + ".bias"])}
 
     params = {"input_fc": linear((D_MODEL, NUM_INPUT_FEATURES)), "output_fc": linear((2, D_MODEL))}
+    params["position_embedding"] = jnp.zeros((HISTORY_LEN, D_MODEL))  # the original has none
     for i in sorted(layers):
         t = layers[i]
         dense = lambda name: {"kernel": jnp.asarray(t[name + ".weight"].T), "bias": jnp.asarray(t[name + ".bias"])}

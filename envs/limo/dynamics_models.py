@@ -16,7 +16,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from envs.limo.dynamics import register_dynamics, register_path_loader
+from envs.limo.dynamics import HISTORY_LEN, register_dynamics, register_path_loader
 from envs.limo.mlp_dynamics import MLPDynamics
 
 ASSETS = Path(__file__).resolve().parent / "assets"
@@ -50,7 +50,13 @@ def load_variables(path) -> dict:
             f"{str(path)!r} is not a dynamics model file: expected keys 'params' and 'norm', "
             f"found {sorted(tree) if isinstance(tree, dict) else type(tree).__name__}"
         )
-    return jax.tree.map(lambda a: jax.numpy.asarray(np.asarray(a, np.float32)), tree)
+    tree = jax.tree.map(lambda a: jax.numpy.asarray(np.asarray(a, np.float32)), tree)
+    params = tree["params"]
+    if "layer_0" in params and "position_embedding" not in params:
+        # a Transformer of the original architecture (an import, an older fit): no position embedding
+        rows, width = HISTORY_LEN, params["input_fc"]["kernel"].shape[1]
+        tree = {**tree, "params": {**params, "position_embedding": jax.numpy.zeros((rows, width), jax.numpy.float32)}}
+    return tree
 
 
 def model_kind(variables) -> str:

@@ -32,12 +32,15 @@ from jax.experimental import checkify
 with contextlib.redirect_stdout(io.StringIO()):  # mujoco's optional-warp import prints to stdout
     from brax.envs.base import Env, State
 
-from envs.limo import geometry
+from envs.limo import (
+    dynamics_models,  # noqa: F401  registers "transformer", "mlp" and checkpoint paths
+    geometry,
+)
 from envs.limo.arena import combined_hash, resolve_arena, resolve_maps
 from envs.limo.config import LimoConfig
 from envs.limo.dynamics import HISTORY_LEN, NUM_INPUT_FEATURES, make_dynamics
 from envs.limo.geodesic import build_geodesic_field, geodesic_distance, stack_geodesic_fields
-from envs.limo.kinematics import Pose, ackermann_step
+from envs.limo.kinematics import Pose, ackermann_step, arc_end
 from envs.limo.map_arrays import map_arrays, stacked_map_arrays
 
 OBS_SIZE = 49
@@ -436,12 +439,10 @@ class LimoEnv(Env):
 def arc_points(p0, theta0, length, turn, count):
     """(count + 1, 2): p0 and `count` points evenly spaced along the arc of constant curvature that
     starts at p0 heading theta0, has signed length `length` and turns by `turn`: the path of a
-    robot holding its steering over the step. The chord form is exact and stable as turn -> 0:
-    after a fraction s the robot is s * length * sinc(s turn / 2) along heading theta0 + s turn / 2."""
+    robot holding its steering over the step, the last point the step's end (`arc_end`)."""
     s = jnp.linspace(0.0, 1.0, count + 1)
-    half = 0.5 * s * turn
-    reach = s * length * jnp.sinc(half / math.pi)  # jnp.sinc(x) = sin(pi x) / (pi x)
-    return p0[None] + reach[:, None] * jnp.stack([jnp.cos(theta0 + half), jnp.sin(theta0 + half)], axis=-1)
+    x, y = arc_end(p0[0], p0[1], theta0, s * length, s * turn, xp=jnp)
+    return jnp.stack([x, y], axis=-1)
 
 
 def _split_uniform(key, n):

@@ -2,9 +2,16 @@
 
 Architecture (docs/reference.md, "Dynamics model"; the authors' `SimpleTransformer`): Linear(7 -> 128),
 3 post-LayerNorm encoder layers (d_model 128, 8 heads, feed-forward 2048, ReLU, dropout 0.1 in
-training only), Linear(128 -> 2) on the last position, mu_k through a ReLU. No positional encoding
-and no final LayerNorm, as in the original. Parameter names follow torch's `nn.TransformerEncoderLayer`
-so that `torch_import` is a renaming.
+training only), Linear(128 -> 2) on the last position, mu_k through a ReLU, and no final
+LayerNorm, as in the original. Parameter names follow torch's `nn.TransformerEncoderLayer` so that
+`torch_import` is a renaming.
+
+One addition to the original: a learned position embedding (one 128-vector per row of the window,
+added after input_fc). Without it self-attention sees the window as a set, and cannot tell the
+previous row (the hold whose command still drives for the dead time, and from whose end the new
+hold starts) from the nine others: fitted on the robot simulator's recordings the original's
+architecture stopped near 18 mm per step, where with the embedding it fits much closer (the
+numbers: experiments/dynamics/README.md). An imported torch model gets zeros: the original exactly.
 
 Two things are added around that architecture, both held in the variable collection "norm" next to
 "params" (so a checkpoint carries them): the input is standardised, (window - mean) / std, and the
@@ -107,6 +114,7 @@ class DynamicsTransformer(nn.Module):
         std = self.variable("norm", "std", jnp.ones, (nf,), jnp.float32).value
         out_scale = self.variable("norm", "out_scale", jnp.ones, (2,), jnp.float32).value
         x = nn.Dense(self.d_model, name="input_fc")((window - mean) / std)
+        x = x + self.param("position_embedding", nn.initializers.normal(0.02), (window.shape[-2], self.d_model))
         for i in range(self.num_layers):
             last_only = self.last_query_only and i == self.num_layers - 1
             x = EncoderLayer(self.d_model, self.num_heads, self.d_ff, self.dropout, name=f"layer_{i}")(
@@ -131,7 +139,7 @@ def forward_flops(
         attn = 2 * 2 * tq * seq * d_model  # scores and weighted values
         return proj + attn + 2 * tq * d_model * d_model + 2 * 2 * tq * d_model * d_ff
 
-    total = 2 * seq * features * d_model + 2 * d_model * 2
+    total = 2 * seq * features * d_model + 2 * d_model * 2  # the position embedding is an addition
     for i in range(num_layers):
         total += layer(1 if (last_query_only and i == num_layers - 1) else seq)
     return total

@@ -9,10 +9,10 @@ patches, a lagging motor with dead time, tracking noise), and the "sim" is the t
 Both worlds drive the run's deterministic policy closed loop on the same tasks (the run's seeded
 evaluation task set: same start pose, same goal):
 - sim: LimoEnv's own step, through the evaluator's loop body (vtsrl.evaluation.advance_tasks);
-- robot: `robot_step` moves the robot; the policy sees the pose as the tracker reports it (true pose
-  plus the robot's tracking noise), turned into an observation by the env's own `observe`. An
-  episode ends by the env's own rules (`move_events`, `task_reward`): leaving the map, reaching the goal, or the
-  step limit.
+- robot: the loop every robot figure uses (`envs.dynamics_pipeline.policy_drives.drive_one`): the
+  robot's controller builds the observation from the tracked poses, the robot moves continuously,
+  and a task is a success when it reaches the goal cleanly, judged on the driven path; it ends
+  when the controller stops (goal reached, off the map) or at the env's step limit.
 
 Definitions (the paper specifies none of them beyond the metric names):
 - ATE: at every sim step time after the start (t_k, k >= 1) inside the overlap of the two episodes'
@@ -39,15 +39,13 @@ kept (the command stops and says so) unless --out names it.
 
 import argparse
 import functools
-import math
 from pathlib import Path
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
-from envs.dynamics_pipeline.robot_sim import DEFAULT_ROBOT, robot_step
-from envs.limo.kinematics import Pose
+from envs.dynamics_pipeline.policy_drives import drive_one
+from envs.dynamics_pipeline.robot_sim import DEFAULT_ROBOT
 from vtsrl.checkpoint import write_json_atomic
 from vtsrl.evaluation import advance_tasks, start_tasks, task_set
 from vtsrl.networks import deterministic_action
@@ -241,97 +239,44 @@ def drive_env(env, meta, act, keys, goals) -> list:
     )
 
 
-@functools.lru_cache(maxsize=8)
-def _robot_world(env):
-    """Jitted pieces of the env that the robot loop reuses: the observation of a pose, and the end-of-
-    step events by the env's own rules (LimoEnv.observe, move_events, task_reward)."""
+class _RobotUnits:
+    """An env-unit policy (obs -> action in [-1, 1]) with the interface the robot's controller
+    drives: robot-unit actions and the run's timing."""
 
-    def observe(limo, x, y, v, theta, last_duration, last_command):
-        f32 = lambda a: jnp.asarray(a, jnp.float32)
-        limo = limo.replace(
-            pose=Pose(x=f32(x), y=f32(y), v=f32(v), theta=f32(theta)),
-            last_duration=f32(last_duration),
-            last_command=f32(last_command),
-        )
-        return env.observe(limo)
+    def __init__(self, act, meta: dict):
+        self._act, self.meta = act, meta
+        self.d_min, self.d_max, self.fixed_duration = meta["d_min"], meta["d_max"], meta["fixed_duration"]
 
-    def events(p0, p1, goal, theta0, length, turn):
-        # the env's own move predicates (chord, and the driven arc where the env judges it) and R_t
-        # rules decide success and termination
-        out_of_map, crossed_line, in_region, _, _ = env.judged_events(p0, p1, theta0, length, turn)
-        reached = jnp.linalg.norm(p1 - goal) <= env.config.goal_radius
-        _, success, terminated = env.task_reward(out_of_map, crossed_line | in_region, reached, jnp.zeros(()))
-        return success, terminated
-
-    return jax.jit(jax.vmap(observe)), jax.jit(jax.vmap(events))
+    def act(self, obs):
+        return robot_units(self._act(obs), self.meta)
 
 
 def drive_robot(env, meta, act, keys, goals, robot=None, seed: int = 0) -> list:
-    """The policy closed loop on the ground-truth robot simulator, from the env's start poses."""
-
+    """The policy on the ground-truth robot simulator from the env's start poses, driven by the
+    one loop every robot figure uses (`policy_drives.drive_one`: the robot's controller, its
+    continuous motion, the judge of the driven path), as per-task episodes: `success` is clean
+    success on the driven path, positions and times are the tracked ones at each decision."""
     robot = DEFAULT_ROBOT if robot is None else robot
     rng = np.random.default_rng(seed)
-    observe, events = _robot_world(env)
-    limo = jax.vmap(env.reset_to_goal)(keys, goals).pipeline_state  # same start noise as the env run
-    n = len(goals)
-    state = {
-        "x": np.asarray(limo.pose.x, float),
-        "y": np.asarray(limo.pose.y, float),
-        "theta": np.asarray(limo.pose.theta, float),
-        "v": np.zeros(n),
-        "prev_cmd": np.zeros(n),
-    }
-    goal_xy = np.asarray(limo.goal, float)
-    last_duration = np.full(n, env.config.d_min)  # what the env's reset holds (observed as 0)
-    last_command = np.zeros((n, 2))
-    ended, success, steps, time = np.zeros(n, bool), np.zeros(n, bool), np.zeros(n, int), np.zeros(n)
-
-    def measured():  # the tracker's report of the pose (OptiTrack-like noise), as the robot's node sees it
-        return (
-            state["x"] + rng.normal(0, robot.position_noise, n),
-            state["y"] + rng.normal(0, robot.position_noise, n),
-            state["v"] + rng.normal(0, robot.speed_noise, n),
-            state["theta"] + rng.normal(0, robot.heading_noise, n),
-        )
-
-    mx, my, mv, mtheta = measured()
-    xs, ys, ts, outs, observations = [mx], [my], [time.copy()], [], []
-    for _ in range(env.config.max_steps):
-        if ended.all():
-            break
-        obs = observe(limo, mx, my, mv, mtheta, last_duration, last_command)
-        outputs = robot_units(act(obs), meta)
-        duration = _durations(outputs, meta)
-        v_cmd, delta = outputs[:, -2].astype(float), outputs[:, -1].astype(float)
-        moved = robot_step(state, duration, v_cmd, delta, robot)
-        moved["theta"] = np.mod(moved["theta"] + math.pi, 2 * math.pi) - math.pi
-        p0, p1 = np.stack([state["x"], state["y"]], 1), np.stack([moved["x"], moved["y"]], 1)
-        turn = np.mod(moved["theta"] - state["theta"] + math.pi, 2 * math.pi) - math.pi
-        won, terminated = (np.asarray(v) for v in events(p0, p1, goal_xy, state["theta"], moved["v"] * duration, turn))
-        live = ~ended
-        state = {k: np.where(live, moved[k], state[k]) for k in state}  # an ended task never moves again
-        steps, time = steps + live, time + np.where(live, duration, 0.0)
-        success = np.where(live, won, success)
-        last_duration = np.where(live, duration, last_duration)
-        last_command = np.where(live[:, None], np.stack([v_cmd, delta], 1), last_command)
-        ended = ended | (live & (terminated | (steps >= env.config.max_steps)))
-        new = measured()
-        mx, my, mv, mtheta = (np.where(live, a, b) for a, b in zip(new, (mx, my, mv, mtheta)))
-        observations.append(np.asarray(obs))
-        outs.append(outputs)
-        xs.append(mx)
-        ys.append(my)
-        ts.append(time.copy())
-    return _episodes(
-        np.array(xs),
-        np.array(ys),
-        np.array(ts),
-        np.array(outs),
-        np.array(observations),
-        steps,
-        success,
-        np.asarray(goals),
-    )
+    start = jax.vmap(env.reset_to_goal)(keys, goals).pipeline_state.pose  # same start noise as the env run
+    policy, goal_xy = _RobotUnits(act, meta), np.asarray(env.goals, np.float64)
+    episodes = []
+    for i, goal in enumerate(np.asarray(goals)):
+        begin = (float(start.x[i]), float(start.y[i]), float(start.theta[i]))
+        drive = drive_one(policy, goal_xy[goal], rng, robot, env.arena, env.config.max_steps, start=begin)
+        tracked = {round(p[0], 9): p for p in drive.poses}
+        at = [tracked[round(c[0], 9)] for c in drive.commands]  # the pose each decision (and the stop) saw
+        actions = np.asarray(drive.actions, np.float64).reshape(-1, 3)
+        episodes.append({
+            "time": np.asarray([p[0] for p in at]),
+            "xy": np.asarray([p[1:3] for p in at]),
+            "actions": actions[:, 1:] if meta["fixed_duration"] is not None else actions,
+            "obs": np.asarray(drive.observations, np.float32).reshape(-1, env.observation_size),
+            "steps": drive.decisions,
+            "success": drive.clean,
+            "goal_index": int(goal),
+        })  # fmt: skip
+    return episodes
 
 
 # report -----------------------------------------------------------------------------------------

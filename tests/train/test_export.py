@@ -313,6 +313,7 @@ def test_the_controller_core_sees_what_the_env_sees_and_drives_it_as_the_evaluat
     step, and each task ends as the JAX evaluation of the same policy ends it."""
     import jax
 
+    from envs.limo.kinematics import WHEELBASE_M, arc_end
     from vtsrl.controller import Controller
     from vtsrl.evaluation import task_set
     from vtsrl.onnx_policy import OnnxPolicy
@@ -334,15 +335,24 @@ def test_the_controller_core_sees_what_the_env_sees_and_drives_it_as_the_evaluat
         controller = Controller(policy, goal, d_min=policy.d_min, d_max=policy.d_max,
                                 fixed_duration=policy.fixed_duration)  # fmt: skip
         t, steps, reached = 0.0, 0, False
+        pose = state.pipeline_state.pose
+        controller.on_pose(t, float(pose.x), float(pose.y), float(pose.theta))
         while steps < config.max_episode_steps:
-            pose = state.pipeline_state.pose
-            controller.on_pose(t, float(pose.x), float(pose.y), float(pose.theta), float(pose.v))
             decision = controller.decide(t)
             if decision.stop:
                 reached = decision.reason == "goal reached"
                 break
             worst = max(worst, float(np.abs(decision.obs - np.asarray(state.obs)).max()))
+            before = state.pipeline_state.pose
             state = step(state, jnp.asarray(encode_action([decision.hold, decision.v, decision.steering], meta)))
+            pose = state.pipeline_state.pose
+            # the tracker's poses: one halfway along the step's arc (so no heading change between two
+            # poses reaches half a circle), then the step's end
+            turn = float(pose.v) * decision.hold / WHEELBASE_M * np.tan(decision.steering)
+            half = arc_end(float(before.x), float(before.y), float(before.theta), float(pose.v) * decision.hold / 2,
+                           turn / 2, xp=np)  # fmt: skip
+            controller.on_pose(t + decision.hold / 2, *half, float(before.theta) + turn / 2)
+            controller.on_pose(t + decision.hold, float(pose.x), float(pose.y), float(pose.theta))
             t, steps = t + decision.hold, steps + 1
             if bool(state.done) and not bool(state.metrics["success"]):
                 break  # the env ended the task (a line or the boundary): a failure either way

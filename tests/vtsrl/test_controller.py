@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from vtsrl.controller import Controller, scan_points, signed_speed, virtual_scan
+from vtsrl.controller import Controller, hold_speed, scan_points, virtual_scan
 
 
 def constant_policy(duration=0.3, v=0.5, steering=-0.2):
@@ -12,23 +12,25 @@ def constant_policy(duration=0.3, v=0.5, steering=-0.2):
 
 def test_the_controller_holds_the_policys_command_for_its_duration():
     c = Controller(constant_policy(0.3, 0.5, -2.0), goal=(1.2, 1.2))
-    c.on_pose(0.0, -0.2, -0.5, 0.0, 0.0)
+    c.on_pose(0.0, -0.2, -0.5, 0.0)
     d = c.decide(0.01)
     assert not d.stop and d.hold == pytest.approx(0.3) and d.v == 0.5
     assert d.steering == -1.0  # clipped to what the robot (and the env) executes
-    c.on_pose(0.3, -0.1, -0.5, 0.0, 0.4)
+    assert d.obs[4] == 0.0  # from rest, as the env's reset
+    c.on_pose(0.3, -0.1, -0.5, 0.0)
     obs = c.decide(0.31).obs  # the previous command and duration are in the next observation
     assert obs[6] == pytest.approx((0.3 - 0.02) / 0.48) and list(obs[7:9]) == [0.5, -1.0]
+    assert obs[4] == pytest.approx(0.1 / 0.3)  # 10 cm straight ahead between the two decisions' poses
 
 
 @pytest.mark.parametrize(
     "pose,t,reason",
     [
         (None, 0.0, "no pose yet"),
-        ((0.0, -0.2, -0.5, 0.0, 0.0), 0.5, "stale pose"),
-        ((0.0, 1.5, 0.0, 0.0, 0.0), 0.0, "left the map"),
-        ((0.0, 1.35, 1.35, 0.0, 0.0), 0.0, "left the map"),  # in the cut corner of the octagon
-        ((0.0, 1.1, 1.15, 0.0, 0.0), 0.0, "goal reached"),
+        ((0.0, -0.2, -0.5, 0.0), 0.5, "stale pose"),
+        ((0.0, 1.5, 0.0, 0.0), 0.0, "left the map"),
+        ((0.0, 1.35, 1.35, 0.0), 0.0, "left the map"),  # in the cut corner of the octagon
+        ((0.0, 1.1, 1.15, 0.0), 0.0, "goal reached"),
     ],
 )
 def test_the_controller_stops_the_robot(pose, t, reason):
@@ -41,7 +43,7 @@ def test_the_controller_stops_the_robot(pose, t, reason):
 
 def test_a_fixed_rate_policy_holds_the_fixed_duration():
     c = Controller(lambda obs: np.tile([0.4, 0.1], (len(obs), 1)), goal=(1.2, 1.2), fixed_duration=0.05)
-    c.on_pose(0.0, -0.2, -0.5, 0.0, 0.0)
+    c.on_pose(0.0, -0.2, -0.5, 0.0)
     d = c.decide(0.0)
     assert (d.hold, d.v, d.steering) == (0.05, 0.4, 0.1)
 
@@ -87,11 +89,41 @@ def test_a_beam_without_a_return_reports_the_point_at_the_lidars_range():
         np.testing.assert_allclose(points[ray], [4.0 * np.cos(angle), 4.0 * np.sin(angle)], atol=1e-12)
 
 
-@pytest.mark.parametrize("heading,sign", [(0.3, 1.0), (0.3 + np.pi, -1.0)])
-def test_speed_from_two_poses_is_signed_by_the_heading(heading, sign):
-    start, dt = np.array([0.1, -0.2]), 0.25
-    end = start + 0.05 * np.array([np.cos(0.3), np.sin(0.3)])  # 5 cm along 0.3 rad
-    assert signed_speed(start, end, heading, dt) == pytest.approx(sign * 0.05 / dt, rel=1e-12)
+def _integrated_arc(x, y, heading, speed, steering, dt, steps=20_000):
+    """The pose after dt at a constant speed and steering, by a fine Euler integration of the
+    bicycle model (independent of the closed forms under test), and the poses along the way."""
+    from envs.limo.kinematics import WHEELBASE_M
+
+    h, along = dt / steps, []
+    for _ in range(steps):
+        heading += speed / WHEELBASE_M * np.tan(steering) * h
+        x, y = x + speed * np.cos(heading) * h, y + speed * np.sin(heading) * h
+        along.append((x, y, heading))
+    return np.asarray(along)
+
+
+@pytest.mark.parametrize("speed,steering,dt", [(0.6, 0.0, 0.3), (0.8, 0.7, 0.4), (-0.5, -0.9, 0.35), (0.05, 0.3, 0.02)])
+def test_the_speed_of_a_hold_comes_back_from_its_end_poses(speed, steering, dt):
+    """Catches a chord taken for the arc (the speed short by the sinc), the sign of a reversing
+    hold lost, or the mean heading taken at the start."""
+    path = _integrated_arc(0.1, -0.2, 0.4, speed, steering, dt)
+    end = path[-1]
+    got = hold_speed((0.1, -0.2), 0.4, end[:2], end[2] - 0.4, dt)
+    assert got == pytest.approx(speed, rel=1e-3)
+
+
+def test_the_controller_measures_a_hold_through_a_turn_of_more_than_half_a_circle():
+    """Between two decisions the robot turns by 3.6 rad: the heading change must be summed over the
+    tracker's poses (the end poses alone give it modulo 2 pi), or the observed speed comes out wrong."""
+    c = Controller(constant_policy(0.5, 1.0, 1.0), goal=(1.2, 1.2))
+    c.on_pose(0.0, -0.2, -0.5, 0.0)
+    d = c.decide(0.0)
+    path = _integrated_arc(-0.2, -0.5, 0.0, 0.95, 1.0, d.hold)
+    assert path[-1, 2] > np.pi  # more than half a circle
+    for k in range(0, len(path), 200):  # a tracker at 100 Hz or so
+        c.on_pose((k + 1) * d.hold / len(path), *path[k][:2], (path[k][2] + np.pi) % (2 * np.pi) - np.pi)
+    c.on_pose(d.hold, *path[-1][:2], (path[-1][2] + np.pi) % (2 * np.pi) - np.pi)
+    assert c.decide(d.hold).obs[4] == pytest.approx(0.95, rel=1e-3)
 
 
 def test_the_controller_follows_the_map_it_is_given():
@@ -102,9 +134,9 @@ def test_the_controller_follows_the_map_it_is_given():
 
     hallway = resolve_arena("hallway")
     c = Controller(constant_policy(), goal=(1.5, 0.7), arena=hallway)
-    c.on_pose(0.0, 1.8, 0.0, 0.0, 0.0)
+    c.on_pose(0.0, 1.8, 0.0, 0.0)
     assert not c.decide(0.0).stop
-    c.on_pose(0.0, 2.1, 0.0, 0.0, 0.0)
+    c.on_pose(0.0, 2.1, 0.0, 0.0)
     assert c.decide(0.0).reason == "left the map"
     ahead = virtual_scan(-1.5, -0.7, 0.0, hallway.all_segments)[0]
     assert np.hypot(ahead[0] + 1.5, ahead[1] + 0.7) == pytest.approx(1.2, abs=1e-5)

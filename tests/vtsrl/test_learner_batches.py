@@ -138,10 +138,16 @@ def test_relabeled_rows_carry_the_new_goal_and_its_reward():
     skipped (the rows keep the goals they were stored with), a goal never drawn, a relabeled row
     that keeps the old goal in obs or stores the raw R_t as its reward."""
     learner, hp, state = _warm(Config(algo="moseac", relabel_fraction=1.0, **SMALL))
-    batch = _np(jax.jit(learner.draw_batch)(state, jax.random.PRNGKey(8), hp))
     env, c = learner.env, learner.config
     goals = env.goals.astype(np.float64)
-    index = _goal_indices(batch.obs, goals)
+    draw = jax.jit(learner.draw_batch)
+    # a batch with a row that reaches its new goal, so that the goal's branch is checked too (a
+    # random goal is reached by about one row in a few hundred)
+    for key in range(8, 40):
+        batch = _np(draw(state, jax.random.PRNGKey(key), hp))
+        index = _goal_indices(batch.obs, goals)
+        if (np.linalg.norm(batch.next_obs[:, 0:2] * 1.5 - goals[index], axis=1) <= 0.2).any():
+            break
     before = _goals_before_relabeling(batch, state, goals)
     # a new goal drawn uniformly is the stored one for about 1 row in num_goals
     assert np.mean(index != before) > 0.5 and set(index.tolist()) == set(range(env.num_goals))

@@ -7,23 +7,27 @@ import pytest
 
 pytest.importorskip("rosbags")
 
-from envs.dynamics_pipeline import robot_sim  # noqa: E402
+from envs.dynamics_pipeline import recording, robot_sim  # noqa: E402
 from envs.dynamics_pipeline.bags import (  # noqa: E402
     DEFAULT_CMD_TOPIC,
     DEFAULT_POSE_TOPIC,
     _typestore,
     read_bag,
-    write_bag,
+    read_recording,
     write_messages,
 )
+from envs.dynamics_pipeline.bags import write_recording as write_bag  # noqa: E402
 from envs.dynamics_pipeline.dynamics_data import DataError  # noqa: E402
-
-EXACT = [0, 1, 3, 4, 5, 6]  # x, y, heading, duration, V_target, steering: carried by the bag as they are
 
 
 @pytest.fixture(scope="module")
 def drives():
-    return robot_sim.generate(240, seed=3, num_robots=3)
+    return robot_sim.generate_recording(240, seed=3, num_robots=3)
+
+
+@pytest.fixture(scope="module")
+def rows(drives):
+    return recording.rows(drives)
 
 
 def bag_path(tmp_path, storage, name="drive"):
@@ -32,42 +36,38 @@ def bag_path(tmp_path, storage, name="drive"):
 
 @pytest.mark.parametrize("storage", ["sqlite3", "mcap", "ros1"])
 @pytest.mark.parametrize("pose_type", ["Odometry", "PoseStamped"])
-def test_a_recorded_drive_reads_back_as_its_rows(tmp_path, drives, storage, pose_type):
+def test_a_recorded_drive_reads_back_as_its_rows(tmp_path, drives, rows, storage, pose_type):
+    """The bag's rows are the recording's: every column, the measured speed of each interval too."""
     path = bag_path(tmp_path, storage)
     write_bag(path, drives, storage=storage, pose_type=pose_type)
     back = read_bag(path)
-    assert len(back) == len(drives)
-    np.testing.assert_allclose(back.inputs[:, EXACT], drives.inputs[:, EXACT], atol=1e-6)
-    np.testing.assert_allclose(back.next_pos, drives.next_pos, atol=1e-9)
-    # one drive per simulated episode, in order
-    assert ((np.diff(back.segment) != 0) == (np.diff(drives.segment) != 0)).all()
-    if pose_type == "Odometry":  # the speed comes from the odometry's twist as recorded
-        np.testing.assert_allclose(back.inputs[:, 2], drives.inputs[:, 2], atol=1e-12)
-    else:  # from the displacement over the interval before; 0 at a drive's start
-        starts = np.r_[True, np.diff(back.segment) != 0]
-        assert (back.inputs[starts, 2] == 0).all()
-        assert np.abs(back.inputs[~starts, 2] - drives.inputs[~starts, 2]).max() < 0.1
+    assert len(back) == len(rows) == 240
+    np.testing.assert_allclose(back.inputs, rows.inputs, atol=1e-6)
+    np.testing.assert_allclose(back.next_pos, rows.next_pos, atol=1e-9)
+    np.testing.assert_array_equal(back.segment, rows.segment)  # one drive per simulated episode, in order
+    assert (back.inputs[np.r_[True, np.diff(back.segment) != 0], 2] == 0).all()  # each from rest
+    np.testing.assert_allclose(read_recording(path).poses[:, :4], drives.poses[:, :4], atol=1e-9)
 
 
 @pytest.mark.parametrize("storage", ["sqlite3", "ros1"])
-def test_ackermann_commands_read_as_the_same_rows_as_twists(tmp_path, drives, storage):
+def test_ackermann_commands_read_as_the_same_rows_as_twists(tmp_path, drives, rows, storage):
     """Catches speed and steering swapped (or not read) for an AckermannDriveStamped command topic:
     its float32 speed and steering_angle are the rows' V_target and steering."""
     twist, ackermann = bag_path(tmp_path, storage, "twist"), bag_path(tmp_path, storage, "ackermann")
     write_bag(twist, drives, storage=storage)
     write_bag(ackermann, drives, storage=storage, cmd_type="AckermannDriveStamped")
     a, b = read_bag(twist), read_bag(ackermann)
-    assert len(a) == len(b) == len(drives)
-    np.testing.assert_allclose(b.inputs[:, 5:7], drives.inputs[:, 5:7].astype(np.float32), atol=1e-7)
-    np.testing.assert_allclose(b.inputs[:, [0, 1, 3, 4]], a.inputs[:, [0, 1, 3, 4]], atol=1e-12)
+    assert len(a) == len(b) == len(rows)
+    np.testing.assert_allclose(b.inputs[:, 5:7], rows.inputs[:, 5:7].astype(np.float32), atol=1e-7)
+    np.testing.assert_allclose(b.inputs[:, [0, 1, 2, 3, 4]], a.inputs[:, [0, 1, 2, 3, 4]], atol=1e-12)
 
 
-def test_a_missing_topic_is_named_with_what_the_bag_has(tmp_path, drives):
+def test_a_missing_topic_is_named_with_what_the_bag_has(tmp_path, drives, rows):
     path = bag_path(tmp_path, "sqlite3")
     write_bag(path, drives, cmd_topic="/limo/cmd")
     with pytest.raises(DataError, match=f"no command topic {DEFAULT_CMD_TOPIC}; the bag has: .*/limo/cmd"):
         read_bag(path)
-    assert len(read_bag(path, cmd_topic="/limo/cmd")) == len(drives)  # the flag names it
+    assert len(read_bag(path, cmd_topic="/limo/cmd")) == len(rows)  # the flag names it
 
 
 def test_a_topic_of_another_type_is_refused(tmp_path):
@@ -153,51 +153,50 @@ def test_the_dynamics_command_reads_the_topics_its_flags_name_and_refuses_others
 
 def test_a_drive_recorded_as_a_bag_replays_through_the_controller_to_the_same_commands(tmp_path):
     """The robot workflow's step 4 -> 5 with no conversion: a controller drives (a bicycle model
-    stands in for the robot), the drive is written as a bag in the layout the reader takes, and the
-    bag's poses, replayed through a fresh controller, give back every recorded command and hold; the
-    same bag reads as dynamics rows for the fine-tune."""
-    from envs.dynamics_pipeline.dynamics_data import DynamicsData
+    stands in for the robot, tracked at 100 Hz), the drive is written as a bag, and the bag's poses,
+    replayed through a fresh controller, give back every recorded command and hold."""
     from envs.limo.kinematics import WHEELBASE_M
     from vtsrl.controller import Controller
 
-    def policy(obs):  # a smooth function of the pose, so a misread pose changes the command
+    def policy(obs):  # a smooth function of the pose and speed, so a misread one changes the command
         o = np.asarray(obs, np.float64)[0]
-        return np.array([[0.1 + 0.3 * abs(np.sin(2 * o[0])), 0.3 + 0.1 * np.cos(o[5] * np.pi), 0.4 * np.sin(3 * o[1])]])
+        return np.array([[0.1 + 0.3 * abs(np.sin(2 * o[0])), 0.3 + 0.1 * np.cos(o[5] * np.pi) + 0.2 * o[4],
+                          0.4 * np.sin(3 * o[1])]])  # fmt: skip
 
     def controller():
         return Controller(policy, goal=(1.2, 1.2), d_min=0.02, d_max=0.5, max_pose_age=0.2)
 
-    driver, t, pose, speed = controller(), 0.0, np.array([-0.2, -0.5, 0.05]), 0.0
-    rows, after = [], []
+    driver, t, pose = controller(), 0.0, np.array([-0.2, -0.5, 0.05])
+    poses, commands = [(t, *pose, np.nan)], []
+    driver.on_pose(t, *pose)
     for _ in range(12):
-        driver.on_pose(t, *pose, speed)
         decision = driver.decide(t)
         assert not decision.stop, decision.reason
-        rows.append([*pose[:2], speed, pose[2], decision.hold, decision.v, decision.steering])
-        heading = pose[2] + decision.v / WHEELBASE_M * np.tan(decision.steering) * decision.hold
-        pose = pose + [decision.v * np.cos(pose[2]) * decision.hold, decision.v * np.sin(pose[2]) * decision.hold, 0.0]
-        pose[2], speed, t = heading, decision.v, t + decision.hold
-        after.append(pose[:2].copy())
-    rows = np.asarray(rows)
-    drive = DynamicsData(
-        inputs=rows, next_pos=np.asarray(after), yaw_rate=np.zeros(len(rows)), segment=np.zeros(len(rows), int)
-    )
+        commands.append((t, decision.v, decision.steering))
+        pieces = int(np.ceil(decision.hold / 0.01))
+        for _ in range(pieces):
+            h = decision.hold / pieces
+            pose = pose + [decision.v * np.cos(pose[2]) * h, decision.v * np.sin(pose[2]) * h,
+                           decision.v / WHEELBASE_M * np.tan(decision.steering) * h]  # fmt: skip
+            t += h
+            poses.append((t, *pose, np.nan))
+            driver.on_pose(t, *pose)
+    commands.append((t, 0.0, 0.0))
     path = bag_path(tmp_path, "mcap")
-    write_bag(path, drive, storage="mcap", pose_type="Odometry")
+    write_bag(path, recording.Recording(poses, commands), storage="mcap")
 
-    recorded = read_bag(path)
-    assert len(recorded) == len(rows)
-    replay, t = controller(), 0.0
-    for k, row in enumerate(recorded.inputs):
-        x, y, v, heading, hold, v_cmd, steering = row
-        replay.on_pose(t, x, y, heading, v)
+    replay, back = controller(), read_recording(path)
+    assert len(read_bag(path)) == 12
+    for k, (t, v_cmd, steering) in enumerate(back.commands[:-1]):
+        for p in back.poses[
+            (back.poses[:, 0] <= t + 1e-9) & (back.poses[:, 0] > (back.commands[k - 1, 0] if k else -1))
+        ]:
+            replay.on_pose(*p[:4])
         decision = replay.decide(t)
         np.testing.assert_allclose(
             [decision.v, decision.steering], [v_cmd, steering], atol=1e-6, err_msg=f"command {k}"
         )
-        assert decision.hold == pytest.approx(hold, abs=1e-8), f"hold {k}"
-        t += hold
-    np.testing.assert_allclose(recorded.next_pos, drive.next_pos, atol=1e-9)
+        assert decision.hold == pytest.approx(back.commands[k + 1, 0] - t, abs=1e-8), f"hold {k}"
 
 
 @pytest.mark.parametrize("fmt, name", [("ros2", "drive"), ("ros1", "drive.bag")])
@@ -210,8 +209,8 @@ def test_generate_writes_the_simulators_drive_as_a_bag_the_reader_takes(tmp_path
     dynamics.main(["generate", "--rows", "60", "--seed", "5", "--format", fmt, "--out", str(out)])
     expected = robot_sim.generate(60, 5, dynamics.ROBOTS["default"])
     got = read_bag(out)
-    assert len(got) == len(expected)
-    np.testing.assert_allclose(got.inputs[:, EXACT], expected.inputs[:, EXACT], atol=1e-6)
+    assert len(got) == len(expected) == 60
+    np.testing.assert_allclose(got.inputs, expected.inputs, atol=1e-6)
     np.testing.assert_allclose(got.next_pos, expected.next_pos, atol=1e-6)
 
 
@@ -231,8 +230,10 @@ def test_a_model_is_fit_on_one_bag_and_fine_tuned_on_another_by_the_commands_a_u
         return json.loads(capsys.readouterr().out.strip().splitlines()[-1])
 
     first, second = tmp_path / "drive-1.bag", tmp_path / "drive-2"
-    write_bag(first, robot_sim.generate(3000, seed=3, num_robots=2), storage="ros1")
-    write_bag(second, robot_sim.generate(3000, seed=4, robot=robot_sim.SHIFTED_ROBOT, num_robots=2), storage="mcap")
+    write_bag(first, robot_sim.generate_recording(3000, seed=3, num_robots=2), storage="ros1")
+    write_bag(
+        second, robot_sim.generate_recording(3000, seed=4, robot=robot_sim.SHIFTED_ROBOT, num_robots=2), storage="mcap"
+    )
     model, tuned = tmp_path / "model-1", tmp_path / "model-2.msgpack"
 
     assert dynamics.main(["fit", "--data", str(first), "--out", str(model), "--max-epochs", "1"]) == 0

@@ -4,6 +4,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from numpy_reference import arc_displacement
 
 from envs.dynamics_pipeline import distill, robot_sim
 from envs.dynamics_pipeline import dynamics_data as dd
@@ -31,8 +32,7 @@ def test_loss_applies_the_ackermann_step_to_the_last_row():
     mu, power = rng.uniform(0, 0.1, 20).astype(np.float32), rng.normal(0, 3, 20).astype(np.float32)
     x, y, v, th, dt, vt, de = rows.T.astype(np.float64)
     v_new = v + (power / MASS_KG + (vt - v) / dt - mu * GRAVITY) * dt
-    th_new = th + v_new / WHEELBASE_M * np.tan(de) * dt
-    expected = np.stack([v_new * np.cos(th_new) * dt, v_new * np.sin(th_new) * dt], 1)
+    expected = np.stack(arc_displacement(th, v_new * dt, np.tan(de) / WHEELBASE_M), 1)
     np.testing.assert_allclose(df.predicted_displacement(jnp.asarray(rows), mu, power), expected, atol=2e-6)
     # The window's last row drives the step; earlier rows do not.
     window = np.zeros((20, 10, 7), np.float32)
@@ -47,7 +47,7 @@ def test_loss_applies_the_ackermann_step_to_the_last_row():
 def test_required_power_inverts_the_step():
     """The targets are the Ackermann step's displacements computed here in float64 NumPy (not by
     the module's own predicted_displacement). Straight rows (delta = 0) invert exactly; with
-    steering the heading is taken at V_target, an error measured at <= 7e-6 W on these rows."""
+    steering the turn is taken at V_target, an error measured at <= 2e-5 W on these rows."""
     rng = np.random.default_rng(1)
     n = 200
     rows = rng.uniform([-1, -1, -1, -3, 0.02, 0.2, -0.3], [1, 1, 1, 3, 0.5, 1, 0.3], (n, 7))
@@ -56,8 +56,7 @@ def test_required_power_inverts_the_step():
     def inverted(rows):
         x, y, v, th, dt, vt, de = rows.T
         v_new = v + (power / MASS_KG + (vt - v) / dt) * dt
-        th_new = th + v_new / WHEELBASE_M * np.tan(de) * dt
-        disp = np.stack([v_new * np.cos(th_new) * dt, v_new * np.sin(th_new) * dt], 1)
+        disp = np.stack(arc_displacement(th, v_new * dt, np.tan(de) / WHEELBASE_M), 1)
         window = np.zeros((n, 10, 7))
         window[:, -1] = rows
         return df.required_power(dd.Windows(window, np.ones((n, 10), bool), disp))
@@ -71,8 +70,7 @@ def test_required_power_inverts_the_step():
 def test_nominal_model_is_mu_zero_power_zero(windows):
     _, _, test = windows
     last = test.window[:, -1].astype(np.float64)
-    th = last[:, 3] + last[:, 5] / WHEELBASE_M * np.tan(last[:, 6]) * last[:, 4]
-    disp = (last[:, 5] * last[:, 4])[:, None] * np.stack([np.cos(th), np.sin(th)], 1)
+    disp = np.stack(arc_displacement(last[:, 3], last[:, 5] * last[:, 4], np.tan(last[:, 6]) / WHEELBASE_M), 1)
     expected = np.sqrt(np.mean(np.sum((disp - test.target) ** 2, 1))) * 1e3
     assert df.rmse_mm(df.evaluate(df.nominal_apply, None, test, chunk=64)) == pytest.approx(expected, rel=1e-4)
 

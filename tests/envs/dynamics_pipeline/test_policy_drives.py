@@ -57,8 +57,8 @@ def test_a_drive_is_recorded_as_the_rows_the_reader_takes(tmp_path):
     first = drives[0]
     for k, (t, _, _) in enumerate(first.commands[:-1]):
         np.testing.assert_allclose(back.inputs[k, [0, 1, 3]], np.asarray(starts[round(t, 6)])[[1, 2, 3]], atol=1e-9)
-    # the tracker's pose at 100 Hz: about 25 poses per decision
-    assert len(first.poses) == pytest.approx(first.decisions * 25 + 1, abs=first.decisions)
+    # the tracker's pose at 100 Hz: 25 poses per 0.25 s decision, one more where the dead time ends
+    assert first.decisions * 25 + 1 <= len(first.poses) <= first.decisions * 27 + 1
 
 
 def test_the_pursuit_reaches_goals_and_the_judge_agrees_with_an_independent_one():
@@ -97,3 +97,25 @@ def _named(policy, **attributes):
     for name, value in attributes.items():
         setattr(policy, name, value)
     return policy
+
+
+@pytest.mark.parametrize("successes,trials", [(0, 128), (104, 128), (128, 128), (3, 7), (1, 1)])
+def test_the_wilson_interval_is_scipys(successes, trials):
+    from scipy.stats import binomtest
+
+    expected = binomtest(successes, trials).proportion_ci(confidence_level=0.95, method="wilson")
+    got = policy_drives.wilson_interval(successes, trials)
+    assert got == pytest.approx((expected.low, expected.high), abs=1e-12)
+
+
+def test_the_summary_counts_per_goal_and_off_the_map():
+    def drive(goal, clean, reason, decisions):
+        return policy_drives.Drive(goal, reason, clean, decisions, 1.0, [], [], [])
+
+    drives = [drive((1.2, 0.0), True, "goal reached", 5), drive((1.2, 0.0), False, "left the map", 9),
+              drive((0.0, 1.2), True, "goal reached", 4), drive((0.0, 1.2), True, "goal reached", 6)]  # fmt: skip
+    figures = policy_drives.summary(drives)
+    assert figures["clean_success_rate"] == 0.75 and figures["left_the_map"] == 1
+    assert figures["clean_success_per_goal"] == {"1.2,0": 0.5, "0,1.2": 1.0}
+    assert figures["actions_mean"] == 5.0 and figures["commands_per_drive"] == 6.0
+    assert figures["clean_success_interval"][0] < 0.75 < figures["clean_success_interval"][1]

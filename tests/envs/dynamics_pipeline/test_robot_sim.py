@@ -1,11 +1,14 @@
 """The ground-truth robot: each documented difference from the nominal model, checked on its own."""
 
 import dataclasses
+import json
 import math
 
 import numpy as np
+import pytest
+from numpy_reference import arc_displacement
 
-from envs.dynamics_pipeline import robot_sim
+from envs.dynamics_pipeline import recording, robot_sim
 from envs.limo.kinematics import GRAVITY, WHEELBASE_M
 
 ROBOT = robot_sim.DEFAULT_ROBOT
@@ -60,45 +63,77 @@ def test_response_depends_on_duration_and_dead_time():
     assert carried > 0.01
 
 
-def test_pose_is_the_ackermann_update_with_the_true_end_speed():
-    rng = np.random.default_rng(0)
-    n = 50
-    state = {
-        "x": rng.uniform(-1, 1, n),
-        "y": rng.uniform(-1, 1, n),
-        "theta": rng.uniform(-3, 3, n),
-        "v": rng.uniform(-1, 1, n),
-        "prev_cmd": rng.uniform(-1, 1, n),
-    }
-    dt, cmd, delta = rng.uniform(0.02, 0.5, n), rng.uniform(-1, 1, n), rng.uniform(-1, 1, n)
-    out = robot_sim.robot_step(state, dt, cmd, delta, ROBOT)
-    theta = state["theta"] + out["v"] / WHEELBASE_M * np.tan(delta) * dt
-    np.testing.assert_allclose(out["x"], state["x"] + out["v"] * np.cos(theta) * dt, atol=1e-12)
-    np.testing.assert_allclose(out["y"], state["y"] + out["v"] * np.sin(theta) * dt, atol=1e-12)
+def _integrated(state, dt, cmd, delta, robot, h=1e-5):
+    """One robot's hold by a fine Euler integration of the continuous model (uniform floor): the
+    previous command for the dead time, then cmd; steering at once."""
+    x, y, theta, v = (float(state[k][0]) for k in ("x", "y", "theta", "v"))
+    mu = robot.base_friction
+    for k in range(int(round(dt / h))):
+        command = float(state["prev_cmd"][0]) if k * h < robot.dead_time else cmd
+        drive = robot.motor_gain * command
+        setpoint = math.copysign(max(abs(drive) - robot.motor_tau * mu * GRAVITY, 0.0), drive)
+        v += h * (setpoint - v) / robot.motor_tau
+        theta += h * v / WHEELBASE_M * math.tan(delta)
+        x, y = x + h * v * math.cos(theta), y + h * v * math.sin(theta)
+    return x, y, theta, v
+
+
+@pytest.mark.parametrize(
+    "dt,cmd,delta,v0,prev", [(0.4, 0.9, 0.8, 0.0, 0.0), (0.25, -0.6, -0.5, 0.3, 0.5), (0.03, 1.0, 1.0, 0.6, 0.6)]
+)
+def test_a_hold_follows_the_continuous_model(dt, cmd, delta, v0, prev):
+    """Catches the pose moved by one Euler step (along the end heading, at the end speed), the
+    arc's length taken as end speed x dt instead of the lagging speed's integral, or the dead time
+    ignored: against a fine integration of the continuous model."""
+    robot = dataclasses.replace(ROBOT, patches=())
+    state = _state(1, v=v0, prev_cmd=prev, x=0.1, y=-0.2)
+    state["theta"] = np.array([0.7])
+    out = robot_sim.robot_step(state, dt, cmd, delta, robot)
+    x, y, theta, v = _integrated(state, dt, cmd, delta, robot)
+    assert abs(out["x"][0] - x) < 2e-5 and abs(out["y"][0] - y) < 2e-5
+    assert abs(out["theta"][0] - theta) < 1e-4 and abs(out["v"][0] - v) < 1e-4
+
+
+def test_the_tracker_sees_every_piece_of_a_hold():
+    seen = []
+    robot_sim.robot_step(
+        _state(1), 0.237, 0.5, 0.2, ROBOT, seen=lambda a, t, s: seen.append(float(t[0])) if a[0] else None
+    )
+    assert seen[-1] == pytest.approx(0.237) and np.all(np.diff(seen) > 0)
+    assert np.diff([0.0] + seen).max() <= robot_sim.MAX_PIECE_S + 1e-12
 
 
 def test_dataset_size_continuity_noise_and_gap_to_nominal():
     data = robot_sim.generate(5_000, seed=1)
     assert len(data) == 5_000
     same = data.segment[1:] == data.segment[:-1]
-    # One OptiTrack reading is both a row's NextPos and the next row's Pos.
+    # One tracker reading is both a row's NextPos and the next row's Pos.
     np.testing.assert_array_equal(data.next_pos[:-1][same], data.inputs[1:, :2][same])
     x = data.inputs
     assert x[:, 4].min() >= 0.02 and x[:, 4].max() <= 0.5
     assert np.abs(x[:, 5]).max() <= 1 and np.abs(x[:, 6]).max() <= 1
-    # With the true end speed (the next row's measured speed), the Ackermann step reproduces the next
-    # measured position up to tracking noise: residual std ~ sqrt(2) x 0.3 mm plus speed noise x dt.
-    v_end = x[1:, 2][same]
-    row = x[:-1][same]
-    theta = row[:, 3] + v_end / WHEELBASE_M * np.tan(row[:, 6]) * row[:, 4]
-    pred = row[:, :2] + (v_end * row[:, 4])[:, None] * np.stack([np.cos(theta), np.sin(theta)], 1)
-    residual = np.linalg.norm(pred - data.next_pos[:-1][same], axis=1)
+    # With the interval's mean speed (the next row's V) the arc of the env's step lands on the next
+    # tracked position up to the tracking noise (sqrt(2) x 0.3 mm per axis, and the speed's error).
+    v_mean, row = x[1:, 2][same], x[:-1][same]
+    dx, dy = arc_displacement(row[:, 3], v_mean * row[:, 4], np.tan(row[:, 6]) / WHEELBASE_M)
+    residual = np.linalg.norm(row[:, :2] + np.stack([dx, dy], 1) - data.next_pos[:-1][same], axis=1)
     assert np.sqrt(np.mean(residual**2)) < 1.5e-3
-    # The nominal model (V_new = V_target) misses by centimetres.
-    theta_n = row[:, 3] + row[:, 5] / WHEELBASE_M * np.tan(row[:, 6]) * row[:, 4]
-    nominal = row[:, :2] + (row[:, 5] * row[:, 4])[:, None] * np.stack([np.cos(theta_n), np.sin(theta_n)], 1)
-    nominal_rmse = np.sqrt(np.mean(np.sum((nominal - data.next_pos[:-1][same]) ** 2, axis=1)))
-    assert nominal_rmse > 0.02
+    # The nominal model (the commanded speed for the whole hold) misses by centimetres.
+    dx, dy = arc_displacement(row[:, 3], row[:, 5] * row[:, 4], np.tan(row[:, 6]) / WHEELBASE_M)
+    nominal = np.linalg.norm(row[:, :2] + np.stack([dx, dy], 1) - data.next_pos[:-1][same], axis=1)
+    assert np.sqrt(np.mean(nominal**2)) > 0.02
+
+
+def test_the_rows_are_those_of_the_recording_a_recorder_makes():
+    drive = robot_sim.generate_recording(700, seed=6, num_robots=3)
+    rows = robot_sim.generate(700, seed=6, num_robots=3)
+    again = recording.rows(drive)
+    assert len(rows) == 700
+    np.testing.assert_array_equal(rows.inputs, again.inputs)
+    np.testing.assert_array_equal(rows.next_pos, again.next_pos)
+    # commands at the tracker's rate or faster between them, each hold's end a tracked pose
+    assert np.diff(drive.poses[:, 0]).max() <= robot_sim._Tracker.GAP_S + 0.02
+    assert np.all(np.isin(np.round(drive.commands[:, 0], 9), np.round(drive.poses[:, 0], 9)))
 
 
 def test_tracking_noise_level_and_shifted_variant():
@@ -115,3 +150,33 @@ def test_tracking_noise_level_and_shifted_variant():
         ROBOT.dead_time,
     )
     assert math.isclose(ROBOT.position_noise, 0.0003)
+
+
+def test_a_robot_file_round_trips_and_a_bad_one_is_refused_naming_the_field(tmp_path):
+    path = tmp_path / "lab.json"
+    robot_sim.write_robot(path, robot_sim.SHIFTED_ROBOT)
+    assert robot_sim.load_robot(str(path)) == robot_sim.SHIFTED_ROBOT
+    assert robot_sim.load_robot("default") == ROBOT
+    faults = [
+        ({"motor_tau": -0.1}, "motor_tau = -0.1; allowed: 0.001 to 1.0"),
+        ({"motor_gain": "fast"}, "motor_gain must be a number"),
+        ({"wheels": 4}, r"unknown field\(s\) \['wheels'\]"),
+        ({"patches": [{"x0": 1, "y0": 0, "x1": 0, "y1": 1, "mu": 0.1}]}, r"patches\[0\]: x0 = 1.0 must be below x1"),
+        ({"patches": [{"x0": 0, "y0": 0, "x1": 1, "y1": 1}]}, r"patches\[0\] must be an object with exactly"),
+    ]
+    for raw, message in faults:
+        bad = tmp_path / "bad.json"
+        bad.write_text(json.dumps(raw))
+        with pytest.raises(robot_sim.RobotError, match=message):
+            robot_sim.load_robot(str(bad))
+    with pytest.raises(robot_sim.RobotError, match="neither a robot's name"):
+        robot_sim.load_robot("carpet")
+
+
+def test_a_random_robot_lies_between_the_named_two():
+    a, b = robot_sim.random_robot(1), robot_sim.random_robot(2)
+    assert a != b and a == robot_sim.random_robot(1)
+    for name in ("base_friction", "motor_tau", "motor_gain", "dead_time"):
+        low, high = sorted((getattr(ROBOT, name), getattr(robot_sim.SHIFTED_ROBOT, name)))
+        assert low <= getattr(a, name) <= high
+    assert robot_sim.robot_from_dict(robot_sim.robot_to_dict(a)) == a

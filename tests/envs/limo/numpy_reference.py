@@ -211,11 +211,37 @@ def line_of_sight(p, q, samples=400):
 
 
 # --- kinematics, action, observation, task reward -----------------------------------------------
-def ackermann_step(x, y, v, theta, dt, v_target, delta, mu_k=0.0, power=0.0):
+def ackermann_step(x, y, v, theta, dt, v_target, delta, mu_k=0.0, power=0.0, substeps=200):
+    """The paper's V_new, then the pose integrated over dt at that speed and steering: the ODE
+    x' = V cos(theta), y' = V sin(theta), theta' = V tan(delta) / L by classic Runge-Kutta."""
     a_net = power / MASS + (v_target - v) / dt - mu_k * GRAVITY
     v_new = v + a_net * dt
-    theta_new = theta + (v_new / WHEELBASE) * math.tan(delta) * dt
-    return x + v_new * math.cos(theta_new) * dt, y + v_new * math.sin(theta_new) * dt, v_new, theta_new
+    yaw_rate = (v_new / WHEELBASE) * math.tan(delta)
+
+    def f(state):
+        return np.array([v_new * math.cos(state[2]), v_new * math.sin(state[2]), yaw_rate])
+
+    state, h = np.array([x, y, theta], float), dt / substeps
+    for _ in range(substeps):
+        k1 = f(state)
+        k2 = f(state + 0.5 * h * k1)
+        k3 = f(state + 0.5 * h * k2)
+        k4 = f(state + h * k3)
+        state = state + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return state[0], state[1], v_new, state[2]
+
+
+def arc_displacement(theta, length, curvature):
+    """(dx, dy) of driving `length` along a circle of signed `curvature` from heading theta, by the
+    circle's centre (a different formula from the env's chord form); straight where curvature = 0.
+    Vectorised."""
+    theta, length, curvature = np.broadcast_arrays(*(np.asarray(a, np.float64) for a in (theta, length, curvature)))
+    turning = np.abs(curvature) > 1e-9
+    k = np.where(turning, curvature, 1.0)
+    end = theta + curvature * length
+    dx = np.where(turning, (np.sin(end) - np.sin(theta)) / k, length * np.cos(theta))
+    dy = np.where(turning, (np.cos(theta) - np.cos(end)) / k, length * np.sin(theta))
+    return dx, dy
 
 
 def wrap_angle(theta):

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from jax.experimental import io_callback
 from matplotlib.path import Path as PolygonPath
+from numpy_reference import arc_displacement
 from scipy import stats
 
 from envs.limo import LimoEnv, map_data
@@ -77,8 +78,8 @@ def test_the_window_holds_this_episodes_rows_in_order_and_restarts_at_a_reset():
 
 def test_the_step_applies_the_models_friction_and_power():
     """V_new = V + (P / M + (V_target - V) / dt - mu_k g) dt with the model's (mu_k, P), and the
-    position moves along the new heading by V_new dt (NumPy). Catches mu_k and P swapped, either
-    dropped, or the model's output ignored."""
+    position moves along the arc of length V_new dt (NumPy, the circle's centre form). Catches mu_k
+    and P swapped, either dropped, or the model's output ignored."""
     mu_k, power = 0.05, 2.0
     env = LimoEnv(dynamics=Recording(mu_k, power), d_min=D_MIN, d_max=D_MAX)
     step = jax.jit(env.step)
@@ -87,11 +88,11 @@ def test_the_step_applies_the_models_friction_and_power():
         x, y, v, theta, dt, vt, delta = _row(state, a)
         state = step(state, jnp.asarray(a, jnp.float32))
         v_new = v + (power / MASS_KG + (vt - v) / dt - mu_k * GRAVITY) * dt
-        theta_new = theta + v_new / 0.204 * math.tan(delta) * dt
+        dx, dy = arc_displacement(theta, v_new * dt, math.tan(delta) / 0.204)
         pose = state.pipeline_state.pose
         assert float(pose.v) == pytest.approx(v_new, rel=1e-5)
-        assert float(pose.x) == pytest.approx(x + v_new * math.cos(theta_new) * dt, abs=1e-5)
-        assert float(pose.y) == pytest.approx(y + v_new * math.sin(theta_new) * dt, abs=1e-5)
+        assert float(pose.x) == pytest.approx(x + dx, abs=1e-5)
+        assert float(pose.y) == pytest.approx(y + dy, abs=1e-5)
 
 
 def test_the_default_learned_model_drives_the_step_with_the_window_it_is_given():

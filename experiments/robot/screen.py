@@ -1,0 +1,166 @@
+"""Which learners, holds and models drive the robot as cleanly as they drive their env, and with how
+few commands: the screen behind the product's default.
+
+    python -m experiments.robot.screen --arms moseac seac --seeds 0 1    # train, export, drive (resumable)
+    python -m experiments.robot.screen --report                          # results/screen.md, screen.png
+
+Every arm is the default run (`python -m train train`: the bundled Transformer, 300,512 env steps)
+with the flags in ARMS. Its final policy is exported and driven on three simulated robots, 16 drives
+per goal from starts near the paper's (`python -m train dynamics drive`): `default` (the robot the
+bundled model was fitted to), `shifted` (another floor and motor) and `random-7`, a robot drawn
+between the two (results/random-robot-7.json: neither of them). Each step is the command a user
+types, run in runs/robot-screen/<arm>-s<seed>/ and skipped once its output exists; the figures each
+drive printed go to results/screen/<arm>-s<seed>.json as soon as they exist.
+"""
+
+import argparse
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from envs.dynamics_pipeline import robot_sim
+
+HERE = Path(__file__).parent
+RESULTS = HERE / "results" / "screen"
+RUNS = Path("runs/robot-screen")
+RANDOM_ROBOT_SEED = 7
+ROBOTS = ("default", "shifted", f"random-{RANDOM_ROBOT_SEED}")
+ARMS = {
+    "moseac": [],  # the product's default: MOSEAC, holds of 0.02-0.5 s
+    "moseac_hold_0.25": ["--d-max", "0.25"],
+    "seac": ["--algo", "seac"],
+    "sac_20hz": ["--algo", "sac", "--hz", "20"],
+    "moseac_mlp_model": ["--dynamics", "mlp"],  # the distilled MLP in place of the Transformer
+}
+
+
+def robot_file(name: str) -> str:
+    """A robot's --robot argument: its name, or for the drawn one its file (written once)."""
+    if not name.startswith("random-"):
+        return name
+    path = HERE / "results" / f"random-robot-{RANDOM_ROBOT_SEED}.json"
+    if not path.exists():
+        path.parent.mkdir(parents=True, exist_ok=True)
+        robot_sim.write_robot(path, robot_sim.random_robot(RANDOM_ROBOT_SEED))
+    return str(path)
+
+
+def _run(command: list) -> str:
+    print("[screen]", " ".join(["python", "-m", "train", *command]), file=sys.stderr, flush=True)
+    result = subprocess.run([sys.executable, "-m", "train", *command], capture_output=True, text=True)
+    if result.returncode != 0:
+        sys.stderr.write(result.stdout[-2000:] + result.stderr[-4000:])
+        raise SystemExit(f"[screen] failed (exit {result.returncode}); run the same command again to continue")
+    return result.stdout
+
+
+def run_arm(arm: str, seed: int) -> dict:
+    """Train, export and drive one arm's seed; -> the record written to results/screen/."""
+    run_dir = RUNS / f"{arm}-s{seed}"
+    out = RESULTS / f"{arm}-s{seed}.json"
+    record = json.loads(out.read_text()) if out.exists() else {"arm": arm, "seed": seed, "flags": ARMS[arm]}
+    if not (run_dir / "policy.npz").exists():
+        resume = ["--resume"] if run_dir.exists() else []
+        _run(["train", "--seed", str(seed), *ARMS[arm], "--run-dir", str(run_dir), *resume])
+    if not (run_dir / "policy.onnx").exists():
+        _run(["export", "--run", str(run_dir)])
+    e = json.loads((run_dir / "eval.json").read_text())
+    record["env"] = {"clean_success": e["clean_success_rate"], "actions": e["energy_mean"], "seconds": e["time_mean"]}
+    for robot in ROBOTS:
+        if robot in record.get("robots", {}):
+            continue
+        bag = run_dir / f"drive-{robot}"
+        printed = _run(["dynamics", "drive", "--policy", str(run_dir / "policy.onnx"), "--robot", robot_file(robot),
+                        "--tasks-per-goal", "16", "--seed", str(1000 + seed), "--out", str(bag)])  # fmt: skip
+        record.setdefault("robots", {})[robot] = json.loads(printed.strip().splitlines()[-1])
+        RESULTS.mkdir(parents=True, exist_ok=True)
+        out.write_text(json.dumps(record, indent=2, sort_keys=True) + "\n")
+    return record
+
+
+def pareto_front(points: list) -> list:
+    """The indices of (commands, clean) points no other point beats on both: fewer commands and at
+    least as clean, or as few and cleaner."""
+    front = []
+    for i, (c, s) in enumerate(points):
+        dominated = any((c2 <= c and s2 >= s) and (c2 < c or s2 > s) for j, (c2, s2) in enumerate(points) if j != i)
+        if not dominated:
+            front.append(i)
+    return front
+
+
+def records() -> list:
+    return [json.loads(p.read_text()) for p in sorted(RESULTS.glob("*.json"))]
+
+
+def report() -> str:
+    rows = [r for r in records() if len(r.get("robots", {})) == len(ROBOTS)]
+    lines = ["| arm | seed | env clean success (actions) | " + " | ".join(f"`{b}`: clean (95 % interval), commands, "
+             "off the map, stalled" for b in ROBOTS) + " |", "|---|---|---|" + "---|" * len(ROBOTS)]  # fmt: skip
+    for r in rows:
+        cells = []
+        for b in ROBOTS:
+            d = r["robots"][b]
+            lo, hi = d["clean_success_interval"]
+            stalled = d["stops"].get("decision limit", 0)
+            cells.append(f"**{d['clean_success_rate']:.3f}** ({lo:.2f}-{hi:.2f}) of {d['tasks']}, "
+                         f"{d['commands_per_drive']:.2f}, {d['left_the_map']}, {stalled}")  # fmt: skip
+        env = r["env"]
+        lines.append(f"| {r['arm']} | {r['seed']} | {env['clean_success']:.2f} ({env['actions']:.2f}) | "
+                     + " | ".join(cells) + " |")  # fmt: skip
+    text = "\n".join(lines) + "\n"
+    (RESULTS.parent / "screen.md").write_text(text)
+    if rows:
+        picture(rows, RESULTS.parent / "screen.png")
+    return text
+
+
+def picture(rows: list, path: Path) -> None:
+    """Robot clean success against commands per drive, one panel per robot, every arm-seed a point,
+    the Pareto front drawn."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    arms = sorted({r["arm"] for r in rows})
+    colours = dict(zip(arms, plt.cm.tab10(np.linspace(0, 1, 10))))
+    fig, axes = plt.subplots(1, len(ROBOTS), figsize=(5 * len(ROBOTS), 4.2), sharey=True)
+    for ax, robot in zip(axes, ROBOTS):
+        points = [(r["robots"][robot]["commands_per_drive"], r["robots"][robot]["clean_success_rate"]) for r in rows]
+        for r, (c, s) in zip(rows, points):
+            ax.scatter(c, s, color=colours[r["arm"]], label=r["arm"], s=40, zorder=3)
+        front = sorted((points[i] for i in pareto_front(points)), key=lambda p: p[0])
+        ax.plot([p[0] for p in front], [p[1] for p in front], "k--", lw=1, zorder=2, label="Pareto front")
+        ax.axhline(0.95, color="grey", lw=0.8, ls=":")
+        ax.set_xscale("log")
+        ax.set_xlabel("commands per drive (energy)")
+        ax.set_title(f"robot `{robot}`, 128 drives per point")
+    axes[0].set_ylabel("clean success on the robot")
+    handles, labels = axes[0].get_legend_handles_labels()
+    unique = dict(zip(labels, handles))
+    fig.legend(unique.values(), unique.keys(), loc="lower center", ncol=min(6, len(unique)), fontsize=8)
+    fig.tight_layout(rect=(0, 0.08, 1, 1))
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--arms", nargs="+", choices=sorted(ARMS), default=[], help="arms to train and drive")
+    parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1], help="training seeds (default: 0 1)")
+    parser.add_argument("--report", action="store_true", help="write results/screen.md and screen.png")
+    args = parser.parse_args(argv)
+    for arm in args.arms:
+        for seed in args.seeds:
+            run_arm(arm, seed)
+    if args.report or not args.arms:
+        print(report())
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,58 @@
+"""What the two ROS 2 nodes share: importing rclpy with a clear message when it is missing, their
+parameters, and the environment that keeps a simulation's traffic on this machine."""
+
+import math
+from types import SimpleNamespace
+
+# Discovery and data on the loopback interface only: Jazzy reads the first, older distributions the second.
+LOCALHOST_ENV = {"ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST", "ROS_LOCALHOST_ONLY": "1"}
+INSTALL_HINT = "make venv ROS=1 (or pip install -e '.[ros]'): ROS 2 Jazzy's rclpy and messages as wheels"
+
+
+class RosStartError(RuntimeError):
+    """A node that cannot start: the one line it prints."""
+
+
+def import_ros() -> SimpleNamespace:
+    """rclpy, its node and signal options, and the message types the nodes use."""
+    try:
+        import rclpy
+        from geometry_msgs.msg import PoseStamped, Twist
+        from nav_msgs.msg import Odometry
+        from rclpy.node import Node
+        from rclpy.signals import SignalHandlerOptions
+        from sensor_msgs.msg import LaserScan
+    except ImportError as error:
+        raise RosStartError(f"rclpy is not installed ({error}); {INSTALL_HINT}") from None
+    return SimpleNamespace(
+        rclpy=rclpy,
+        Node=Node,
+        SignalHandlerOptions=SignalHandlerOptions,
+        PoseStamped=PoseStamped,
+        Odometry=Odometry,
+        Twist=Twist,
+        LaserScan=LaserScan,
+    )
+
+
+def declare(node, defaults: dict) -> dict:
+    """The node's parameters (`--ros-args -p name:=value`), each taken as its default's type (so
+    `rate:=100` is as good as `rate:=100.0`); RosStartError naming one that is not."""
+    from rcl_interfaces.msg import ParameterDescriptor
+
+    values = {}
+    for name, default in defaults.items():
+        value = node.declare_parameter(name, default, ParameterDescriptor(dynamic_typing=True)).value
+        kind = type(default)
+        try:
+            if kind is str and not isinstance(value, str) or kind in (int, float) and isinstance(value, (str, bool)):
+                raise ValueError
+            values[name] = kind(value)
+        except (TypeError, ValueError):
+            raise RosStartError(f"{name}:={value!r}; allowed: a {kind.__name__}") from None
+    return values
+
+
+def quaternion_of(yaw: float) -> tuple:
+    """(x, y, z, w) of a rotation by yaw about z."""
+    return 0.0, 0.0, math.sin(yaw / 2.0), math.cos(yaw / 2.0)
