@@ -10,6 +10,8 @@ PACKAGES = ("envs", "vtsrl", "train", "experiments", "benchmarks")
 # The dynamics pipeline is an offline tool above the learner's library (it writes files through
 # vtsrl.files); the env below both knows neither.
 LAYERS = (("envs.limo",), ("vtsrl",), ("envs.dynamics_pipeline",), ("experiments", "train"), ("benchmarks",))
+# `python -m vtsrl` is the command line, whose home is train/: run, never imported
+COMMAND_LINES = {"vtsrl.__main__": "train"}
 
 
 def module_name(path: Path) -> str:
@@ -83,6 +85,7 @@ def cycles(edges: dict) -> list:
 
 
 def layer_of(name: str) -> int:
+    name = COMMAND_LINES.get(name, name)
     for i, prefixes in enumerate(LAYERS):
         if any(name == p or name.startswith(p + ".") for p in prefixes):
             return i

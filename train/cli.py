@@ -1,4 +1,4 @@
-"""`python -m train <command>`: the command line of vtsrl.
+"""`vtsrl <command>`: the command line of vtsrl (`python -m vtsrl` and `python -m train` are the same).
 
 train      train MOSEAC, SEAC or SAC (every Config field is a flag; see `train --help`)
 demo       draw the map-aware planner (or a run's policy) driving to all 8 goals
@@ -278,7 +278,7 @@ DELEGATED = {
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
-        prog="python -m train", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+        prog="vtsrl", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     sub = parser.add_subparsers(dest="command", required=True)
 

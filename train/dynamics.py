@@ -371,7 +371,7 @@ ROBOT_HELP = (
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
-        prog="python -m train dynamics", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+        prog="vtsrl dynamics", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     sub = parser.add_subparsers(dest="command", required=True)
 

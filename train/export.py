@@ -16,7 +16,7 @@ from vtsrl.onnx_export import (
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
-        prog="python -m train export", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+        prog="vtsrl export", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     parser.add_argument("--run", type=Path, required=True, help="run folder, runs/<algo>-<time>")
     parser.add_argument(

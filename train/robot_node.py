@@ -32,7 +32,7 @@ import numpy as np
 
 from envs.dynamics_pipeline import robot_sim
 from envs.limo.arena import resolve_arena
-from train.ros_common import LOCALHOST_ENV, RosStartError, declare, import_ros, quaternion_of
+from train.ros_common import LOCALHOST_ENV, RosStartError, declare, exit_on_help, import_ros, quaternion_of
 
 DEFAULTS = {
     "robot": "default",
@@ -100,6 +100,7 @@ class SimulatedRobot:
 
 
 def main(argv=None) -> int:
+    exit_on_help(argv, __doc__, DEFAULTS)
     for name, value in LOCALHOST_ENV.items():
         os.environ.setdefault(name, value)
     try:

@@ -35,6 +35,20 @@ def import_ros() -> SimpleNamespace:
     )
 
 
+def exit_on_help(argv, doc: str, defaults: dict) -> None:
+    """For -h/--help, print the node's usage (its docstring and its parameters with their defaults)
+    and exit as argparse does: before rclpy, so it works without the ros extra."""
+    import sys
+
+    words = sys.argv[1:] if argv is None else list(argv)
+    if {"-h", "--help"} & set(words):
+        print(doc.strip())
+        print("\nparameters (--ros-args -p name:=value):")
+        for name, default in defaults.items():
+            print(f"  {name}:={default!r}")
+        raise SystemExit(0)
+
+
 def declare(node, defaults: dict) -> dict:
     """The node's parameters (`--ros-args -p name:=value`), each taken as its default's type (so
     `rate:=100` is as good as `rate:=100.0`); RosStartError naming one that is not."""

@@ -38,7 +38,7 @@ from pathlib import Path
 import numpy as np
 
 from envs.limo.arena import resolve_arena
-from train.ros_common import RosStartError, declare, import_ros
+from train.ros_common import RosStartError, declare, exit_on_help, import_ros
 from vtsrl.controller import Controller, scan_points, yaw_of
 from vtsrl.onnx_policy import OnnxPolicy
 from vtsrl.policy import PolicyFileError
@@ -251,6 +251,7 @@ class PolicyNode:
 
 
 def main(argv=None) -> int:
+    exit_on_help(argv, __doc__, DEFAULTS)
     try:
         ros = import_ros()
     except RosStartError as error:

@@ -18,7 +18,7 @@ from vtsrl.sweep import Sweep, check_field, parse_value, plan_sweep, run_configs
 
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
-        prog="python -m train sweep", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+        prog="vtsrl sweep", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     parser.add_argument("--field", required=True, help=f"the hyperparameter to sweep: {', '.join(SWEEPABLE)}")
     parser.add_argument(

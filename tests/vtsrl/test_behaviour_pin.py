@@ -6,8 +6,9 @@ Restructuring the code must leave this run bit-identical; a change that means to
 learned rewrites the record on purpose (`python tests/vtsrl/test_behaviour_pin.py --record`) and says why
 in its commit. XLA compiles for the CPU it runs on, and two CPU kinds round differently from the
 first update on, so the record holds one entry per CPU kind (its model name with family and model
-numbers; the first two entries by model name alone), each recorded from code that passed on those before it;
-on a CPU without one the test is skipped, naming it. Floats are compared to a relative 1e-6,
+numbers, or the name alone), each recorded from code that passed on those before it; on a CPU
+without one the test is skipped, naming it. A change of what is learned starts the record again
+from this CPU's entry (the last one: the env's step came to drive the arc of each hold). Floats are compared to a relative 1e-6,
 integers exactly; `sha256` is the bit-exact digest.
 """
 
