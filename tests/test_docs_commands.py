@@ -31,6 +31,7 @@ MAKE_COMMANDS = {
 }
 PLACEHOLDER_FLAGS = {"--field"}  # "ARGS='--field value'": any config field
 PACKAGES = {"train", "benchmarks", "experiments", "envs", "vtsrl"}  # `python -m venv` and the like are not ours
+VTSRL_COMMANDS = ("train", "sweep", "export", "dynamics", "demo", "demos", "maps")  # `vtsrl <command>`
 
 
 def _snippets(text: str):
@@ -85,7 +86,10 @@ def doc_commands():
                 found.append((name, "make", (target, {k: v.strip("'\"") for k, v in variables.items()})))
             for m in re.finditer(r"python3? -m ([\w.]+)([^|;&)]*)", line):
                 if m.group(1).split(".")[0] in PACKAGES:
-                    found.append((name, "python", (m.group(1), _tokens(m.group(2)))))
+                    module = "train" if m.group(1) == "vtsrl" else m.group(1)  # python -m vtsrl: the same CLI
+                    found.append((name, "python", (module, _tokens(m.group(2)))))
+            for m in re.finditer(rf"(?:^|[\s(;:])vtsrl ((?:{'|'.join(VTSRL_COMMANDS)})\b[^|;&)]*)", line):
+                found.append((name, "python", ("train", _tokens(m.group(1)))))  # the vtsrl console command
     return found
 
 
@@ -139,9 +143,10 @@ def _check_flags(module: str, tokens: list, where: str):
 
 
 def test_the_docs_show_commands():
-    # the scan itself works: the README's own table is found
+    # the scan itself works: the README's own table is found, and its `vtsrl` commands
     assert {"train", "export", "dynamics", "bench", "bench-gpu", "paper", "sweep", "demo"} <= {c[2][0] for c in MAKE}
     assert any(c[2][0] == "train" and "--resume" in c[2][1] for c in PYTHON)
+    assert any(c[0] == "README.md" and c[2][0] == "train" and c[2][1][:1] == ["export"] for c in PYTHON)
     assert any(c[0] == "docs/export.md" for c in COMMANDS)
 
 

@@ -14,6 +14,7 @@ or the step limit; the loop stops as soon as every task has ended.
 """
 
 import dataclasses
+import math
 from typing import Callable, NamedTuple
 
 import jax
@@ -21,6 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from envs.limo import LimoEnv, map_data
+from envs.limo.arc import WHEELBASE_M, arc_end
 from vtsrl.networks import Actor, deterministic_action
 
 NUM_GOALS = len(map_data.GOALS)
@@ -220,10 +222,22 @@ def summarize_evaluation(per_task: dict, goals=map_data.GOALS) -> dict:
     }
 
 
+def _arcs(xy, heading: float, lengths, steering, points: int = 8) -> np.ndarray:
+    """(T, points + 1, 2): each step's driven arc from its start (the env's step: arc_end)."""
+    arcs = []
+    for (x0, y0), length, delta in zip(xy[:-1], lengths, steering):
+        turn = float(length) * math.tan(float(delta)) / WHEELBASE_M
+        s = np.linspace(0.0, 1.0, points + 1)
+        arcs.append(np.stack(arc_end(x0, y0, heading, s * length, s * turn), axis=1))
+        heading += turn
+    return np.asarray(arcs).reshape(-1, points + 1, 2)
+
+
 def goal_paths(env: LimoEnv, policy: Callable, params, seed: int = 0) -> list:
     """`policy(params, env_state) -> action` driven from the paper's start to each goal once, on the
-    evaluation env: per goal a dict of xy (T+1, 2), durations (T,), clean and plain success, and the
-    steps that touched a line on the chord or the arc. For drawings (`make demo`)."""
+    evaluation env: per goal a dict of xy (T+1, 2), each step's driven arc (T, 9, 2), durations (T,),
+    clean and plain success, and the steps that touched a line on the chord or the arc. For
+    drawings (`make demo`)."""
     eval_env = evaluation_env(env)
     goals = jnp.arange(env.num_goals, dtype=jnp.int32)
     keys = jnp.stack([jax.random.PRNGKey(seed + g) for g in range(env.num_goals)])
@@ -231,24 +245,28 @@ def goal_paths(env: LimoEnv, policy: Callable, params, seed: int = 0) -> list:
     @jax.jit
     def drive():
         def body(tasks, _):
-            tasks = advance_tasks(eval_env, tasks, policy(params, tasks.state))
+            action = policy(params, tasks.state)
+            tasks = advance_tasks(eval_env, tasks, action)
             pose = tasks.state.pipeline_state.pose
-            return tasks, (pose.x, pose.y, tasks.time)
+            return tasks, (pose.x, pose.y, pose.v, tasks.time, jnp.clip(action[..., -1], -1.0, 1.0))
 
         start = start_tasks(eval_env, keys, goals)
         tasks, xyt = jax.lax.scan(body, start, None, length=env.config.max_steps)
         return start.state.pipeline_state.pose, tasks, xyt
 
-    start, tasks, (x, y, time) = jax.tree.map(np.asarray, drive())
+    start, tasks, (x, y, v, time, steering) = jax.tree.map(np.asarray, drive())
     outcome = task_outcomes(task_results(tasks, np.asarray(goals)))
     paths = []
     for g in range(env.num_goals):
         n = int(tasks.steps[g])  # a task's figures stop changing once it has ended
+        xy = np.stack([np.r_[start.x[g], x[:n, g]], np.r_[start.y[g], y[:n, g]]], 1)
+        durations = np.diff(np.r_[0.0, time[:n, g]])
         paths.append(
             {
                 "goal": env.goals[g],
-                "xy": np.stack([np.r_[start.x[g], x[:n, g]], np.r_[start.y[g], y[:n, g]]], 1),
-                "durations": np.diff(np.r_[0.0, time[:n, g]]),
+                "xy": xy,
+                "arcs": _arcs(xy, float(start.theta[g]), v[:n, g] * durations, steering[:n, g]),
+                "durations": durations,
                 "clean": bool(outcome["clean"][g]),
                 "success": bool(outcome["plain"][g]),
                 "line_steps": int(tasks.line_steps[g]),

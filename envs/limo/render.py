@@ -103,7 +103,8 @@ def render_paths(
 ) -> str:
     """The map with several drives, each step coloured by its duration (long actions in the open,
     short ones near lines); a goal drawn o when its drive was clean, x when not. paths: dicts of
-    xy (T+1, 2), durations (T,), goal (2,) and clean (bool)."""
+    xy (T+1, 2), durations (T,), goal (2,) and clean (bool), and optionally arcs (T, K, 2), each
+    step's driven arc (drawn instead of the chord)."""
     from matplotlib import cm, colors
     from matplotlib.collections import LineCollection
 
@@ -118,8 +119,14 @@ def render_paths(
     norm = colors.Normalize(d_min, d_max)
     for p in paths:
         xy = np.asarray(p["xy"], np.float64)
-        lc = LineCollection(np.stack([xy[:-1], xy[1:]], 1), cmap="viridis", norm=norm, linewidths=2.2)
-        lc.set_array(np.asarray(p["durations"]))
+        if "arcs" in p:  # each step along the arc it drives, in pieces of one colour
+            arcs = np.asarray(p["arcs"], np.float64)
+            pieces = np.stack([arcs[:, :-1], arcs[:, 1:]], 2).reshape(-1, 2, 2)
+            colour = np.repeat(np.asarray(p["durations"]), arcs.shape[1] - 1)
+        else:
+            pieces, colour = np.stack([xy[:-1], xy[1:]], 1), np.asarray(p["durations"])
+        lc = LineCollection(pieces, cmap="viridis", norm=norm, linewidths=2.2)
+        lc.set_array(colour)
         ax.add_collection(lc)
         ax.plot(*xy[1:].T, ".", color="black", ms=3)
         ax.plot(*p["goal"], "o" if p["clean"] else "x", color="tab:red", ms=9, mfc="none", mew=2)

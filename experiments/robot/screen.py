@@ -15,6 +15,7 @@ drive printed go to results/screen/<arm>-s<seed>.json as soon as they exist.
 
 import argparse
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -45,7 +46,7 @@ def robot_file(name: str) -> str:
     if not path.exists():
         path.parent.mkdir(parents=True, exist_ok=True)
         robot_sim.write_robot(path, robot_sim.random_robot(RANDOM_ROBOT_SEED))
-    return str(path)
+    return os.path.relpath(path)
 
 
 def _run(command: list) -> str:
