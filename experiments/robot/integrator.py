@@ -12,6 +12,8 @@ step with the hold's mean speed comes to a recording:
    next row's speed column), and against the nominal model (the commanded speed).
 """
 
+import argparse
+
 import numpy as np
 
 from envs.dynamics_pipeline import robot_sim
@@ -42,7 +44,8 @@ def recording_residuals(robot_name: str, rows: int = 20_000, seed: int = 0):
     return rms(mean_speed), rms(row[:, 5])
 
 
-def main() -> int:
+def main(argv=None) -> int:
+    argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter).parse_args(argv)
     print("| hold (s) | one Euler step vs the robot, median / 90th percentile (mm): |steering| < 0.3 | < 1 |")
     print("|---|---|---|")
     for duration in (0.05, 0.1, 0.25, 0.5):
