@@ -239,7 +239,7 @@ def test_the_closed_loop_over_dds_ends_as_the_simulated_drive_does_and_holds_eac
     assert sum(d.reason == "goal reached" for d in over_dds) >= 7
     for d, s in zip(over_dds, simulated):
         assert abs(d.decisions - s.decisions) <= 2
-    # measured here on a quiet machine: median 4 ms, worst 10 ms; latency median 10 ms (docs/on-the-robot.md);
+    # measured (docs/on-the-robot.md): hold error median 4 ms, worst 10 ms, latency median 10 ms, both cores busy;
     # the bounds leave room for the other test worker beside it
     assert result["hold_error_median_s"] < 0.020 and result["hold_error_worst_s"] < 0.100
     assert result["latency_median_s"] < 0.050
