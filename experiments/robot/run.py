@@ -236,7 +236,9 @@ def rounds_table(rounds: list) -> list:
 def markdown(record: dict, order: list) -> str:
     """The rounds table, then the recorded steps in the workflow's `order`."""
     a = record["arguments"]
-    lines = [f"# The sim-to-real workflow on the simulated robot `{a['robot']}`", ""]
+    ways = (("from the bundled model", a.get("from_bundled")), ("step 4 through the ROS 2 nodes", a.get("through_ros")))
+    how = "".join(f", {way}" for way, on in ways if on)
+    lines = [f"# The sim-to-real workflow on the simulated robot `{a['robot']}`{how}", ""]
     lines += rounds_table(record.get("rounds", [])) + [
         "",
         "| step | command | wall-clock | figures |",

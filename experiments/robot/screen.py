@@ -11,6 +11,12 @@ bundled model was fitted to), `shifted` (another floor and motor) and `random-7`
 between the two (results/random-robot-7.json: neither of them). Each step is the command a user
 types, run in runs/robot-screen/<arm>-s<seed>/ and skipped once its output exists; the figures each
 drive printed go to results/screen/<arm>-s<seed>.json as soon as they exist.
+
+    python -m experiments.robot.screen --before      # the hollow points: policies of the env's previous step
+
+`--before` drives, the same way, the paper comparison's seed-0 MOSEAC and SAC 20 Hz policies
+(experiments/paper/sweeps/full/, trained when the env moved the robot by one Euler step per hold):
+what the robot made of policies trained before the env and the robot became one physical robot.
 """
 
 import argparse
@@ -74,11 +80,69 @@ def run_arm(arm: str, seed: int) -> dict:
         if robot in record.get("robots", {}):
             continue
         bag = run_dir / f"drive-{robot}"
-        printed = _run(["dynamics", "drive", "--policy", str(run_dir / "policy.onnx"), "--robot", robot_file(robot),
-                        "--tasks-per-goal", "16", "--seed", str(1000 + seed), "--out", str(bag)])  # fmt: skip
+        printed = _run(
+            [
+                "dynamics",
+                "drive",
+                "--policy",
+                str(run_dir / "policy.onnx"),
+                "--robot",
+                robot_file(robot),
+                "--tasks-per-goal",
+                "16",
+                "--seed",
+                str(1000 + seed),
+                "--out",
+                str(bag),
+            ]
+        )
         record.setdefault("robots", {})[robot] = json.loads(printed.strip().splitlines()[-1])
         RESULTS.mkdir(parents=True, exist_ok=True)
         out.write_text(json.dumps(record, indent=2, sort_keys=True) + "\n")
+    return record
+
+
+BEFORE = {"before: moseac": "moseac", "before: sac_20hz": "sac_20hz"}  # arm -> the paper sweep it comes from
+
+
+def run_before(arm: str) -> dict:
+    """Drive an earlier policy (BEFORE) on the default and shifted robots, as run_arm drives."""
+    import shutil
+
+    sweep = HERE.parent / "paper" / "sweeps" / "full" / BEFORE[arm]
+    run_dir = RUNS / arm.replace(": ", "-")
+    run_dir.mkdir(parents=True, exist_ok=True)
+    if not (run_dir / "policy.onnx").exists():
+        shutil.copy(sweep / "policies" / "run-000.npz", run_dir / "policy.npz")
+        _run(["export", "--run", str(run_dir)])
+    e = json.loads((sweep / "evals" / "run-000.json").read_text())
+    record = {
+        "arm": arm,
+        "seed": 0,
+        "flags": [],
+        "robots": {},
+        "env": {"clean_success": e["clean_success_rate"], "actions": e["energy_mean"], "seconds": e["time_mean"]},
+    }
+    for robot in ROBOTS[:2]:
+        printed = _run(
+            [
+                "dynamics",
+                "drive",
+                "--policy",
+                str(run_dir / "policy.onnx"),
+                "--robot",
+                robot,
+                "--tasks-per-goal",
+                "16",
+                "--seed",
+                "1000",
+                "--out",
+                str(run_dir / f"drive-{robot}"),
+            ]
+        )
+        record["robots"][robot] = json.loads(printed.strip().splitlines()[-1])
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    (RESULTS / f"{arm.replace(': ', '-')}-s0.json").write_text(json.dumps(record, indent=2, sort_keys=True) + "\n")
     return record
 
 
@@ -97,21 +161,35 @@ def records() -> list:
     return [json.loads(p.read_text()) for p in sorted(RESULTS.glob("*.json"))]
 
 
+def _cell(drives) -> str:
+    if drives is None:
+        return "–"
+    lo, hi = drives["clean_success_interval"]
+    stalled = drives["stops"].get("decision limit", 0)
+    return (
+        f"**{drives['clean_success_rate']:.3f}** ({lo:.2f}-{hi:.2f}) of {drives['tasks']}, "
+        f"{drives['commands_per_drive']:.2f}, {drives['left_the_map']}, {stalled}"
+    )
+
+
 def report() -> str:
-    rows = [r for r in records() if len(r.get("robots", {})) == len(ROBOTS)]
-    lines = ["| arm | seed | env clean success (actions) | " + " | ".join(f"`{b}`: clean (95 % interval), commands, "
-             "off the map, stalled" for b in ROBOTS) + " |", "|---|---|---|" + "---|" * len(ROBOTS)]  # fmt: skip
+    """The table and the picture of every arm-seed with drives on the default robot (an earlier
+    point, `before`, may lack the others)."""
+    rows = [r for r in records() if "default" in r.get("robots", {})]
+    lines = [
+        "| arm | seed | env clean success (actions) | "
+        + " | ".join(f"`{b}`: clean (95 % interval), commands, off the map, stalled" for b in ROBOTS)
+        + " |",
+        "|---|---|---|" + "---|" * len(ROBOTS),
+    ]
     for r in rows:
-        cells = []
-        for b in ROBOTS:
-            d = r["robots"][b]
-            lo, hi = d["clean_success_interval"]
-            stalled = d["stops"].get("decision limit", 0)
-            cells.append(f"**{d['clean_success_rate']:.3f}** ({lo:.2f}-{hi:.2f}) of {d['tasks']}, "
-                         f"{d['commands_per_drive']:.2f}, {d['left_the_map']}, {stalled}")  # fmt: skip
         env = r["env"]
-        lines.append(f"| {r['arm']} | {r['seed']} | {env['clean_success']:.2f} ({env['actions']:.2f}) | "
-                     + " | ".join(cells) + " |")  # fmt: skip
+        cells = [_cell(r["robots"].get(b)) for b in ROBOTS]
+        lines.append(
+            f"| {r['arm']} | {r['seed']} | {env['clean_success']:.2f} ({env['actions']:.2f}) | "
+            + " | ".join(cells)
+            + " |"
+        )
     text = "\n".join(lines) + "\n"
     (RESULTS.parent / "screen.md").write_text(text)
     if rows:
@@ -131,15 +209,26 @@ def picture(rows: list, path: Path) -> None:
     colours = dict(zip(arms, plt.cm.tab10(np.linspace(0, 1, 10))))
     fig, axes = plt.subplots(1, len(ROBOTS), figsize=(5 * len(ROBOTS), 4.2), sharey=True)
     for ax, robot in zip(axes, ROBOTS):
-        points = [(r["robots"][robot]["commands_per_drive"], r["robots"][robot]["clean_success_rate"]) for r in rows]
-        for r, (c, s) in zip(rows, points):
-            ax.scatter(c, s, color=colours[r["arm"]], label=r["arm"], s=40, zorder=3)
-        front = sorted((points[i] for i in pareto_front(points)), key=lambda p: p[0])
+        shown = [r for r in rows if robot in r["robots"]]
+        points = [(r["robots"][robot]["commands_per_drive"], r["robots"][robot]["clean_success_rate"]) for r in shown]
+        for r, (c, s) in zip(shown, points):
+            before = r["arm"].startswith("before")
+            ax.scatter(
+                c,
+                s,
+                s=40,
+                zorder=3,
+                label=r["arm"],
+                facecolors="none" if before else colours[r["arm"]],
+                edgecolors=colours[r["arm"]],
+            )
+        now = [p for r, p in zip(shown, points) if not r["arm"].startswith("before")]
+        front = sorted((now[i] for i in pareto_front(now)), key=lambda p: p[0])
         ax.plot([p[0] for p in front], [p[1] for p in front], "k--", lw=1, zorder=2, label="Pareto front")
         ax.axhline(0.95, color="grey", lw=0.8, ls=":")
         ax.set_xscale("log")
         ax.set_xlabel("commands per drive (energy)")
-        ax.set_title(f"robot `{robot}`, 128 drives per point")
+        ax.set_title(f"robot `{robot}`, 128 drives per point", fontsize=10)
     axes[0].set_ylabel("clean success on the robot")
     handles, labels = axes[0].get_legend_handles_labels()
     unique = dict(zip(labels, handles))
@@ -154,11 +243,14 @@ def main(argv=None) -> int:
     parser.add_argument("--arms", nargs="+", choices=sorted(ARMS), default=[], help="arms to train and drive")
     parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1], help="training seeds (default: 0 1)")
     parser.add_argument("--report", action="store_true", help="write results/screen.md and screen.png")
+    parser.add_argument("--before", action="store_true", help="drive the policies of the env's previous step")
     args = parser.parse_args(argv)
+    for arm in BEFORE if args.before else ():
+        run_before(arm)
     for arm in args.arms:
         for seed in args.seeds:
             run_arm(arm, seed)
-    if args.report or not args.arms:
+    if args.report or not (args.arms or args.before):
         print(report())
     return 0
 
