@@ -26,7 +26,7 @@ help:
 	@echo "make lint      ruff: lint and format check (configured in pyproject.toml)"
 	@echo "make sweep PSI=\"1e-5 1e-4\" SEEDS=3   one vmapped program over psi values and seeds"
 	@echo "make export RUN=runs/<run> [BEST=1]  policy.onnx (BEST=1: policy_best.onnx) beside the run, verified"
-	@echo "make dynamics  generate robot data and train the Transformer dynamics model into runs/dynamics-<time>/"
+	@echo "make dynamics  the bundled models' recipe (experiments.dynamics.studies bundle) into runs/dynamics-<time>/"
 	@echo "               (ARGS='bundle --replace-committed' replaces the bundled envs/limo/assets models)"
 	@echo "make dynamics DATA=<csv | bag>  fit a Transformer on your recording into runs/dynamics-<time>/"
 	@echo "make finetune DATA=<csv | bag> [MODEL=<file>]  fine-tune MODEL on it into runs/finetune-<time>/"
@@ -79,7 +79,7 @@ export: $(STAMP)
 # DATA=<recording> (a CSV, a ROS 2 bag folder or a ROS 1 .bag): fit a Transformer on it from scratch
 NOW := $(shell date +%Y%m%d-%H%M%S)
 dynamics: $(STAMP)
-	$(PY) -m train dynamics $(if $(DATA),fit --data $(DATA) --out runs/dynamics-$(NOW)/transformer $(ARGS),$(or $(ARGS),bundle))
+	$(if $(DATA),$(PY) -m train dynamics fit --data $(DATA) --out runs/dynamics-$(NOW)/transformer $(ARGS),$(PY) -m experiments.dynamics.studies $(or $(ARGS),bundle))
 
 # Progressive-unfreezing fine-tune of MODEL (default: the bundled Transformer) on DATA, into a new
 # runs/finetune-<time>/transformer.msgpack that `make train ARGS="--dynamics <that file>"` uses

@@ -24,7 +24,7 @@ MAKE_COMMANDS = {
     "sweep": ["train", "sweep"],
     "export": ["train", "export"],
     "demo": ["train", "demo"],
-    "dynamics": ["train", "dynamics"],
+    "dynamics": ["experiments.dynamics.studies"],
     "bench": ["benchmarks"],
     "bench-gpu": ["benchmarks.gpu"],
     "paper": ["experiments.paper.run"],

@@ -343,26 +343,32 @@ def config_from_dict(values: dict) -> Config:
 SWEEPABLE = tuple(f.name for f in dataclasses.fields(Config) if f.metadata.get("traced"))
 
 
-def _hparams_from_config(cls, c: Config, **overrides):
-    values = {name: getattr(c, name) for name in SWEEPABLE}
-    values.update(overrides)
-    if values["alpha_max"] is None:  # no cap
-        values["alpha_max"] = math.inf
-    return cls(**{k: jnp.asarray(v, jnp.float32) for k, v in values.items()})
+@struct.dataclass
+class HParams:
+    """The Config scalars the compiled program takes as traced inputs: the fields declared with
+    traced=True (SWEEPABLE), in Config's order, each a float32 array, alpha_max +inf for no cap. A
+    sweep varies them without recompiling. `HParams.from_config(config, **overrides)`; a test holds
+    these fields to the declarations."""
 
+    progress_shaping: jnp.ndarray
+    gamma: jnp.ndarray
+    tau: jnp.ndarray
+    actor_lr: jnp.ndarray
+    critic_lr: jnp.ndarray
+    alpha_lr: jnp.ndarray
+    init_alpha: jnp.ndarray
+    reward_scale: jnp.ndarray
+    alpha_task: jnp.ndarray
+    seac_alpha_eps: jnp.ndarray
+    alpha_tau: jnp.ndarray
+    psi: jnp.ndarray
+    alpha_max: jnp.ndarray
+    init_alpha_m: jnp.ndarray
 
-# The Config scalars the compiled program takes as traced inputs (one float32 array per SWEEPABLE
-# field, alpha_max +inf for no cap), so a sweep varies them without recompiling. Built from the
-# declarations, not written out again.
-HParams = struct.dataclass(
-    type(
-        "HParams",
-        (),
-        {
-            "__module__": __name__,
-            "__doc__": "The traced Config scalars (SWEEPABLE) as float32 arrays: HParams.from_config(config).",
-            "__annotations__": {name: jnp.ndarray for name in SWEEPABLE},
-            "from_config": classmethod(_hparams_from_config),
-        },
-    )
-)
+    @classmethod
+    def from_config(cls, c: Config, **overrides) -> "HParams":
+        values = {name: getattr(c, name) for name in SWEEPABLE}
+        values.update(overrides)
+        if values["alpha_max"] is None:  # no cap
+            values["alpha_max"] = math.inf
+        return cls(**{k: jnp.asarray(v, jnp.float32) for k, v in values.items()})

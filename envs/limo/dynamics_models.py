@@ -88,7 +88,7 @@ def _bundled(path):
         if not path.exists():
             raise FileNotFoundError(
                 f"the bundled dynamics model {path} is missing; build it with "
-                "`python -m train dynamics bundle` (see experiments/dynamics/README.md)"
+                "`python -m experiments.dynamics.studies bundle` (see experiments/dynamics/README.md)"
             )
         return load_model(path)
 

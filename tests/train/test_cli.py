@@ -155,12 +155,12 @@ def test_export_policy_choice_is_checked(tmp_path, capsys):
     assert "--policy" in err and "'best'" in err and "'final'" in err
 
 
-# --- python -m train dynamics: a new folder unless --replace-committed -------------------------------------
+# --- the dynamics studies: a new folder unless --replace-committed -------------------------------------------
 
 
 @pytest.fixture
 def dynamics_cli(monkeypatch):
-    from train import dynamics
+    from experiments.dynamics import studies as dynamics
 
     seen = {}
 
@@ -207,7 +207,7 @@ def test_dynamics_keeps_a_finished_model_in_the_out_folder(dynamics_cli, tmp_pat
 def test_distill_into_a_folder_leaves_the_bundled_mlp_alone(tmp_path):
     import json
 
-    from train import dynamics
+    from experiments.dynamics import studies as dynamics
 
     bundled = dynamics.BUNDLED_MLP.read_bytes()
     results = dynamics.RESULTS.read_bytes()

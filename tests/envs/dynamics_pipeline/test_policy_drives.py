@@ -52,7 +52,10 @@ def test_a_drive_is_recorded_as_the_rows_the_reader_takes(tmp_path):
     assert len(np.unique(back.segment)) == len(drives)  # the pause between drives ends each history
     commands = np.concatenate([np.asarray(d.commands[:-1]) for d in drives])
     np.testing.assert_allclose(back.inputs[:, 5:7], commands[:, 1:], atol=1e-12)
-    np.testing.assert_allclose(back.inputs[:, 4], 0.25, atol=1e-6)  # each command held for its 0.25 s
+    # each command held for its 0.25 s, but a drive's last: the robot stops on the pose at the goal
+    last = np.r_[np.diff(back.segment) != 0, True]
+    np.testing.assert_allclose(back.inputs[~last, 4], 0.25, atol=1e-6)
+    assert (back.inputs[last, 4] <= 0.25 + 1e-6).all()
     starts = {(round(p[0], 6)): p for p in drives[0].poses}
     first = drives[0]
     for k, (t, _, _) in enumerate(first.commands[:-1]):
@@ -74,7 +77,7 @@ def test_the_pursuit_reaches_goals_and_the_judge_agrees_with_an_independent_one(
         reached = drive.reason == "goal reached"
         verdicts.append(drive.clean)
         assert drive.clean == (reached and not _path_touches_a_line(truth))
-        assert drive.seconds == pytest.approx(0.25 * drive.decisions)
+        assert 0.25 * (drive.decisions - 1) < drive.seconds <= 0.25 * drive.decisions + 1e-9
     assert any(verdicts) and not all(verdicts)
 
 
