@@ -202,7 +202,7 @@ def test_a_second_signal_inside_a_chunk_leaves_the_last_checkpoint_and_the_resum
 ):
     """The sweep's chunk is donated the stacked carries: stopped at once inside chunk 2, nothing is
     saved over chunk 1's checkpoint (whose carry is gone), and the resume ends as the sweep left alone."""
-    import vtsrl.sweep as sweep_module
+    import vtsrl.sweep.run as sweep_module
 
     monkeypatch.setattr(sweep_module, "run_chunks", loop_signalled_in_chunk(sweep_module.run_chunks, 2))
     stopped = run_sweep(CONFIG, SWEEP, run_dir=tmp_path / "resumed", progress=False)
