@@ -164,251 +164,279 @@ def _example_row(env: LimoEnv) -> Transition:
     )
 
 
+class Devices(NamedTuple):
+    """The one place that knows about many devices: the collectives over the device axis, each the
+    identity on one device (the plain program, unchanged), and the per-device sizes."""
+
+    axis: str | None  # DEVICE_AXIS when the program runs under shard_map, else None
+    local_n: int  # envs stepped on this device
+    local_capacity: int  # replay rows kept on this device
+    local_batch: int  # rows of each update's batch drawn on this device
+
+    def key(self, key):
+        """A key of this device's own (its envs' noise, its replay draws)."""
+        return key if self.axis is None else jax.random.fold_in(key, jax.lax.axis_index(self.axis))
+
+    def local_rows(self, x):
+        """This device's rows of a (num_envs, ...) array drawn for all envs."""
+        if self.axis is None:
+            return x
+        return jax.lax.dynamic_slice_in_dim(x, jax.lax.axis_index(self.axis) * self.local_n, self.local_n, 0)
+
+    def all_envs(self, x):
+        """(local_n, ...) per device -> (num_envs, ...) on every device, in env order."""
+        return x if self.axis is None else jax.lax.all_gather(x, self.axis, tiled=True)
+
+    def psum(self, tree):
+        return tree if self.axis is None else jax.lax.psum(tree, self.axis)
+
+    def pmean(self, tree):
+        return tree if self.axis is None else jax.lax.pmean(tree, self.axis)
+
+
+class Parts(NamedTuple):
+    """What one iteration's steps need, fixed when the learner is made."""
+
+    config: Config
+    env: LimoEnv
+    sac: SAC
+    dev: Devices
+    demo_rows: Transition  # NumPy; one zero row when demonstrations are unused
+    demo_batch: int  # rows of each batch from the demonstrations (per device)
+    online_batch: int  # rows of each batch from the replay buffer (per device)
+
+
+def init_state(parts: Parts, key, hp: HParams) -> TrainState:
+    config, env, dev = parts.config, parts.env, parts.dev
+    n = config.num_envs
+    k_sac, k_env, k_run = jax.random.split(key, 3)
+    # every device draws all envs' starts and keeps its own: the same envs whatever the device count
+    env_state = jax.vmap(env.reset)(dev.local_rows(jax.random.split(k_env, n)))
+    zero_i = jnp.zeros((), jnp.int32)
+    return TrainState(
+        sac=init_sac(parts.sac, k_sac, env.observation_size, env.action_size, hp),
+        replay=init_replay(_example_row(env), dev.local_capacity),
+        # the scheduler is replicated, over all envs: it sees every episode as on one device
+        scheduler=init_scheduler(n, config.k_update, hp.init_alpha_m),
+        env_state=env_state,
+        episodes=EpisodeTracker(
+            task_return=jnp.zeros((dev.local_n,)), steps=jnp.zeros((dev.local_n,)), line_steps=jnp.zeros((dev.local_n,))
+        ),
+        demos=jax.tree.map(jnp.asarray, parts.demo_rows),
+        key=k_run,
+        iteration=zero_i,
+        updates=zero_i,
+    )
+
+
+def draw_batch(parts: Parts, state: TrainState, replay: ReplayBuffer, key, hp: HParams) -> Transition:
+    """online_batch replay rows and demo_batch demonstration rows, every row's reward computed now
+    from its R_t, progress, charge and duration with the current scheduler, then a share of the
+    whole batch relabeled with other goals."""
+    config, dev = parts.config, parts.dev
+    batch = sample(replay, dev.key(jax.random.fold_in(key, 0)), parts.online_batch)
+    if parts.demo_batch:
+        demos = sample_rows(state.demos, dev.key(jax.random.fold_in(key, 3)), parts.demo_batch)
+        batch = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), batch, demos)
+    reward = learner_reward(config, batch.task_reward, batch.progress, batch.charge, batch.duration, state.scheduler,
+                            hp, batch.terminal)  # fmt: skip
+    batch = batch.replace(reward=reward)
+    if config.relabel_fraction > 0:
+        batch = relabel_goals(parts, batch, dev.key(jax.random.fold_in(key, 2)), state.scheduler, hp)
+    return batch
+
+
+def relabel_goals(parts: Parts, batch: Transition, key, scheduler, hp: HParams) -> Transition:
+    """Give a share of the batch another of the env's goals, with the task reward recomputed exactly
+    for it (it depends on positions and goal only) and the algorithm's shaping applied."""
+    config, env, size = parts.config, parts.env, parts.dev.local_batch
+    k_pick, k_goal = jax.random.split(key)
+    pick = jax.random.uniform(k_pick, (size,)) < config.relabel_fraction
+    if env.config.maps:
+        # A row's goal must come from its own map; the row names its goal by position only, so it is
+        # found among every map's goals (the nearest: it is one of them exactly).
+        goals = jnp.asarray(env.goals)
+        gap = jnp.sum((batch.obs[:, None, 2:4] * POSITION_SCALE - goals[None]) ** 2, axis=-1)
+        own = jnp.argmin(gap, axis=1)
+        goal_index = jax.vmap(env.same_map_goal)(own, jax.random.uniform(k_goal, (size,)))
+    else:
+        goal_index = jax.random.randint(k_goal, (size,), 0, env.num_goals)
+    p0 = batch.obs[:, 0:2] * POSITION_SCALE
+    p1 = batch.next_obs[:, 0:2] * POSITION_SCALE
+    task_reward, terminated, progress = jax.vmap(env.relabeled_task_reward)(
+        p0, p1, goal_index, batch.out_of_map > 0, batch.on_line > 0
+    )
+    reward = learner_reward(
+        config, task_reward, progress, batch.charge, batch.duration, scheduler, hp, terminated.astype(jnp.float32)
+    )
+    goal_obs = jnp.asarray(env.goals)[goal_index] / POSITION_SCALE
+    swap = lambda new, old: jnp.where(pick[:, None], new, old)
+    return batch.replace(
+        obs=batch.obs.at[:, 2:4].set(swap(goal_obs, batch.obs[:, 2:4])),
+        next_obs=batch.next_obs.at[:, 2:4].set(swap(goal_obs, batch.next_obs[:, 2:4])),
+        reward=jnp.where(pick, reward, batch.reward),
+        task_reward=jnp.where(pick, task_reward, batch.task_reward),
+        progress=jnp.where(pick, progress, batch.progress),
+        terminal=jnp.where(pick, terminated.astype(jnp.float32), batch.terminal),
+    )
+
+
+def act(parts: Parts, state: TrainState, key, learn: bool):
+    """Every env's action: the policy's sample, or uniform in warmup (drawn for all envs, so the
+    warmup is the same whatever the device count)."""
+    if learn:
+        mean, log_std = parts.sac.actor.apply(state.sac.actor_params, state.env_state.obs)
+        return sample_action(parts.dev.key(key), mean, log_std)[0]
+    n, size = parts.config.num_envs, parts.env.action_size
+    return parts.dev.local_rows(jax.random.uniform(key, (n, size), minval=-1.0, maxval=1.0))
+
+
+def store(parts: Parts, state: TrainState, action, env_state, hp: HParams):
+    """The envs' step into the replay ring: -> (replay, the learner's reward of each env's step)."""
+    m = env_state.metrics
+    reward = learner_reward(parts.config, env_state.reward, m["progress"], m["charge"], m["duration"], state.scheduler,
+                            hp, env_state.info["terminated"])  # fmt: skip
+    row = Transition(
+        obs=state.env_state.obs,
+        action=action,
+        reward=reward,
+        task_reward=env_state.reward,
+        duration=m["duration"],
+        next_obs=env_state.info["final_obs"],
+        terminal=env_state.info["terminated"],
+        out_of_map=m["out_of_map"],
+        on_line=jnp.maximum(m["in_region"], m["crossed_line"]),
+        progress=m["progress"],
+        charge=m["charge"],
+    )
+    return add_batch(state.replay, row), reward
+
+
+def learn_from(parts: Parts, state: TrainState, replay: ReplayBuffer, key, hp: HParams):
+    """updates_per_iteration gradient updates, each on a batch of its own: -> (SAC state, the
+    updates' mean metrics)."""
+
+    def one_update(s, k):
+        batch = draw_batch(parts, state, replay, k, hp)
+        return update(parts.sac, s, batch, parts.dev.key(jax.random.fold_in(k, 1)), hp, axis_name=parts.dev.axis)
+
+    sac_state, per_update = jax.lax.scan(
+        one_update, state.sac, jax.random.split(key, parts.config.updates_per_iteration)
+    )
+    return sac_state, jax.tree.map(jnp.mean, per_update)
+
+
+def track(parts: Parts, state: TrainState, env_state, reward, hp: HParams):
+    """MOSEAC's scheduler (fed every env's rewards and episode ends) and the episode trackers: ->
+    (scheduler, trackers, this iteration's summed metrics)."""
+    config, dev, m = parts.config, parts.dev, env_state.metrics
+    task_reward, done = env_state.reward, env_state.done > 0
+    scheduler = state.scheduler
+    if config.algo == "moseac":
+        scheduler = update_scheduler(scheduler, dev.all_envs(reward), dev.all_envs(done), config.k_update, hp.psi,
+                                     hp.alpha_max)  # fmt: skip
+    task_return = state.episodes.task_return + task_reward
+    steps = state.episodes.steps + 1.0
+    line_steps = state.episodes.line_steps + jnp.maximum(m["in_region"], m["crossed_line"])
+    f = done.astype(jnp.float32)
+    metrics = {
+        "episodes": jnp.sum(f),
+        "successes": jnp.sum(m["success"]),
+        "clean_successes": jnp.sum(m["success"] * (line_steps == 0)),
+        "episode_task_return": jnp.sum(f * task_return),
+        "episode_steps": jnp.sum(f * steps),
+        "episode_time": jnp.sum(f * m["episode_time"]),
+        "out_of_map": jnp.sum(m["out_of_map"]),
+        "line_steps": jnp.sum(jnp.maximum(m["in_region"], m["crossed_line"])),
+        "task_reward": jnp.sum(task_reward),
+        "shaped_reward": jnp.sum(reward),
+        "duration": jnp.sum(m["duration"]),
+    }
+    episodes = EpisodeTracker(
+        task_return=jnp.where(done, 0.0, task_return),
+        steps=jnp.where(done, 0.0, steps),
+        line_steps=jnp.where(done, 0.0, line_steps),
+    )
+    return scheduler, episodes, metrics
+
+
+def iteration(parts: Parts, state: TrainState, hp: HParams, learn: bool):
+    """One step of every env: act, store, learn (G updates), track."""
+    key, k_act, k_upd = jax.random.split(state.key, 3)
+    action = act(parts, state, k_act, learn)
+    env_state = jax.vmap(parts.env.step)(state.env_state, action)
+    replay, reward = store(parts, state, action, env_state, hp)
+    sac_state, update_metrics = state.sac, {name: jnp.zeros(()) for name in UPDATE_METRICS}
+    if learn:
+        sac_state, update_metrics = learn_from(parts, state, replay, k_upd, hp)
+    scheduler, episodes, metrics = track(parts, state, env_state, reward, hp)
+    new_state = state.replace(
+        sac=sac_state,
+        replay=replay,
+        scheduler=scheduler,
+        env_state=env_state,
+        episodes=episodes,
+        key=key,
+        iteration=state.iteration + 1,
+        updates=state.updates + (parts.config.updates_per_iteration if learn else 0),
+    )
+    return new_state, {**metrics, **update_metrics}
+
+
+def run_chunk(parts: Parts, state: TrainState, hp: HParams, learn: bool = True, iterations: int | None = None):
+    """Scan `iterations` (default chunk_iterations) iterations; metrics summed (losses averaged)."""
+    length = iterations or parts.config.chunk_iterations
+    state, per_iteration = jax.lax.scan(lambda s, _: iteration(parts, s, hp, learn), state, None, length=length)
+    sums = parts.dev.psum({k: jnp.sum(v) for k, v in per_iteration.items() if k not in UPDATE_METRICS})
+    means = parts.dev.pmean({k: jnp.mean(per_iteration[k]) for k in UPDATE_METRICS})
+    return state, {**sums, **means, "iterations": jnp.asarray(length, jnp.float32)}
+
+
+def on_mesh(parts: Parts, devices: int):
+    """(init, run_chunk, mesh): on one device the plain functions; on several, each under shard_map
+    over a one-axis mesh, the carry split by state_specs()."""
+    init = functools.partial(init_state, parts)
+    chunk = functools.partial(run_chunk, parts)
+    if devices == 1:
+        return init, chunk, None
+    mesh = Mesh(np.asarray(jax.devices()[:devices]), (DEVICE_AXIS,))
+    specs = state_specs()
+    # check_vma=False: no implicit psum of gradients (the update averages them itself); the replicated
+    # outputs are identical by construction, which tests/vtsrl/test_multidevice.py checks.
+    init = jax.shard_map(init, mesh=mesh, in_specs=(P(), P()), out_specs=specs, check_vma=False)
+
+    def sharded_chunk(state: TrainState, hp: HParams, learn: bool = True, iterations: int | None = None):
+        body = lambda s, h: chunk(s, h, learn, iterations)
+        return jax.shard_map(body, mesh=mesh, in_specs=(specs, P()), out_specs=(specs, P()), check_vma=False)(state, hp)
+
+    return init, sharded_chunk, mesh
+
+
 def make_learner(config: Config, env: LimoEnv | None = None) -> Learner:
     env = env or LimoEnv(env_config(config))
     if env.action_size != config.action_size:
         raise ValueError(f"env takes {env.action_size} action dims, algo {config.algo!r} needs {config.action_size}")
-    sac = make_sac(config)
-    n = config.num_envs
-    capacity = buffer_capacity(config.buffer_capacity, n)
-    obs_size, action_size = env.observation_size, env.action_size
-    step_envs = jax.vmap(env.step)
-    devices = resolve_devices(config)
-    # Per device: envs, replay rows and batch rows (all of them on one device). capacity is a
+    n, devices = config.num_envs, resolve_devices(config)
+    # Per device: envs, replay rows and batch rows (all of them on one device). The capacity is a
     # multiple of num_envs, so capacity / devices is a multiple of local_n.
-    axis = DEVICE_AXIS if devices > 1 else None
-    local_n, local_capacity, local_batch = n // devices, capacity // devices, config.batch_size // devices
-
-    # Collectives over the device axis; on one device each is the identity, so the plain program is unchanged.
-    def device_key(key):
-        """A key of this device's own (its envs' noise, its replay draws)."""
-        return key if axis is None else jax.random.fold_in(key, jax.lax.axis_index(axis))
-
-    def local_rows(x):
-        """This device's rows of a (num_envs, ...) array drawn for all envs."""
-        if axis is None:
-            return x
-        return jax.lax.dynamic_slice_in_dim(x, jax.lax.axis_index(axis) * local_n, local_n, 0)
-
-    def all_envs(x):
-        """(local_n, ...) per device -> (num_envs, ...) on every device, in env order."""
-        return x if axis is None else jax.lax.all_gather(x, axis, tiled=True)
-
-    def psum(tree):
-        return tree if axis is None else jax.lax.psum(tree, axis)
-
-    def pmean(tree):
-        return tree if axis is None else jax.lax.pmean(tree, axis)
-
+    capacity = buffer_capacity(config.buffer_capacity, n)
+    dev = Devices(DEVICE_AXIS if devices > 1 else None, n // devices, capacity // devices, config.batch_size // devices)
+    demo_batch = int(round(config.demo_fraction * dev.local_batch))
     demo_rows = jax.tree.map(np.asarray, demonstration_rows(config, env))
-    demo_batch = int(round(config.demo_fraction * local_batch))
-    online_batch = local_batch - demo_batch
-
-    def init(key, hp: HParams) -> TrainState:
-        k_sac, k_env, k_run = jax.random.split(key, 3)
-        # every device draws all envs' starts and keeps its own: the same envs whatever the device count
-        env_state = jax.vmap(env.reset)(local_rows(jax.random.split(k_env, n)))
-        example = _example_row(env)
-        zero_i = jnp.zeros((), jnp.int32)
-        return TrainState(
-            sac=init_sac(sac, k_sac, obs_size, action_size, hp),
-            replay=init_replay(example, local_capacity),
-            # the scheduler is replicated, over all envs: it sees every episode as on one device
-            scheduler=init_scheduler(n, config.k_update, hp.init_alpha_m),
-            env_state=env_state,
-            episodes=EpisodeTracker(
-                task_return=jnp.zeros((local_n,)), steps=jnp.zeros((local_n,)), line_steps=jnp.zeros((local_n,))
-            ),
-            demos=jax.tree.map(jnp.asarray, demo_rows),
-            key=k_run,
-            iteration=zero_i,
-            updates=zero_i,
-        )
-
-    def draw_batch(state: TrainState, replay: ReplayBuffer, key, hp: HParams) -> Transition:
-        """online_batch replay rows and demo_batch demonstration rows, every row's reward computed
-        now from its R_t, progress, charge and duration with the current scheduler, then a share
-        of the whole batch relabeled with other goals."""
-        batch = sample(replay, device_key(jax.random.fold_in(key, 0)), online_batch)
-        if demo_batch:
-            demos = sample_rows(state.demos, device_key(jax.random.fold_in(key, 3)), demo_batch)
-            batch = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), batch, demos)
-        batch = batch.replace(
-            reward=learner_reward(
-                config,
-                batch.task_reward,
-                batch.progress,
-                batch.charge,
-                batch.duration,
-                state.scheduler,
-                hp,
-                batch.terminal,
-            )
-        )
-        if config.relabel_fraction > 0:
-            batch = relabel_goals(batch, device_key(jax.random.fold_in(key, 2)), state.scheduler, hp)
-        return batch
-
-    def relabel_goals(batch: Transition, key, scheduler, hp: HParams) -> Transition:
-        """Give a share of the batch another of the env's goals, with the task reward recomputed
-        exactly for it (it depends on positions and goal only) and the algorithm's shaping applied."""
-        k_pick, k_goal = jax.random.split(key)
-        pick = jax.random.uniform(k_pick, (local_batch,)) < config.relabel_fraction
-        if env.config.maps:
-            # A row's goal must come from its own map; the row names its goal by position only, so it
-            # is found among every map's goals (the nearest: it is one of them exactly).
-            goals = jnp.asarray(env.goals)
-            gap = jnp.sum((batch.obs[:, None, 2:4] * POSITION_SCALE - goals[None]) ** 2, axis=-1)
-            own = jnp.argmin(gap, axis=1)
-            goal_index = jax.vmap(env.same_map_goal)(own, jax.random.uniform(k_goal, (local_batch,)))
-        else:
-            goal_index = jax.random.randint(k_goal, (local_batch,), 0, env.num_goals)
-        p0 = batch.obs[:, 0:2] * POSITION_SCALE
-        p1 = batch.next_obs[:, 0:2] * POSITION_SCALE
-        task_reward, terminated, progress = jax.vmap(env.relabeled_task_reward)(
-            p0, p1, goal_index, batch.out_of_map > 0, batch.on_line > 0
-        )
-        reward = learner_reward(
-            config, task_reward, progress, batch.charge, batch.duration, scheduler, hp, terminated.astype(jnp.float32)
-        )
-        goal_obs = jnp.asarray(env.goals)[goal_index] / POSITION_SCALE
-        swap = lambda new, old: jnp.where(pick[:, None], new, old)
-        return batch.replace(
-            obs=batch.obs.at[:, 2:4].set(swap(goal_obs, batch.obs[:, 2:4])),
-            next_obs=batch.next_obs.at[:, 2:4].set(swap(goal_obs, batch.next_obs[:, 2:4])),
-            reward=jnp.where(pick, reward, batch.reward),
-            task_reward=jnp.where(pick, task_reward, batch.task_reward),
-            progress=jnp.where(pick, progress, batch.progress),
-            terminal=jnp.where(pick, terminated.astype(jnp.float32), batch.terminal),
-        )
-
-    def iteration(state: TrainState, hp: HParams, learn: bool):
-        key, k_act, k_upd = jax.random.split(state.key, 3)
-        obs = state.env_state.obs
-        if learn:
-            mean, log_std = sac.actor.apply(state.sac.actor_params, obs)
-            action, _ = sample_action(device_key(k_act), mean, log_std)
-        else:  # drawn for all envs, so warmup is the same whatever the device count
-            action = local_rows(jax.random.uniform(k_act, (n, action_size), minval=-1.0, maxval=1.0))
-        env_state = step_envs(state.env_state, action)
-        task_reward, duration = env_state.reward, env_state.metrics["duration"]
-        reward = learner_reward(
-            config,
-            task_reward,
-            env_state.metrics["progress"],
-            env_state.metrics["charge"],
-            duration,
-            state.scheduler,
-            hp,
-            env_state.info["terminated"],
-        )
-        replay = add_batch(
-            state.replay,
-            Transition(
-                obs=obs,
-                action=action,
-                reward=reward,
-                task_reward=task_reward,
-                duration=duration,
-                next_obs=env_state.info["final_obs"],
-                terminal=env_state.info["terminated"],
-                out_of_map=env_state.metrics["out_of_map"],
-                on_line=jnp.maximum(env_state.metrics["in_region"], env_state.metrics["crossed_line"]),
-                progress=env_state.metrics["progress"],
-                charge=env_state.metrics["charge"],
-            ),
-        )
-
-        sac_state, update_metrics = state.sac, {name: jnp.zeros(()) for name in UPDATE_METRICS}
-        if learn:
-
-            def one_update(s, k):
-                batch = draw_batch(state, replay, k, hp)
-                return update(sac, s, batch, device_key(jax.random.fold_in(k, 1)), hp, axis_name=axis)
-
-            sac_state, per_update = jax.lax.scan(
-                one_update, state.sac, jax.random.split(k_upd, config.updates_per_iteration)
-            )
-            update_metrics = jax.tree.map(jnp.mean, per_update)
-
-        done = env_state.done > 0
-        scheduler = state.scheduler
-        if config.algo == "moseac":
-            scheduler = update_scheduler(
-                scheduler, all_envs(reward), all_envs(done), config.k_update, hp.psi, hp.alpha_max
-            )
-
-        task_return = state.episodes.task_return + task_reward
-        steps = state.episodes.steps + 1.0
-        m = env_state.metrics
-        line_steps = state.episodes.line_steps + jnp.maximum(m["in_region"], m["crossed_line"])
-        f = done.astype(jnp.float32)
-        chunk_metrics = {
-            "episodes": jnp.sum(f),
-            "successes": jnp.sum(m["success"]),
-            "clean_successes": jnp.sum(m["success"] * (line_steps == 0)),
-            "episode_task_return": jnp.sum(f * task_return),
-            "episode_steps": jnp.sum(f * steps),
-            "episode_time": jnp.sum(f * m["episode_time"]),
-            "out_of_map": jnp.sum(m["out_of_map"]),
-            "line_steps": jnp.sum(jnp.maximum(m["in_region"], m["crossed_line"])),
-            "task_reward": jnp.sum(task_reward),
-            "shaped_reward": jnp.sum(reward),
-            "duration": jnp.sum(duration),
-            **update_metrics,
-        }
-        new_state = state.replace(
-            sac=sac_state,
-            replay=replay,
-            scheduler=scheduler,
-            env_state=env_state,
-            episodes=EpisodeTracker(
-                task_return=jnp.where(done, 0.0, task_return),
-                steps=jnp.where(done, 0.0, steps),
-                line_steps=jnp.where(done, 0.0, line_steps),
-            ),
-            key=key,
-            iteration=state.iteration + 1,
-            updates=state.updates + (config.updates_per_iteration if learn else 0),
-        )
-        return new_state, chunk_metrics
-
-    def run_chunk(state: TrainState, hp: HParams, learn: bool = True, iterations: int | None = None):
-        """Scan `iterations` (default chunk_iterations) iterations; metrics summed (losses averaged)."""
-        length = iterations or config.chunk_iterations
-        state, per_iteration = jax.lax.scan(lambda s, _: iteration(s, hp, learn), state, None, length=length)
-        sums = psum({k: jnp.sum(v) for k, v in per_iteration.items() if k not in UPDATE_METRICS})
-        means = pmean({k: jnp.mean(per_iteration[k]) for k in UPDATE_METRICS})
-        return state, {**sums, **means, "iterations": jnp.asarray(length, jnp.float32)}
-
-    mesh = None
-    if devices > 1:
-        mesh = Mesh(np.asarray(jax.devices()[:devices]), (DEVICE_AXIS,))
-        specs = state_specs()
-        # check_vma=False: no implicit psum of gradients (the update averages them itself); the
-        # replicated outputs are identical by construction, which tests/vtsrl/test_multidevice.py checks.
-        init = jax.shard_map(init, mesh=mesh, in_specs=(P(), P()), out_specs=specs, check_vma=False)
-        local_chunk = run_chunk
-
-        def run_chunk(state: TrainState, hp: HParams, learn: bool = True, iterations: int | None = None):
-            body = lambda s, h: local_chunk(s, h, learn, iterations)
-            return jax.shard_map(body, mesh=mesh, in_specs=(specs, P()), out_specs=(specs, P()), check_vma=False)(
-                state, hp
-            )
-
+    parts = Parts(config, env, make_sac(config), dev, demo_rows, demo_batch, dev.local_batch - demo_batch)
+    init, chunk, mesh = on_mesh(parts, devices)
     warmup = max(math.ceil(config.random_steps / n), math.ceil(config.batch_size / n))
     # Rounded up to whole chunks, so every chunk runs the one compiled program.
     chunks = math.ceil(max(0, math.ceil(config.total_steps / n) - warmup) / config.chunk_iterations)
-    total = warmup + chunks * config.chunk_iterations
     return Learner(
         config=config,
         env=env,
-        sac=sac,
+        sac=parts.sac,
         init=init,
-        run_chunk=run_chunk,
+        run_chunk=chunk,
         warmup_iterations=warmup,
-        total_iterations=total,
-        draw_batch=lambda state, key, hp: draw_batch(state, state.replay, key, hp),
+        total_iterations=warmup + chunks * config.chunk_iterations,
+        draw_batch=lambda state, key, hp: draw_batch(parts, state, state.replay, key, hp),
         devices=devices,
         mesh=mesh,
     )
