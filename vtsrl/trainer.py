@@ -134,6 +134,120 @@ class _Logger:
             self.writer.close()
 
 
+class _Chunks:
+    """What the host loop does at each chunk's end of a single run: the metrics row (JSONL,
+    TensorBoard, the progress bar), the evaluation files, the best policy so far, and whether the
+    target is reached."""
+
+    def __init__(self, run_dir, learner, logger, bar, lead: bool, clock, best, target_success, target_min_goal):
+        self.run_dir, self.learner, self.logger, self.bar, self.lead, self.clock = (
+            run_dir,
+            learner,
+            logger,
+            bar,
+            lead,
+            clock,
+        )
+        self.best, self.target_success, self.target_min_goal = best, target_success, target_min_goal
+
+    def row(self, state, metrics, seconds) -> dict:
+        n = self.learner.config.num_envs
+        return {
+            "iteration": int(state.iteration),
+            "env_steps": int(state.iteration) * n,
+            "updates": int(state.updates),
+            "wall_seconds": self.clock(),
+            "env_steps_per_second": float(metrics["iterations"]) * n / seconds,
+            "alpha_m": float(state.scheduler.alpha_m),
+            "alpha_eps": float(state.scheduler.alpha_eps),
+            **summarize_chunk(metrics, n),
+        }
+
+    def keep(self, state, evaluation: dict, row: dict) -> None:
+        """The evaluation as eval.json, and as the best so far (by clean success, then the worst goal)."""
+        if not self.lead:
+            return
+        checkpoint.write_json_atomic(self.run_dir / "eval.json", {**evaluation, "env_steps": row["env_steps"]})
+        score = (evaluation["clean_success_rate"], evaluation["clean_min_goal_success"])
+        if self.best is None or score > self.best:
+            self.best = score
+            save_policy(self.run_dir / BEST_POLICY_FILE, self.learner, state.sac.actor_params)
+            checkpoint.write_json_atomic(
+                self.run_dir / "eval_best.json",
+                {**evaluation, "env_steps": row["env_steps"], "wall_seconds": row["wall_seconds"]},
+            )
+
+    def show(self, row: dict, iterations: int) -> None:
+        if self.bar is None:
+            return
+        self.bar.update(iterations * self.learner.config.num_envs)
+        shown = {
+            "steps/s": f"{row['env_steps_per_second']:.0f}",
+            "clean": f"{row['eval_clean_success']:.2f}" if "eval_clean_success" in row else "-",
+            "train_clean": f"{row['train_clean_success']:.2f}",
+            "return": f"{row['train_return']:.1f}",
+            "alpha_m": f"{row['alpha_m']:.4f}",
+            "alpha_eps": f"{row['alpha_eps']:.4f}",
+        }
+        self.bar.set_postfix(shown, refresh=False)
+
+    def __call__(self, state, metrics, seconds, evaluation) -> bool:
+        row = self.row(state, metrics, seconds)
+        if evaluation is not None:
+            row.update(evaluation_row(evaluation))
+            self.keep(state, evaluation, row)
+        self.logger.log(row)
+        self.show(row, int(metrics["iterations"]))
+        return self.target_success is not None and reached_target(row, self.target_success, self.target_min_goal)
+
+
+def _best_so_far(run_dir: Path, resume: bool):
+    """A resumed run's best evaluation so far stays its best."""
+    if resume and (run_dir / "eval_best.json").exists():
+        kept = json.loads((run_dir / "eval_best.json").read_text())
+        if "clean_success_rate" in kept:
+            return kept["clean_success_rate"], kept["clean_min_goal_success"]
+    return None
+
+
+def _progress_bar(learner, state):
+    from tqdm import tqdm
+
+    n = learner.config.num_envs
+    return tqdm(
+        total=learner.total_iterations * n,
+        initial=int(state.iteration) * n,
+        unit="step",
+        dynamic_ncols=True,
+        desc=learner.config.algo,
+    )
+
+
+def _finish(run_dir, ckpt_dir, learner, end, evaluate, lead: bool, started: float) -> RunResult:
+    """After the loop: the final checkpoint and policy (or what stands after a stop inside a chunk),
+    and the last evaluation if the loop ended between two."""
+    state, evaluation, interrupted = end.state, end.evaluation, end.reason == "interrupted"
+    if state is None:  # stopped at once inside a chunk, which had been given the carry
+        at = checkpoint.latest_step(ckpt_dir)
+        print(
+            f"\nstopped at once: the last checkpoint ({'none yet' if at is None else f'iteration {at}'}) "
+            f"in {ckpt_dir} stands; continue with --resume"
+        )
+        return RunResult(run_dir, None, None, True, time.perf_counter() - started)
+    if interrupted:
+        print(f"\ninterrupted: saving the last completed chunk (iteration {int(state.iteration)}) to {ckpt_dir}")
+    config = learner.config
+    checkpoint.save(ckpt_dir, int(state.iteration), state, config, learner.devices)
+    if lead:
+        save_policy(run_dir / POLICY_FILE, learner, state.sac.actor_params)
+    if not interrupted and evaluation is None:
+        evaluation = summarize_evaluation(evaluate(state.sac.actor_params), learner.env.goals)
+        if lead:
+            steps = int(state.iteration) * config.num_envs
+            checkpoint.write_json_atomic(run_dir / "eval.json", {**evaluation, "env_steps": steps})
+    return RunResult(run_dir, state, evaluation, interrupted, time.perf_counter() - started)
+
+
 def train(
     config: Config,
     run_dir: Optional[Path] = None,
@@ -164,15 +278,12 @@ def train(
         checkpoint.write_json_atomic(run_dir / "config.json", {"config": config.to_dict(), "version": __version__})
 
     hp = HParams.from_config(config)
-    n = config.num_envs
-    init = jax.jit(learner.init)
     warmup = jit_chunk(learner, learn=False, iterations=learner.warmup_iterations)
     # Donated its carry: a second signal while a chunk runs leaves the last checkpoint as what stands.
     chunk = jit_chunk(learner)
     evaluate = jax.jit(make_evaluator(learner.env, learner.sac.actor, config.eval_seed, config.eval_tasks))
     logger = _Logger(run_dir, tensorboard, enabled=lead)
-
-    state = init(jax.random.PRNGKey(config.seed), hp)
+    state = jax.jit(learner.init)(jax.random.PRNGKey(config.seed), hp)
     earlier_seconds = 0.0  # wall-clock of the run before this process (its rows count on from it)
     if resume:
         state, _ = checkpoint.restore(ckpt_dir, state, config, devices=learner.devices)
@@ -181,67 +292,11 @@ def train(
         if started_over:
             logger.truncate_after(-1)  # rows of the attempt that never reached a checkpoint
         state, _ = warmup(state, hp)
-
-    bar = None
-    if progress and lead:
-        from tqdm import tqdm
-
-        bar = tqdm(
-            total=learner.total_iterations * n,
-            initial=int(state.iteration) * n,
-            unit="step",
-            dynamic_ncols=True,
-            desc=config.algo,
-        )
-    best = None
-    if resume and (run_dir / "eval_best.json").exists():  # the run's best so far stays its best
-        kept = json.loads((run_dir / "eval_best.json").read_text())
-        if "clean_success_rate" in kept:
-            best = (kept["clean_success_rate"], kept["clean_min_goal_success"])
-
-    def evaluate_summary(state):
-        return summarize_evaluation(evaluate(state.sac.actor_params), learner.env.goals)
-
-    def on_chunk(state, metrics, seconds, evaluation) -> bool:
-        nonlocal best
-        row = {
-            "iteration": int(state.iteration),
-            "env_steps": int(state.iteration) * n,
-            "updates": int(state.updates),
-            "wall_seconds": earlier_seconds + time.perf_counter() - started,
-            "env_steps_per_second": float(metrics["iterations"]) * n / seconds,
-            "alpha_m": float(state.scheduler.alpha_m),
-            "alpha_eps": float(state.scheduler.alpha_eps),
-            **summarize_chunk(metrics, n),
-        }
-        if evaluation is not None:
-            row.update(evaluation_row(evaluation))
-            if lead:
-                checkpoint.write_json_atomic(run_dir / "eval.json", {**evaluation, "env_steps": row["env_steps"]})
-            score = (evaluation["clean_success_rate"], evaluation["clean_min_goal_success"])
-            if lead and (best is None or score > best):
-                best = score
-                save_policy(run_dir / BEST_POLICY_FILE, learner, state.sac.actor_params)
-                checkpoint.write_json_atomic(
-                    run_dir / "eval_best.json",
-                    {**evaluation, "env_steps": row["env_steps"], "wall_seconds": row["wall_seconds"]},
-                )
-        logger.log(row)
-        if bar is not None:
-            bar.update(int(metrics["iterations"]) * n)
-            bar.set_postfix(
-                {
-                    "steps/s": f"{row['env_steps_per_second']:.0f}",
-                    "clean": f"{row['eval_clean_success']:.2f}" if "eval_clean_success" in row else "-",
-                    "train_clean": f"{row['train_clean_success']:.2f}",
-                    "return": f"{row['train_return']:.1f}",
-                    "alpha_m": f"{row['alpha_m']:.4f}",
-                    "alpha_eps": f"{row['alpha_eps']:.4f}",
-                },
-                refresh=False,
-            )
-        return target_success is not None and reached_target(row, target_success, target_min_goal)
-
+    bar = _progress_bar(learner, state) if progress and lead else None
+    clock = lambda: earlier_seconds + time.perf_counter() - started  # noqa: E731
+    on_chunk = _Chunks(
+        run_dir, learner, logger, bar, lead, clock, _best_so_far(run_dir, resume), target_success, target_min_goal
+    )
     with stop_on_signals() as stop:  # handlers restored before the final save below
         try:
             end = run_chunks(
@@ -250,7 +305,7 @@ def train(
                 iteration_of=lambda state: int(state.iteration),
                 total=learner.total_iterations,
                 cadence=Cadence.of(config, learner.warmup_iterations),
-                evaluate=evaluate_summary,
+                evaluate=lambda state: summarize_evaluation(evaluate(state.sac.actor_params), learner.env.goals),
                 on_chunk=on_chunk,
                 save_checkpoint=lambda state: checkpoint.save(
                     ckpt_dir, int(state.iteration), state, config, learner.devices
@@ -262,30 +317,4 @@ def train(
             if bar is not None:
                 bar.close()
             logger.close()
-    state, evaluation, interrupted = end.state, end.evaluation, end.reason == "interrupted"
-    if state is None:  # stopped at once inside a chunk, which had been given the carry
-        at = checkpoint.latest_step(ckpt_dir)
-        print(
-            f"\nstopped at once: the last checkpoint ({'none yet' if at is None else f'iteration {at}'}) "
-            f"in {ckpt_dir} stands; continue with --resume"
-        )
-        return RunResult(
-            run_dir=run_dir, state=None, evaluation=None, interrupted=True, wall_seconds=time.perf_counter() - started
-        )
-    if interrupted:
-        print(f"\ninterrupted: saving the last completed chunk (iteration {int(state.iteration)}) to {ckpt_dir}")
-
-    checkpoint.save(ckpt_dir, int(state.iteration), state, config, learner.devices)
-    if lead:
-        save_policy(run_dir / POLICY_FILE, learner, state.sac.actor_params)
-    if not interrupted and evaluation is None:
-        evaluation = summarize_evaluation(evaluate(state.sac.actor_params), learner.env.goals)
-        if lead:
-            checkpoint.write_json_atomic(run_dir / "eval.json", {**evaluation, "env_steps": int(state.iteration) * n})
-    return RunResult(
-        run_dir=run_dir,
-        state=state,
-        evaluation=evaluation,
-        interrupted=interrupted,
-        wall_seconds=time.perf_counter() - started,
-    )
+    return _finish(run_dir, ckpt_dir, learner, end, evaluate, lead, started)
