@@ -24,15 +24,13 @@ a simulation. Ctrl-C or SIGTERM ends it.
 import json
 import math
 import os
-import signal
-import sys
 import time
 
 import numpy as np
 
 from envs.dynamics_pipeline import robot_sim
 from envs.limo.arena import resolve_arena
-from train.ros_common import LOCALHOST_ENV, RosStartError, declare, exit_on_help, import_ros, quaternion_of
+from train.ros_common import LOCALHOST_ENV, RosStartError, exit_on_help, quaternion_of, run_node
 
 DEFAULTS = {
     "robot": "default",
@@ -99,88 +97,77 @@ class SimulatedRobot:
         return {k: float(self.state[k][0]) for k in ("x", "y", "theta", "v")}
 
 
-def main(argv=None) -> int:
-    exit_on_help(argv, __doc__, DEFAULTS)
-    for name, value in LOCALHOST_ENV.items():
-        os.environ.setdefault(name, value)
-    try:
-        ros = import_ros()
-    except RosStartError as error:
-        print(f"error: {error}", file=sys.stderr)
-        return 2
-    rclpy = ros.rclpy
-    rclpy.init(args=argv, signal_handler_options=ros.SignalHandlerOptions.NO)
-    stop = []
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda signum, frame: stop.append(signum))
-    node = ros.Node("vtsrl_robot")
-    try:
-        p = declare(node, DEFAULTS)
+class RobotNode:
+    """The simulator's wiring: commands in, the tracked pose out at the tracker's rate."""
+
+    def __init__(self, ros, node, p: dict):
         if p["pose_type"] not in ("PoseStamped", "Odometry"):
             raise RosStartError(f"pose_type:={p['pose_type']}; allowed: PoseStamped, Odometry")
         if not p["rate"] > 0:
             raise RosStartError(f"rate:={p['rate']}; allowed: a rate above 0 Hz")
         try:
             robot = robot_sim.load_robot(p["robot"])
-            arena = resolve_arena(p["map"])
+            self.arena = resolve_arena(p["map"])
         except (OSError, ValueError) as error:
             raise RosStartError(str(error)) from None
-    except RosStartError as error:
-        print(f"error: {error}", file=sys.stderr)
-        node.destroy_node()
-        rclpy.shutdown()
-        return 2
-    start = start_pose(arena, p["seed"], (p["start_x"], p["start_y"], p["start_heading"]))
-    sim = SimulatedRobot(robot, start, time.monotonic(), p["seed"])
-    log = open(p["log"], "w") if p["log"] else None
-    odometry = p["pose_type"] == "Odometry"
-    pose_pub = node.create_publisher(ros.Odometry if odometry else ros.PoseStamped, p["pose_topic"], 10)
-    scan_pub = node.create_publisher(ros.LaserScan, p["scan_topic"], 10) if p["scan_topic"] else None
-    ticks = [0]
+        self.ros, self.node, self.done, self.ticks = ros, node, False, 0
+        start = start_pose(self.arena, p["seed"], (p["start_x"], p["start_y"], p["start_heading"]))
+        self.sim = SimulatedRobot(robot, start, time.monotonic(), p["seed"])
+        self.log = open(p["log"], "w") if p["log"] else None
+        self.odometry = p["pose_type"] == "Odometry"
+        self.pose_pub = node.create_publisher(ros.Odometry if self.odometry else ros.PoseStamped, p["pose_topic"], 10)
+        self.scan_pub = node.create_publisher(ros.LaserScan, p["scan_topic"], 10) if p["scan_topic"] else None
+        node.create_subscription(ros.Twist, p["cmd_topic"], self.on_command, 10)
+        node.create_timer(1.0 / p["rate"], self.tick)
+        where = f"({start[0]:.3f}, {start[1]:.3f}, {start[2]:.3f})"
+        node.get_logger().info(f"robot {p['robot']!r} at {where} on map {self.arena.name!r}")
 
-    def on_command(msg):
+    def on_command(self, msg):
         now = time.monotonic()
-        sim.command_arrived(msg.linear.x, msg.angular.z, now)
-        if log:
-            log.write(json.dumps({"command": [msg.linear.x, msg.angular.z], "t": now}) + "\n")
+        self.sim.command_arrived(msg.linear.x, msg.angular.z, now)
+        if self.log:
+            self.log.write(json.dumps({"command": [msg.linear.x, msg.angular.z], "t": now}) + "\n")
 
-    def tick():
-        now = time.monotonic()
-        sim.advance(now)
-        x, y, heading, speed = sim.tracked()
-        stamp = node.get_clock().now().to_msg()
-        if odometry:
-            msg = ros.Odometry()
+    def pose_message(self, stamp):
+        """The tracked pose as the tracker publishes it: PoseStamped, or Odometry with the speed."""
+        x, y, heading, speed = self.sim.tracked()
+        if self.odometry:
+            msg = self.ros.Odometry()
             msg.header.stamp, msg.header.frame_id, msg.child_frame_id = stamp, "map", "base_link"
             pose = msg.pose.pose
             msg.twist.twist.linear.x = speed
         else:
-            msg = ros.PoseStamped()
+            msg = self.ros.PoseStamped()
             msg.header.stamp, msg.header.frame_id = stamp, "map"
             pose = msg.pose
         pose.position.x, pose.position.y = x, y
         pose.orientation.x, pose.orientation.y, pose.orientation.z, pose.orientation.w = quaternion_of(heading)
-        pose_pub.publish(msg)
-        if log:
-            log.write(json.dumps({"pose": sim.true_pose(), "t": now}) + "\n")
-        ticks[0] += 1
-        if scan_pub is not None and ticks[0] % 10 == 1:
-            scan_pub.publish(laser_scan(ros, stamp, arena, sim.true_pose()))
+        return msg
 
-    node.create_subscription(ros.Twist, p["cmd_topic"], on_command, 10)
-    node.create_timer(1.0 / p["rate"], tick)
-    node.get_logger().info(
-        f"robot {p['robot']!r} at ({start[0]:.3f}, {start[1]:.3f}, {start[2]:.3f}) on map {arena.name!r}"
-    )
-    try:
-        while rclpy.ok() and not stop:
-            rclpy.spin_once(node, timeout_sec=0.005)
-    finally:
-        if log:
-            log.close()
-        node.destroy_node()
-        rclpy.shutdown()
-    return 0
+    def tick(self):
+        now = time.monotonic()
+        self.sim.advance(now)
+        stamp = self.node.get_clock().now().to_msg()
+        self.pose_pub.publish(self.pose_message(stamp))
+        if self.log:
+            self.log.write(json.dumps({"pose": self.sim.true_pose(), "t": now}) + "\n")
+        self.ticks += 1
+        if self.scan_pub is not None and self.ticks % 10 == 1:
+            self.scan_pub.publish(laser_scan(self.ros, stamp, self.arena, self.sim.true_pose()))
+
+    def stop(self, reason: str) -> None:
+        self.done = True
+
+    def close(self) -> None:
+        if self.log:
+            self.log.close()
+
+
+def main(argv=None) -> int:
+    exit_on_help(argv, __doc__, DEFAULTS)
+    for name, value in LOCALHOST_ENV.items():
+        os.environ.setdefault(name, value)
+    return run_node("vtsrl_robot", DEFAULTS, RobotNode, argv)
 
 
 def laser_scan(ros, stamp, arena, pose: dict):

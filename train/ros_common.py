@@ -70,3 +70,42 @@ def declare(node, defaults: dict) -> dict:
 def quaternion_of(yaw: float) -> tuple:
     """(x, y, z, w) of a rotation by yaw about z."""
     return 0.0, 0.0, math.sin(yaw / 2.0), math.cos(yaw / 2.0)
+
+
+def run_node(name: str, defaults: dict, make, argv=None) -> int:
+    """Start rclpy with signals of its own (SIGINT and SIGTERM only set a flag, so nothing is raised
+    mid-callback and the node can send its last message), make the node (`make(ros, node, params)`
+    -> an object with `done`, `stop(reason)` and `close()`; RosStartError: the one line to print),
+    spin it until it is done or signalled, close it. -> the exit status."""
+    import signal
+    import sys
+
+    try:
+        ros = import_ros()
+    except RosStartError as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+    ros.rclpy.init(args=argv, signal_handler_options=ros.SignalHandlerOptions.NO)
+    signals = []
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda signum, frame: signals.append(signum))
+    node = ros.Node(name)
+    try:
+        running = make(ros, node, declare(node, defaults))
+    except RosStartError as error:
+        print(f"error: {error}", file=sys.stderr)
+        node.destroy_node()
+        ros.rclpy.shutdown()
+        return 2
+    try:
+        while ros.rclpy.ok() and not running.done and not signals:
+            ros.rclpy.spin_once(node, timeout_sec=0.005)
+    finally:
+        if signals and not running.done:
+            running.stop(f"signal {signal.Signals(signals[0]).name}")
+        running.close()
+        for _ in range(5):  # let the last messages leave before the context goes
+            ros.rclpy.spin_once(node, timeout_sec=0.01)
+        node.destroy_node()
+        ros.rclpy.shutdown()
+    return 0

@@ -30,15 +30,13 @@ start and exit status 2.
 
 import json
 import math
-import signal
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
 from envs.limo.arena import resolve_arena
-from train.ros_common import RosStartError, declare, exit_on_help, import_ros
+from train.ros_common import RosStartError, exit_on_help, run_node
 from vtsrl.controller import Controller, scan_points, yaw_of
 from vtsrl.onnx_policy import OnnxPolicy
 from vtsrl.policy import PolicyFileError
@@ -252,36 +250,7 @@ class PolicyNode:
 
 def main(argv=None) -> int:
     exit_on_help(argv, __doc__, DEFAULTS)
-    try:
-        ros = import_ros()
-    except RosStartError as error:
-        print(f"error: {error}", file=sys.stderr)
-        return 2
-    rclpy = ros.rclpy
-    rclpy.init(args=argv, signal_handler_options=ros.SignalHandlerOptions.NO)
-    signals = []
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda signum, frame: signals.append(signum))  # the loop stops; no raise mid-callback
-    node = ros.Node("vtsrl_policy")
-    try:
-        policy_node = PolicyNode(ros, node, declare(node, DEFAULTS))
-    except RosStartError as error:
-        print(f"error: {error}", file=sys.stderr)
-        node.destroy_node()
-        rclpy.shutdown()
-        return 2
-    try:
-        while rclpy.ok() and not policy_node.done and not signals:
-            rclpy.spin_once(node, timeout_sec=0.005)
-    finally:
-        if signals and not policy_node.done:
-            policy_node.stop(f"signal {signal.Signals(signals[0]).name}")
-        policy_node.close()
-        for _ in range(5):  # let the last zero Twist leave before the context goes
-            rclpy.spin_once(node, timeout_sec=0.01)
-        node.destroy_node()
-        rclpy.shutdown()
-    return 0
+    return run_node("vtsrl_policy", DEFAULTS, PolicyNode, argv)
 
 
 if __name__ == "__main__":
