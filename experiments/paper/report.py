@@ -343,6 +343,81 @@ def plot_curves(path: Path, arm_metrics: dict, labels: dict, panels) -> None:
     plt.close(fig)
 
 
+def _arm_metrics(arms: dict) -> dict:
+    """Each trained arm's metrics rows: one metrics.jsonl per sweep, split by the swept value."""
+    metrics = {}
+    for spec in TRAINING:
+        present = [(value, arm) for value, arm in spec.arms if arm in arms]
+        if present:
+            rows = read_rows(arms[present[0][1]][0][3] / "metrics.jsonl")
+            metrics.update({arm: [r for r in rows if r[spec.field] == value] for value, arm in present})
+    return metrics
+
+
+def _curve_figures(out: Path, arm_metrics: dict, psi_arms: dict) -> None:
+    """The learning curves of the comparison, of MOSEAC with and without alpha_max, of the psi study."""
+    if psi_arms:
+        plot_curves(out / "psi_alpha_max.png", {a: arm_metrics[a] for a in psi_arms if a in arm_metrics}, LABELS,
+                    (("eval_clean_success", "clean success on the 100 evaluation tasks"), ("alpha_m", "alpha_m"),
+                     ("train_episode_steps", "energy: actions per episode")))  # fmt: skip
+    compared = {a: m for a, m in arm_metrics.items() if a in COMPARISON}
+    plot_curves(out / "learning_curves.png", compared, LABELS,
+                (("train_return", "average task return per episode"),
+                 ("train_episode_steps", "energy: actions per episode"),
+                 ("eval_clean_success", "success on the 100 evaluation tasks")))  # fmt: skip
+    pair = {a: m for a, m in compared.items() if a.startswith("moseac")}
+    if pair:
+        plot_curves(out / "moseac_alpha_max.png", pair, LABELS,
+                    (("train_return", "average task return per episode"), ("alpha_m", "alpha_m"),
+                     ("train_episode_steps", "energy: actions per episode")))  # fmt: skip
+
+
+def _trajectory_figures(out: Path, compared: dict, planner_envs: dict, planner_labels: dict) -> list:
+    """Each arm's best seed, and the planner, driven to all 8 goals: the figures' file names."""
+    figures = []
+    for arm, runs in compared.items():
+        seed, evaluation, policy, folder = best_seed(runs)
+        config, paths = rollouts(folder, policy)
+        clean, actions = sum(p["clean"] for p in paths), sum(len(p["durations"]) for p in paths)
+        title = f"{LABELS[arm]} (seed {seed}, its best): {clean}/8 goals clean, {actions} actions"
+        render_paths(out / f"trajectories-{arm}.png", paths, config.d_min, config.d_max, title)
+        figures.append(f"trajectories-{arm}.png")
+    if "planner" in planner_envs:
+        from vtsrl.evaluation import goal_paths
+        from vtsrl.planner import make_planner
+
+        env = planner_envs["planner"]
+        paths = goal_paths(env, make_planner(env), None)
+        clean, actions = sum(p["clean"] for p in paths), sum(len(p["durations"]) for p in paths)
+        title = f"{planner_labels['planner']}: {clean}/8 goals clean, {actions} actions"
+        render_paths(out / "trajectories-planner.png", paths, env.config.d_min, env.config.d_max, title)
+        figures.append("trajectories-planner.png")
+    return figures
+
+
+def _robot_sections(out: Path, arms: dict) -> list:
+    """The paper's sim-to-real and onboard-compute figures, for MOSEAC's best seed."""
+    if "moseac" not in arms:
+        return []
+    from experiments.paper import compute, fidelity
+
+    seed, _, policy, folder = best_seed(arms["moseac"])
+    fidelity_report = fidelity.run_fidelity(folder, policy_file=policy)
+    compute_report = compute.run_compute(folder, policy_file=policy)
+    write_json_atomic(out / "fidelity.json", fidelity_report)
+    write_json_atomic(out / "compute.json", compute_report)
+    return [
+        "",
+        f"## Fidelity (MOSEAC seed {seed}: the env against the ground-truth robot simulator)",
+        "",
+        fidelity.markdown(fidelity_report),
+        "",
+        f"## CPU per second of driving (MOSEAC seed {seed}'s ONNX policy)",
+        "",
+        compute.markdown(compute_report),
+    ]
+
+
 def write_report(out: Path, arms: dict, budget: str, command: str, configs: dict, timing: dict) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     planners, planner_labels, planner_envs = planner_arms(configs)
@@ -351,128 +426,28 @@ def write_report(out: Path, arms: dict, budget: str, command: str, configs: dict
     lines, data = tables({**compared, **planners}, labels)
     goal_lines, data["per_goal"] = per_goal_table({**compared, **planners}, labels)
     lines += goal_lines
-    arm_metrics = {}
-    for spec in TRAINING:
-        present = [(value, arm) for value, arm in spec.arms if arm in arms]
-        if present:  # one metrics.jsonl per sweep, split by the swept value
-            rows = read_rows(arms[present[0][1]][0][3] / "metrics.jsonl")
-            arm_metrics.update({arm: [r for r in rows if r[spec.field] == value] for value, arm in present})
     psi_arms = {arm: runs for arm, runs in arms.items() if arm not in COMPARISON}
     if psi_arms:
         psi_lines, data["psi_study"] = psi_table(psi_arms, labels)
         lines += psi_lines
-        plot_curves(
-            out / "psi_alpha_max.png",
-            {a: arm_metrics[a] for a in psi_arms if a in arm_metrics},
-            LABELS,
-            (
-                ("eval_clean_success", "clean success on the 100 evaluation tasks"),
-                ("alpha_m", "alpha_m"),
-                ("train_episode_steps", "energy: actions per episode"),
-            ),
-        )
-    front = plot_energy_time(out / "energy_time.png", {**compared, **planners}, labels)
-    data["pareto_front"] = front
-    lines += [
-        "",
-        "Pareto front of energy and time per clean task (neither lower in both): "
-        + ", ".join(labels[a] for a in front),
-        "",
-        "![energy against time per task](energy_time.png)",
-    ]
-    arm_metrics = {a: m for a, m in arm_metrics.items() if a in COMPARISON}
-    plot_curves(
-        out / "learning_curves.png",
-        arm_metrics,
-        LABELS,
-        (
-            ("train_return", "average task return per episode"),
-            ("train_episode_steps", "energy: actions per episode"),
-            ("eval_clean_success", "success on the 100 evaluation tasks"),
-        ),
-    )
-    pair = {a: m for a, m in arm_metrics.items() if a.startswith("moseac")}
-    if pair:
-        plot_curves(
-            out / "moseac_alpha_max.png",
-            pair,
-            LABELS,
-            (
-                ("train_return", "average task return per episode"),
-                ("alpha_m", "alpha_m"),
-                ("train_episode_steps", "energy: actions per episode"),
-            ),
-        )
-    figures = []
-    for arm, runs in compared.items():
-        seed, evaluation, policy, folder = best_seed(runs)
-        config, paths = rollouts(folder, policy)
-        clean = sum(p["clean"] for p in paths)
-        render_paths(
-            out / f"trajectories-{arm}.png",
-            paths,
-            config.d_min,
-            config.d_max,
-            f"{LABELS[arm]} (seed {seed}, its best): {clean}/8 goals clean, "
-            f"{sum(len(p['durations']) for p in paths)} actions",
-        )
-        figures.append(f"trajectories-{arm}.png")
-    if "planner" in planner_envs:
-        from vtsrl.evaluation import goal_paths
-        from vtsrl.planner import make_planner
-
-        env = planner_envs["planner"]
-        paths = goal_paths(env, make_planner(env), None)
-        render_paths(
-            out / "trajectories-planner.png",
-            paths,
-            env.config.d_min,
-            env.config.d_max,
-            f"{planner_labels['planner']}: {sum(p['clean'] for p in paths)}/8 goals clean, "
-            f"{sum(len(p['durations']) for p in paths)} actions",
-        )
-        figures.append("trajectories-planner.png")
-    robot = []
-    if "moseac" in arms:  # the paper's sim-to-real and onboard-compute figures, for MOSEAC's best seed
-        from experiments.paper import compute, fidelity
-
-        seed, _, policy, folder = best_seed(arms["moseac"])
-        fidelity_report = fidelity.run_fidelity(folder, policy_file=policy)
-        compute_report = compute.run_compute(folder, policy_file=policy)
-        write_json_atomic(out / "fidelity.json", fidelity_report)
-        write_json_atomic(out / "compute.json", compute_report)
-        robot = [
-            "",
-            f"## Sim-to-sim fidelity (MOSEAC seed {seed}: the env against the ground-truth robot simulator)",
-            "",
-            fidelity.markdown(fidelity_report),
-            "",
-            f"## CPU per second of driving (MOSEAC seed {seed}'s ONNX policy)",
-            "",
-            compute.markdown(compute_report),
-        ]
+    _curve_figures(out, _arm_metrics(arms), psi_arms)
+    data["pareto_front"] = front = plot_energy_time(out / "energy_time.png", {**compared, **planners}, labels)
+    front_names = ", ".join(labels[a] for a in front)
+    lines += ["", f"Pareto front of energy and time per clean task (neither lower in both): {front_names}", "",
+              "![energy against time per task](energy_time.png)"]  # fmt: skip
+    figures = _trajectory_figures(out, compared, planner_envs, planner_labels)
+    first = configs[next(iter(configs))]
     header = [
         f"# Paper reproduction, {budget} budget",
         "",
-        f"Command: `{command}` ({configs[next(iter(configs))]['total_steps']:,} env steps per run, seeds "
-        f"{', '.join(str(s) for s in configs[next(iter(configs))]['seeds'])}); configs in `configs.json`.",
+        f"Command: `{command}` ({first['total_steps']:,} env steps per run, seeds "
+        f"{', '.join(str(s) for s in first['seeds'])}); configs in `configs.json`.",
         "Training wall-clock per sweep (s): " + ", ".join(f"{k} {v:.0f}" for k, v in timing.items()),
         "",
     ]
-    body = (
-        header
-        + lines
-        + robot
-        + [
-            "",
-            "## Figures",
-            "",
-            "![learning curves](learning_curves.png)",
-            "",
-            "![MOSEAC and MOSEAC without alpha_max](moseac_alpha_max.png)",
-            "",
-        ]
-    )
+    body = header + lines + _robot_sections(out, arms)
+    body += ["", "## Figures", "", "![learning curves](learning_curves.png)", "",
+             "![MOSEAC and MOSEAC without alpha_max](moseac_alpha_max.png)", ""]  # fmt: skip
     if psi_arms:
         body += ["![the psi study, with and without alpha_max](psi_alpha_max.png)", ""]
     body += [f"![{f}]({f})" for f in figures]
