@@ -3,17 +3,17 @@ the 8 goals, drawn on one map (`python -m train demo [--run runs/<run>]`)."""
 
 from pathlib import Path
 
+from envs.limo import LimoEnv
+from envs.limo.render import render_paths
+from vtsrl.algorithms import env_config
+from vtsrl.config import Config
+from vtsrl.evaluation import goal_paths
 from vtsrl.policy import BEST_POLICY_FILE, POLICY_FILE
 
 
 def run_demo(out_path="runs/demo.png", run=None, policy_file: str = BEST_POLICY_FILE, seed: int = 0, map_name=None):
     """Draw the drives and return (the PNG's path, the per-goal paths); the planner drives on
     `map_name` (default: the paper's), a run's policy on the map it was trained on."""
-    from envs.limo import LimoEnv
-    from envs.limo.render import render_paths
-    from vtsrl.algorithms import env_config
-    from vtsrl.config import Config
-    from vtsrl.evaluation import goal_paths
 
     if run is None:
         from vtsrl.planner import make_planner

@@ -5,13 +5,13 @@ import argparse
 import sys
 from pathlib import Path
 
+from vtsrl.evaluation import summarize_evaluation
 from vtsrl.onnx_evaluation import compare, run_config, run_eval_env, run_jax, run_onnx
 from vtsrl.onnx_export import ONNX_FILE, ExportError
 from vtsrl.policy import PolicyFileError
 
 
 def main(argv=None) -> int:
-    from vtsrl.evaluation import summarize_evaluation
 
     parser = argparse.ArgumentParser(
         prog="python -m train.onnx_runner", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter

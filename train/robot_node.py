@@ -31,6 +31,7 @@ import numpy as np
 from envs.dynamics_pipeline import robot_sim
 from envs.limo.arena import resolve_arena
 from train.ros_common import LOCALHOST_ENV, RosStartError, exit_on_help, quaternion_of, run_node
+from vtsrl.controller import LIDAR_MAX_RANGE, virtual_scan
 
 DEFAULTS = {
     "robot": "default",
@@ -172,7 +173,6 @@ def main(argv=None) -> int:
 
 def laser_scan(ros, stamp, arena, pose: dict):
     """A 360-beam scan of the map's lines from the true pose, beam 0 along the heading."""
-    from vtsrl.controller import LIDAR_MAX_RANGE, virtual_scan
 
     points = virtual_scan(pose["x"], pose["y"], pose["theta"], arena.all_segments, rays=SCAN_BEAMS)
     msg = ros.LaserScan()

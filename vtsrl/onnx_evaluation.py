@@ -13,16 +13,19 @@ from pathlib import Path
 
 import numpy as np
 
+from envs.limo import LimoEnv
+from vtsrl.algorithms import env_config
+from vtsrl.config import config_from_dict
+from vtsrl.evaluation import advance_tasks, evaluation_env, make_evaluator, start_tasks, task_results, task_set
 from vtsrl.onnx_export import ONNX_FILE, ExportError, load_run
 from vtsrl.onnx_policy import OnnxPolicy
 from vtsrl.policy import POLICY_FILE, actor_of, encode_action, unflatten
+from vtsrl.run_files import RunFolderError, read_run_config
 
 TIME_TOLERANCE_S = 1e-4  # float32 sums of up to 500 durations, in two different orders of rounding
 
 
 def run_config(run_dir: Path):
-    from vtsrl.config import config_from_dict
-    from vtsrl.run_files import RunFolderError, read_run_config
 
     try:
         return config_from_dict(read_run_config(run_dir))
@@ -31,9 +34,6 @@ def run_config(run_dir: Path):
 
 
 def run_eval_env(config):
-    from envs.limo import LimoEnv
-    from vtsrl.algorithms import env_config
-    from vtsrl.evaluation import evaluation_env
 
     return evaluation_env(LimoEnv(env_config(config)))
 
@@ -43,8 +43,6 @@ def run_onnx(run_dir, onnx_path=None, num_tasks=None, eval_seed=None) -> dict:
     through the evaluator's own loop body."""
     import jax
     import jax.numpy as jnp
-
-    from vtsrl.evaluation import advance_tasks, start_tasks, task_results, task_set
 
     run_dir = Path(run_dir)
     onnx_path = Path(onnx_path) if onnx_path else run_dir / ONNX_FILE
@@ -72,8 +70,6 @@ def run_onnx(run_dir, onnx_path=None, num_tasks=None, eval_seed=None) -> dict:
 def run_jax(run_dir, num_tasks=None, eval_seed=None, policy_file: str = POLICY_FILE) -> dict:
     """-> per-task arrays of the JAX evaluation (make_evaluator) of the run's policy_file."""
     import jax
-
-    from vtsrl.evaluation import make_evaluator
 
     run_dir = Path(run_dir)
     flat, meta = load_run(run_dir, policy_file)

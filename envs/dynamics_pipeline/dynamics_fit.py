@@ -306,8 +306,6 @@ def fine_tune(
         if best is None or result.best_val_loss < best.best_val_loss:
             best = result
             if checkpoint_dir is not None:
-                from envs.dynamics_pipeline.model_files import save_variables
-
                 save_variables(Path(checkpoint_dir), best.variables)
         current = best.variables
     return best.replace(epochs=total_epochs), stages

@@ -29,6 +29,7 @@ from vtsrl.checkpoint import write_json_atomic
 from vtsrl.config import Config
 from vtsrl.evaluation import make_evaluator, task_outcomes
 from vtsrl.policy import actor_of, read_policy, unflatten
+from vtsrl.trainer import train
 
 HERE = Path(__file__).parent
 TRAIN_DIR, HELD_OUT_DIR = HERE / "train", HERE / "held_out"
@@ -62,7 +63,6 @@ def write_map_sets() -> None:
 
 
 def train_many_maps(seed: int = 0) -> Path:
-    from vtsrl.trainer import train
 
     run_dir = RUNS / f"many_maps-s{seed}"
     if (run_dir / "policy.npz").exists():

@@ -35,7 +35,11 @@ import numpy as np
 
 from experiments.paper.fidelity import drive_env, load_policy, show_and_save
 from vtsrl.evaluation import task_set
-from vtsrl.onnx_export import ONNX_FILE, export_run
+from vtsrl.onnx_export import (
+    ONNX_FILE,
+    export_run,
+    robot_session,  # the robot's session: one intra-op and one inter-op thread
+)
 from vtsrl.policy import POLICY_FILE
 
 PAPER_CPU_PERCENT = {"moseac": 11.40, "sac_10hz": 16.80, "sac_60hz": 31.41}
@@ -116,9 +120,6 @@ def measure(infer, observations, durations, windows: list, clock=time.process_ti
 
 
 def onnx_infer(onnx_path):
-    from vtsrl.onnx_export import (
-        robot_session,  # the robot's session: one intra-op and one inter-op thread
-    )
 
     session = robot_session(str(onnx_path))
     return lambda obs: session.run(["action"], {"obs": obs})

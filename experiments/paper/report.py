@@ -12,7 +12,7 @@ import numpy as np
 from envs.limo import LimoEnv
 from envs.limo.render import render_paths
 from experiments.learnability.trajectories import rollouts
-from experiments.paper import stats
+from experiments.paper import compute, fidelity, stats
 from experiments.paper.arms import COMPARISON, LABELS, TRAINING, clean_as_success
 from vtsrl.algorithms import env_config
 from vtsrl.checkpoint import write_json_atomic
@@ -399,7 +399,6 @@ def _robot_sections(out: Path, arms: dict) -> list:
     """The paper's sim-to-real and onboard-compute figures, for MOSEAC's best seed."""
     if "moseac" not in arms:
         return []
-    from experiments.paper import compute, fidelity
 
     seed, _, policy, folder = best_seed(arms["moseac"])
     fidelity_report = fidelity.run_fidelity(folder, policy_file=policy)

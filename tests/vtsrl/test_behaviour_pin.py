@@ -8,8 +8,8 @@ in its commit. XLA compiles for the CPU it runs on, and two CPU kinds round diff
 first update on, so the record holds one entry per CPU kind (its model name with family and model
 numbers, or the name alone), each recorded from code that passed on those before it; on a CPU
 without one the test is skipped, naming it. A change of what is learned starts the record again
-from this CPU's entry (the last one: the env's step came to drive the arc of each hold). Floats are compared to a relative 1e-6,
-integers exactly; `sha256` is the bit-exact digest.
+from this CPU's entry (the last one: the env's step came to drive the arc of each hold). Floats
+are compared to a relative 1e-6, integers exactly; `sha256` is the bit-exact digest.
 """
 
 import hashlib

@@ -18,6 +18,7 @@ from vtsrl.evaluation import summarize_evaluation
 from vtsrl.files import read_jsonl, write_text_atomic
 from vtsrl.host_loop import Cadence, run_chunks, starts_over
 from vtsrl.learner import make_learner, summarize_chunk
+from vtsrl.planner import evaluate_planner
 from vtsrl.stopping import stop_on_signals
 from vtsrl.sweep.plan import group_inputs, plan_sweep, programs, static_config
 from vtsrl.sweep.report import best_value, summary_table, write_report
@@ -227,7 +228,6 @@ def _progress_bar(config: Config, sweep: Sweep, runs: int, total: int, start: _S
 
 def _report(run_dir: Path, sweep: Sweep, config: Config, progs, runs: int, metrics_path: Path) -> tuple:
     """The finished sweep's evaluations, table and best value, its report written (planner beside)."""
-    from vtsrl.planner import evaluate_planner
 
     evaluations = [json.loads((run_dir / "evals" / f"run-{r:03d}.json").read_text()) for r in range(runs)]
     table = summary_table(sweep, evaluations)
