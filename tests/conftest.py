@@ -15,8 +15,10 @@ os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "0")
 # The suite's cache is tens of megabytes.
 os.environ.setdefault("JAX_COMPILATION_CACHE_MAX_SIZE", "-1")
 
-# The NumPy reference sits beside the env's tests; import it by name whatever pytest's import mode.
+# The NumPy reference sits beside the env's tests, the tiny learner config beside this file; both
+# imported by name whatever pytest's import mode.
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), "envs", "limo"))
+sys.path.insert(0, os.path.dirname(__file__))
 
 
 import pytest  # noqa: E402

@@ -9,6 +9,7 @@ import statistics
 
 import numpy as np
 import pytest
+from tiny_config import TINY
 
 from experiments.paper import compute, fidelity
 
@@ -183,20 +184,8 @@ def test_mean_sd_se_against_statistics():
 
 # end to end on a tiny run -----------------------------------------------------------------------
 
-TINY = {
-    "dynamics": "kinematic",
-    "demo_fraction": 0.0,
-    "num_envs": 8,
-    "updates_per_iteration": 1,
-    "hidden_sizes": (32, 32),
-    "batch_size": 32,
-    "random_steps": 64,
-    "chunk_iterations": 20,
-    "eval_tasks": 16,
-    "eval_every_chunks": 100,
-    "checkpoint_every_chunks": 100,
-    "max_episode_steps": 40,
-}
+# evaluations and checkpoints only at the end, 40-step episodes, the trend checks at the default k_update
+TINY = dict(TINY, eval_every_chunks=100, checkpoint_every_chunks=100, max_episode_steps=40, k_update=50)
 
 
 @pytest.fixture(scope="module")

@@ -14,6 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 import onnx
 import pytest
+from tiny_config import TINY
 
 from envs.limo import LimoEnv
 from train import export as export_cli
@@ -26,20 +27,8 @@ from vtsrl.networks import Actor
 from vtsrl.policy import decode_action, encode_action
 from vtsrl.trainer import flatten_params, train
 
-TINY = dict(
-    dynamics="kinematic",
-    demo_fraction=0.0,
-    num_envs=8,
-    updates_per_iteration=1,
-    hidden_sizes=(32, 32),
-    batch_size=32,
-    random_steps=64,
-    chunk_iterations=20,
-    eval_tasks=16,
-    eval_every_chunks=100,
-    checkpoint_every_chunks=100,
-    max_episode_steps=60,
-)
+# evaluations and checkpoints only at the end; the trend checks at the default k_update
+TINY = dict(TINY, eval_every_chunks=100, checkpoint_every_chunks=100, k_update=50)
 ROOT = Path(__file__).resolve().parents[2]
 
 

@@ -5,34 +5,18 @@ The evaluations' headline figures are scripted (the real evaluator runs, then it
 worst goal's success are replaced), so every decision is known in advance; one run and one resume
 of it serve all the checks."""
 
-import dataclasses
 import json
 import math
 
 import jax
 import numpy as np
 import pytest
+from tiny_config import TINY
 
 from vtsrl import checkpoint, trainer
 from vtsrl.config import Config
 
-TINY = dict(
-    dynamics="kinematic",
-    num_envs=8,
-    updates_per_iteration=1,
-    hidden_sizes=(16, 16),
-    batch_size=32,
-    random_steps=64,
-    chunk_iterations=10,
-    eval_tasks=8,
-    eval_every_chunks=1,
-    checkpoint_every_chunks=1,
-    k_update=4,
-    max_episode_steps=40,
-)
-# Planner demonstrations (where Config has them) would only slow these runs: the decisions under
-# test do not depend on what the batches hold.
-TINY.update({"demo_fraction": 0.0} if "demo_fraction" in {f.name for f in dataclasses.fields(Config)} else {})
+TINY = dict(TINY, hidden_sizes=(16, 16), chunk_iterations=10, eval_tasks=8, max_episode_steps=40)
 WARMUP = 8  # iterations: max(ceil(64 / 8), ceil(32 / 8))
 # (success_rate, min_goal_success) of evaluations 1..6 of the first run, then of the resumed run
 SCRIPT = [(0.2, 0.0), (0.6, 0.1), (0.6, 0.1), (0.5, 0.9), (0.9, 0.5), (0.8, 0.75), (0.1, 0.1), (0.1, 0.1)]

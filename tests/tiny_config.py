@@ -1,5 +1,5 @@
-"""The small learner config the learner and trainer tests share: kinematic model, no
-demonstrations, 8 envs, 32-unit networks, 20-iteration chunks, short episodes."""
+"""The one small learner config the tests share (each test names what it changes): kinematic
+model, no demonstrations, 8 envs, 32-unit networks, 20-iteration chunks, short episodes."""
 
 TINY = dict(
     dynamics="kinematic",
