@@ -38,7 +38,7 @@ from vtsrl.config import HParams, config_from_dict
 from vtsrl.files import read_jsonl, write_json_atomic
 from vtsrl.learner import make_learner
 from vtsrl.policy import POLICY_FILE
-from vtsrl.sweep import _GROUP_STRIDE as SWEEP_GROUP_STRIDE
+from vtsrl.sweep.run import _GROUP_STRIDE as SWEEP_GROUP_STRIDE
 
 ROOT = Path(__file__).resolve().parents[1]
 CHUNK_ITERATIONS = 10
