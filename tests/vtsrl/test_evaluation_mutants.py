@@ -33,6 +33,7 @@ from vtsrl.evaluation import (
 
 END = np.array([2, 5, 3, 1])  # the step at which task i's episode ends
 DT = np.array([0.1, 0.2, 0.3, 0.4])  # step k of task i lasts DT[i] * k s
+SPEED = 0.5
 REWARD = np.array([1.0, -2.0, 3.0, 0.5])
 GOAL_REACHED = np.array([True, False, True, True])
 # metrics by step k (from 1), for every task but CLEAN_TASK: chord crosses a line at k = 2, ends in
@@ -48,6 +49,8 @@ ARC_STEPS = FAULTY * np.array([sum(k in (1, 4) for k in range(1, e + 1)) for e i
 class Pose:
     x: jnp.ndarray
     y: jnp.ndarray
+    v: jnp.ndarray  # the hold's mean speed: SPEED on every step
+    theta: jnp.ndarray  # heading 0 throughout
 
 
 @struct.dataclass
@@ -76,7 +79,7 @@ class Scripted:
     def reset_to_goal(self, key, goal_index):
         zero = jnp.zeros(())
         i = goal_index.astype(jnp.int32)
-        pose = Pose(x=i + jax.random.uniform(key, ()), y=zero)
+        pose = Pose(x=i + jax.random.uniform(key, ()), y=zero, v=zero, theta=zero)
         metrics = {
             n: zero
             for n in ("duration", "success", "crossed_line", "in_region", "arc_on_line", "arc_out_of_map", "out_of_map")
@@ -108,7 +111,7 @@ class Scripted:
             arc_out_of_map=f((k == 4) & faulty),
             out_of_map=f(at_end & ~success),
         )
-        pose = Pose(x=p.x0 + k / 10, y=-k)
+        pose = Pose(x=p.x0 + k / 10, y=-k, v=jnp.full_like(k, SPEED), theta=jnp.zeros_like(k))
         return state.replace(
             pipeline_state=p.replace(k=k, pose=pose),
             obs=jnp.stack([k, 1.0 * i]),
@@ -195,19 +198,24 @@ def test_goal_paths_draws_each_goals_drive_until_it_ends(monkeypatch):
     """Per goal g (task g, key PRNGKey(seed + g)): xy is the start then one point per step taken,
     durations DT[g] k for k = 1..END[g], its outcome and line counts. Catches the keys' seed rule
     (and its default seed 0), the steps cut at the wrong count, a wrong entry name, durations not
-    differenced from 0, and clean and plain outcomes swapped or the clean flag lost."""
+    differenced from 0, and clean and plain outcomes swapped or the clean flag lost. Each step's arc
+    (steering 0, heading 0) is the straight segment from its start along x of length SPEED * its
+    duration."""
     monkeypatch.setattr(evaluation, "evaluation_env", lambda env: env)
     env = Scripted(max_steps=6)
     policy = lambda params, state: jnp.zeros((state.obs.shape[0], 3))
     for seed, paths in ((0, goal_paths(env, policy, None)), (5, goal_paths(env, policy, None, seed=5))):
         assert len(paths) == 4
         for g, path in enumerate(paths):
-            assert set(path) == {"goal", "xy", "durations", "clean", "success", "line_steps", "arc_line_steps"}
+            assert set(path) == {"goal", "xy", "arcs", "durations", "clean", "success", "line_steps", "arc_line_steps"}
             x0 = g + float(jax.random.uniform(jax.random.PRNGKey(seed + g), ()))
             k = np.arange(1, END[g] + 1)
             expected = np.stack([np.r_[x0, x0 + k / 10], np.r_[0.0, -k]], 1)
             np.testing.assert_allclose(path["xy"], expected, rtol=1e-5, atol=1e-6)
             np.testing.assert_allclose(path["durations"], DT[g] * k, rtol=1e-5)
+            s = np.linspace(0.0, 1.0, 9)[None, :, None]
+            straight = expected[:-1, None, :] + s * np.stack([SPEED * DT[g] * k, 0 * k], 1)[:, None, :]
+            np.testing.assert_allclose(path["arcs"], straight, rtol=1e-5, atol=1e-6)
             assert path["goal"] == env.goals[g]
             assert path["success"] == bool(GOAL_REACHED[g])
             assert path["clean"] == bool(GOAL_REACHED[g] and LINE_STEPS[g] == 0 and ARC_STEPS[g] == 0)
