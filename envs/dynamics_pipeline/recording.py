@@ -14,10 +14,17 @@ their time apart. That is the V the env's Ackermann step produces and the robot'
 observes, so a model fitted on rows sees what the env and the robot give it. A pause between
 commands longer than `max_command_gap` ends a drive: that interval is no row, and the next command
 starts a new history (a new segment).
+
+A tracker drops a pose now and then (a busy computer, a marker lost for a frame). An interval with
+no pose within `max_pose_age` of its start or end is no row, nor is the one after it (its V would
+be measured across the gap), and the history breaks there; a recording where more than
+`max_missing_fraction` of the intervals lack a pose is refused, naming the first such command: it
+was recorded without the tracker at its rate.
 """
 
 import dataclasses
 import math
+import warnings
 
 import numpy as np
 
@@ -27,6 +34,11 @@ from vtsrl.controller import hold_speed
 
 MAX_POSE_AGE_S = 0.05  # a pose this close to a command's start or end stands for the pose there
 MAX_COMMAND_GAP_S = 1.0
+MAX_MISSING_FRACTION = 0.02
+
+
+class MissingPoseWarning(UserWarning):
+    """Some command intervals of a recording had no pose near their start or end and were left out."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -82,9 +94,11 @@ def rows(
     source: str = "the recording",
     pose_topic: str = "poses",
     cmd_topic: str = "commands",
+    max_missing_fraction: float = MAX_MISSING_FRACTION,
 ) -> DynamicsData:
-    """The rows of a recording (see the module docstring); DataError naming the command without a
-    pose near it, or a recording with no command interval."""
+    """The rows of a recording (see the module docstring); DataError naming the first command
+    without a pose near it when more than `max_missing_fraction` of the intervals lack one (fewer:
+    those left out, with a MissingPoseWarning), or a recording with no command interval."""
     poses, cmds = recording.poses, recording.commands
     if len(cmds) < 2 or len(poses) == 0:
         raise DataError(f"{source}: {len(cmds)} command(s) and {len(poses)} pose(s); a drive needs more")
@@ -95,20 +109,25 @@ def rows(
         raise DataError(f"{source}: topic {cmd_topic}: no command interval of {max_command_gap} s or less")
     pose_t = poses[:, 0]
 
-    def latest(t, what):
+    def latest(t):
         j = np.searchsorted(pose_t, t + 1e-9, side="right") - 1  # the latest pose at or before t
-        late = (j < 0) | (t - pose_t[np.maximum(j, 0)] > max_pose_age)
-        bad = np.flatnonzero(late & kept)
-        if bad.size:
-            i, jj = int(bad[0]), int(j[bad[0]])
-            earlier = "none" if jj < 0 else f"{t[i] - pose_t[jj]:.3f} s earlier"
-            raise DataError(
-                f"{source}: topic {pose_topic}: no pose within {max_pose_age} s before the {what} of command {i} "
-                f"(t = {t[i]:.6f} s); the nearest earlier one is {earlier}"
-            )
-        return np.maximum(j, 0)
+        return np.maximum(j, 0), (j < 0) | (t - pose_t[np.maximum(j, 0)] > max_pose_age)
 
-    start, end = latest(t0, "start"), latest(t1, "end")
+    (start, late_start), (end, late_end) = latest(t0), latest(t1)
+    missing = kept & (late_start | late_end)
+    if missing.any():
+        i = int(np.flatnonzero(missing)[0])
+        what, t, jj = ("start", t0, start[i]) if late_start[i] else ("end", t1, end[i])
+        before = pose_t[jj] <= t[i] + 1e-9
+        earlier = f"{t[i] - pose_t[jj]:.3f} s earlier" if before else "none"
+        message = (
+            f"{source}: topic {pose_topic}: no pose within {max_pose_age} s before the {what} of command {i} "
+            f"(t = {t[i]:.6f} s); the nearest earlier one is {earlier}; {int(missing.sum())} of "
+            f"{int(kept.sum())} command intervals lack a pose"
+        )
+        if missing.sum() > max_missing_fraction * kept.sum():
+            raise DataError(f"{message} (at most {max_missing_fraction:.0%} may)")
+        warnings.warn(f"{message}: those and the interval after each left out", MissingPoseWarning, stacklevel=2)
     heading = unwrapped_headings(poses)
     span = pose_t[end] - pose_t[start]
     speed = np.where(
@@ -118,11 +137,13 @@ def rows(
         0.0,
     )  # fmt: skip
     # A drive's first interval starts from rest (V = 0): no interval of the same drive before it.
-    episode = np.cumsum(~kept)
     continues = np.concatenate([[False], kept[:-1]]) & kept
+    after_missing = np.concatenate([[False], missing[:-1]]) & continues
+    kept_rows = kept & ~missing & ~after_missing
+    episode = np.cumsum(~kept_rows)
     v_before = np.where(continues, np.concatenate([[0.0], speed[:-1]]), 0.0)
     delta_before = np.where(continues, np.concatenate([[0.0], cmds[:-2, 2]]), 0.0)
-    k = np.flatnonzero(kept)
+    k = np.flatnonzero(kept_rows)
     inputs = np.stack(
         [poses[start, 1], poses[start, 2], v_before, poses[start, 3], dt, cmds[:-1, 1], cmds[:-1, 2]], axis=1
     )

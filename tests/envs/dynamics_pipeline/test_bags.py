@@ -118,6 +118,40 @@ def test_a_command_without_a_pose_near_it_is_refused(tmp_path, drives):
         read_bag(path, max_pose_age=-1.0)  # nothing is close enough
 
 
+def _without_poses_just_before(drive, times, window=0.07):
+    """The drive with the tracker silent for `window` s up to (not at) each of `times`."""
+    ahead = times[None, :] - drive.poses[:, 0, None]
+    silent = np.any((ahead > 0) & (ahead <= window), axis=1) | np.isin(drive.poses[:, 0], times)
+    return recording.Recording(drive.poses[~silent], drive.commands)
+
+
+def test_a_pose_dropped_now_and_then_leaves_out_its_intervals_and_the_next_with_a_warning(drives, rows):
+    """The tracker silent for the 0.07 s up to command c's time: the intervals ending and starting
+    there lack a pose (0.05 s), and the one after them would measure its V across the gap. Every
+    other row is the full recording's, bit for bit, and the drive's history breaks at the gap."""
+    dt = np.diff(drives.commands[:, 0])
+    full_kept = np.flatnonzero((dt > 0) & (dt <= 1.0))
+    # an interval inside a drive, held long enough that the silence ends within c - 1 and c
+    c = next(int(k) for k in full_kept[20:] if {k - 1, k + 1} <= set(full_kept.tolist()) and dt[k - 1] > 0.1)
+    gapped = _without_poses_just_before(drives, drives.commands[c : c + 1, 0])
+    named = f"before the end of command {c - 1} .*; 2 of {len(full_kept)} "
+    with pytest.warns(recording.MissingPoseWarning, match=named):
+        left = recording.rows(gapped)
+    dropped = np.isin(full_kept, [c - 1, c, c + 1])
+    np.testing.assert_array_equal(left.inputs, rows.inputs[~dropped])
+    np.testing.assert_array_equal(left.next_pos, rows.next_pos[~dropped])
+    assert len(np.unique(left.segment)) == len(np.unique(rows.segment)) + 1
+
+
+def test_a_recording_where_more_than_the_allowed_share_lacks_poses_is_refused(drives):
+    gapped = _without_poses_just_before(drives, drives.commands[::10, 0])  # about 20 % of the intervals
+    with pytest.raises(DataError, match=r"no pose within 0.05 s .* \(at most 2% may\)"):
+        recording.rows(gapped)
+    with pytest.warns(recording.MissingPoseWarning):
+        allowed = recording.rows(gapped, max_missing_fraction=0.5)
+    assert len(allowed.inputs) < len(recording.rows(drives).inputs) - 24
+
+
 def test_a_file_that_is_not_a_bag_is_refused(tmp_path):
     path = tmp_path / "notes.bag"
     path.write_text("not a bag")
