@@ -29,6 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from envs.dynamics_pipeline import robot_sim
+from experiments.paper.report import pareto_front
 
 HERE = Path(__file__).parent
 RESULTS = HERE / "results" / "screen"
@@ -146,17 +147,6 @@ def run_before(arm: str) -> dict:
     return record
 
 
-def pareto_front(points: list) -> list:
-    """The indices of (commands, clean) points no other point beats on both: fewer commands and at
-    least as clean, or as few and cleaner."""
-    front = []
-    for i, (c, s) in enumerate(points):
-        dominated = any((c2 <= c and s2 >= s) and (c2 < c or s2 > s) for j, (c2, s2) in enumerate(points) if j != i)
-        if not dominated:
-            front.append(i)
-    return front
-
-
 def records() -> list:
     return [json.loads(p.read_text()) for p in sorted(RESULTS.glob("*.json"))]
 
@@ -204,6 +194,7 @@ def picture(rows: list, path: Path) -> None:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    import matplotlib.ticker
 
     arms = sorted({r["arm"] for r in rows})
     colours = dict(zip(arms, plt.cm.tab10(np.linspace(0, 1, 10))))
@@ -223,10 +214,17 @@ def picture(rows: list, path: Path) -> None:
                 edgecolors=colours[r["arm"]],
             )
         now = [p for r, p in zip(shown, points) if not r["arm"].startswith("before")]
-        front = sorted((now[i] for i in pareto_front(now)), key=lambda p: p[0])
-        ax.plot([p[0] for p in front], [p[1] for p in front], "k--", lw=1, zorder=2, label="Pareto front")
+        # lower is better in both: commands and the share not clean
+        front = [now[i] for i in pareto_front({i: (c, 1.0 - s) for i, (c, s) in enumerate(now)})]
+        ax.plot([p[0] for p in front], [p[1] for p in front], "k--", lw=1, zorder=2, drawstyle="steps-post")
+        # a ring, so that a front of one point shows too
+        ax.scatter([p[0] for p in front], [p[1] for p in front], s=150, facecolors="none", edgecolors="k", lw=1,
+                   zorder=4, label="on the Pareto front")  # fmt: skip
         ax.axhline(0.95, color="grey", lw=0.8, ls=":")
         ax.set_xscale("log")
+        ax.set_xticks([5, 10, 20, 50])
+        ax.xaxis.set_major_formatter(matplotlib.ticker.ScalarFormatter())
+        ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
         ax.set_xlabel("commands per drive (energy)")
         ax.set_title(f"robot `{robot}`, 128 drives per point", fontsize=10)
     axes[0].set_ylabel("clean success on the robot")
