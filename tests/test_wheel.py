@@ -73,7 +73,7 @@ def test_the_installed_command_trains_exports_and_draws_outside_the_repository(i
     vtsrl("train", "--algo", "moseac", "--total-steps", "4000", "--demo-tasks-per-goal", "1", "--eval-tasks", "8",
           "--run-dir", "runs/small")  # fmt: skip
     config = json.loads((outside / "runs" / "small" / "config.json").read_text())
-    assert config["dynamics"] == "default"  # the bundled Transformer, read from the installed package
+    assert config["config"]["dynamics"] == "default"  # the bundled Transformer, read from the installed package
     vtsrl("export", "--run", "runs/small")
     assert (outside / "runs" / "small" / "policy.onnx").stat().st_size > 0
     vtsrl("demo", "--run", "runs/small")

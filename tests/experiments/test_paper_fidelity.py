@@ -226,8 +226,17 @@ def test_a_nominal_robot_reproduces_the_kinematic_env_and_the_default_robot_does
     sim = fidelity.drive_env(env, meta, gentle, keys, goals)
     same = fidelity.drive_robot(env, meta, gentle, keys, goals, robot=nominal)
     assert max(e["steps"] for e in sim) >= 5  # the drives are long enough to show a drift
-    assert [e["steps"] for e in same] == [e["steps"] for e in sim]
+    # The env's episode ends where a move touches a line; the robot drives on to the goal (or off
+    # the map), its drive judged unclean: the same decisions up to the env's end, the same verdict.
+    assert all(r["steps"] >= s["steps"] for s, r in zip(sim, same))
+    assert any(r["steps"] > s["steps"] for s, r in zip(sim, same)) or all(s["success"] for s in sim)
     assert [e["success"] for e in same] == [e["success"] for e in sim]
+    # The poses at the decisions compared: the robot stops where it reaches the goal, mid-hold, the
+    # env at the end of the hold that reached it.
+    cut = lambda r, n: {**r, "time": r["time"][:n], "xy": r["xy"][:n], "actions": r["actions"][:n],
+                        "obs": r["obs"][:n], "steps": n}  # fmt: skip
+    same = [cut(r, s["steps"]) for s, r in zip(sim, same)]
+    sim = [cut(s, s["steps"]) for s in sim]
     for s, r in zip(sim, same):
         assert np.abs(s["obs"] - r["obs"]).max() < 1e-4  # the env's observation, built from the robot's pose
     m = fidelity.fidelity_metrics(sim, same)
