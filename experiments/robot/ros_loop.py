@@ -92,9 +92,14 @@ def drive_through_nodes(policy: str, goal, start, robot: str, workdir: Path, dom
             "environments": environments, "processes": processes}  # fmt: skip
 
 
-def _environment(pid: int) -> dict:
-    """The ROS variables a running process holds (read from /proc, where there is one)."""
+def _environment(pid: int, timeout: float = 10.0) -> dict:
+    """The ROS variables a running process holds (read from /proc, where there is one), once it
+    runs the node (its command line has --ros-args): between fork and exec /proc shows the
+    parent's environment."""
+    deadline = time.monotonic() + timeout
     try:
+        while b"--ros-args" not in Path(f"/proc/{pid}/cmdline").read_bytes() and time.monotonic() < deadline:
+            time.sleep(0.01)
         raw = Path(f"/proc/{pid}/environ").read_bytes().split(b"\0")
     except OSError:
         return {}
