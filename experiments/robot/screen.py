@@ -65,6 +65,20 @@ def _run(command: list) -> str:
     return result.stdout
 
 
+def drive(run_dir: Path, robot: str, seed: int) -> dict:
+    """The run's exported policy driven on `robot`, 16 drives per goal (drive seed 1000 + the
+    training seed), recorded in run_dir/drive-<robot>; -> the figures the drive printed."""
+    flags = ["--policy", str(run_dir / "policy.onnx"), "--robot", robot_file(robot), "--tasks-per-goal", "16",
+             "--seed", str(1000 + seed), "--out", str(run_dir / f"drive-{robot}")]  # fmt: skip
+    return json.loads(_run(["dynamics", "drive", *flags]).strip().splitlines()[-1])
+
+
+def env_figures(evaluation: Path) -> dict:
+    """A final policy's evaluation in its env (an eval.json): clean success, actions and seconds per task."""
+    e = json.loads(evaluation.read_text())
+    return {"clean_success": e["clean_success_rate"], "actions": e["energy_mean"], "seconds": e["time_mean"]}
+
+
 def run_arm(arm: str, seed: int) -> dict:
     """Train, export and drive one arm's seed; -> the record written to results/screen/."""
     run_dir = RUNS / f"{arm}-s{seed}"
@@ -75,29 +89,11 @@ def run_arm(arm: str, seed: int) -> dict:
         _run(["train", "--seed", str(seed), *ARMS[arm], "--run-dir", str(run_dir), *resume])
     if not (run_dir / "policy.onnx").exists():
         _run(["export", "--run", str(run_dir)])
-    e = json.loads((run_dir / "eval.json").read_text())
-    record["env"] = {"clean_success": e["clean_success_rate"], "actions": e["energy_mean"], "seconds": e["time_mean"]}
+    record["env"] = env_figures(run_dir / "eval.json")
     for robot in ROBOTS:
         if robot in record.get("robots", {}):
             continue
-        bag = run_dir / f"drive-{robot}"
-        printed = _run(
-            [
-                "dynamics",
-                "drive",
-                "--policy",
-                str(run_dir / "policy.onnx"),
-                "--robot",
-                robot_file(robot),
-                "--tasks-per-goal",
-                "16",
-                "--seed",
-                str(1000 + seed),
-                "--out",
-                str(bag),
-            ]
-        )
-        record.setdefault("robots", {})[robot] = json.loads(printed.strip().splitlines()[-1])
+        record.setdefault("robots", {})[robot] = drive(run_dir, robot, seed)
         RESULTS.mkdir(parents=True, exist_ok=True)
         out.write_text(json.dumps(record, indent=2, sort_keys=True) + "\n")
     return record
@@ -116,32 +112,15 @@ def run_before(arm: str) -> dict:
     if not (run_dir / "policy.onnx").exists():
         shutil.copy(sweep / "policies" / "run-000.npz", run_dir / "policy.npz")
         _run(["export", "--run", str(run_dir)])
-    e = json.loads((sweep / "evals" / "run-000.json").read_text())
     record = {
         "arm": arm,
         "seed": 0,
         "flags": [],
         "robots": {},
-        "env": {"clean_success": e["clean_success_rate"], "actions": e["energy_mean"], "seconds": e["time_mean"]},
+        "env": env_figures(sweep / "evals" / "run-000.json"),
     }
     for robot in ROBOTS[:2]:
-        printed = _run(
-            [
-                "dynamics",
-                "drive",
-                "--policy",
-                str(run_dir / "policy.onnx"),
-                "--robot",
-                robot,
-                "--tasks-per-goal",
-                "16",
-                "--seed",
-                "1000",
-                "--out",
-                str(run_dir / f"drive-{robot}"),
-            ]
-        )
-        record["robots"][robot] = json.loads(printed.strip().splitlines()[-1])
+        record["robots"][robot] = drive(run_dir, robot, 0)
     RESULTS.mkdir(parents=True, exist_ok=True)
     (RESULTS / f"{arm.replace(': ', '-')}-s0.json").write_text(json.dumps(record, indent=2, sort_keys=True) + "\n")
     return record
