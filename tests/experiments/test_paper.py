@@ -6,8 +6,10 @@ import math
 import numpy as np
 import pytest
 from scipy import stats as scipy_stats
+from tiny_config import TINY
 
 from experiments.paper import report, run, stats
+from vtsrl.config import Config
 
 
 def test_descriptives_match_numpy_and_scipy():
@@ -92,21 +94,8 @@ def test_tables_pool_seeds_and_pair_by_seed_and_task():
 
 @pytest.mark.slow
 def test_tiny_moseac_sweep_gives_both_arms(tmp_path):
-    tiny = dict(
-        dynamics="kinematic",
-        num_envs=8,
-        updates_per_iteration=1,
-        hidden_sizes=(32, 32),
-        batch_size=32,
-        random_steps=64,
-        chunk_iterations=20,
-        eval_tasks=16,
-        eval_every_chunks=1,
-        checkpoint_every_chunks=1,
-        k_update=4,
-        max_episode_steps=60,
-        total_steps=8 * 60,
-    )
+    # the shared tiny config, with the default's demonstrations: the arms' own settings stand
+    tiny = dict(TINY, demo_fraction=Config().demo_fraction, total_steps=8 * 60)
     run.train_all("quick", tmp_path, only=["moseac"], extra=tiny, progress=False)
     arms = run.arm_runs(tmp_path)
     assert sorted(arms) == ["moseac", "moseac_no_alpha_max"]
