@@ -52,7 +52,7 @@ venv: $(STAMP)
 TEST_WORKERS ?= 2
 PYTEST_WORKERS = $(if $(filter-out 1,$(TEST_WORKERS)),-n $(TEST_WORKERS) --dist loadfile)
 test: $(STAMP)
-	$(PY) -m pytest -q -m "not slow" $(PYTEST_WORKERS)
+	$(PY) -m pytest -q -m "not slow" --durations=20 $(PYTEST_WORKERS)
 
 test-slow: $(STAMP)
 	$(PY) -m pytest -q -m slow $(PYTEST_WORKERS)

@@ -125,9 +125,13 @@ class PolicyNode:
 
         pose_msg, command, pose_msgtype, cmd_msgtype = bags.message_builders(self.p["pose_type"])
         self._pose_msg, self._command_msg = pose_msg, command
-        return bags.BagWriter(
+        writer = bags.BagWriter(
             self.p["record"], "sqlite3", {self.p["pose_topic"]: pose_msgtype, self.p["cmd_topic"]: cmd_msgtype}
         )
+        # the first pose starts the drive: its command must not wait for the serializers to be built
+        writer.warm_up(self.p["pose_topic"], pose_msg(0, 0.0, 0.0, 0.0, 0.0))
+        writer.warm_up(self.p["cmd_topic"], command(0, 0.0, 0.0))
+        return writer
 
     def now(self) -> float:
         return self.node.get_clock().now().nanoseconds * 1e-9

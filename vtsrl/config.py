@@ -71,6 +71,9 @@ class Config:
     # crossing learns the shortcut.
     line_crossing: str = same_as(LimoConfig, "line_crossing", default="terminate")
     line_check: str = same_as(LimoConfig, "line_check", default="chord_and_arc")
+    # A hold is driven open loop: on a floor or motor the model does not know, a path that grazes a
+    # line in the model touches it on the robot.
+    line_clearance: float = same_as(LimoConfig, "line_clearance", default=0.05)
     random_start_fraction: float = same_as(LimoConfig, "random_start_fraction", default=0.3)
     # data collection and learning
     num_envs: int = setting(16, "parallel envs stepped together")
@@ -164,14 +167,19 @@ class Config:
 
 # Fields added after checkpoints existed, with the value every earlier run had: left out of
 # static_hash at that value, so those runs still resume and export.
-ADDED_LATER = {"actor_critics": "updated", "map": "paper", "maps": ()}
+ADDED_LATER = {"actor_critics": "updated", "map": "paper", "maps": (), "line_clearance": 0.0}
 
 # Named sets of field values applied before the user's own: "paper" is the MOSEAC paper's literal
 # reward and networks (the default before the learnability study, kept for the reproduction), "default" is Config().
 # "shortcut" is the default before clean success was the measure (it reaches every goal through
 # the enclosed regions).
 SHORTCUT = dict(
-    line_crossing="continue", line_check="chord", demo_fraction=0.0, critic_layer_norm=False, goal_reward="scaled"
+    line_crossing="continue",
+    line_check="chord",
+    line_clearance=0.0,
+    demo_fraction=0.0,
+    critic_layer_norm=False,
+    goal_reward="scaled",
 )
 PRESETS = {
     "default": {},
@@ -332,11 +340,13 @@ def allowed_values() -> dict:
 
 
 def config_from_dict(values: dict) -> Config:
+    """A recorded config (a run's or a sweep's config.json): a field it lacks was added later, and
+    the run ran with the value every earlier run had (ADDED_LATER), whatever today's default."""
     known = {f.name for f in dataclasses.fields(Config)}
     unknown = sorted(set(values) - known)
     if unknown:
         raise ValueError(f"unknown config field(s) {unknown}; known fields: {sorted(known)}")
-    return Config(**values)
+    return Config(**{**ADDED_LATER, **values})
 
 
 # The traced settings: the Config fields declared with traced=True, in Config's order.

@@ -71,8 +71,14 @@ def generate(env: LimoEnv, key, tasks_per_goal: int = 32, explore_share: float =
     # The drives may outlast a short training episode: a transition does not depend on the time
     # limit (truncation is not terminal), so the demonstrations get the paper's 500 steps.
     horizon = max(env.config.max_steps, DRIVE_STEPS)
+    # judged as training judges: a drive within the clearance of a line is not taught as clean
     demo_env = LimoEnv(
-        dataclasses.replace(evaluation_env(env).config, random_start_fraction=explore_share, max_steps=horizon)
+        dataclasses.replace(
+            evaluation_env(env).config,
+            random_start_fraction=explore_share,
+            max_steps=horizon,
+            line_clearance=env.config.line_clearance,
+        )
     )
     planner = make_planner(env)
     goals = jnp.repeat(jnp.arange(env.num_goals, dtype=jnp.int32), tasks_per_goal)

@@ -38,9 +38,12 @@ def task_set(eval_seed: int, num_tasks: int, num_goals: int = NUM_GOALS):
 
 def evaluation_env(env: LimoEnv) -> LimoEnv:
     """The env of the evaluation tasks: no auto-reset, every task starts where the paper starts
-    whatever curriculum (exploring starts) training used, and every move's arc is judged too.
-    Shared with the ONNX closed-loop runner and the planner baseline."""
-    return LimoEnv(dataclasses.replace(env.config, auto_reset=False, random_start_fraction=0.0, judge_arc=True))
+    whatever curriculum (exploring starts) training used, every move's arc is judged too, and the
+    lines themselves, not a clearance training kept from them. Shared with the ONNX closed-loop
+    runner and the planner baseline."""
+    return LimoEnv(
+        dataclasses.replace(env.config, auto_reset=False, random_start_fraction=0.0, judge_arc=True, line_clearance=0.0)
+    )
 
 
 class Tasks(NamedTuple):

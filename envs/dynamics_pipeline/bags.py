@@ -232,6 +232,11 @@ class BagWriter:
     def write(self, stamp_ns: int, topic: str, msg) -> None:
         self.writer.write(self.connections[topic], stamp_ns, self.serialize(msg, self.topics[topic]))
 
+    def warm_up(self, topic: str, msg) -> None:
+        """Serialize `msg` without writing it: rosbags builds a type's serializer on first use, which
+        would otherwise delay the first message of a live recording by tens of milliseconds."""
+        self.serialize(msg, self.topics[topic])
+
     def close(self) -> None:
         self.writer.close()
 

@@ -51,6 +51,13 @@ class LimoConfig:
         "which path of a move the line and boundary rules judge: chord (p0 -> p1, the paper's straight move) "
         "or chord_and_arc (also the arc driven holding the steering for the whole duration)",
     )
+    # The robot drives a hold open loop through its motor's lag: a path the model says grazes a line
+    # touches it on a floor the model does not know exactly.
+    line_clearance: float = setting(
+        0.0,
+        "distance from a line within which a move counts as touching it, in m (charged, and ending the episode "
+        "with line_crossing=terminate); evaluations judge the lines themselves",
+    )
     # So an evaluation can report the arc's verdict (metrics arc_on_line / arc_out_of_map) under
     # the chord rule too.
     judge_arc: bool = setting(False, "compute the arc's verdict into the metrics even when line_check is chord")
@@ -108,6 +115,7 @@ def limo_rules() -> list:
         rule("lidar_max_range", lambda c: c.lidar_max_range > 0, "> 0"),
         # The narrowest corridor is 0.4 m and every goal and the start lie >= 0.2 m from a line.
         rule("geodesic_clearance", lambda c: 0.0 <= c.geodesic_clearance < 0.18, "[0, 0.18) m"),
+        rule("line_clearance", lambda c: 0.0 <= c.line_clearance <= 0.15, "[0, 0.15] m"),
     ]
 
 

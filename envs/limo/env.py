@@ -277,14 +277,18 @@ class LimoEnv(Env):
 
     def move_events(self, p0, p1, goal_index=0):
         """(out_of_map, crossed_line, in_region) of a move p0 -> p1 on the map (with many maps: on
-        goal_index's map): what R_t charges. Public so that a loop driving another simulator
+        goal_index's map): what R_t charges; crossed_line also when the move passes within
+        line_clearance of a line. Public so that a loop driving another simulator
         (experiments.paper.fidelity) judges its moves by the env's own rules."""
         m = self._map_of(goal_index)
         out_of_map = (
             jnp.any(geometry.segment_crossings(p0, p1, m.outer))
             | ~geometry.inside_polygons(p1, m.outer, m.outer_onehot)[0]
         )
-        crossed_line = jnp.any(geometry.segment_crossings(p0, p1, m.inner))
+        if self.config.line_clearance > 0:
+            crossed_line = jnp.any(geometry.segment_distances(p0, p1, m.inner) < self.config.line_clearance)
+        else:
+            crossed_line = jnp.any(geometry.segment_crossings(p0, p1, m.inner))
         in_region = jnp.any(geometry.inside_polygons(p1, m.inner, m.region_onehot))
         return out_of_map, crossed_line, in_region
 

@@ -276,6 +276,27 @@ def segment_crossings(p0, p1, segments):
     return (~parallel) & (t >= 0.0) & (t <= 1.0) & (u >= 0.0) & (u <= 1.0)
 
 
+def _point_segment_distances(px, py, ax, ay, bx, by):
+    """Distances from points (px, py) to the segments a -> b, elementwise (broadcast)."""
+    ex, ey = bx - ax, by - ay
+    length2 = ex * ex + ey * ey
+    t = jnp.clip(((px - ax) * ex + (py - ay) * ey) / jnp.where(length2 > 0, length2, 1.0), 0.0, 1.0)
+    return jnp.hypot(px - (ax + t * ex), py - (ay + t * ey))
+
+
+def segment_distances(p0, p1, segments):
+    """(S,) the shortest distance between the move p0 -> p1 and each segment (0 where they cross):
+    for two segments that do not cross it is one of the four endpoint-to-segment distances."""
+    ax, ay, bx, by = segments[:, 0], segments[:, 1], segments[:, 2], segments[:, 3]
+    ends = jnp.minimum(
+        jnp.minimum(_point_segment_distances(p0[0], p0[1], ax, ay, bx, by),
+                    _point_segment_distances(p1[0], p1[1], ax, ay, bx, by)),
+        jnp.minimum(_point_segment_distances(ax, ay, p0[0], p0[1], p1[0], p1[1]),
+                    _point_segment_distances(bx, by, p0[0], p0[1], p1[0], p1[1])),
+    )  # fmt: skip
+    return jnp.where(segment_crossings(p0, p1, segments), 0.0, ends)
+
+
 def edge_parity_crossings(point, edges):
     """(E,) bool: does a ray from `point` toward +x cross each edge (even-odd rule)?"""
     px, py = point[0], point[1]

@@ -12,21 +12,21 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 from fixture_scope import module_except_in_mutation_stats
+from tiny_config import TINY
 
 from vtsrl import checkpoint
 from vtsrl.config import PRESETS, Config, HParams, preset_config
 from vtsrl.learner import make_learner
 
 SMALL = dict(
-    dynamics="kinematic",
-    num_envs=8,
-    updates_per_iteration=1,
+    TINY,
+    demo_fraction=0.5,
+    demo_tasks_per_goal=2,
     hidden_sizes=(16, 16),
     batch_size=64,
     random_steps=160,
     chunk_iterations=10,
-    max_episode_steps=60,
-    demo_tasks_per_goal=2,
+    k_update=50,
     distance="euclidean",
     geodesic_clearance=0.0,
 )
@@ -92,7 +92,7 @@ def test_seac_reward_and_the_collected_reward_of_the_replay():
     """SEAC: R = 3 R_t - 0.1 - 0.11 D + shaping * progress, for drawn rows and for the reward the
     replay stored at collection (what the training logs sum): catches the collected reward losing
     its progress shaping."""
-    learner, hp, state = _warm(Config(algo="seac", relabel_fraction=0.0, demo_fraction=0.0, **SMALL))
+    learner, hp, state = _warm(Config(**dict(SMALL, algo="seac", relabel_fraction=0.0, demo_fraction=0.0)))
     rows = jax.tree.map(lambda x: x[: int(state.replay.size)], _np(state.replay.data))
     expected = 3.0 * rows.task_reward - 0.1 - 0.11 * rows.duration + 50.0 * rows.progress
     np.testing.assert_allclose(rows.reward, expected, rtol=1e-5, atol=1e-4)
@@ -185,7 +185,7 @@ def test_relabeled_rows_on_many_maps_keep_to_their_own_map():
     positions were driven among): the row's map is found from its stored goal, the new goal drawn
     within that map. Catches the search for the stored goal computed wrongly (a row given another
     map's goal) and the draw made over every map's goals."""
-    config = Config(algo="moseac", relabel_fraction=1.0, demo_fraction=0.0, maps=("paper", "hallway"), **SMALL)
+    config = Config(**dict(SMALL, algo="moseac", relabel_fraction=1.0, demo_fraction=0.0, maps=("paper", "hallway")))
     learner, hp, state = _warm(config)
     batch = _np(jax.jit(learner.draw_batch)(state, jax.random.PRNGKey(8), hp))
     goals, maps = learner.env.goals.astype(np.float64), learner.env.goal_maps

@@ -3,21 +3,19 @@ README's resume command with no cleanup: nothing was kept, so the same run start
 
 import json
 
+import tiny_config
+
 from vtsrl.config import Config
 from vtsrl.trainer import train
 
 TINY = dict(
-    dynamics="kinematic",
-    demo_fraction=0.0,
-    num_envs=8,
-    updates_per_iteration=1,
+    tiny_config.TINY,
     hidden_sizes=(16, 16),
-    batch_size=32,
-    random_steps=64,
     chunk_iterations=10,
     eval_tasks=8,
     eval_every_chunks=2,
     checkpoint_every_chunks=2,
+    k_update=50,
     max_episode_steps=40,
     total_steps=8 * (8 + 20),
 )

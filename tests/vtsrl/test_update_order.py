@@ -85,6 +85,7 @@ EARLIER_BEHAVIOUR = dict(
     critic_layer_norm=False,
     discount="per_step",
     goal_reward="scaled",
+    line_clearance=0.0,
 )
 
 
@@ -109,9 +110,25 @@ def test_a_field_added_later_keeps_the_hash_earlier_runs_recorded():
 
     assert _earlier_config().static_hash() != "093e03d8d2fa35ab"
     config = _earlier_config(actor_critics="updated")
-    # actor_critics, map and maps at the values every earlier run had are left out (ADDED_LATER)
-    ignored = {"total_steps", "eval_every_chunks", "checkpoint_every_chunks", "devices", "actor_critics", "map", "maps"}
+    # actor_critics, map, maps and line_clearance at the values every earlier run had are left out (ADDED_LATER)
+    ignored = {"total_steps", "eval_every_chunks", "checkpoint_every_chunks", "devices", "actor_critics", "map", "maps",
+               "line_clearance"}  # fmt: skip
     payload = {k: v for k, v in config.to_dict().items() if k not in ignored}
     expected = hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:16]
     assert config.static_hash() == expected
     assert _earlier_config(actor_critics="previous").static_hash() != expected
+
+
+def test_a_recorded_config_without_a_field_added_later_reads_as_earlier_runs_ran():
+    """A run folder written before line_clearance existed trained without a clearance: reading its
+    config.json must give 0, not today's default, so that it resumes, exports and evaluates as it ran."""
+    from vtsrl.config import ADDED_LATER, config_from_dict
+
+    recorded = Config(algo="sac", line_clearance=0.0).to_dict()
+    del recorded["line_clearance"], recorded["actor_critics"]
+    read = config_from_dict(recorded)
+    assert Config().line_clearance == 0.05 and read.line_clearance == 0.0 == ADDED_LATER["line_clearance"]
+    assert (
+        read.actor_critics == "updated" and read.static_hash() == Config(algo="sac", line_clearance=0.0).static_hash()
+    )
+    assert config_from_dict(Config(algo="sac").to_dict()).line_clearance == 0.05  # a recorded value is kept

@@ -11,7 +11,9 @@ from envs.dynamics_pipeline import recording, robot_sim  # noqa: E402
 from envs.dynamics_pipeline.bags import (  # noqa: E402
     DEFAULT_CMD_TOPIC,
     DEFAULT_POSE_TOPIC,
+    BagWriter,
     _typestore,
+    message_builders,
     read_bag,
     read_recording,
     write_messages,
@@ -79,6 +81,21 @@ def test_a_topic_of_another_type_is_refused(tmp_path):
                    [(10**9, DEFAULT_CMD_TOPIC, text)])  # fmt: skip
     with pytest.raises(DataError, match=f"topic {DEFAULT_CMD_TOPIC} carries std_msgs/msg/String"):
         read_bag(path)
+
+
+def test_a_live_recorder_warmed_up_holds_only_the_messages_it_wrote(tmp_path):
+    """The node warms the serializers before the first pose; the warm-up message is not in the bag."""
+    pose, command, pose_type, cmd_type = message_builders()
+    path = bag_path(tmp_path, "sqlite3")
+    with BagWriter(path, "sqlite3", {DEFAULT_POSE_TOPIC: pose_type, DEFAULT_CMD_TOPIC: cmd_type}) as writer:
+        writer.warm_up(DEFAULT_POSE_TOPIC, pose(0, 9.0, 9.0, 0.0, 0.0))
+        writer.warm_up(DEFAULT_CMD_TOPIC, command(0, 9.0, 0.0))
+        for k in range(1, 4):
+            writer.write(k * 10**8, DEFAULT_POSE_TOPIC, pose(k * 10**8, 0.1 * k, 0.0, 0.0, 0.0))
+            writer.write(k * 10**8 + 1, DEFAULT_CMD_TOPIC, command(k * 10**8 + 1, 0.5, 0.0))
+    back = read_recording(path)
+    np.testing.assert_allclose(back.poses[:, 1], [0.1, 0.2, 0.3])
+    np.testing.assert_allclose(back.commands[:, 1], [0.5, 0.5, 0.5])
 
 
 def test_stamps_that_go_backwards_are_refused(tmp_path):

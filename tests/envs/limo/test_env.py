@@ -197,6 +197,24 @@ def test_line_crossing_terminate_ends_the_episode_on_a_line_only():
         LimoEnv(dynamics="kinematic", line_crossing="stop")
 
 
+def test_a_move_within_the_line_clearance_counts_as_touching_the_line_but_not_in_evaluations():
+    """Along the pocket 3 cm below its top wall (y = -0.3): clear of the line itself, inside a
+    5 cm clearance (charged, ended), outside a 2 cm one; the evaluation env judges the line itself."""
+    from vtsrl.evaluation import evaluation_env
+
+    move = lambda t: as_np(t.step(placed(t, 5, -0.4, -0.33, theta=0.0), action(0.2, 0.5, 0.0)))
+    plain, near, narrow = (tools(line_crossing="terminate", line_clearance=c) for c in (0.0, 0.05, 0.02))
+    assert move(plain).metrics["crossed_line"] == 0 and move(narrow).metrics["crossed_line"] == 0
+    touched = move(near)
+    assert touched.metrics["crossed_line"] == 1 and touched.reward == -30 and touched.done == 1
+    judge = evaluation_env(near.env)
+    assert judge.config.line_clearance == 0.0
+    state = jax.jit(judge.step)(placed(near, 5, -0.4, -0.33, theta=0.0), action(0.2, 0.5, 0.0))
+    assert state.metrics["crossed_line"] == 0
+    with pytest.raises(ValueError, match=r"line_clearance=0.2 is out of range; allowed: \[0, 0.15\] m"):
+        LimoEnv(dynamics="kinematic", line_clearance=0.2)
+
+
 def test_every_step_inside_a_region_costs_30():
     t = tools()
     state = placed(t, 2, -0.8, -0.5)  # the back of the C

@@ -32,6 +32,7 @@ lidar_points = jax.jit(
     jax.vmap(lambda origin, heading: geometry.lidar_points(origin, heading, ref.NUM_RAYS, LIDAR_SEGMENTS, MAX_RANGE))
 )
 crossings = jax.jit(lambda p0, p1: geometry.segment_crossings(p0, p1, jnp.asarray(map_data.ALL_SEGMENTS)))
+line_distances = jax.jit(lambda p0, p1: geometry.segment_distances(p0, p1, jnp.asarray(map_data.INNER_SEGMENTS)))
 inside = jax.jit(
     lambda p: (
         geometry.inside_polygons(p, jnp.asarray(map_data.INNER_SEGMENTS), REGION_ONEHOT),
@@ -144,6 +145,34 @@ def test_segment_crossings_hand_cases():
     assert not np.asarray(crossings(f32(-0.5, -0.35), f32(-0.1, -0.35))).any()
     # Ending exactly on a line counts (endpoints included).
     assert np.asarray(crossings(f32(-0.3, -0.5), f32(-0.3, -0.3)))[6]
+
+
+def dense_segment_distance(p0, p1, segment, samples=501):
+    """The distance between two segments by brute force: the closest pair of densely sampled points."""
+    t = np.linspace(0.0, 1.0, samples)[:, None]
+    a = p0 + t * (p1 - p0)
+    b = segment[:2] + t * (segment[2:] - segment[:2])
+    gaps = np.hypot(a[:, None, 0] - b[None, :, 0], a[:, None, 1] - b[None, :, 1])
+    return gaps.min()
+
+
+@EXAMPLES
+@given(x0=coordinate, y0=coordinate, x1=coordinate, y1=coordinate)
+def test_segment_distances_match_dense_sampling(x0, y0, x1, y1):
+    """The clearance rule's distance from a move to each line, against the closest sampled pair."""
+    p0, p1 = np.array([x0, y0]), np.array([x1, y1])
+    got = np.asarray(line_distances(f32(x0, y0), f32(x1, y1)))
+    for i, segment in enumerate(ref.INNER_SEGMENTS):
+        # the sampled pair is within half a sampling step (at most 4.1 m / 500) of each true point
+        assert got[i] == pytest.approx(dense_segment_distance(p0, p1, segment), abs=6e-3), f"segment {i}"
+
+
+def test_segment_distances_hand_cases():
+    # Parallel to the pocket's top wall (y = -0.3, x in [-0.57, 0]), 5 cm below it.
+    beside = np.asarray(line_distances(f32(-0.5, -0.35), f32(-0.1, -0.35)))
+    assert beside[6] == pytest.approx(0.05, abs=1e-6)
+    # Straight through it: 0.
+    assert np.asarray(line_distances(f32(-0.3, -0.5), f32(-0.3, 0.1)))[6] == 0.0
 
 
 @EXAMPLES
