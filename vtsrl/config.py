@@ -17,7 +17,7 @@ from flax import struct
 
 from envs.limo.arena import ArenaError, combined_hash, resolve_arena, resolve_maps
 from envs.limo.config import LimoConfig, limo_rules
-from envs.limo.settings import same_as, setting
+from envs.limo.settings import setting, shared_settings
 
 ALGORITHMS = ("moseac", "seac", "sac")
 
@@ -26,26 +26,55 @@ ALGORITHMS = ("moseac", "seac", "sac")
 CONFIG_NAMES = {"max_steps": "max_episode_steps"}
 
 
+# The env settings a user sets for training, each declared once, in LimoConfig (max_steps under
+# Config's name for it, CONFIG_NAMES); training's defaults where they differ from the env's (the
+# paper's), each with its reason.
+TRAINING_ENV_DEFAULTS = {
+    # The clean task's progress reward is progress_shaping, outside the duration factor.
+    "progress": "none",
+    # Euclidean distance rewards driving into the regions' walls; geodesic paths keep off the lines.
+    "distance": "geodesic",
+    "geodesic_clearance": 0.12,
+    # At gamma 0.95 a flat -30 is worth less than a few steps saved, so a run that goes on after a
+    # crossing learns the shortcut.
+    "line_crossing": "terminate",
+    "line_check": "chord_and_arc",
+    # A hold is driven open loop: on a floor or motor the model does not know, a path that grazes a
+    # line in the model touches it on the robot.
+    "line_clearance": 0.05,
+    "random_start_fraction": 0.3,
+}
+SHARED_ENV_SETTINGS = (
+    "map",
+    "maps",
+    "d_min",
+    "d_max",
+    "max_steps",
+    "progress",
+    "progress_scale",
+    "distance",
+    "geodesic_clearance",
+    "start_heading",
+    "line_crossing",
+    "line_check",
+    "line_clearance",
+    "random_start_fraction",
+)
+EnvSettings = shared_settings(LimoConfig, SHARED_ENV_SETTINGS, "EnvSettings", CONFIG_NAMES, TRAINING_ENV_DEFAULTS)
+
+
 @dataclasses.dataclass(frozen=True)
-class Config:
+class Config(EnvSettings):
     # what to train
     algo: str = setting("moseac", "the algorithm: MOSEAC and SEAC choose each action's duration, SAC runs at --hz")
     hz: float = setting(20.0, "control rate of fixed-rate SAC, in Hz; ignored by seac and moseac")
     seed: int = setting(0, "seed of the networks, the env starts and the exploration")
     total_steps: int = setting(300_000, "env steps to train for, summed over the parallel envs")
-    # environment (see envs.limo.LimoConfig)
-    map: str = same_as(LimoConfig, "map")
-    maps: Tuple[str, ...] = same_as(LimoConfig, "maps")
+    # environment: the settings shared with envs.limo.LimoConfig come from EnvSettings
     dynamics: str = setting(
         "default",
         "the motion model: default (the bundled Transformer), kinematic, transformer, mlp, or a model file's path",
     )
-    d_min: float = same_as(LimoConfig, "d_min")
-    d_max: float = same_as(LimoConfig, "d_max")
-    max_episode_steps: int = same_as(LimoConfig, "max_steps")
-    # The clean task's progress reward is progress_shaping, outside the duration factor.
-    progress: str = same_as(LimoConfig, "progress", default="none")
-    progress_scale: float = same_as(LimoConfig, "progress_scale")
     # Outside MOSEAC's D_min/D and SEAC's alpha_task: it pays per meter driven toward the goal
     # whatever the step's length.
     progress_shaping: float = setting(
@@ -63,18 +92,6 @@ class Config:
         "MOSEAC's goal reward: scaled (D_min/D multiplies the +500, as in the paper) or unscaled "
         "(alpha_m * 500 whatever the last step's length); SEAC and SAC have no duration factor on it",
     )
-    # Euclidean distance rewards driving into the regions' walls; geodesic paths keep off the lines.
-    distance: str = same_as(LimoConfig, "distance", default="geodesic")
-    geodesic_clearance: float = same_as(LimoConfig, "geodesic_clearance", default=0.12)
-    start_heading: str = same_as(LimoConfig, "start_heading")
-    # At gamma 0.95 a flat -30 is worth less than a few steps saved, so a run that goes on after a
-    # crossing learns the shortcut.
-    line_crossing: str = same_as(LimoConfig, "line_crossing", default="terminate")
-    line_check: str = same_as(LimoConfig, "line_check", default="chord_and_arc")
-    # A hold is driven open loop: on a floor or motor the model does not know, a path that grazes a
-    # line in the model touches it on the robot.
-    line_clearance: float = same_as(LimoConfig, "line_clearance", default=0.05)
-    random_start_fraction: float = same_as(LimoConfig, "random_start_fraction", default=0.3)
     # data collection and learning
     num_envs: int = setting(16, "parallel envs stepped together")
     devices: int = setting(

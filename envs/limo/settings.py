@@ -1,8 +1,8 @@
 """A setting declared once: its default and meaning as metadata on its dataclass field.
 
-`LimoConfig` declares the env's settings here; `vtsrl.config.Config` takes the ones a user sets
-for training with `same_as`, so each meaning is written once, and a training default that differs
-from the env's is stated beside the reason. Each setting's rule is declared once too, as a
+`LimoConfig` declares the env's settings here; `vtsrl.config.Config` inherits the ones a user sets
+for training from `shared_settings`, so each setting is declared once, and a training default
+that differs from the env's is stated beside the reason. Each setting's rule is declared once too, as a
 `Rule` in its owner's list (`limo_rules`), which both configs check.
 """
 
@@ -17,14 +17,21 @@ def setting(default, help: str, traced: bool = False):
     return dataclasses.field(default=default, metadata={"help": help, **({"traced": True} if traced else {})})
 
 
-def same_as(owner, name: str, default=dataclasses.MISSING):
-    """The setting `name` of the dataclass `owner`, declared again in another: its meaning (and
-    default, unless another is given) taken from there."""
-    source = {f.name: f for f in dataclasses.fields(owner)}[name]
-    return dataclasses.field(
-        default=source.default if default is dataclasses.MISSING else default,
-        metadata={**source.metadata, "same_as": f"{owner.__name__}.{name}"},
-    )
+def shared_settings(owner, names: tuple, class_name: str, rename=None, defaults=None):
+    """A frozen dataclass of the settings `names` of the dataclass `owner`, each declared there once:
+    meaning, type and default taken from there, under another name where `rename` {owner's: new}
+    gives one, with another default where `defaults` {new name: value} gives one. Another config
+    inherits it, so the setting is not declared a second time."""
+    rename, defaults, source = rename or {}, defaults or {}, {f.name: f for f in dataclasses.fields(owner)}
+    unknown = sorted(set(defaults) - {rename.get(n, n) for n in names})
+    if unknown:
+        raise ValueError(f"defaults for settings not shared: {unknown}")
+    fields = []
+    for name in names:
+        field, new = source[name], rename.get(name, name)
+        meaning = {**field.metadata, "same_as": f"{owner.__name__}.{name}"}
+        fields.append((new, field.type, dataclasses.field(default=defaults.get(new, field.default), metadata=meaning)))
+    return dataclasses.make_dataclass(class_name, fields, frozen=True)
 
 
 class Rule(NamedTuple):

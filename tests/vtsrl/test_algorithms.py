@@ -9,9 +9,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from envs.limo.config import DEFAULT_DYNAMICS
+from envs.limo.config import DEFAULT_DYNAMICS, LimoConfig
+from envs.limo.settings import shared_settings
 from vtsrl.algorithms import env_config, goal_part, learner_reward
-from vtsrl.config import Config, HParams
+from vtsrl.config import CONFIG_NAMES, SHARED_ENV_SETTINGS, TRAINING_ENV_DEFAULTS, Config, HParams
 from vtsrl.scheduler import init_scheduler
 
 # rows:        goal    line (ends)  plain   line (goes on)  off the map
@@ -122,6 +123,7 @@ def test_env_config_copies_every_env_field_of_the_config():
         start_heading="uniform",
         line_crossing="terminate",
         line_check="chord_and_arc",
+        line_clearance=0.09,
         random_start_fraction=0.45,
     )
     expected = dict(
@@ -137,6 +139,7 @@ def test_env_config_copies_every_env_field_of_the_config():
         start_heading="uniform",
         line_crossing="terminate",
         line_check="chord_and_arc",
+        line_clearance=0.09,
         random_start_fraction=0.45,
     )
     got = dataclasses.asdict(env_config(config))
@@ -148,3 +151,20 @@ def test_env_config_copies_every_env_field_of_the_config():
     assert env_config(Config(algo="moseac", dynamics="kinematic")).fixed_duration is None
     overridden = env_config(config, max_steps=9, goals=((0.25, 0.0),))
     assert overridden.max_steps == 9 and overridden.goals == ((0.25, 0.0),) and overridden.d_min == 0.03
+
+
+def test_each_env_setting_is_declared_once_and_training_differs_only_where_it_says():
+    """Config declares none of LimoConfig's settings again (dynamics excepted: training's names a
+    bundled default); each shared one has the env's meaning, and the env's default unless
+    TRAINING_ENV_DEFAULTS gives training's."""
+    limo = {f.name: f for f in dataclasses.fields(LimoConfig)}
+    declared_here = set(Config.__dict__["__annotations__"])
+    assert declared_here & ({CONFIG_NAMES.get(n, n) for n in limo}) == {"dynamics"}
+    fields, defaults = {f.name: f for f in dataclasses.fields(Config)}, Config()
+    for name in SHARED_ENV_SETTINGS:
+        own = CONFIG_NAMES.get(name, name)
+        assert fields[own].metadata["help"] == limo[name].metadata["help"], own
+        assert getattr(defaults, own) == TRAINING_ENV_DEFAULTS.get(own, limo[name].default), own
+    assert defaults.line_clearance == 0.05 != LimoConfig().line_clearance
+    with pytest.raises(ValueError, match=r"defaults for settings not shared: \['d_max'\]"):
+        shared_settings(LimoConfig, ("d_min",), "Settings", defaults={"d_max": 1.0})
