@@ -8,7 +8,11 @@ from envs.limo.render import render_paths
 from vtsrl.algorithms import env_config
 from vtsrl.config import Config
 from vtsrl.evaluation import goal_paths
-from vtsrl.policy import BEST_POLICY_FILE, POLICY_FILE
+from vtsrl.networks import deterministic_action
+from vtsrl.onnx_evaluation import run_config
+from vtsrl.onnx_export import load_run
+from vtsrl.planner import make_planner
+from vtsrl.policy import BEST_POLICY_FILE, POLICY_FILE, actor_of, unflatten
 
 
 def run_demo(out_path="runs/demo.png", run=None, policy_file: str = BEST_POLICY_FILE, seed: int = 0, map_name=None):
@@ -16,17 +20,10 @@ def run_demo(out_path="runs/demo.png", run=None, policy_file: str = BEST_POLICY_
     `map_name` (default: the paper's), a run's policy on the map it was trained on."""
 
     if run is None:
-        from vtsrl.planner import make_planner
-
         env = LimoEnv(env_config(Config(**({} if map_name is None else {"map": map_name}))))
         paths = goal_paths(env, make_planner(env), None, seed)
         name = "map-aware planner"
     else:
-        from vtsrl.networks import deterministic_action
-        from vtsrl.onnx_evaluation import run_config
-        from vtsrl.onnx_export import load_run
-        from vtsrl.policy import actor_of, unflatten
-
         run = Path(run)
         if not (run / policy_file).exists():
             policy_file = POLICY_FILE

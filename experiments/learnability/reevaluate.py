@@ -9,8 +9,11 @@ tasks it was selected on shows here), beside the map-aware planner on the same t
 import argparse
 from pathlib import Path
 
+from envs.limo import LimoEnv
+from vtsrl.algorithms import env_config
 from vtsrl.evaluation import summarize_evaluation
 from vtsrl.onnx_evaluation import run_config, run_eval_env, run_jax
+from vtsrl.planner import evaluate_planner
 from vtsrl.policy import BEST_POLICY_FILE, POLICY_FILE
 
 
@@ -45,11 +48,6 @@ def main(argv=None) -> int:
         policy = args.policy if (run_dir / args.policy).exists() else BEST_POLICY_FILE
         print(_row(f"`{run_dir}`", policy, reevaluate(run_dir, policy, args.eval_seed, args.tasks)), flush=True)
     if args.planner:
-        from envs.limo import LimoEnv
-        from vtsrl.algorithms import env_config
-        from vtsrl.onnx_evaluation import run_config
-        from vtsrl.planner import evaluate_planner
-
         config = run_config(args.runs[0])
         e = evaluate_planner(
             LimoEnv(env_config(config)),

@@ -17,8 +17,8 @@ from experiments.paper.arms import COMPARISON, LABELS, TRAINING, clean_as_succes
 from vtsrl.algorithms import env_config
 from vtsrl.checkpoint import write_json_atomic
 from vtsrl.config import config_from_dict
-from vtsrl.evaluation import summarize_evaluation
-from vtsrl.planner import planner_tasks
+from vtsrl.evaluation import goal_paths, summarize_evaluation
+from vtsrl.planner import make_planner, planner_tasks
 from vtsrl.sweep import read_rows
 
 # docs/reference.md, "Published results": mean ± SD over 100 tasks, Wilcoxon MOSEAC - SEAC
@@ -383,9 +383,6 @@ def _trajectory_figures(out: Path, compared: dict, planner_envs: dict, planner_l
         render_paths(out / f"trajectories-{arm}.png", paths, config.d_min, config.d_max, title)
         figures.append(f"trajectories-{arm}.png")
     if "planner" in planner_envs:
-        from vtsrl.evaluation import goal_paths
-        from vtsrl.planner import make_planner
-
         env = planner_envs["planner"]
         paths = goal_paths(env, make_planner(env), None)
         clean, actions = sum(p["clean"] for p in paths), sum(len(p["durations"]) for p in paths)

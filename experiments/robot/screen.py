@@ -36,15 +36,13 @@ RESULTS = HERE / "results" / "screen"
 RUNS = Path("runs/robot-screen")
 RANDOM_ROBOT_SEED = 7
 ROBOTS = ("default", "shifted", f"random-{RANDOM_ROBOT_SEED}")
-# The arms screened before the default kept a clearance from the lines name it as 0: what they ran.
-NO_CLEARANCE = ["--line-clearance", "0"]
 ARMS = {
-    "moseac": [],  # the product's default: MOSEAC, holds of 0.02-0.5 s, 5 cm clear of the lines in training
-    "moseac_no_clearance": NO_CLEARANCE,  # the default before
-    "moseac_hold_0.25": ["--d-max", "0.25", *NO_CLEARANCE],
-    "seac": ["--algo", "seac", *NO_CLEARANCE],
-    "seac_clearance_0.05": ["--algo", "seac"],
-    "sac_20hz": ["--algo", "sac", "--hz", "20", *NO_CLEARANCE],
+    "moseac": [],  # the product's default: MOSEAC, holds of 0.02-0.5 s
+    "moseac_clearance_0.05": ["--line-clearance", "0.05"],  # touching a line means coming within 5 cm of it
+    "moseac_hold_0.25": ["--d-max", "0.25"],
+    "seac": ["--algo", "seac"],
+    "seac_clearance_0.05": ["--algo", "seac", "--line-clearance", "0.05"],
+    "sac_20hz": ["--algo", "sac", "--hz", "20"],
     "moseac_mlp_model": ["--dynamics", "mlp"],  # the distilled MLP in place of the Transformer
 }
 

@@ -119,16 +119,14 @@ def test_a_field_added_later_keeps_the_hash_earlier_runs_recorded():
     assert _earlier_config(actor_critics="previous").static_hash() != expected
 
 
-def test_a_recorded_config_without_a_field_added_later_reads_as_earlier_runs_ran():
-    """A run folder written before line_clearance existed trained without a clearance: reading its
-    config.json must give 0, not today's default, so that it resumes, exports and evaluates as it ran."""
-    from vtsrl.config import ADDED_LATER, config_from_dict
+def test_a_recorded_config_without_a_field_added_later_reads_as_earlier_runs_ran(monkeypatch):
+    """A run folder written before a field existed ran with the value ADDED_LATER names, whatever
+    today's default: its config.json reads so (here a made-up earlier line_clearance of 0.07), and a
+    recorded value is kept. Catches config_from_dict filling today's defaults into old runs."""
+    from vtsrl import config as config_module
 
-    recorded = Config(algo="sac", line_clearance=0.0).to_dict()
-    del recorded["line_clearance"], recorded["actor_critics"]
-    read = config_from_dict(recorded)
-    assert Config().line_clearance == 0.05 and read.line_clearance == 0.0 == ADDED_LATER["line_clearance"]
-    assert (
-        read.actor_critics == "updated" and read.static_hash() == Config(algo="sac", line_clearance=0.0).static_hash()
-    )
-    assert config_from_dict(Config(algo="sac").to_dict()).line_clearance == 0.05  # a recorded value is kept
+    monkeypatch.setitem(config_module.ADDED_LATER, "line_clearance", 0.07)
+    recorded = Config(algo="sac").to_dict()
+    del recorded["line_clearance"]
+    assert config_module.config_from_dict(recorded).line_clearance == 0.07 != Config().line_clearance
+    assert config_module.config_from_dict({**recorded, "line_clearance": 0.02}).line_clearance == 0.02
