@@ -327,16 +327,12 @@ def _ok(rows):
     return [r for r in rows if r["status"] == "ok"]
 
 
-def bench_scaling(quick: bool = False, out: Path | None = None, cap_bytes: int = CAP_BYTES) -> dict:
-    """Runs the plan; returns {"rows": report rows, "fits": ..., "check": ..., ...}; writes scaling.md/json into
-    `out` if given."""
+def _learner_iterations(plan, num_envs: int) -> int:
+    return int(np.clip(plan.learner_steps // num_envs, 2, 20))
 
-    plan = QUICK if quick else FULL
-    started = time.perf_counter()
-    roofline_start = _roofline_gflops()
-    default = Config()
 
-    # (a) num_envs: env step, growing past the plan while it fits and stays fast
+def _measure_env_sizes(plan, cap_bytes: int) -> list:
+    """(a) the env step over num_envs, growing past the plan while it fits and stays fast."""
     env_rows = []
     sizes = list(plan.env_sizes)
     while sizes:
@@ -352,25 +348,28 @@ def bench_scaling(quick: bool = False, out: Path | None = None, cap_bytes: int =
                 and env_rows[-1]["status"] == "ok"
             ):
                 sizes.append(nxt)
+    return env_rows
 
-    def iterations(n):
-        return int(np.clip(plan.learner_steps // n, 2, 20))
 
-    learner_rows = []
-    for n in plan.learner_sizes:
-        if n <= default.buffer_capacity:  # Config requires buffer_capacity >= num_envs
-            learner_rows.append(
-                measure(
-                    "learner",
-                    cap_bytes,
-                    num_envs=n,
-                    buffer_capacity=default.buffer_capacity,
-                    iterations=iterations(n),
-                    repeats=plan.learner_repeats,
-                    dynamics=plan.dynamics,
-                )
-            )
+def _measure_learner_sizes(plan, cap_bytes: int, default: Config) -> list:
+    """(a) one learner chunk over num_envs, at the default replay size."""
+    return [
+        measure(
+            "learner",
+            cap_bytes,
+            num_envs=n,
+            buffer_capacity=default.buffer_capacity,
+            iterations=_learner_iterations(plan, n),
+            repeats=plan.learner_repeats,
+            dynamics=plan.dynamics,
+        )
+        for n in plan.learner_sizes
+        if n <= default.buffer_capacity  # Config requires buffer_capacity >= num_envs
+    ]
 
+
+def _num_envs_fits(env_rows: list, learner_rows: list, cap_bytes: int) -> dict:
+    """Peak memory as a line in num_envs, for the env step and the learner, and what fits."""
     fits = {}
     for name, rows in (("env step", env_rows), ("learner", learner_rows)):
         ok = _ok(rows)
@@ -384,37 +383,39 @@ def bench_scaling(quick: bool = False, out: Path | None = None, cap_bytes: int =
                 "largest_num_envs_24GiB": largest_fitting(a, b, HOST_BYTES),
                 "largest_num_envs_12GiB": largest_fitting(a, b, cap_bytes),
             }
+    return fits
 
-    # the check: the env step near the largest num_envs that fits the cap, against the line
-    check = None
-    fit = fits.get("env step")
-    if plan.check and fit and fit["largest_num_envs_12GiB"] > 0:
-        biggest = max(_ok(env_rows), key=lambda r: r["num_envs"])
-        n = int(0.9 * fit["largest_num_envs_12GiB"]) // 128 * 128  # 90 %: room for the fit's error
-        predicted_step_s = biggest["s_per_env_step"] * n / biggest["num_envs"]
-        if n > biggest["num_envs"]:
-            row = measure(
-                "env",
-                cap_bytes,
-                timeout_s=max(600.0, 6 * predicted_step_s),
-                num_envs=n,
-                repeats=1,
-                dynamics=plan.dynamics,
-            )
-            predicted = fit["a_bytes"] + fit["b_bytes_per_env"] * n
-            check = {
-                "num_envs": n,
-                "predicted_bytes": predicted,
-                "row": row,
-                "predicted_step_s": predicted_step_s,
-                "status": row["status"],
-            }
-            if row["status"] == "ok":
-                check["measured_bytes"] = row["peak_rss_bytes"]
-                check["rel_error"] = (row["peak_rss_bytes"] - predicted) / predicted
-            env_rows.append(row)
 
-    # (b) replay size
+def _memory_check(plan, cap_bytes: int, fit, env_rows: list):
+    """The env step near the largest num_envs that fits the cap, against the line; its row is
+    appended to env_rows. None when the plan has no check or the line predicts nothing larger."""
+    if not (plan.check and fit and fit["largest_num_envs_12GiB"] > 0):
+        return None
+    biggest = max(_ok(env_rows), key=lambda r: r["num_envs"])
+    n = int(0.9 * fit["largest_num_envs_12GiB"]) // 128 * 128  # 90 %: room for the fit's error
+    predicted_step_s = biggest["s_per_env_step"] * n / biggest["num_envs"]
+    if n <= biggest["num_envs"]:
+        return None
+    row = measure(
+        "env",
+        cap_bytes,
+        timeout_s=max(600.0, 6 * predicted_step_s),
+        num_envs=n,
+        repeats=1,
+        dynamics=plan.dynamics,
+    )
+    predicted = fit["a_bytes"] + fit["b_bytes_per_env"] * n
+    check = {"num_envs": n, "predicted_bytes": predicted, "row": row, "predicted_step_s": predicted_step_s}
+    check["status"] = row["status"]
+    if row["status"] == "ok":
+        check["measured_bytes"] = row["peak_rss_bytes"]
+        check["rel_error"] = (row["peak_rss_bytes"] - predicted) / predicted
+    env_rows.append(row)
+    return check
+
+
+def _measure_replay_sizes(plan, cap_bytes: int, default: Config, learner_rows: list) -> tuple:
+    """(b) the learner over buffer_capacity at the default num_envs -> (rows, fit or None)."""
     replay_rows = []
     for capacity in plan.replay_sizes:
         same = [r for r in learner_rows if r["num_envs"] == default.num_envs and r["buffer_capacity"] == capacity]
@@ -427,24 +428,28 @@ def bench_scaling(quick: bool = False, out: Path | None = None, cap_bytes: int =
                 cap_bytes,
                 num_envs=default.num_envs,
                 buffer_capacity=capacity,
-                iterations=iterations(default.num_envs),
+                iterations=_learner_iterations(plan, default.num_envs),
                 repeats=plan.learner_repeats,
                 dynamics=plan.dynamics,
             )
         )
     ok = _ok(replay_rows)
-    if len(ok) >= 2:
-        a, b, worst = fit_line([r["buffer_capacity"] for r in ok], [r["peak_rss_bytes"] for r in ok])
-        fits["replay"] = {
-            "a_bytes": a,
-            "b_bytes_per_row": b,
-            "max_rel_residual": worst,
-            "points": [r["buffer_capacity"] for r in ok],
-        }
-        times = [r["s_per_update"] for r in ok]
-        fits["replay"]["s_per_update_max_over_min"] = max(times) / min(times)
+    if len(ok) < 2:
+        return replay_rows, None
+    a, b, worst = fit_line([r["buffer_capacity"] for r in ok], [r["peak_rss_bytes"] for r in ok])
+    times = [r["s_per_update"] for r in ok]
+    fit = {
+        "a_bytes": a,
+        "b_bytes_per_row": b,
+        "max_rel_residual": worst,
+        "points": [r["buffer_capacity"] for r in ok],
+        "s_per_update_max_over_min": max(times) / min(times),
+    }
+    return replay_rows, fit
 
-    # (c) sweep width
+
+def _measure_sweep_widths(plan, cap_bytes: int) -> tuple:
+    """(c) a sweep's chunk over its width K -> (rows, fit or None)."""
     sweep_rows = [
         measure(
             "sweep",
@@ -457,10 +462,27 @@ def bench_scaling(quick: bool = False, out: Path | None = None, cap_bytes: int =
         for k in plan.widths
     ]
     ok = _ok(sweep_rows)
-    if len(ok) >= 2:
-        a, b, worst = fit_line([r["k"] for r in ok], [r["peak_rss_bytes"] for r in ok])
-        fits["sweep"] = {"a_bytes": a, "b_bytes_per_run": b, "max_rel_residual": worst, "points": [r["k"] for r in ok]}
+    if len(ok) < 2:
+        return sweep_rows, None
+    a, b, worst = fit_line([r["k"] for r in ok], [r["peak_rss_bytes"] for r in ok])
+    return sweep_rows, {"a_bytes": a, "b_bytes_per_run": b, "max_rel_residual": worst, "points": [r["k"] for r in ok]}
 
+
+def bench_scaling(quick: bool = False, out: Path | None = None, cap_bytes: int = CAP_BYTES) -> dict:
+    """Runs the plan; returns {"rows": report rows, "fits": ..., "check": ..., ...}; writes scaling.md/json into
+    `out` if given."""
+
+    plan = QUICK if quick else FULL
+    started = time.perf_counter()
+    roofline_start = _roofline_gflops()
+    default = Config()
+    env_rows = _measure_env_sizes(plan, cap_bytes)
+    learner_rows = _measure_learner_sizes(plan, cap_bytes, default)
+    fits = _num_envs_fits(env_rows, learner_rows, cap_bytes)
+    check = _memory_check(plan, cap_bytes, fits.get("env step"), env_rows)
+    replay_rows, fits["replay"] = _measure_replay_sizes(plan, cap_bytes, default, learner_rows)
+    sweep_rows, fits["sweep"] = _measure_sweep_widths(plan, cap_bytes)
+    fits = {name: fit for name, fit in fits.items() if fit is not None}
     roofline_end = _roofline_gflops()
     roofline = (roofline_start + roofline_end) / 2
     result = {
@@ -579,11 +601,9 @@ def _fmt(x, digits=3):
     return f"{x:.{digits}g}"
 
 
-def write(result: dict, out: Path) -> None:
-    out.mkdir(parents=True, exist_ok=True)
-    fname = "scaling-quick" if result["quick"] else "scaling"  # a quick check never replaces the measured figures
-    fits, lines = result["fits"], []
-    lines += [
+def _header_lines(result: dict) -> list:
+    """The title and how the figures were measured (command, config, affinity, roofline, load)."""
+    return [
         f"# Scaling: memory and time vs num_envs, replay size and sweep width{' (--quick)' if result['quick'] else ''}",
         "",
         "`python -m benchmarks --only scaling` (benchmarks/bench_scaling.py). Default `Config()` (MOSEAC, "
@@ -598,6 +618,11 @@ def write(result: dict, out: Path) -> None:
         f"{result['load_average_end']}.",
         "",
     ]
+
+
+def _num_envs_lines(result: dict) -> list:
+    """(a): the env step and the learner chunk over num_envs, their memory lines and the check."""
+    fits, lines = result["fits"], []
     lines += [
         "## (a) num_envs",
         "",
@@ -691,6 +716,12 @@ def write(result: dict, out: Path) -> None:
             )
         else:
             lines.append(f"- **check** at {c['num_envs']:,} envs: {c['status']}")
+    return lines
+
+
+def _replay_lines(result: dict) -> list:
+    """(b): memory and update time over the replay's size."""
+    fits, lines = result["fits"], []
     lines += ["", "## (b) replay size (buffer_capacity, 16 envs)", ""]
     lines += _table(
         [
@@ -727,6 +758,12 @@ def write(result: dict, out: Path) -> None:
             f"(largest residual {100 * f['max_rel_residual']:.1f} %); seconds per update (env step of 16 envs "
             f"included, a quarter per update) vary by a factor {f['s_per_update_max_over_min']:.2f} over the sizes.",
         ]
+    return lines
+
+
+def _sweep_width_lines(result: dict) -> list:
+    """(c): memory and time over the sweep's width K."""
+    fits, lines = result["fits"], []
     lines += ["", "## (c) sweep width K (psi values vmapped, vtsrl.sweep.programs, 16 envs each)", ""]
     lines += _table(
         [
@@ -764,6 +801,13 @@ def write(result: dict, out: Path) -> None:
             f"- peak RSS = {_mib(f['a_bytes']):,.1f} MiB + {_mib(f['b_bytes_per_run']):,.1f} MiB x K "
             f"(largest residual {100 * f['max_rel_residual']:.1f} %).",
         ]
+    return lines
+
+
+def write(result: dict, out: Path) -> None:
+    out.mkdir(parents=True, exist_ok=True)
+    fname = "scaling-quick" if result["quick"] else "scaling"  # a quick check never replaces the measured figures
+    lines = _header_lines(result) + _num_envs_lines(result) + _replay_lines(result) + _sweep_width_lines(result)
     (out / f"{fname}.md").write_text("\n".join(lines) + "\n")
     (out / f"{fname}.json").write_text(json.dumps({k: v for k, v in result.items() if k != "rows"}, indent=2))
     print(f"[scaling] wrote {out / fname}.md, .json", file=sys.stderr)

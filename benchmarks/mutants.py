@@ -355,7 +355,7 @@ def write_report(
     return {"killed": killed, "tested": tested, "score": score, "survived": survived, "untested": untested}
 
 
-def main(argv=None):
+def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--modules", nargs="+", default=list(MODULES), choices=MODULES)
     parser.add_argument("--tests", nargs="+", default=list(TESTS))
@@ -420,13 +420,16 @@ def main(argv=None):
         help="run only these mutants (fnmatch patterns, e.g. 'vtsrl.replay.*'); they are re-run "
         "even if they have a result; with --slow-only, the survivors given to the slow tests",
     )
-    args = parser.parse_args(argv)
-    work, tool_dir = args.work.resolve(), args.work.resolve().parent / "vtsrl-mutmut-tool"
+    return parser
+
+
+def _checked_run(args, work: Path) -> tuple:
+    """The run's fast tests and whether its survivors come from --reasons on a new copy; exits with
+    a message on a combination that has nothing to work on. A run that reuses --work reads its
+    modules and tests back from it (the report names what mutmut ran, not today's lists)."""
     if ROOT == work or ROOT in work.parents:
         sys.exit("--work must lie outside the checkout: mutants are never written into it")
     tests = [t for t in args.tests if (ROOT / t).exists()]
-    started = time.perf_counter()
-    seconds_file, workers_file = work / ".run-seconds", work / ".workers"
     # the slow tests against survivors of a run whose copy is gone: they are read from --reasons
     slow_on_new_copy = args.slow_only and not (work / "mutants").exists()
     if slow_on_new_copy and not args.only:
@@ -438,36 +441,32 @@ def main(argv=None):
         sys.exit(f"no earlier run in {work}")
     if args.report_only or args.resume or (args.slow_only and not slow_on_new_copy):
         args.modules = mutated_modules_of(work) or args.modules
-        # the report names the tests mutmut ran, not today's list
         tests = fast_tests_of(work) or tests
-    head = subprocess.run(
-        ["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True
-    ).stdout.strip()
-    if slow_on_new_copy:
-        install_mutmut(tool_dir)
+    return tests, slow_on_new_copy
+
+
+def _run_fast_tests(args, work: Path, tool_dir: Path, tests: list, head: str) -> None:
+    """mutmut's pass: a new copy (or the resumed one, its tests refreshed unless kept), then every
+    mutant not yet run against the fast tests."""
+    install_mutmut(tool_dir)
+    if args.resume and args.keep_tests:
+        pass
+    elif args.resume:
+        # the tests as committed now (the mutated sources stay those of the first run)
+        extract_head(work, "tests")
+        (work / ".tests-commit").write_text(head)
+    else:
         new_work_copy(work, head)
-        (work / "setup.cfg").write_text(setup_cfg(args.modules, tests))
-        workers_file.write_text(str(args.workers))
-        generate_mutants(work, tool_dir, args.workers)
-    if not (args.report_only or args.slow_only):
-        install_mutmut(tool_dir)
-        if args.resume and args.keep_tests:
-            pass
-        elif args.resume:
-            # the tests as committed now (the mutated sources stay those of the first run)
-            extract_head(work, "tests")
-            (work / ".tests-commit").write_text(head)
-        else:
-            new_work_copy(work, head)
-        # the same setup.cfg on a resume (the same modules, tests and options), so mutmut keeps its results
-        (work / "setup.cfg").write_text(setup_cfg(args.modules, tests))
-        # the report names the run's workers, also when it is rewritten later by --report-only
-        workers_file.write_text(str(args.workers))
-        mutmut(work, tool_dir, "run", "--max-children", str(args.workers), *args.only)
-        with seconds_file.open("a") as f:
-            f.write(f"{time.perf_counter() - started:.0f}\n")
+    # the same setup.cfg on a resume (the same modules, tests and options), so mutmut keeps its results
+    (work / "setup.cfg").write_text(setup_cfg(args.modules, tests))
+    # the report names the run's workers, also when it is rewritten later by --report-only
+    (work / ".workers").write_text(str(args.workers))
+    mutmut(work, tool_dir, "run", "--max-children", str(args.workers), *args.only)
+
+
+def _statuses(args, work: Path, tool_dir: Path, reasons: dict, slow_on_new_copy: bool) -> tuple:
+    """-> ({mutant: status} the report is of, the file naming survivors taken from --reasons)."""
     statuses = parse_results(mutmut(work, tool_dir, "results", "--all", "true", capture=True).stdout)
-    reasons = json.loads(args.reasons.read_text()) if args.reasons.exists() else {}
     from_reasons = work / ".survivors-from-reasons"
     if slow_on_new_copy:
         # fixed here: a reason judged later (say, equivalent) must not drop a mutant from this report
@@ -478,16 +477,56 @@ def main(argv=None):
         statuses = {n: "survived" for n in from_reasons.read_text().split() if n in statuses}
         if not statuses:
             sys.exit(f"--only matches no survivor listed in {args.reasons}")
+    return statuses, from_reasons
+
+
+def _refresh_slow_tests(work: Path, head: str, slow_file: Path) -> None:
+    """HEAD's tests into the mutated copy; survivors of the older tests are tried again, kills stay kills."""
+    extract_head(work / "mutants", "tests")
+    (work / ".slow-tests-commit").write_text(head)
+    if slow_file.exists():
+        kept = json.loads(slow_file.read_text())
+        slow_file.write_text(
+            json.dumps({n: r for n, r in kept.items() if r["status"] != "survived"}, indent=2, sort_keys=True)
+        )
+
+
+def _report_commit(work: Path, slow: dict) -> str:
+    """The mutated commit, with the commits of the tests that judged it where they differ."""
+    marker, tests_marker = work / ".mutated-commit", work / ".tests-commit"
+    commit = marker.read_text().strip() if marker.exists() else "?"
+    if tests_marker.exists():
+        commit += f" (tests as at `{tests_marker.read_text().strip()}`)"
+    slow_marker = work / ".slow-tests-commit"
+    if slow and slow_marker.exists():
+        commit += f" (the slow tests' pass with the tests of {slow_marker.read_text().strip()})"
+    return commit
+
+
+def main(argv=None):
+    args = build_parser().parse_args(argv)
+    work, tool_dir = args.work.resolve(), args.work.resolve().parent / "vtsrl-mutmut-tool"
+    tests, slow_on_new_copy = _checked_run(args, work)
+    started = time.perf_counter()
+    seconds_file, workers_file = work / ".run-seconds", work / ".workers"
+    head = subprocess.run(
+        ["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True
+    ).stdout.strip()
+    if slow_on_new_copy:
+        install_mutmut(tool_dir)
+        new_work_copy(work, head)
+        (work / "setup.cfg").write_text(setup_cfg(args.modules, tests))
+        workers_file.write_text(str(args.workers))
+        generate_mutants(work, tool_dir, args.workers)
+    if not (args.report_only or args.slow_only):
+        _run_fast_tests(args, work, tool_dir, tests, head)
+        with seconds_file.open("a") as f:
+            f.write(f"{time.perf_counter() - started:.0f}\n")
+    reasons = json.loads(args.reasons.read_text()) if args.reasons.exists() else {}
+    statuses, from_reasons = _statuses(args, work, tool_dir, reasons, slow_on_new_copy)
     slow_file = work / ".slow-test-results.json"
     if args.slow_only and args.refresh_tests:
-        extract_head(work / "mutants", "tests")
-        (work / ".slow-tests-commit").write_text(head)
-        if slow_file.exists():
-            # survivors of the older tests are tried again with the new ones; kills stay kills
-            kept = json.loads(slow_file.read_text())
-            slow_file.write_text(
-                json.dumps({n: r for n, r in kept.items() if r["status"] != "survived"}, indent=2, sort_keys=True)
-            )
+        _refresh_slow_tests(work, head, slow_file)
     if args.slow_tests and not args.report_only:
         started = time.perf_counter()
         candidates = [
@@ -506,14 +545,6 @@ def main(argv=None):
         for n, s in statuses.items()
         if s == "survived"
     }
-    notes = args.notes.read_text() if args.notes.exists() else ""
-    marker, tests_marker = work / ".mutated-commit", work / ".tests-commit"
-    commit = marker.read_text().strip() if marker.exists() else "?"
-    if tests_marker.exists():
-        commit += f" (tests as at `{tests_marker.read_text().strip()}`)"
-    slow_marker = work / ".slow-tests-commit"
-    if slow and slow_marker.exists():
-        commit += f" (the slow tests' pass with the tests of {slow_marker.read_text().strip()})"
     summary = write_report(
         args.report,
         statuses,
@@ -522,8 +553,8 @@ def main(argv=None):
         tests,
         seconds,
         reasons,
-        notes,
-        commit,
+        args.notes.read_text() if args.notes.exists() else "",
+        _report_commit(work, slow),
         workers=int(workers_file.read_text()) if workers_file.exists() else args.workers,
         slow_tests=args.slow_tests if slow else (),
         survivors_only=from_reasons.exists(),

@@ -3,8 +3,8 @@ demonstrations, LayerNorm critics, episodes ended on entering a region, moves ju
 goal relabeling, MOSEAC's scheduler) must give the carry recorded in data/pinned_carry.json.
 
 Restructuring the code must leave this run bit-identical; a change that means to alter what is
-learned rewrites the record on purpose (`python tests/vtsrl/test_behaviour_pin.py --record`) and says why
-in its commit. XLA compiles for the CPU it runs on, and two CPU kinds round differently from the
+learned rewrites the record on purpose (`PYTHONPATH=tests python tests/vtsrl/test_behaviour_pin.py
+--record`) and says why in its commit. XLA compiles for the CPU it runs on, and two CPU kinds round differently from the
 first update on, so the record holds one entry per CPU kind (its model name with family and model
 numbers, or the name alone), each recorded from code that passed on those before it; on a CPU
 without one the test is skipped, naming it. A change of what is learned starts the record again
@@ -22,17 +22,15 @@ from pathlib import Path
 import jax
 import numpy as np
 import pytest
+from tiny_config import TINY
 
 RECORD = Path(__file__).parent / "data" / "pinned_carry.json"
-# Written out, not built on tests/tiny_config.py: the record holds this config as it is.
+# The tests' tiny config with the default's parts switched back on; a change to tiny_config.py
+# that reaches the learner moves this record too, and its commit says why.
 CONFIG = dict(
+    TINY,
     algo="moseac",
-    dynamics="kinematic",
-    num_envs=8,
     updates_per_iteration=2,
-    hidden_sizes=(32, 32),
-    batch_size=32,
-    random_steps=64,
     chunk_iterations=10,
     max_episode_steps=40,
     k_update=2,
@@ -98,7 +96,8 @@ def cpu_kinds() -> list:
 
 def recorded_digest() -> dict:
     pinned = json.loads(RECORD.read_text())
-    assert pinned["config"] == json.loads(json.dumps(CONFIG)) and pinned["chunks"] == CHUNKS
+    assert pinned["config"] == json.loads(json.dumps(CONFIG)), "the pin's config (or tests/tiny_config.py) changed"
+    assert pinned["chunks"] == CHUNKS
     kinds = cpu_kinds()
     for kind in kinds:
         if kind in pinned["by_cpu"]:
@@ -133,13 +132,7 @@ def test_the_host_loop_trains_the_same_carry(tmp_path):
     record = recorded_digest()
     warmup_iterations = -(-CONFIG["random_steps"] // CONFIG["num_envs"])
     iterations = warmup_iterations + CHUNKS * CONFIG["chunk_iterations"]
-    config = Config(
-        **CONFIG,
-        total_steps=iterations * CONFIG["num_envs"],
-        eval_every_chunks=1,
-        checkpoint_every_chunks=1,
-        eval_tasks=4,
-    )
+    config = Config(**{**CONFIG, "total_steps": iterations * CONFIG["num_envs"], "eval_tasks": 4})
     result = train(config, run_dir=tmp_path / "run", progress=False, tensorboard=False)
     assert int(result.state.iteration) == iterations and not result.interrupted
     assert_matches(digest(jax.device_get(result.state)), record)

@@ -14,6 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 from fixture_scope import module_except_in_mutation_stats
+from tiny_config import TINY
 
 from envs.limo import LimoEnv
 from vtsrl.algorithms import env_config
@@ -24,19 +25,19 @@ N, T, MAX_STEPS = 8, 12, 5
 G = 2  # updates per iteration
 # small and plain (no LayerNorm, Euclidean distance): the two chunks' compiles are most of the time
 CONFIG = Config(
-    algo="moseac",
-    dynamics="kinematic",
-    demo_fraction=0.0,
-    relabel_fraction=0.0,
-    num_envs=N,
-    batch_size=16,
-    random_steps=16,
-    hidden_sizes=(8,),
-    critic_layer_norm=False,
-    updates_per_iteration=G,
-    max_episode_steps=MAX_STEPS,
-    chunk_iterations=2,
-    k_update=4,
+    **{
+        **TINY,
+        "algo": "moseac",
+        "relabel_fraction": 0.0,
+        "num_envs": N,
+        "batch_size": 16,
+        "random_steps": 16,
+        "hidden_sizes": (8,),
+        "critic_layer_norm": False,
+        "updates_per_iteration": G,
+        "max_episode_steps": MAX_STEPS,
+        "chunk_iterations": 2,
+    },
     progress="delta",
     distance="euclidean",
     geodesic_clearance=0.0,

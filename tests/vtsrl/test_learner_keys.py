@@ -12,6 +12,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from tiny_config import TINY
 
 from envs.limo import LimoEnv
 from vtsrl import demonstrations
@@ -22,19 +23,20 @@ from vtsrl.learner import make_learner
 
 G = 3  # updates per iteration (not 2, split's default count): their keys must differ from each other too
 CONFIG = Config(
-    algo="moseac",
-    dynamics="kinematic",
-    demo_fraction=0.25,
-    relabel_fraction=0.5,
-    num_envs=4,
-    batch_size=8,
-    random_steps=8,
-    hidden_sizes=(8,),
-    critic_layer_norm=False,
-    updates_per_iteration=G,
-    chunk_iterations=2,
-    k_update=4,
-    buffer_capacity=64,
+    **{
+        **TINY,
+        "algo": "moseac",
+        "demo_fraction": 0.25,
+        "relabel_fraction": 0.5,
+        "num_envs": 4,
+        "batch_size": 8,
+        "random_steps": 8,
+        "hidden_sizes": (8,),
+        "critic_layer_norm": False,
+        "updates_per_iteration": G,
+        "chunk_iterations": 2,
+        "buffer_capacity": 64,
+    }
 )
 
 

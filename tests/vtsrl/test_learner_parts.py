@@ -12,6 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 from jax.sharding import PartitionSpec as P
+from tiny_config import TINY
 
 from envs.limo import LimoEnv
 from vtsrl import demonstrations, learner
@@ -222,15 +223,7 @@ def test_warmup_and_total_iterations_cover_the_steps_in_whole_chunks():
     total steps are 37 iterations, 33 after warmup, in 4 chunks of 10: 44 in all; 8 steps need no
     chunk after warmup. A 3-action env for SAC (2 actions) is refused. Catches the warmup's terms
     or rounding changed, the chunk count's rounding, and the action-size check dropped."""
-    tiny = dict(
-        dynamics="kinematic",
-        demo_fraction=0.0,
-        num_envs=8,
-        batch_size=32,
-        random_steps=20,
-        chunk_iterations=10,
-        hidden_sizes=(8,),
-    )
+    tiny = dict(TINY, random_steps=20, chunk_iterations=10, hidden_sizes=(8,))
     built = make_learner(Config(algo="moseac", total_steps=296, **tiny))
     assert (built.warmup_iterations, built.total_iterations, built.devices, built.mesh) == (4, 44, 1, None)
     assert make_learner(Config(algo="moseac", total_steps=8, **tiny)).total_iterations == 4

@@ -22,6 +22,7 @@ from pathlib import Path
 import jax
 import numpy as np
 import pytest
+from tiny_config import TINY
 
 from vtsrl import checkpoint
 from vtsrl.config import Config, HParams
@@ -32,24 +33,19 @@ NUM_DEVICES = 2
 # warmup 8 iterations (random_steps / num_envs) + 2 chunks of 5
 # LayerNorm off: XLA's CPU reductions in it round differently in a process that splits the host
 # into 2 devices, so the devices = 1 run could not be compared with the plain one bit for bit.
-# Written out, not built on tests/tiny_config.py: the two-device run imports this module in a
-# process whose path does not hold the tests' folder.
 CONFIG = dict(
+    TINY,
     algo="moseac",
-    dynamics="kinematic",
     num_envs=4,
-    updates_per_iteration=1,
-    hidden_sizes=(32, 32),
-    batch_size=32,
     buffer_capacity=256,
     random_steps=32,
     chunk_iterations=5,
     max_episode_steps=20,
-    k_update=4,
     eval_tasks=4,
     eval_every_chunks=10,
     checkpoint_every_chunks=10,
     total_steps=4 * 18,
+    demo_fraction=0.5,  # demonstrations in the batches, as a default run has them
     demo_tasks_per_goal=2,
     critic_layer_norm=False,
 )
@@ -177,7 +173,9 @@ def test_two_devices_match_and_devices_1_is_the_plain_program(tmp_path):
         env.get("XLA_FLAGS", "") + f" --xla_force_host_platform_device_count={NUM_DEVICES}"
         " --xla_cpu_collective_call_terminate_timeout_seconds=900"
     ).strip()
-    env["PYTHONPATH"] = os.pathsep.join([str(ROOT)] + ([env["PYTHONPATH"]] if env.get("PYTHONPATH") else []))
+    # the repository and the tests' folder (tiny_config), as pytest's conftest gives this process
+    paths = [str(ROOT), str(ROOT / "tests")] + ([env["PYTHONPATH"]] if env.get("PYTHONPATH") else [])
+    env["PYTHONPATH"] = os.pathsep.join(paths)
     proc = subprocess.Popen(
         [sys.executable, __file__, str(tmp_path)],
         env=env,
