@@ -89,7 +89,10 @@ def round_steps(out: Path, a, n: int) -> list:
     """Round n: train on model n into moseac-n, export it, drive the robot into drive-(n + 1), score
     model n on that drive."""
     run_dir, model, drive = out / f"moseac-{n}", model_of(out, a, n), out / f"drive-{n + 1}"
-    train = ["train", *flags(algo="moseac", seed=a.seed, dynamics=model, run_dir=run_dir, minutes=a.train_minutes,
+    budget = {"minutes": a.train_minutes} if a.train_minutes > 0 else {}
+    if a.train_steps:
+        budget["total_steps"] = a.train_steps
+    train = ["train", *flags(algo="moseac", seed=a.seed, dynamics=model, run_dir=run_dir, **budget,
                              target_success=a.target_success)]  # fmt: skip
     drive_flags = flags(policy=run_dir / "policy.onnx", robot=a.robot, tasks_per_goal=a.tasks_per_goal,
                         seed=100 * a.seed + n, out=drive)  # fmt: skip
@@ -278,7 +281,19 @@ def main(argv=None) -> None:
     parser.add_argument("--fit-minutes", type=float, default=8.0, help="the fit's wall-clock budget (default: 8)")
     parser.add_argument("--fine-tune-epochs", type=int, default=3, help="epochs per unfreezing stage (default: 3)")
     parser.add_argument("--fine-tune-minutes", type=float, default=3.0, help="each fine-tune's budget (default: 3)")
-    parser.add_argument("--train-minutes", type=float, default=10.0, help="each training run's budget (default: 10)")
+    parser.add_argument(
+        "--train-minutes",
+        type=float,
+        default=10.0,
+        help="each training run's wall-clock budget; 0: none, the env steps alone (default: 10)",
+    )
+    parser.add_argument(
+        "--train-steps",
+        type=int,
+        default=None,
+        help="each training run's env-step budget, so that what it learns does not depend on what runs beside "
+        "it (default: the config's total_steps, 300,000)",
+    )
     parser.add_argument(
         "--target-success",
         type=float,

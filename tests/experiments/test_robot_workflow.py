@@ -12,8 +12,8 @@ from experiments.robot import run
 from train import cli
 
 ARGS = argparse.Namespace(rows=100, fit_epochs=1, fit_minutes=1.0, fine_tune_epochs=1, fine_tune_minutes=1.0,
-                          train_minutes=1.0, target_success=1.0, tasks_per_goal=1, rounds=3, robot="shifted",
-                          seed=0, from_bundled=False, through_ros=False)  # fmt: skip
+                          train_minutes=1.0, train_steps=None, target_success=1.0, tasks_per_goal=1, rounds=3,
+                          robot="shifted", seed=0, from_bundled=False, through_ros=False)  # fmt: skip
 
 
 def _parse(command, module="train"):
@@ -128,3 +128,14 @@ def test_a_policy_far_cleaner_in_its_env_than_on_the_robot_is_not_done():
 def test_the_figures_are_the_last_json_line_a_command_printed():
     assert run.figures('progress\n{"epochs": 9, "test_rmse_mm": 9.5}\n') == {"epochs": 9, "test_rmse_mm": 9.5}
     assert run.figures("run folder: x\nwall-clock: 12 s\n") == {"printed": ["run folder: x", "wall-clock: 12 s"]}
+
+
+def test_the_training_budget_can_be_env_steps_alone(tmp_path):
+    """--train-steps N --train-minutes 0: round 1 trains N env steps with no wall-clock stop, so what it
+    learns does not depend on the load beside it; the defaults keep the minutes and the config's steps."""
+    a = argparse.Namespace(**{**vars(ARGS), "train_steps": 150_000, "train_minutes": 0.0})
+    train = run.round_steps(tmp_path, a, 1)[0].command
+    parsed = _parse(train)
+    assert parsed.total_steps == 150_000 and parsed.minutes is None
+    default = _parse(run.round_steps(tmp_path, ARGS, 1)[0].command)
+    assert default.minutes == 1.0 and default.total_steps is None
