@@ -102,6 +102,13 @@ def _add_drive(sub) -> None:
     p.add_argument("--tasks-per-goal", type=int, default=4, help="drives to each of the map's goals (default: 4)")
     p.add_argument("--seed", type=int, default=0, help="seed of the start poses and the tracker's noise (default: 0)")
     p.add_argument("--map", default="", help="the arena: a bundled name or a map file (default: the policy's map)")
+    p.add_argument(
+        "--line-guard",
+        type=float,
+        default=0.0,
+        help="m: the controller cuts a hold short where its predicted arc comes within this of a line "
+        "(vtsrl/controller.py, guarded_hold); allowed [0, 0.3], 0: off (default: 0)",
+    )
 
 
 def _add_models(sub) -> None:
@@ -176,7 +183,9 @@ def drive_command(args) -> int:
         robot = robot_sim.load_robot(args.robot)
     except (OSError, ValueError) as error:
         return _fail(str(error))
-    drives = policy_drives.drive_tasks(policy, args.tasks_per_goal, args.seed, robot, arena)
+    if not 0.0 <= args.line_guard <= 0.3:
+        return _fail(f"--line-guard {args.line_guard}; allowed: [0, 0.3] m (0: off)")
+    drives = policy_drives.drive_tasks(policy, args.tasks_per_goal, args.seed, robot, arena, line_guard=args.line_guard)
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     policy_drives.write_drives(args.out, drives, storage=BAG_STORAGE[args.format])
     print(json.dumps({**policy_drives.summary(drives), "map": arena.name, "robot": args.robot, "bag": str(args.out)}))

@@ -29,12 +29,15 @@ from typing import Callable, Optional
 import numpy as np
 
 from envs.limo import map_data
+from envs.limo.arc import WHEELBASE_M, arc_end
 from envs.limo.arena import Arena, points_in_polygon
 
 NUM_RAYS = 20
 POSITION_SCALE = 1.5  # as LimoEnv: positions, goals and lidar points are divided by it
 LIDAR_MAX_RANGE = 4.0
 GOAL_RADIUS = 0.2
+GUARD_PIECES = 10  # the predicted arc is checked in this many pieces
+GUARD_SLACK = 1e-3  # m: a hold that keeps the robot's distance to within this is not cut
 
 
 def virtual_scan(
@@ -96,6 +99,54 @@ def wrapped(angle):
     return (angle + math.pi) % (2.0 * math.pi) - math.pi
 
 
+def _point_segment_distances(points, segments) -> np.ndarray:
+    """(P, S) distance from each point (P, 2) to each segment (S, 4)."""
+    a, b = segments[None, :, :2], segments[None, :, 2:]
+    ab, ap = b - a, points[:, None, :] - a
+    t = np.clip(np.sum(ap * ab, -1) / np.maximum(np.sum(ab * ab, -1), 1e-18), 0.0, 1.0)
+    return np.linalg.norm(ap - t[..., None] * ab, axis=-1)
+
+
+def piece_line_distances(starts, ends, segments) -> np.ndarray:
+    """(P,) least distance from each piece (starts[i] -> ends[i], each (P, 2)) to any of the segments
+    (S, 4): 0 where a piece crosses one, else the least of the four endpoint-to-segment distances."""
+    starts, ends = np.asarray(starts, np.float64), np.asarray(ends, np.float64)
+    segments = np.asarray(segments, np.float64)
+
+    def cross(o, p, q):  # z of (p - o) x (q - o), broadcast over (P, S)
+        return (p[..., 0] - o[..., 0]) * (q[..., 1] - o[..., 1]) - (p[..., 1] - o[..., 1]) * (q[..., 0] - o[..., 0])
+
+    s0, s1 = starts[:, None, :], ends[:, None, :]
+    a, b = segments[None, :, :2], segments[None, :, 2:]
+    crosses = (cross(s0, s1, a) * cross(s0, s1, b) < 0) & (cross(a, b, s0) * cross(a, b, s1) < 0)
+    ends_to_lines = np.minimum(_point_segment_distances(starts, segments), _point_segment_distances(ends, segments))
+    pieces = np.concatenate([starts, ends], axis=1)
+    lines_to_piece = [_point_segment_distances(segments[:, k : k + 2], pieces).T for k in (0, 2)]
+    distance = np.minimum(ends_to_lines, np.minimum(*lines_to_piece))
+    return np.min(np.where(crosses, 0.0, distance), axis=1)
+
+
+def guarded_hold(pose, hold, v, steering, speed, segments, margin, min_hold, pieces=GUARD_PIECES) -> float:
+    """The hold, cut short where the arc predicted for it would come within `margin` of a line and
+    closer than the robot is now: the kinematic arc of (v, steering) from `pose` (x, y, heading),
+    driven at the larger of the commanded and the measured speed (a lagging motor keeps the speed
+    it has), in `pieces` pieces; the hold ends at the last piece before the first such one, never
+    under `min_hold` (nor longer than asked). A policy that holds long is re-asked near the lines,
+    where the robot's lag and the model's error cost most."""
+    x, y, heading = map(float, pose)
+    if hold <= min_hold or margin <= 0:
+        return hold
+    reach = math.copysign(max(abs(v), abs(speed)), v) * hold
+    lengths = reach * np.arange(pieces + 1) / pieces
+    xs, ys = arc_end(x, y, heading, lengths, lengths / WHEELBASE_M * math.tan(steering))
+    points = np.stack([xs, ys], axis=1)
+    now = float(piece_line_distances(points[:1], points[:1], segments)[0])
+    near = piece_line_distances(points[:-1], points[1:], segments) < min(margin, now - GUARD_SLACK)
+    if not near.any():
+        return hold
+    return min(hold, max(min_hold, hold * int(np.argmax(near)) / pieces))
+
+
 @dataclasses.dataclass(frozen=True)
 class Decision:
     stop: bool
@@ -103,6 +154,7 @@ class Decision:
     v: float = 0.0  # m/s
     steering: float = 0.0  # rad
     hold: float = 0.0  # s: how long to hold (v, steering) before deciding again
+    asked_hold: float = 0.0  # s: the hold the policy asked for (longer than `hold` when the line guard cut it)
     obs: Optional[np.ndarray] = None  # the observation the policy acted on
 
 
@@ -117,14 +169,23 @@ class Controller:
         goal_radius: float = GOAL_RADIUS,
         max_pose_age: float = 0.2,
         arena: Arena = map_data.PAPER,
+        line_guard: float = 0.0,
+        guard_min_hold: float = 0.1,
     ):
         """`policy`: an OnnxPolicy, or any obs (n, 49) -> (n, 3) robot-unit action (n, 2 at a fixed
-        duration); `arena`: the map whose lines the virtual scan sees and whose boundary stops it."""
+        duration); `arena`: the map whose lines the virtual scan sees and whose boundary stops it;
+        `line_guard` (m, 0: off): holds whose predicted arc comes within it of a line are cut short
+        (`guarded_hold`), to no less than `guard_min_hold` s."""
+        if not 0.0 <= line_guard <= 0.3:
+            raise ValueError(f"line_guard {line_guard}: allowed [0, 0.3] m (0: off)")
+        if line_guard > 0 and not d_min <= guard_min_hold <= d_max:
+            raise ValueError(f"guard_min_hold {guard_min_hold}: allowed [d_min, d_max] = [{d_min}, {d_max}] s")
         self.act = policy.act if hasattr(policy, "act") else policy
         self.goal = np.asarray(goal, np.float64)
         self.d_min, self.d_max, self.fixed_duration = d_min, d_max, fixed_duration
         self.goal_radius, self.max_pose_age = goal_radius, max_pose_age
         self.arena, self._segments = arena, arena.all_segments
+        self.line_guard, self.guard_min_hold = line_guard, guard_min_hold
         self.pose = None  # (t, x, y, heading)
         self.last_duration = d_min  # the observation's "0 at the start": (D - d_min) / (d_max - d_min) = 0
         self.last_command = np.zeros(2)
@@ -198,5 +259,13 @@ class Controller:
         else:
             hold, v, steering = self.fixed_duration, action[0], action[1]
         command = np.clip([v, steering], -1.0, 1.0)  # what the env executes, and what the next obs reports
+        asked = hold
+        if self.line_guard > 0 and self.fixed_duration is None:
+            hold = guarded_hold(
+                self.pose[1:], hold, command[0], command[1], self.speed, self._segments, self.line_guard,
+                self.guard_min_hold,
+            )  # fmt: skip
         self.last_duration, self.last_command = hold, command
-        return Decision(stop=False, v=float(command[0]), steering=float(command[1]), hold=hold, obs=obs)
+        return Decision(
+            stop=False, v=float(command[0]), steering=float(command[1]), hold=hold, asked_hold=asked, obs=obs
+        )

@@ -41,6 +41,7 @@ class Drive:
     path: list  # (x, y) the robot's true positions at the same times as `poses`
     actions: list = dataclasses.field(default_factory=list)  # (hold, v, steering) each decision asked for
     observations: list = dataclasses.field(default_factory=list)  # the observation each decision acted on
+    guarded: int = 0  # holds the controller's line guard cut short
 
 
 def _wrapped(angle) -> float:
@@ -55,19 +56,21 @@ def _touches_a_line(p, q, arena: Arena) -> bool:
 
 
 def drive_one(policy, goal, rng, robot=robot_sim.DEFAULT_ROBOT, arena: Arena = map_data.PAPER,
-              max_decisions: int = 200, pose_rate_hz: float = 100.0, start=None) -> Drive:  # fmt: skip
+              max_decisions: int = 200, pose_rate_hz: float = 100.0, start=None,
+              line_guard: float = 0.0) -> Drive:  # fmt: skip
     """One task: the policy drives the simulated robot from `start` (x, y, heading; by default the
-    map's start with its noise, drawn from rng) to `goal`."""
+    map's start with its noise, drawn from rng) to `goal`; `line_guard` is the controller's (m, 0: off)."""
     controller = Controller(
-        policy, goal, d_min=policy.d_min, d_max=policy.d_max, fixed_duration=policy.fixed_duration, arena=arena
-    )
+        policy, goal, d_min=policy.d_min, d_max=policy.d_max, fixed_duration=policy.fixed_duration, arena=arena,
+        line_guard=line_guard,
+    )  # fmt: skip
     if start is None:
         noise = arena.start_noise
         x0, y0 = (np.asarray(arena.start, np.float64) + rng.uniform(-noise, noise, 2)).tolist()
         heading = rng.uniform(-HEADING_NOISE, HEADING_NOISE)
     else:
         x0, y0, heading = map(float, start)
-    actions, observations = [], []
+    actions, observations, guarded = [], [], 0
     state = {k: np.array([v]) for k, v in dict(x=x0, y=y0, theta=heading, v=0.0, prev_cmd=0.0).items()}
     t, poses, commands, path, clean = 0.0, [], [], [], True
 
@@ -91,7 +94,8 @@ def drive_one(policy, goal, rng, robot=robot_sim.DEFAULT_ROBOT, arena: Arena = m
             reason = decision.reason
             break
         commands.append((t, decision.v, decision.steering))
-        actions.append((decision.hold, decision.v, decision.steering))
+        actions.append((decision.asked_hold, decision.v, decision.steering))
+        guarded += decision.hold < decision.asked_hold
         observations.append(decision.obs)
         pieces = []  # the hold's integration pieces, each end seen by the tracker
 
@@ -118,15 +122,17 @@ def drive_one(policy, goal, rng, robot=robot_sim.DEFAULT_ROBOT, arena: Arena = m
     commands.append((t, 0.0, 0.0))
     reached = reason == "goal reached"
     return Drive(tuple(map(float, goal)), reason, reached and clean, len(commands) - 1, t, poses, commands, path,
-                 actions, observations)  # fmt: skip
+                 actions, observations, guarded)  # fmt: skip
 
 
 def drive_tasks(policy, tasks_per_goal: int, seed: int = 0, robot=robot_sim.DEFAULT_ROBOT,
-                arena: Arena = map_data.PAPER, max_decisions: int = 200) -> list:  # fmt: skip
+                arena: Arena = map_data.PAPER, max_decisions: int = 200, line_guard: float = 0.0) -> list:  # fmt: skip
     """`tasks_per_goal` drives to each of the arena's goals, in goal order."""
     rng = np.random.default_rng(seed)
     return [
-        drive_one(policy, goal, rng, robot, arena, max_decisions) for goal in arena.goals for _ in range(tasks_per_goal)
+        drive_one(policy, goal, rng, robot, arena, max_decisions, line_guard=line_guard)
+        for goal in arena.goals
+        for _ in range(tasks_per_goal)
     ]
 
 
@@ -161,6 +167,7 @@ def summary(drives: list) -> dict:
         "seconds_mean": float(np.mean([d.seconds for d in clean])) if clean else math.nan,
         "commands_per_drive": sum(d.decisions for d in drives) / len(drives),
         "commands": sum(d.decisions for d in drives),
+        "guarded_holds": sum(d.guarded for d in drives),
     }
 
 

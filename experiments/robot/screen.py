@@ -45,6 +45,8 @@ ARMS = {
     "sac_20hz": ["--algo", "sac", "--hz", "20"],
     "moseac_mlp_model": ["--dynamics", "mlp"],  # the distilled MLP in place of the Transformer
 }
+# Arms that drive another arm's policy with the controller's line guard on (m): nothing trained anew.
+GUARDED = {"moseac_guard_0.05": ("moseac", 0.05), "seac_guard_0.05": ("seac", 0.05)}
 
 
 def robot_file(name: str) -> str:
@@ -67,12 +69,14 @@ def _run(command: list) -> str:
     return result.stdout
 
 
-def drive(run_dir: Path, robot: str, seed: int) -> dict:
+def drive(run_dir: Path, robot: str, seed: int, line_guard: float = 0.0) -> dict:
     """The run's exported policy driven on `robot`, 16 drives per goal (drive seed 1000 + the
-    training seed), recorded in run_dir/drive-<robot>; -> the figures the drive printed."""
+    training seed), recorded in run_dir/drive-<robot>[-guard-<m>]; -> the figures the drive printed."""
+    out = run_dir / (f"drive-{robot}-guard-{line_guard:g}" if line_guard else f"drive-{robot}")
     flags = ["--policy", str(run_dir / "policy.onnx"), "--robot", robot_file(robot), "--tasks-per-goal", "16",
-             "--seed", str(1000 + seed), "--out", str(run_dir / f"drive-{robot}")]  # fmt: skip
-    return json.loads(_run(["dynamics", "drive", *flags]).strip().splitlines()[-1])
+             "--seed", str(1000 + seed), "--out", str(out)]  # fmt: skip
+    guard = ["--line-guard", f"{line_guard:g}"] if line_guard else []
+    return json.loads(_run(["dynamics", "drive", *flags, *guard]).strip().splitlines()[-1])
 
 
 def env_figures(evaluation: Path) -> dict:
@@ -82,7 +86,10 @@ def env_figures(evaluation: Path) -> dict:
 
 
 def run_arm(arm: str, seed: int) -> dict:
-    """Train, export and drive one arm's seed; -> the record written to results/screen/."""
+    """Train, export and drive one arm's seed; -> the record written to results/screen/. A GUARDED
+    arm drives its base arm's policy (trained and driven first if it is not yet) with the guard on."""
+    if arm in GUARDED:
+        return run_guarded(arm, seed)
     run_dir = RUNS / f"{arm}-s{seed}"
     out = RESULTS / f"{arm}-s{seed}.json"
     record = json.loads(out.read_text()) if out.exists() else {"arm": arm, "seed": seed, "flags": ARMS[arm]}
@@ -91,11 +98,26 @@ def run_arm(arm: str, seed: int) -> dict:
         _run(["train", "--seed", str(seed), *ARMS[arm], "--run-dir", str(run_dir), *resume])
     if not (run_dir / "policy.onnx").exists():
         _run(["export", "--run", str(run_dir)])
-    record["env"] = env_figures(run_dir / "eval.json")
+    if (run_dir / "eval.json").exists() or "env" not in record:
+        record["env"] = env_figures(run_dir / "eval.json")
+    return _drive_robots(record, run_dir, seed, out)
+
+
+def run_guarded(arm: str, seed: int) -> dict:
+    base, line_guard = GUARDED[arm]
+    base_record = run_arm(base, seed)
+    out = RESULTS / f"{arm}-s{seed}.json"
+    record = json.loads(out.read_text()) if out.exists() else {"arm": arm, "seed": seed}
+    record.update(flags=[*ARMS[base], "(drive) --line-guard", f"{line_guard:g}"], env=base_record["env"])
+    return _drive_robots(record, RUNS / f"{base}-s{seed}", seed, out, line_guard)
+
+
+def _drive_robots(record: dict, run_dir: Path, seed: int, out: Path, line_guard: float = 0.0) -> dict:
+    """Each robot not yet in the record driven, the record written after each."""
     for robot in ROBOTS:
         if robot in record.get("robots", {}):
             continue
-        record.setdefault("robots", {})[robot] = drive(run_dir, robot, seed)
+        record.setdefault("robots", {})[robot] = drive(run_dir, robot, seed, line_guard)
         RESULTS.mkdir(parents=True, exist_ok=True)
         out.write_text(json.dumps(record, indent=2, sort_keys=True) + "\n")
     return record
@@ -219,7 +241,9 @@ def picture(rows: list, path: Path) -> None:
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--arms", nargs="+", choices=sorted(ARMS), default=[], help="arms to train and drive")
+    parser.add_argument(
+        "--arms", nargs="+", choices=sorted({*ARMS, *GUARDED}), default=[], help="arms to train and drive"
+    )
     parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1], help="training seeds (default: 0 1)")
     parser.add_argument("--report", action="store_true", help="write results/screen.md and screen.png")
     parser.add_argument("--before", action="store_true", help="drive the policies of the env's previous step")

@@ -156,7 +156,7 @@ def test_a_pose_message_of_another_type_is_named_and_the_robot_never_moves(ros, 
     tracker.close()
 
 
-@pytest.mark.parametrize("fault", ["missing", "not an onnx file", "record exists"])
+@pytest.mark.parametrize("fault", ["missing", "not an onnx file", "record exists", "line guard out of range"])
 def test_a_bad_start_is_one_clear_line_and_no_traceback(tmp_path, fault):
     policy = tmp_path / "policy.onnx"
     parameters = {}
@@ -166,13 +166,16 @@ def test_a_bad_start_is_one_clear_line_and_no_traceback(tmp_path, fault):
         policy = POLICY
         (tmp_path / "bag").mkdir()
         parameters["record"] = tmp_path / "bag"
+    elif fault == "line guard out of range":
+        policy, parameters["line_guard"] = POLICY, 0.5
     process, _ = start_policy_node(tmp_path, policy=policy, **parameters)
     out, err = process.communicate(timeout=60)
     assert process.returncode == 2
     lines = [line for line in err.splitlines() if line.startswith("error:")]
     assert len(lines) == 1 and "Traceback" not in err, err
     assert {"missing": "no such file", "not an onnx file": "not a readable ONNX policy",
-            "record exists": "already exists"}[fault] in lines[0]  # fmt: skip
+            "record exists": "already exists",
+            "line guard out of range": "line_guard:=0.5; allowed: [0, 0.3]"}[fault] in lines[0]  # fmt: skip
 
 
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
