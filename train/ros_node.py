@@ -38,7 +38,7 @@ import numpy as np
 
 from envs.limo.arena import resolve_arena
 from train.ros_common import RosStartError, exit_on_help, run_node
-from vtsrl.controller import Controller, scan_points, yaw_of
+from vtsrl.controller import LINE_GUARD_RANGE, Controller, scan_points, yaw_of
 from vtsrl.onnx_policy import OnnxPolicy
 from vtsrl.policy import PolicyFileError
 
@@ -67,8 +67,9 @@ def load(p: dict):
         raise RosStartError("parameter policy:=<path to policy.onnx> is required")
     if p["pose_type"] not in POSE_TYPES:
         raise RosStartError(f"pose_type:={p['pose_type']}; allowed: {', '.join(POSE_TYPES)}")
-    if not 0.0 <= p["line_guard"] <= 0.3:
-        raise RosStartError(f"line_guard:={p['line_guard']}; allowed: [0, 0.3] m (0: off)")
+    low, high = LINE_GUARD_RANGE
+    if not low <= p["line_guard"] <= high:
+        raise RosStartError(f"line_guard:={p['line_guard']}; allowed: [{low:g}, {high:g}] m (0: off)")
     if p["record"] and Path(p["record"]).exists():
         raise RosStartError(f"record:={p['record']} already exists: name a new folder (nothing was written)")
     if not Path(p["policy"]).is_file():
@@ -77,6 +78,10 @@ def load(p: dict):
         policy = OnnxPolicy(p["policy"])
     except (PolicyFileError, OSError) as error:
         raise RosStartError(str(error)) from None
+    if p["line_guard"] > 0 and policy.fixed_duration is not None:
+        raise RosStartError(
+            f"line_guard:={p['line_guard']}: only for a policy that chooses its holds (this one holds a fixed D)"
+        )
     if policy.trained_maps and not p["map"]:
         raise RosStartError(
             f"this policy was trained over {len(policy.trained_maps)} arenas: name the one it drives, map:=<file>"
@@ -223,6 +228,7 @@ class PolicyNode:
                         "pose_t": self.controller.pose[0],
                         "pose_to_command_s": pose_age,
                         "hold": decision.hold,
+                        "asked_hold": decision.asked_hold,
                         "v": decision.v,
                         "steering": decision.steering,
                     }

@@ -38,6 +38,7 @@ LIDAR_MAX_RANGE = 4.0
 GOAL_RADIUS = 0.2
 GUARD_PIECES = 10  # the predicted arc is checked in this many pieces
 GUARD_SLACK = 1e-3  # m: a hold that keeps the robot's distance to within this is not cut
+LINE_GUARD_RANGE = (0.0, 0.3)  # m: the line guard's allowed margins (0: off)
 
 
 def virtual_scan(
@@ -107,9 +108,9 @@ def _point_segment_distances(points, segments) -> np.ndarray:
     return np.linalg.norm(ap - t[..., None] * ab, axis=-1)
 
 
-def piece_line_distances(starts, ends, segments) -> np.ndarray:
-    """(P,) least distance from each piece (starts[i] -> ends[i], each (P, 2)) to any of the segments
-    (S, 4): 0 where a piece crosses one, else the least of the four endpoint-to-segment distances."""
+def piece_line_distance_matrix(starts, ends, segments) -> np.ndarray:
+    """(P, S) distance from each piece (starts[i] -> ends[i], each (P, 2)) to each segment (S, 4):
+    0 where the piece crosses it, else the least of the four endpoint-to-segment distances."""
     starts, ends = np.asarray(starts, np.float64), np.asarray(ends, np.float64)
     segments = np.asarray(segments, np.float64)
 
@@ -122,29 +123,48 @@ def piece_line_distances(starts, ends, segments) -> np.ndarray:
     ends_to_lines = np.minimum(_point_segment_distances(starts, segments), _point_segment_distances(ends, segments))
     pieces = np.concatenate([starts, ends], axis=1)
     lines_to_piece = [_point_segment_distances(segments[:, k : k + 2], pieces).T for k in (0, 2)]
-    distance = np.minimum(ends_to_lines, np.minimum(*lines_to_piece))
-    return np.min(np.where(crosses, 0.0, distance), axis=1)
+    return np.where(crosses, 0.0, np.minimum(ends_to_lines, np.minimum(*lines_to_piece)))
+
+
+def piece_line_distances(starts, ends, segments) -> np.ndarray:
+    """(P,) least distance from each piece to any of the segments."""
+    return np.min(piece_line_distance_matrix(starts, ends, segments), axis=1)
+
+
+def _cut_along(x, y, heading, reach, hold, steering, segments, margin, min_hold, pieces) -> float:
+    lengths = reach * np.arange(pieces + 1) / pieces
+    xs, ys = arc_end(x, y, heading, lengths, lengths / WHEELBASE_M * math.tan(steering))
+    points = np.stack([xs, ys], axis=1)
+    now = piece_line_distance_matrix(points[:1], points[:1], segments)[0]  # (S,): each line's distance now
+    # a piece is near when it comes within the margin of a line and closer to that line than the robot is
+    near = np.any(
+        piece_line_distance_matrix(points[:-1], points[1:], segments) < np.minimum(margin, now - GUARD_SLACK), axis=1
+    )
+    if not near.any():
+        return hold
+    return min(hold, max(min_hold, hold * int(np.argmax(near)) / pieces))
 
 
 def guarded_hold(pose, hold, v, steering, speed, segments, margin, min_hold, pieces=GUARD_PIECES) -> float:
     """The hold, cut short where the arc predicted for it would come within `margin` of a line and
-    closer than the robot is now: the kinematic arc of (v, steering) from `pose` (x, y, heading),
-    driven at the larger of the commanded and the measured speed (a lagging motor keeps the speed
-    it has), in `pieces` pieces; the hold ends at the last piece before the first such one, never
-    under `min_hold` (nor longer than asked). A policy that holds long is re-asked near the lines,
-    where the robot's lag and the model's error cost most."""
+    closer to that line than the robot is now: the kinematic arc of (v, steering) from `pose` (x, y,
+    heading), as long as the larger of the commanded and the measured speed drives in the hold (a
+    lagging motor keeps the speed it has), in `pieces` pieces, each way the robot may move (the
+    command's and, where it differs, the measured speed's: a robot told to reverse still rolls on
+    first); the hold ends at the last piece before the first such one, never under `min_hold` (nor
+    longer than asked). A policy that holds long is asked again near the lines, where the robot's
+    lag and the model's error cost most."""
     x, y, heading = map(float, pose)
     if hold <= min_hold or margin <= 0:
         return hold
-    reach = math.copysign(max(abs(v), abs(speed)), v) * hold
-    lengths = reach * np.arange(pieces + 1) / pieces
-    xs, ys = arc_end(x, y, heading, lengths, lengths / WHEELBASE_M * math.tan(steering))
-    points = np.stack([xs, ys], axis=1)
-    now = float(piece_line_distances(points[:1], points[:1], segments)[0])
-    near = piece_line_distances(points[:-1], points[1:], segments) < min(margin, now - GUARD_SLACK)
-    if not near.any():
-        return hold
-    return min(hold, max(min_hold, hold * int(np.argmax(near)) / pieces))
+    reach = max(abs(v), abs(speed)) * hold
+    directions = {math.copysign(1.0, v) if v != 0 else math.copysign(1.0, speed)}
+    if speed != 0:
+        directions.add(math.copysign(1.0, speed))
+    return min(
+        _cut_along(x, y, heading, sign * reach, hold, steering, segments, margin, min_hold, pieces)
+        for sign in sorted(directions)
+    )
 
 
 @dataclasses.dataclass(frozen=True)
@@ -176,8 +196,13 @@ class Controller:
         duration); `arena`: the map whose lines the virtual scan sees and whose boundary stops it;
         `line_guard` (m, 0: off): holds whose predicted arc comes within it of a line are cut short
         (`guarded_hold`), to no less than `guard_min_hold` s."""
-        if not 0.0 <= line_guard <= 0.3:
-            raise ValueError(f"line_guard {line_guard}: allowed [0, 0.3] m (0: off)")
+        low, high = LINE_GUARD_RANGE
+        if not low <= line_guard <= high:
+            raise ValueError(f"line_guard {line_guard}: allowed [{low:g}, {high:g}] m (0: off)")
+        if line_guard > 0 and fixed_duration is not None:
+            raise ValueError(
+                f"line_guard {line_guard}: only for a policy that chooses its holds (this one holds a fixed D)"
+            )
         if line_guard > 0 and not d_min <= guard_min_hold <= d_max:
             raise ValueError(f"guard_min_hold {guard_min_hold}: allowed [d_min, d_max] = [{d_min}, {d_max}] s")
         self.act = policy.act if hasattr(policy, "act") else policy
@@ -260,7 +285,7 @@ class Controller:
             hold, v, steering = self.fixed_duration, action[0], action[1]
         command = np.clip([v, steering], -1.0, 1.0)  # what the env executes, and what the next obs reports
         asked = hold
-        if self.line_guard > 0 and self.fixed_duration is None:
+        if self.line_guard > 0:
             hold = guarded_hold(
                 self.pose[1:], hold, command[0], command[1], self.speed, self._segments, self.line_guard,
                 self.guard_min_hold,

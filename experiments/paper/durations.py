@@ -33,6 +33,8 @@ def drives(spec: str) -> dict:
     """`FOLDER[:POLICY_FILE]` -> {"algo", "episodes" (per task), "clean" (per task), "d_max"}."""
     folder, _, policy = spec.partition(":")
     config, env, meta, act = load_policy(Path(folder), policy or POLICY_FILE)
+    if meta["fixed_duration"] is not None:
+        raise SystemExit(f"{spec}: holds a fixed D; durations compares policies that choose their holds")
     keys, goals = task_set(config.eval_seed, NUM_TASKS, env.num_goals)
     episodes = drive_env(env, meta, act, keys, goals)
     per_task = jax.device_get(make_task_runner(env, config.eval_seed, NUM_TASKS)(lambda _, s: act(s.obs), None))
@@ -63,11 +65,15 @@ def hold_stats(episodes: list, d_max: float) -> dict:
 
 def study(specs: list) -> dict:
     """Hold statistics of each run over the tasks every run solved cleanly, pooled and per goal."""
+    if len(set(specs)) < len(specs):
+        raise SystemExit(f"--runs names a run twice: {' '.join(specs)}")
     runs = [drives(spec) for spec in specs]
     both = np.logical_and.reduce([r["clean"] for r in runs])
+    if not both.any():
+        raise SystemExit("no task was solved cleanly by every run: nothing to compare")
     result = {"runs": list(specs), "paired_tasks": int(both.sum()), "arms": {}, "per_goal": {}}
     for spec, run in zip(specs, runs):
-        name = f"{run['algo']} ({Path(spec.partition(':')[0]).name})"
+        name = f"{run['algo']} ({spec})"
         chosen = [e for e, ok in zip(run["episodes"], both) if ok]
         result["arms"][name] = hold_stats(chosen, run["d_max"])
         for goal in sorted({e["goal_index"] for e in chosen}):

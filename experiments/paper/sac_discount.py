@@ -1,4 +1,4 @@
-"""SAC at 10, 20 and 60 Hz with the discount per second (gamma ** D per step): each rate's learning
+"""SAC at its fixed rates with the discount per second (gamma ** D per step): each rate's learning
 curves over its seeds, and whether each seed stays at the bar once there, the measure the paper's
 SAC arms are chosen by.
 
@@ -57,6 +57,8 @@ def study(root: Path = STUDY) -> dict:
     for folder in sorted(p for p in root.iterdir() if (p / "metrics.jsonl").exists()):
         recorded = json.loads((folder / "config.json").read_text())
         base, sweep = recorded["config"], recorded["sweep"]
+        if len(sweep["values"]) != 1:
+            raise SystemExit(f"{folder}: a study sweep holds one value of {sweep['field']}, not {sweep['values']}")
         curves = seed_curves(folder)
         out[folder.name] = {
             "hz": base["hz"],
@@ -73,7 +75,9 @@ def study(root: Path = STUDY) -> dict:
 
 def markdown(result: dict) -> str:
     lines = [
-        "# SAC with the discount per second: learning curves at 10, 20 and 60 Hz",
+        "# SAC with the discount per second: learning curves at "
+        + ", ".join(f"{arm['hz']:g}" for arm in result.values())
+        + " Hz",
         "",
         "`python -m experiments.paper.sac_discount`. Per seed: clean success at its last evaluation (worst "
         f"goal), the least of its last {LAST}, the first env steps at the bar (clean >= {BAR:.0%} with every "

@@ -308,6 +308,10 @@ def main(argv=None) -> None:
         help="step 4 through ROS 2: the policy node drives the robot node over DDS in real time (the ros extra)",
     )
     args = parser.parse_args(argv)
+    if args.train_minutes < 0:
+        parser.error(f"--train-minutes {args.train_minutes}; allowed: 0 (no wall-clock budget) or more")
+    if args.train_steps is not None and args.train_steps < 1:
+        parser.error(f"--train-steps {args.train_steps}; allowed: 1 or more")
     run(args.out, args)
 
 

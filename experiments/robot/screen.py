@@ -104,6 +104,7 @@ def run_arm(arm: str, seed: int) -> dict:
 
 
 def run_guarded(arm: str, seed: int) -> dict:
+    """A GUARDED arm: its base arm's policy (run_arm first) driven on each robot with the line guard."""
     base, line_guard = GUARDED[arm]
     base_record = run_arm(base, seed)
     out = RESULTS / f"{arm}-s{seed}.json"

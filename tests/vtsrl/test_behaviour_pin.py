@@ -38,6 +38,7 @@ CONFIG = dict(
     demo_tasks_per_goal=1,
     buffer_capacity=1024,
     seed=3,
+    eval_tasks=4,  # the host loop's evaluations between chunks (the carry does not depend on them)
 )
 CHUNKS = 2
 
@@ -132,7 +133,7 @@ def test_the_host_loop_trains_the_same_carry(tmp_path):
     record = recorded_digest()
     warmup_iterations = -(-CONFIG["random_steps"] // CONFIG["num_envs"])
     iterations = warmup_iterations + CHUNKS * CONFIG["chunk_iterations"]
-    config = Config(**{**CONFIG, "total_steps": iterations * CONFIG["num_envs"], "eval_tasks": 4})
+    config = Config(**CONFIG, total_steps=iterations * CONFIG["num_envs"])
     result = train(config, run_dir=tmp_path / "run", progress=False, tensorboard=False)
     assert int(result.state.iteration) == iterations and not result.interrupted
     assert_matches(digest(jax.device_get(result.state)), record)

@@ -36,9 +36,31 @@ def test_a_hold_toward_a_line_ends_before_the_margin():
     hold = guarded_hold((0.21, 0.0, 0.0), 0.5, 1.0, 0.0, 0.0, WALL, margin=0.05, min_hold=0.1)
     assert hold == pytest.approx(0.2)
     # a measured speed above the command counts (the motor keeps it): 2 m/s reach, 10 cm pieces
-    assert guarded_hold((0.2, 0.0, 0.0), 0.5, 1.0, 0.0, 2.0, WALL, margin=0.05, min_hold=0.1) == pytest.approx(0.1)
+    # pieces [0.2 + 0.1 i, 0.3 + 0.1 i]: the third (i = 2) ends within 5 cm of x = 0.5
+    assert guarded_hold((0.2, 0.0, 0.0), 0.5, 1.0, 0.0, 2.0, WALL, margin=0.05, min_hold=0.02) == pytest.approx(0.1)
     # nor under min_hold: 6 cm from the wall the first piece is already too close
     assert guarded_hold((0.44, 0.0, 0.0), 0.5, 1.0, 0.0, 0.0, WALL, margin=0.05, min_hold=0.1) == pytest.approx(0.1)
+
+
+def test_a_line_the_robot_is_already_near_does_not_blunt_the_guard_for_another():
+    # 3 cm above a line along the x axis (kept, not approached) and 0.3 m short of the wall ahead
+    floor = np.array([[-1.0, -0.03, 1.0, -0.03]])
+    both = np.concatenate([WALL, floor])
+    alone = guarded_hold((0.21, 0.0, 0.0), 0.5, 1.0, 0.0, 0.0, WALL, margin=0.05, min_hold=0.02)
+    assert (
+        guarded_hold((0.21, 0.0, 0.0), 0.5, 1.0, 0.0, 0.0, both, margin=0.05, min_hold=0.02)
+        == alone
+        == pytest.approx(0.2)
+    )
+
+
+def test_a_robot_still_rolling_the_other_way_is_guarded_that_way():
+    # moving forward at 0.8 m/s toward the wall, told to reverse slowly: the roll forward is checked
+    ahead = guarded_hold((0.21, 0.0, 0.0), 0.5, -0.1, 0.0, 0.8, WALL, margin=0.05, min_hold=0.02)
+    assert ahead < 0.5
+    # reversing at 1 m/s with the wall behind, told to stop (v = 0): checked backwards
+    behind = guarded_hold((0.79, 0.0, 0.0), 0.5, 0.0, 0.0, -1.0, WALL, margin=0.05, min_hold=0.02)
+    assert behind == pytest.approx(0.2)  # as the wall ahead, mirrored
 
 
 def test_a_turning_hold_is_cut_where_its_arc_nears_the_line():
@@ -78,7 +100,8 @@ def test_the_controller_cuts_the_hold_only_with_the_guard_on_and_keeps_what_was_
 @pytest.mark.parametrize(
     "fields, message",
     [({"line_guard": -0.01}, r"line_guard -0.01: allowed \[0, 0.3\]"),
-     ({"line_guard": 0.05, "guard_min_hold": 0.9}, r"guard_min_hold 0.9: allowed \[d_min, d_max\]")],
+     ({"line_guard": 0.05, "guard_min_hold": 0.9}, r"guard_min_hold 0.9: allowed \[d_min, d_max\]"),
+     ({"line_guard": 0.05, "fixed_duration": 0.05}, r"line_guard 0.05: only for a policy that chooses its holds")],
 )  # fmt: skip
 def test_bad_guard_settings_name_the_field_and_the_allowed_values(fields, message):
     with pytest.raises(ValueError, match=message):

@@ -122,3 +122,25 @@ def test_the_summary_counts_per_goal_and_off_the_map():
     assert figures["clean_success_per_goal"] == {"1.2,0": 0.5, "0,1.2": 1.0}
     assert figures["actions_mean"] == 5.0 and figures["commands_per_drive"] == 6.0
     assert figures["clean_success_interval"][0] < 0.75 < figures["clean_success_interval"][1]
+
+
+def test_the_line_guard_flag_is_checked_and_cuts_holds_only_when_on(tmp_path, capsys, monkeypatch):
+    """--line-guard out of its range, or on a fixed-rate policy, is one clear line (exit 2, nothing
+    written); on the hand-written policy it cuts some holds (its 0.25 s straight-line holds pass
+    near the regions) and off it cuts none."""
+    from train import dynamics
+
+    monkeypatch.setattr(dynamics, "OnnxPolicy", lambda path: _named(Pursuit(), map="paper", trained_maps=[]))
+    assert dynamics.main(["drive", "--policy", "p.onnx", "--out", str(tmp_path / "a"), "--line-guard", "0.5"]) == 2
+    assert "--line-guard 0.5; allowed: [0, 0.3] m" in capsys.readouterr().err and not (tmp_path / "a").exists()
+    figures = {}
+    for guard in ("0", "0.05"):
+        out = tmp_path / f"guard-{guard}"
+        assert dynamics.main(["drive", "--policy", "p.onnx", "--out", str(out), "--tasks-per-goal", "1",
+                              "--line-guard", guard]) == 0  # fmt: skip
+        figures[guard] = json.loads(capsys.readouterr().out)
+    assert figures["0"]["guarded_holds"] == 0 < figures["0.05"]["guarded_holds"]
+    fixed = _named(Pursuit(), map="paper", trained_maps=[], fixed_duration=0.05)
+    monkeypatch.setattr(dynamics, "OnnxPolicy", lambda path: fixed)
+    assert dynamics.main(["drive", "--policy", "p.onnx", "--out", str(tmp_path / "b"), "--line-guard", "0.05"]) == 2
+    assert "only for a policy that chooses its holds" in capsys.readouterr().err
