@@ -30,7 +30,7 @@ import numpy as np
 
 from envs.limo import map_data
 from envs.limo.arc import WHEELBASE_M, arc_end
-from envs.limo.arena import Arena, points_in_polygon
+from envs.limo.arena import Arena, point_segment_distances, points_in_polygon
 
 NUM_RAYS = 20
 POSITION_SCALE = 1.5  # as LimoEnv: positions, goals and lidar points are divided by it
@@ -100,14 +100,6 @@ def wrapped(angle):
     return (angle + math.pi) % (2.0 * math.pi) - math.pi
 
 
-def _point_segment_distances(points, segments) -> np.ndarray:
-    """(P, S) distance from each point (P, 2) to each segment (S, 4)."""
-    a, b = segments[None, :, :2], segments[None, :, 2:]
-    ab, ap = b - a, points[:, None, :] - a
-    t = np.clip(np.sum(ap * ab, -1) / np.maximum(np.sum(ab * ab, -1), 1e-18), 0.0, 1.0)
-    return np.linalg.norm(ap - t[..., None] * ab, axis=-1)
-
-
 def piece_line_distance_matrix(starts, ends, segments) -> np.ndarray:
     """(P, S) distance from each piece (starts[i] -> ends[i], each (P, 2)) to each segment (S, 4):
     0 where the piece crosses it, else the least of the four endpoint-to-segment distances."""
@@ -120,9 +112,9 @@ def piece_line_distance_matrix(starts, ends, segments) -> np.ndarray:
     s0, s1 = starts[:, None, :], ends[:, None, :]
     a, b = segments[None, :, :2], segments[None, :, 2:]
     crosses = (cross(s0, s1, a) * cross(s0, s1, b) < 0) & (cross(a, b, s0) * cross(a, b, s1) < 0)
-    ends_to_lines = np.minimum(_point_segment_distances(starts, segments), _point_segment_distances(ends, segments))
+    ends_to_lines = np.minimum(point_segment_distances(starts, segments), point_segment_distances(ends, segments))
     pieces = np.concatenate([starts, ends], axis=1)
-    lines_to_piece = [_point_segment_distances(segments[:, k : k + 2], pieces).T for k in (0, 2)]
+    lines_to_piece = [point_segment_distances(segments[:, k : k + 2], pieces).T for k in (0, 2)]
     return np.where(crosses, 0.0, np.minimum(ends_to_lines, np.minimum(*lines_to_piece)))
 
 
@@ -135,7 +127,7 @@ def _cut_along(x, y, heading, reach, hold, steering, segments, margin, min_hold,
     lengths = reach * np.arange(pieces + 1) / pieces
     xs, ys = arc_end(x, y, heading, lengths, lengths / WHEELBASE_M * math.tan(steering))
     points = np.stack([xs, ys], axis=1)
-    now = piece_line_distance_matrix(points[:1], points[:1], segments)[0]  # (S,): each line's distance now
+    now = point_segment_distances(points[0], segments)  # (S,): each line's distance now
     # a piece is near when it comes within the margin of a line and closer to that line than the robot is
     near = np.any(
         piece_line_distance_matrix(points[:-1], points[1:], segments) < np.minimum(margin, now - GUARD_SLACK), axis=1

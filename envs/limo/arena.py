@@ -277,13 +277,18 @@ def _segments_cross(p, q, eps=1e-12) -> bool:
     )
 
 
-def _distance_to_lines(points: np.ndarray, segments: np.ndarray) -> np.ndarray:
-    """Distance from each point (..., 2) to the nearest of the segments (S, 4)."""
+def point_segment_distances(points: np.ndarray, segments: np.ndarray) -> np.ndarray:
+    """(..., S) distance from each point (..., 2) to each of the segments (S, 4)."""
     a, b = segments[:, :2], segments[:, 2:]
     ab = b - a
     offsets = points[..., None, :] - a  # (..., S, 2)
     t = np.clip(np.sum(offsets * ab, -1) / np.maximum(np.sum(ab * ab, -1), 1e-300), 0.0, 1.0)
-    return np.min(np.linalg.norm(offsets - t[..., None] * ab, axis=-1), axis=-1)
+    return np.linalg.norm(offsets - t[..., None] * ab, axis=-1)
+
+
+def _distance_to_lines(points: np.ndarray, segments: np.ndarray) -> np.ndarray:
+    """Distance from each point (..., 2) to the nearest of the segments (S, 4)."""
+    return np.min(point_segment_distances(points, segments), axis=-1)
 
 
 def segment_distance(p, q) -> float:
