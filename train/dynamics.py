@@ -34,7 +34,7 @@ from envs.dynamics_pipeline.recipes import (
 )
 from envs.limo.arena import resolve_arena
 from envs.limo.dynamics_models import BUNDLED_MLP, BUNDLED_TRANSFORMER, load_variables
-from vtsrl.controller import LINE_GUARD_RANGE
+from vtsrl.controller import line_guard_problem
 from vtsrl.onnx_policy import OnnxPolicy
 
 ROBOTS = robot_sim.ROBOTS
@@ -185,13 +185,9 @@ def drive_command(args) -> int:
         robot = robot_sim.load_robot(args.robot)
     except (OSError, ValueError) as error:
         return _fail(str(error))
-    low, high = LINE_GUARD_RANGE
-    if not low <= args.line_guard <= high:
-        return _fail(f"--line-guard {args.line_guard}; allowed: [{low:g}, {high:g}] m (0: off)")
-    if args.line_guard > 0 and policy.fixed_duration is not None:
-        return _fail(
-            f"--line-guard {args.line_guard}: only for a policy that chooses its holds ({args.policy} holds a fixed D)"
-        )
+    problem = line_guard_problem(args.line_guard, policy.fixed_duration)
+    if problem:
+        return _fail(f"--line-guard {args.line_guard}{problem}")
     drives = policy_drives.drive_tasks(policy, args.tasks_per_goal, args.seed, robot, arena, line_guard=args.line_guard)
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     policy_drives.write_drives(args.out, drives, storage=BAG_STORAGE[args.format])

@@ -38,7 +38,7 @@ import numpy as np
 
 from envs.limo.arena import resolve_arena
 from train.ros_common import RosStartError, exit_on_help, run_node
-from vtsrl.controller import LINE_GUARD_RANGE, Controller, scan_points, yaw_of
+from vtsrl.controller import Controller, line_guard_problem, scan_points, yaw_of
 from vtsrl.onnx_policy import OnnxPolicy
 from vtsrl.policy import PolicyFileError
 
@@ -67,9 +67,9 @@ def load(p: dict):
         raise RosStartError("parameter policy:=<path to policy.onnx> is required")
     if p["pose_type"] not in POSE_TYPES:
         raise RosStartError(f"pose_type:={p['pose_type']}; allowed: {', '.join(POSE_TYPES)}")
-    low, high = LINE_GUARD_RANGE
-    if not low <= p["line_guard"] <= high:
-        raise RosStartError(f"line_guard:={p['line_guard']}; allowed: [{low:g}, {high:g}] m (0: off)")
+    out_of_range = line_guard_problem(p["line_guard"])  # checked before anything is read
+    if out_of_range:
+        raise RosStartError(f"line_guard:={p['line_guard']}{out_of_range}")
     if p["record"] and Path(p["record"]).exists():
         raise RosStartError(f"record:={p['record']} already exists: name a new folder (nothing was written)")
     if not Path(p["policy"]).is_file():
@@ -78,10 +78,9 @@ def load(p: dict):
         policy = OnnxPolicy(p["policy"])
     except (PolicyFileError, OSError) as error:
         raise RosStartError(str(error)) from None
-    if p["line_guard"] > 0 and policy.fixed_duration is not None:
-        raise RosStartError(
-            f"line_guard:={p['line_guard']}: only for a policy that chooses its holds (this one holds a fixed D)"
-        )
+    problem = line_guard_problem(p["line_guard"], policy.fixed_duration)
+    if problem:
+        raise RosStartError(f"line_guard:={p['line_guard']}{problem}")
     if policy.trained_maps and not p["map"]:
         raise RosStartError(
             f"this policy was trained over {len(policy.trained_maps)} arenas: name the one it drives, map:=<file>"

@@ -159,6 +159,17 @@ def guarded_hold(pose, hold, v, steering, speed, segments, margin, min_hold, pie
     )
 
 
+def line_guard_problem(line_guard: float, fixed_duration=None) -> Optional[str]:
+    """What is wrong with a line guard for a policy, said after its value (None: nothing): the
+    controller, the drive command and the policy node each put their own name for it in front."""
+    low, high = LINE_GUARD_RANGE
+    if not low <= line_guard <= high:
+        return f"; allowed: [{low:g}, {high:g}] m (0: off)"
+    if line_guard > 0 and fixed_duration is not None:
+        return ": only for a policy that chooses its holds (this one holds a fixed D)"
+    return None
+
+
 @dataclasses.dataclass(frozen=True)
 class Decision:
     stop: bool
@@ -188,13 +199,9 @@ class Controller:
         duration); `arena`: the map whose lines the virtual scan sees and whose boundary stops it;
         `line_guard` (m, 0: off): holds whose predicted arc comes within it of a line are cut short
         (`guarded_hold`), to no less than `guard_min_hold` s."""
-        low, high = LINE_GUARD_RANGE
-        if not low <= line_guard <= high:
-            raise ValueError(f"line_guard {line_guard}: allowed [{low:g}, {high:g}] m (0: off)")
-        if line_guard > 0 and fixed_duration is not None:
-            raise ValueError(
-                f"line_guard {line_guard}: only for a policy that chooses its holds (this one holds a fixed D)"
-            )
+        problem = line_guard_problem(line_guard, fixed_duration)
+        if problem:
+            raise ValueError(f"line_guard {line_guard}{problem}")
         if line_guard > 0 and not d_min <= guard_min_hold <= d_max:
             raise ValueError(f"guard_min_hold {guard_min_hold}: allowed [d_min, d_max] = [{d_min}, {d_max}] s")
         self.act = policy.act if hasattr(policy, "act") else policy

@@ -99,7 +99,7 @@ def test_the_controller_cuts_the_hold_only_with_the_guard_on_and_keeps_what_was_
 
 @pytest.mark.parametrize(
     "fields, message",
-    [({"line_guard": -0.01}, r"line_guard -0.01: allowed \[0, 0.3\]"),
+    [({"line_guard": -0.01}, r"line_guard -0.01; allowed: \[0, 0.3\]"),
      ({"line_guard": 0.05, "guard_min_hold": 0.9}, r"guard_min_hold 0.9: allowed \[d_min, d_max\]"),
      ({"line_guard": 0.05, "fixed_duration": 0.05}, r"line_guard 0.05: only for a policy that chooses its holds")],
 )  # fmt: skip
