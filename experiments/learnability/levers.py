@@ -48,11 +48,13 @@ def evaluations(run_dir: Path, horizon: int) -> list:
     return [r for r in read_rows(run_dir / "metrics.jsonl") if "eval_clean_success" in r and r["env_steps"] <= horizon]
 
 
+def at_bar(row: dict) -> bool:
+    """An evaluation at the bar: clean success >= BAR with every goal >= BAR_GOAL."""
+    return row["eval_clean_success"] >= BAR and row["eval_clean_min_goal_success"] >= BAR_GOAL
+
+
 def first_at_bar(rows: list):
-    for r in rows:
-        if r["eval_clean_success"] >= BAR and r["eval_clean_min_goal_success"] >= BAR_GOAL:
-            return r
-    return None
+    return next((r for r in rows if at_bar(r)), None)
 
 
 def _seed_of(run_dir: Path) -> int:

@@ -16,16 +16,12 @@ from pathlib import Path
 
 import numpy as np
 
-from experiments.learnability.levers import BAR, BAR_GOAL
+from experiments.learnability.levers import BAR, BAR_GOAL, at_bar, first_at_bar
 from vtsrl.sweep import read_rows
 
 HERE = Path(__file__).parent
 STUDY = HERE / "sweeps" / "sac-per-second"
 LAST = 5  # evaluations that must all be at the bar for a seed to stay there
-
-
-def at_bar(row: dict) -> bool:
-    return row["eval_clean_success"] >= BAR and row["eval_clean_min_goal_success"] >= BAR_GOAL
 
 
 def seed_curves(folder: Path) -> dict:
@@ -39,7 +35,7 @@ def seed_curves(folder: Path) -> dict:
 
 def seed_summary(rows: list) -> dict:
     """First env steps at the bar, the last evaluation, and whether the last LAST are all at it."""
-    first = next((r["env_steps"] for r in rows if at_bar(r)), None)
+    first = first_at_bar(rows)
     tail = rows[-LAST:]
     return {
         "evaluations": len(rows),
@@ -47,7 +43,7 @@ def seed_summary(rows: list) -> dict:
         "final_clean": rows[-1]["eval_clean_success"],
         "final_worst_goal": rows[-1]["eval_clean_min_goal_success"],
         "last_clean_min": min(r["eval_clean_success"] for r in tail),
-        "first_at_bar": first,
+        "first_at_bar": first["env_steps"] if first else None,
         "stays_at_bar": len(tail) == LAST and all(at_bar(r) for r in tail),
     }
 
