@@ -39,6 +39,9 @@ TRAINING_ENV_DEFAULTS = {
     # crossing learns the shortcut.
     "line_crossing": "terminate",
     "line_check": "chord_and_arc",
+    # A hold is driven open loop: on a floor or motor the model does not know, a path that grazes a
+    # line in the model touches it on the robot.
+    "line_clearance": 0.05,
     "random_start_fraction": 0.3,
 }
 SHARED_ENV_SETTINGS = (
@@ -190,6 +193,7 @@ ADDED_LATER = {"actor_critics": "updated", "map": "paper", "maps": (), "line_cle
 SHORTCUT = dict(
     line_crossing="continue",
     line_check="chord",
+    line_clearance=0.0,
     demo_fraction=0.0,
     critic_layer_norm=False,
     goal_reward="scaled",

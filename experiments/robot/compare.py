@@ -110,9 +110,9 @@ def picture(panels: list, path: Path, arena) -> None:
         (x0, y0), (x1, y1) = arena.bounds
         ax.set_xlim(x0 - 0.1, x1 + 0.1)
         ax.set_ylim(y0 - 0.1, y1 + 0.1)
-    fig.text(0.5, 0.01, "solid: the robot's true path; dashed: the model's env from the same start; "
+    fig.text(0.5, 0.01, "solid: the robot's true path; dashed: the model's env from the same start;\n"
              "x: where they first part", ha="center", fontsize=9)  # fmt: skip
-    fig.tight_layout(rect=(0, 0.03, 1, 1))
+    fig.tight_layout(rect=(0, 0.05, 1, 1))
     Path(path).parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=100)
     plt.close(fig)

@@ -284,8 +284,9 @@ def main(argv=None) -> None:
     parser.add_argument(
         "--train-minutes",
         type=float,
-        default=10.0,
-        help="each training run's wall-clock budget; 0: none, the env steps alone (default: 10)",
+        default=0.0,
+        help="each training run's wall-clock budget in minutes; 0: none, the env steps alone, so that what "
+        "it learns does not depend on what runs beside it (default: 0)",
     )
     parser.add_argument(
         "--train-steps",

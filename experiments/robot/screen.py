@@ -36,17 +36,23 @@ RESULTS = HERE / "results" / "screen"
 RUNS = Path("runs/robot-screen")
 RANDOM_ROBOT_SEED = 7
 ROBOTS = ("default", "shifted", f"random-{RANDOM_ROBOT_SEED}")
+# The arms screened before training kept a clearance from the lines name it as 0: what they ran.
+NO_CLEARANCE = ["--line-clearance", "0"]
 ARMS = {
-    "moseac": [],  # the product's default: MOSEAC, holds of 0.02-0.5 s
-    "moseac_clearance_0.05": ["--line-clearance", "0.05"],  # touching a line means coming within 5 cm of it
-    "moseac_hold_0.25": ["--d-max", "0.25"],
+    "moseac": [],  # the product's default: MOSEAC, holds of 0.02-0.5 s, 5 cm clear of the lines in training
+    "moseac_no_clearance": NO_CLEARANCE,  # the default before
+    "moseac_hold_0.25": ["--d-max", "0.25", *NO_CLEARANCE],
     "seac": ["--algo", "seac"],
-    "seac_clearance_0.05": ["--algo", "seac", "--line-clearance", "0.05"],
-    "sac_20hz": ["--algo", "sac", "--hz", "20"],
+    "seac_no_clearance": ["--algo", "seac", *NO_CLEARANCE],
+    "sac_20hz": ["--algo", "sac", "--hz", "20", *NO_CLEARANCE],
     "moseac_mlp_model": ["--dynamics", "mlp"],  # the distilled MLP in place of the Transformer
 }
 # Arms that drive another arm's policy with the controller's line guard on (m): nothing trained anew.
-GUARDED = {"moseac_guard_0.05": ("moseac", 0.05), "seac_guard_0.05": ("seac", 0.05)}
+GUARDED = {
+    "moseac_no_clearance_guard_0.05": ("moseac_no_clearance", 0.05),
+    "seac_no_clearance_guard_0.05": ("seac_no_clearance", 0.05),
+    "moseac_guard_0.05": ("moseac", 0.05),
+}
 
 
 def robot_file(name: str) -> str:

@@ -165,5 +165,6 @@ def test_each_env_setting_is_declared_once_and_training_differs_only_where_it_sa
         own = CONFIG_NAMES.get(name, name)
         assert fields[own].metadata["help"] == limo[name].metadata["help"], own
         assert getattr(defaults, own) == TRAINING_ENV_DEFAULTS.get(own, limo[name].default), own
+    assert defaults.line_clearance == 0.05 != LimoConfig().line_clearance
     with pytest.raises(ValueError, match=r"defaults for settings not shared: \['d_max'\]"):
         shared_settings(LimoConfig, ("d_min",), "Settings", defaults={"d_max": 1.0})

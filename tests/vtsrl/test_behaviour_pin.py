@@ -1,6 +1,6 @@
 """A pin of what the learner computes: a short run with a fixed seed (the default's parts in small:
-demonstrations, LayerNorm critics, episodes ended on entering a region, moves judged on the arc,
-goal relabeling, MOSEAC's scheduler) must give the carry recorded in data/pinned_carry.json.
+demonstrations, LayerNorm critics, episodes ended on coming within the clearance of a line, moves
+judged on the arc, goal relabeling, MOSEAC's scheduler) must give the carry recorded in data/pinned_carry.json.
 
 Restructuring the code must leave this run bit-identical; a change that means to alter what is
 learned rewrites the record on purpose (`PYTHONPATH=tests python tests/vtsrl/test_behaviour_pin.py
@@ -8,7 +8,7 @@ learned rewrites the record on purpose (`PYTHONPATH=tests python tests/vtsrl/tes
 first update on, so the record holds one entry per CPU kind (its model name with family and model
 numbers, or the name alone), each recorded from code that passed on those before it; on a CPU
 without one the test is skipped, naming it. A change of what is learned starts the record again
-from this CPU's entry (the last one: the env's step came to drive the arc of each hold). Floats
+from this CPU's entry (the last one: training came to keep a clearance from the lines). Floats
 are compared to a relative 1e-6, integers exactly; `sha256` is the bit-exact digest.
 """
 
