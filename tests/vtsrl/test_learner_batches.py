@@ -29,6 +29,9 @@ SMALL = dict(
     k_update=50,
     distance="euclidean",
     geodesic_clearance=0.0,
+    # The planner's paths keep no clearance here (the geodesic's is 0), so training's own clearance
+    # would judge most of its drives unclean and leave few demonstrations to check the mixing with.
+    line_clearance=0.0,
 )
 
 
