@@ -36,7 +36,7 @@ RESULTS = HERE / "results" / "screen"
 RUNS = Path("runs/robot-screen")
 RANDOM_ROBOT_SEED = 7
 ROBOTS = ("default", "shifted", f"random-{RANDOM_ROBOT_SEED}")
-# The arms screened before training kept a clearance from the lines name it as 0: what they ran.
+# Arms screened while the default kept no clearance from the lines name it as 0, so their flags say what they ran.
 NO_CLEARANCE = ["--line-clearance", "0"]
 ARMS = {
     "moseac": [],  # the product's default: MOSEAC, holds of 0.02-0.5 s, 5 cm clear of the lines in training
