@@ -55,7 +55,7 @@ def _parse_names(text: str):
 def add_config_flags(parser: argparse.ArgumentParser) -> None:
     """One flag per Config field, typed from the field's default, defaulting to 'not given'; its help
     is the field's meaning, its allowed values and its default."""
-    from vtsrl.config import PRESETS, SWEEPABLE, allowed_values
+    from vtsrl.config import LEARNER_LINE_CLEARANCE, PRESETS, SWEEPABLE, allowed_values
 
     parser.add_argument(
         "--preset",
@@ -75,6 +75,9 @@ def add_config_flags(parser: argparse.ArgumentParser) -> None:
             kind, shown = _parse_sizes, " ".join(map(str, default))
         elif field.name == "maps":
             kind, shown = _parse_names, "none: the one --map"
+        elif field.name == "line_clearance":
+            kind = float
+            shown = "the learner's: " + ", ".join(f"{a} {c:g}" for a, c in LEARNER_LINE_CLEARANCE.items())
         elif typing.get_origin(hint) is typing.Union:  # Optional[float]
             kind, shown = _parse_optional_float, f"{default}; none, off or inf: no limit"
         elif isinstance(default, bool):

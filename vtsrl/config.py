@@ -39,11 +39,16 @@ TRAINING_ENV_DEFAULTS = {
     # crossing learns the shortcut.
     "line_crossing": "terminate",
     "line_check": "chord_and_arc",
-    # A hold is driven open loop: on a floor or motor the model does not know, a path that grazes a
-    # line in the model touches it on the robot.
-    "line_clearance": 0.05,
+    # None: the learner's own (LEARNER_LINE_CLEARANCE), set when the Config is made.
+    "line_clearance": None,
     "random_start_fraction": 0.3,
 }
+# A hold is driven open loop: on a floor or motor the model does not know, a path that grazes a
+# line in the model touches it on the robot, so MOSEAC trains 5 cm clear of the lines. SEAC does
+# not: with the clearance its policies stalled short of goals on the shifted robot, and without it
+# they were the cleaner on every robot screened. SAC keeps MOSEAC's; its holds of 1/hz are too
+# short to drift far open loop either way.
+LEARNER_LINE_CLEARANCE = {"moseac": 0.05, "seac": 0.0, "sac": 0.05}
 SHARED_ENV_SETTINGS = (
     "map",
     "maps",
@@ -148,6 +153,8 @@ class Config(EnvSettings):
     checkpoint_every_chunks: int = setting(4, "chunks between checkpoints")
 
     def __post_init__(self):
+        if self.line_clearance is None:  # the learner's own; a record states the value it ran with
+            object.__setattr__(self, "line_clearance", LEARNER_LINE_CLEARANCE.get(self.algo, 0.0))
         for field in dataclasses.fields(self):
             object.__setattr__(self, field.name, _typed(field.name, field.type, getattr(self, field.name)))
         validate(self)

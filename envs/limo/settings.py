@@ -7,6 +7,7 @@ that differs from the env's is stated beside the reason. Each setting's rule is 
 """
 
 import dataclasses
+import typing
 from typing import Callable, NamedTuple
 
 
@@ -30,7 +31,10 @@ def shared_settings(owner, names: tuple, class_name: str, rename=None, defaults=
     for name in names:
         field, new = source[name], rename.get(name, name)
         meaning = {**field.metadata, "same_as": f"{owner.__name__}.{name}"}
-        fields.append((new, field.type, dataclasses.field(default=defaults.get(new, field.default), metadata=meaning)))
+        default = defaults.get(new, field.default)
+        # a default of None: the inheriting config fills the value in (it may depend on its other fields)
+        kind = typing.Optional[field.type] if default is None and field.default is not None else field.type
+        fields.append((new, kind, dataclasses.field(default=default, metadata=meaning)))
     return dataclasses.make_dataclass(class_name, fields, frozen=True)
 
 

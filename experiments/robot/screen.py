@@ -42,15 +42,15 @@ ARMS = {
     "moseac": [],  # the product's default: MOSEAC, holds of 0.02-0.5 s, 5 cm clear of the lines in training
     "moseac_no_clearance": NO_CLEARANCE,  # the default before
     "moseac_hold_0.25": ["--d-max", "0.25", *NO_CLEARANCE],
-    "seac": ["--algo", "seac"],
-    "seac_no_clearance": ["--algo", "seac", *NO_CLEARANCE],
+    "seac": ["--algo", "seac"],  # SEAC's default keeps no clearance (vtsrl.config.LEARNER_LINE_CLEARANCE)
+    "seac_clearance_0.05": ["--algo", "seac", "--line-clearance", "0.05"],
     "sac_20hz": ["--algo", "sac", "--hz", "20", *NO_CLEARANCE],
     "moseac_mlp_model": ["--dynamics", "mlp"],  # the distilled MLP in place of the Transformer
 }
 # Arms that drive another arm's policy with the controller's line guard on (m): nothing trained anew.
 GUARDED = {
     "moseac_no_clearance_guard_0.05": ("moseac_no_clearance", 0.05),
-    "seac_no_clearance_guard_0.05": ("seac_no_clearance", 0.05),
+    "seac_guard_0.05": ("seac", 0.05),
     "moseac_guard_0.05": ("moseac", 0.05),
 }
 

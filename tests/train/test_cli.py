@@ -49,6 +49,17 @@ def test_flags_not_given_keep_the_config_defaults():
     assert config.psi == 1e-3 and config.alpha_max == Config().alpha_max and config.num_envs == Config().num_envs
 
 
+def test_line_clearance_defaults_to_the_learners_own_and_a_flag_overrides_it():
+    def parsed(*flags):
+        return cli.config_from_args(cli.build_parser().parse_args(["train", *flags]))
+
+    assert parsed().line_clearance == 0.05
+    assert parsed("--algo", "seac").line_clearance == 0.0
+    assert parsed("--algo", "seac", "--line-clearance", "0.05").line_clearance == 0.05
+    assert parsed("--algo", "sac", "--line-clearance", "0").line_clearance == 0.0
+    assert parsed("--preset", "shortcut").line_clearance == 0.0
+
+
 def test_bad_alpha_max_names_the_flag(capsys):
     with pytest.raises(SystemExit):
         cli.build_parser().parse_args(["train", "--alpha-max", "uncapped"])

@@ -12,7 +12,15 @@ import pytest
 from envs.limo.config import DEFAULT_DYNAMICS, LimoConfig
 from envs.limo.settings import shared_settings
 from vtsrl.algorithms import env_config, goal_part, learner_reward
-from vtsrl.config import CONFIG_NAMES, SHARED_ENV_SETTINGS, TRAINING_ENV_DEFAULTS, Config, HParams
+from vtsrl.config import (
+    CONFIG_NAMES,
+    LEARNER_LINE_CLEARANCE,
+    SHARED_ENV_SETTINGS,
+    TRAINING_ENV_DEFAULTS,
+    Config,
+    HParams,
+    config_from_dict,
+)
 from vtsrl.scheduler import init_scheduler
 
 # rows:        goal    line (ends)  plain   line (goes on)  off the map
@@ -164,7 +172,28 @@ def test_each_env_setting_is_declared_once_and_training_differs_only_where_it_sa
     for name in SHARED_ENV_SETTINGS:
         own = CONFIG_NAMES.get(name, name)
         assert fields[own].metadata["help"] == limo[name].metadata["help"], own
-        assert getattr(defaults, own) == TRAINING_ENV_DEFAULTS.get(own, limo[name].default), own
+        training_default = TRAINING_ENV_DEFAULTS.get(own, limo[name].default)
+        if training_default is None:  # the learner's own, filled in when the Config is made
+            training_default = LEARNER_LINE_CLEARANCE[defaults.algo]
+        assert getattr(defaults, own) == training_default, own
     assert defaults.line_clearance == 0.05 != LimoConfig().line_clearance
     with pytest.raises(ValueError, match=r"defaults for settings not shared: \['d_max'\]"):
         shared_settings(LimoConfig, ("d_min",), "Settings", defaults={"d_max": 1.0})
+
+
+def test_each_learner_trains_with_its_own_line_clearance_unless_one_is_given():
+    """MOSEAC and SAC keep 5 cm from the lines in training, SEAC none (the robot screen); a value
+    given is kept whatever the learner, and a record states the value it ran with."""
+    assert {a: Config(algo=a).line_clearance for a in ("moseac", "seac", "sac")} == {
+        "moseac": 0.05,
+        "seac": 0.0,
+        "sac": 0.05,
+    }
+    assert Config(algo="seac", line_clearance=0.05).line_clearance == 0.05
+    assert Config(algo="moseac", line_clearance=0.0).line_clearance == 0.0
+    assert Config(algo="seac").to_dict()["line_clearance"] == 0.0
+    assert env_config(Config(algo="seac")).line_clearance == 0.0
+    assert env_config(Config(algo="moseac")).line_clearance == 0.05
+    # a record from before the clearance existed ran without it; one that states it keeps it
+    assert config_from_dict({"algo": "moseac"}).line_clearance == 0.0
+    assert config_from_dict({"algo": "seac", "line_clearance": 0.05}).line_clearance == 0.05
