@@ -130,6 +130,13 @@ class Config(EnvSettings):
         "per_step (gamma per decision, as in the paper) or per_second (gamma ** D per step, so every rate sees "
         "the same horizon in time)",
     )
+    # A return summed over n steps before bootstrapping reaches a goal seconds away in fewer backups
+    # at a fixed high rate; its bootstrap discount is gamma ** (the steps' summed duration).
+    n_step: int = setting(
+        1,
+        "steps summed into each critic target before bootstrapping (the window stops at an episode's end); "
+        "above 1 needs --discount per_second",
+    )
     # "previous" makes the critic, actor and temperature gradients independent, so XLA overlaps them.
     actor_critics: str = setting(
         "updated",
@@ -191,7 +198,7 @@ class Config(EnvSettings):
 
 # Fields added after checkpoints existed, with the value every earlier run had: left out of
 # static_hash at that value, so those runs still resume and export.
-ADDED_LATER = {"actor_critics": "updated", "map": "paper", "maps": (), "line_clearance": 0.0}
+ADDED_LATER = {"n_step": 1, "actor_critics": "updated", "map": "paper", "maps": (), "line_clearance": 0.0}
 
 # Named sets of field values applied before the user's own: "paper" is the MOSEAC paper's literal
 # reward and networks (the default before the learnability study, kept for the reproduction), "default" is Config().
@@ -301,6 +308,11 @@ def _checks(c: Config) -> list:
         ("demo_tasks_per_goal", c.demo_tasks_per_goal >= 1, ">= 1"),
         ("demo_explore_share", 0.0 <= c.demo_explore_share <= 1.0, "[0, 1]"),
         ("discount", c.discount in ("per_step", "per_second"), "per_step | per_second"),
+        (
+            "n_step",
+            c.n_step >= 1 and (c.n_step == 1 or c.discount == "per_second"),
+            ">= 1, and 1 unless discount = per_second",
+        ),
         ("num_envs", c.num_envs >= 1, ">= 1"),
         ("devices", c.devices >= 0, ">= 0 (0: all devices JAX sees)"),
         ("num_envs", c.devices == 0 or c.num_envs % c.devices == 0, f"a multiple of devices = {c.devices}"),

@@ -29,8 +29,18 @@ from envs.limo.env import POSITION_SCALE
 from vtsrl import demonstrations
 from vtsrl.algorithms import env_config, learner_reward
 from vtsrl.config import Config, HParams
+from vtsrl.n_step import continues, following_rows, n_step_return
 from vtsrl.networks import sample_action
-from vtsrl.replay import ReplayBuffer, Transition, add_batch, buffer_capacity, init_replay, sample, sample_rows
+from vtsrl.replay import (
+    ReplayBuffer,
+    Transition,
+    add_batch,
+    buffer_capacity,
+    init_replay,
+    sample,
+    sample_index,
+    sample_rows,
+)
 from vtsrl.sac import SAC, SACState, init_sac, make_sac, update
 from vtsrl.scheduler import SchedulerState, init_scheduler, update_scheduler
 
@@ -234,16 +244,41 @@ def draw_batch(parts: Parts, state: TrainState, replay: ReplayBuffer, key, hp: H
     from its R_t, progress, charge and duration with the current scheduler, then a share of the
     whole batch relabeled with other goals."""
     config, dev = parts.config, parts.dev
+    if config.n_step > 1:
+        return draw_n_step_batch(parts, state, replay, key, hp)
     batch = sample(replay, dev.key(jax.random.fold_in(key, 0)), parts.online_batch)
     if parts.demo_batch:
         demos = sample_rows(state.demos, dev.key(jax.random.fold_in(key, 3)), parts.demo_batch)
         batch = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), batch, demos)
+    return reward_and_relabel(parts, state, batch, key, hp)
+
+
+def reward_and_relabel(parts: Parts, state: TrainState, batch: Transition, key, hp: HParams) -> Transition:
+    """The batch's rewards computed with the current scheduler, then a share of it relabeled."""
+    config = parts.config
     reward = learner_reward(config, batch.task_reward, batch.progress, batch.charge, batch.duration, state.scheduler,
                             hp, batch.terminal)  # fmt: skip
     batch = batch.replace(reward=reward)
     if config.relabel_fraction > 0:
-        batch = relabel_goals(parts, batch, dev.key(jax.random.fold_in(key, 2)), state.scheduler, hp)
+        batch = relabel_goals(parts, batch, parts.dev.key(jax.random.fold_in(key, 2)), state.scheduler, hp)
     return batch
+
+
+def draw_n_step_batch(parts: Parts, state: TrainState, replay: ReplayBuffer, key, hp: HParams) -> Transition:
+    """draw_batch with Config.n_step: each drawn row with the n - 1 rows that follow it in its env
+    (or its drive), every step rewarded and relabeled as a 1-step batch is (one goal per column),
+    then summed into one n-step row (vtsrl.n_step)."""
+    dev, n = parts.dev, parts.config.n_step
+    index = sample_index(dev.key(jax.random.fold_in(key, 0)), parts.online_batch, replay.size)
+    steps = following_rows(replay.data, index, dev.local_n, n)
+    if parts.demo_batch:
+        demo_count = jax.tree.leaves(state.demos)[0].shape[0]
+        demo_index = sample_index(dev.key(jax.random.fold_in(key, 3)), parts.demo_batch, demo_count)
+        demos = following_rows(state.demos, demo_index, 1, n)
+        steps = jax.tree.map(lambda a, b: jnp.concatenate([a, b], axis=1), steps, demos)
+    joined = continues(steps)  # before relabeling, which rewrites the goal in obs
+    steps = jax.vmap(lambda batch: reward_and_relabel(parts, state, batch, key, hp))(steps)
+    return n_step_return(steps, joined, hp.gamma)
 
 
 def relabel_goals(parts: Parts, batch: Transition, key, scheduler, hp: HParams) -> Transition:

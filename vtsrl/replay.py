@@ -66,6 +66,11 @@ def sample(buffer: ReplayBuffer, key, batch_size: int) -> Transition:
 
 def sample_rows(rows: Transition, key, batch_size: int, size=None) -> Transition:
     """Uniform over the first `size` rows (all when None), with replacement."""
-    count = jax.tree.leaves(rows)[0].shape[0] if size is None else jnp.maximum(size, 1)
-    index = jax.random.randint(key, (batch_size,), 0, count)
+    count = jax.tree.leaves(rows)[0].shape[0] if size is None else size
+    index = sample_index(key, batch_size, count)
     return jax.tree.map(lambda x: x[index], rows)
+
+
+def sample_index(key, batch_size: int, count) -> jnp.ndarray:
+    """batch_size row numbers uniform in [0, count), with replacement."""
+    return jax.random.randint(key, (batch_size,), 0, jnp.maximum(count, 1))
