@@ -26,7 +26,7 @@ from pathlib import Path
 from experiments.paper.arms import BUDGETS, LABELS, SEEDS, TRAINING, clean_as_success  # noqa: F401 (LABELS, SEEDS: for callers)
 from experiments.paper.report import write_report
 from vtsrl.checkpoint import write_json_atomic
-from vtsrl.config import Config
+from vtsrl.config import Config, config_from_dict
 from vtsrl.sweep import Sweep, run_sweep
 
 HERE = Path(__file__).parent
@@ -53,6 +53,24 @@ def read_timing(runs_root: Path) -> dict:
     return timing
 
 
+def recorded_config(folder: Path) -> Config:
+    """The config a sweep folder was trained with (its config.json)."""
+    return config_from_dict(json.loads((folder / "config.json").read_text())["config"])
+
+
+def check_same_config(folder: Path, config: Config) -> None:
+    """A finished sweep stands for its arm only if it was trained with the arm's config today; one
+    trained with another is neither reused nor overwritten."""
+    recorded, wanted = recorded_config(folder).to_dict(), config.to_dict()
+    differing = {k: (recorded[k], v) for k, v in wanted.items() if recorded.get(k) != v}
+    if differing:
+        fields = ", ".join(f"{k} = {old!r} (the arm now: {new!r})" for k, (old, new) in sorted(differing.items()))
+        raise SystemExit(
+            f"{folder} finished with another config: {fields}. Move it aside, or train into another root "
+            "with --runs DIR, to train the arm as it is now"
+        )
+
+
 def train_all(budget: str, runs_root: Path, only=None, max_minutes=None, extra=None, progress=True) -> dict:
     """Run (or resume, or skip when finished) every training sweep; -> {name: seconds this call}.
     Each sweep's seconds are added to its timing.json as soon as it stops, interrupted or not."""
@@ -64,13 +82,14 @@ def train_all(budget: str, runs_root: Path, only=None, max_minutes=None, extra=N
         if only and name not in only:
             continue
         folder = runs_root / name
+        config = base_config(spec.algo, spec.overrides, spec.total_steps(budget), extra)
         if (folder / "summary.json").exists():
+            check_same_config(folder, config)
             print(f"{name}: finished earlier ({folder})")
             continue
         left = None if max_minutes is None else max_minutes * 60 - (time.perf_counter() - started)
         if left is not None and left <= 0:
             break
-        config = base_config(spec.algo, spec.overrides, spec.total_steps(budget), extra)
         sweep = Sweep(spec.field, tuple(v for v, _ in spec.arms), spec.seeds)
         resume = (folder / "checkpoints").exists() and any((folder / "checkpoints").iterdir())
         print(f"{name}: {'resuming' if resume else 'training'} {len(sweep.runs)} runs in {folder}", flush=True)
@@ -132,14 +151,16 @@ def main(argv=None) -> int:
         print(f"no finished sweeps under {runs_root}", file=sys.stderr)
         return 1
     timing = read_timing(runs_root)
+    # each finished sweep's config as recorded when it trained, not as the arm is declared today
     configs = {
         t.name: {
-            **base_config(t.algo, t.overrides, t.total_steps(budget)).to_dict(),
+            **recorded_config(runs_root / t.name).to_dict(),
             "swept": t.field,
             "values": [v for v, _ in t.arms],
             "seeds": list(t.seeds),
         }
         for t in TRAINING
+        if (runs_root / t.name / "summary.json").exists()
     }
     write_report(out, arms, budget=budget, command=command_line(budget), configs=configs, timing=timing)
     print(f"results in {out}")

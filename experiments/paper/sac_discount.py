@@ -1,8 +1,9 @@
-"""SAC at its fixed rates with the discount per second (gamma ** D per step): each rate's learning
-curves over its seeds, and whether each seed stays at the bar once there, the measure the paper's
-SAC arms are chosen by.
+"""SAC at its fixed rates with the discount per second (gamma ** D per step), with 1-step or n-step
+returns: each rate's learning curves over its seeds, and whether each seed stays at the bar once
+there, the measure the paper's SAC arms are chosen by.
 
     python -m experiments.paper.sac_discount          # -> sweeps/sac-per-second/report.md and curves.png
+    python -m experiments.paper.sac_discount --root experiments/paper/sweeps/sac-n-step   # the n-step arms
 
 The sweeps are `vtsrl sweep` runs, one compiled program per rate over its seeds (the commands are
 in experiments/paper/README.md); each lands in sweeps/sac-per-second/sac_<rate>hz/ and resumes with
@@ -59,6 +60,7 @@ def study(root: Path = STUDY) -> dict:
         out[folder.name] = {
             "hz": base["hz"],
             "discount": base["discount"],
+            "n_step": base.get("n_step", 1),
             # one swept value per study sweep; the swept field, if gamma, replaces the base config's
             "gamma": sweep["values"][0] if sweep["field"] == "gamma" else base["gamma"],
             "total_steps": base["total_steps"],
@@ -71,7 +73,7 @@ def study(root: Path = STUDY) -> dict:
 
 def markdown(result: dict) -> str:
     lines = [
-        "# SAC with the discount per second: learning curves at "
+        "# SAC at its fixed rates: learning curves at "
         + ", ".join(f"{arm['hz']:g}" for arm in result.values())
         + " Hz",
         "",
@@ -79,7 +81,7 @@ def markdown(result: dict) -> str:
         f"goal), the least of its last {LAST}, the first env steps at the bar (clean >= {BAR:.0%} with every "
         f"goal >= {BAR_GOAL:.0%}), and whether its last {LAST} evaluations are all at it.",
         "",
-        "| arm | discount, gamma | env steps (of budget) | seed | final clean (worst goal) | "
+        "| arm | discount, gamma, n-step | env steps (of budget) | seed | final clean (worst goal) | "
         f"least of last {LAST} | first at the bar | stays at the bar |",
         "|---|---|---|---|---|---|---|---|",
     ]
@@ -88,7 +90,7 @@ def markdown(result: dict) -> str:
             budget = f"{s['env_steps']:,} of {arm['total_steps']:,}" + ("" if arm["finished"] else " (running)")
             first = f"{s['first_at_bar']:,}" if s["first_at_bar"] is not None else "--"
             lines.append(
-                f"| {name} | {arm['discount']}, {arm['gamma']} | {budget} | {seed} | "
+                f"| {name} | {arm['discount']}, {arm['gamma']}, {arm.get('n_step', 1)} | {budget} | {seed} | "
                 f"{s['final_clean']:.2f} ({s['final_worst_goal']:.2f}) | {s['last_clean_min']:.2f} | {first} | "
                 f"{'yes' if s['stays_at_bar'] else 'no'} |"
             )
@@ -107,7 +109,8 @@ def plot(result: dict, path: Path) -> None:
             x, y = np.array(points).T
             ax.plot(x, y, marker=".", label=f"seed {seed}")
         ax.axhline(BAR, color="k", lw=0.8, ls="--")
-        ax.set(title=f"{name} ({arm['discount']}, gamma {arm['gamma']})", xlabel="env steps", ylim=(0, 1.02))
+        title = f"{name} ({arm['discount']}, gamma {arm['gamma']}, n-step {arm.get('n_step', 1)})"
+        ax.set(title=title, xlabel="env steps", ylim=(0, 1.02))
         ax.set_ylabel("clean success (100 tasks)")
         ax.legend(loc="lower right")
     fig.tight_layout()

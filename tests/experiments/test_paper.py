@@ -9,6 +9,7 @@ from scipy import stats as scipy_stats
 from tiny_config import TINY
 
 from experiments.paper import report, run, stats
+from experiments.paper.arms import SAC_RETURNS
 from vtsrl.config import Config
 
 
@@ -103,6 +104,28 @@ def test_tiny_moseac_sweep_gives_both_arms(tmp_path):
     assert all(len(r[1]["per_task"]["success"]) == 16 for r in arms["moseac_no_alpha_max"])
     # a second call finds the sweep finished and trains nothing
     assert run.train_all("quick", tmp_path, only=["moseac"], extra=tiny, progress=False) == {}
+    # nor does it take the finished sweep for an arm declared otherwise now
+    with pytest.raises(SystemExit, match="batch_size = 32"):
+        run.train_all("quick", tmp_path, only=["moseac"], extra=dict(tiny, batch_size=64), progress=False)
+
+
+def test_a_finished_sweep_stands_for_its_arm_only_with_the_arms_config(tmp_path):
+    """Catches a comparison that reuses sweeps trained with an earlier config of their arm (the
+    report would name today's config beside yesterday's runs)."""
+    import json
+
+    config = run.base_config("sac", {"hz": 20.0, **SAC_RETURNS[20.0]}, 200_000)
+    recorded = dict(config.to_dict(), n_step=1)
+    (tmp_path / "config.json").write_text(json.dumps({"config": recorded, "sweep": {}}))
+    with pytest.raises(SystemExit, match=r"n_step = 1 \(the arm now: 3\)"):
+        run.check_same_config(tmp_path, config)
+    (tmp_path / "config.json").write_text(json.dumps({"config": config.to_dict(), "sweep": {}}))
+    run.check_same_config(tmp_path, config)
+    # a config recorded before a field existed reads with the value it ran with (config_from_dict)
+    older = {k: v for k, v in config.to_dict().items() if k != "n_step"}
+    (tmp_path / "config.json").write_text(json.dumps({"config": older, "sweep": {}}))
+    with pytest.raises(SystemExit, match="n_step"):
+        run.check_same_config(tmp_path, config)
 
 
 def test_the_planner_stands_beside_the_learners_in_the_tables_unpaired():
