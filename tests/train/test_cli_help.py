@@ -6,7 +6,7 @@ import dataclasses
 import pytest
 
 from train import cli, dynamics, export, sweep
-from vtsrl.config import SWEEPABLE, Config, allowed_values
+from vtsrl.config import LEARNER_LINE_CLEARANCE, SWEEPABLE, Config, allowed_values
 
 
 def _parsers():
@@ -54,9 +54,13 @@ def test_config_flags_show_meaning_allowed_values_and_default():
     for field in dataclasses.fields(Config):
         text = by_dest[field.name].help
         assert text.startswith(field.metadata["help"]), field.name
-        assert f"(default: {getattr(defaults, field.name)}" in text or field.name in ("hidden_sizes", "maps"), (
-            field.name
-        )
+        if field.name == "line_clearance":  # filled from the algorithm when the Config is made
+            shown = ", ".join(f"{algo} {value:g}" for algo, value in LEARNER_LINE_CLEARANCE.items())
+            assert f"(default: the learner's: {shown})" in text, text
+        else:
+            assert f"(default: {getattr(defaults, field.name)}" in text or field.name in ("hidden_sizes", "maps"), (
+                field.name
+            )
         if field.name in allowed:
             assert f"Allowed: {allowed[field.name]}" in text, field.name
         assert ("Sweepable" in text) == (field.name in SWEEPABLE), field.name

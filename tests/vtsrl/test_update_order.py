@@ -110,9 +110,10 @@ def test_a_field_added_later_keeps_the_hash_earlier_runs_recorded():
 
     assert _earlier_config().static_hash() != "093e03d8d2fa35ab"
     config = _earlier_config(actor_critics="updated")
-    # actor_critics, map, maps and line_clearance at the values every earlier run had are left out (ADDED_LATER)
+    # actor_critics, map, maps, line_clearance and n_step at the values every earlier run had are left
+    # out (ADDED_LATER)
     ignored = {"total_steps", "eval_every_chunks", "checkpoint_every_chunks", "devices", "actor_critics", "map", "maps",
-               "line_clearance"}  # fmt: skip
+               "line_clearance", "n_step"}  # fmt: skip
     payload = {k: v for k, v in config.to_dict().items() if k not in ignored}
     expected = hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:16]
     assert config.static_hash() == expected
