@@ -137,6 +137,32 @@ def _check_supported(config: Config):
         raise ValueError("brax trains on the env's task reward alone: progress_shaping and relabel_fraction must be 0")
 
 
+def brax_sac_settings(config: Config) -> dict:
+    """The arguments of brax's sac.train that carry `config`: the peer trains with our
+    hyperparameters, on our episode length and env count, with its deterministic evaluation."""
+    with contextlib.redirect_stdout(io.StringIO()):
+        from brax.training.agents.sac import networks as sac_networks
+
+    _check_supported(config)
+    return dict(
+        episode_length=config.max_episode_steps,
+        wrap_env_fn=wrap_for_brax,
+        num_envs=config.num_envs,
+        learning_rate=config.actor_lr,
+        discounting=config.gamma,
+        seed=config.seed,
+        batch_size=config.batch_size,
+        normalize_observations=False,
+        reward_scaling=config.reward_scale,
+        tau=config.tau,
+        min_replay_size=config.random_steps,
+        max_replay_size=config.buffer_capacity,
+        grad_updates_per_step=config.updates_per_iteration,
+        deterministic_eval=True,
+        network_factory=functools.partial(sac_networks.make_sac_networks, hidden_layer_sizes=config.hidden_sizes),
+    )
+
+
 def run_brax_sac(
     config: Config,
     env: LimoEnv | None = None,
@@ -147,10 +173,9 @@ def run_brax_sac(
     """brax.training.agents.sac.train on LimoEnv with config's budget and hyperparameters.
     -> timing, env steps and our evaluation of the deterministic policy."""
     with contextlib.redirect_stdout(io.StringIO()):
-        from brax.training.agents.sac import networks as sac_networks
         from brax.training.agents.sac import train as sac_train
 
-    _check_supported(config)
+    settings = brax_sac_settings(config)
     env = env or LimoEnv(env_config(config))
     epochs = []  # (env steps after the epoch, its sps, training walltime so far)
 
@@ -175,24 +200,10 @@ def run_brax_sac(
         make_policy, params, metrics = sac_train.train(
             environment=env,
             num_timesteps=config.total_steps,
-            episode_length=config.max_episode_steps,
-            wrap_env_fn=wrap_for_brax,
-            num_envs=config.num_envs,
             num_eval_envs=num_eval_envs,
-            learning_rate=config.actor_lr,
-            discounting=config.gamma,
-            seed=config.seed,
-            batch_size=config.batch_size,
             num_evals=segments + 1,
-            normalize_observations=False,
-            reward_scaling=config.reward_scale,
-            tau=config.tau,
-            min_replay_size=config.random_steps,
-            max_replay_size=config.buffer_capacity,
-            grad_updates_per_step=config.updates_per_iteration,
-            deterministic_eval=True,
             progress_fn=progress,
-            network_factory=functools.partial(sac_networks.make_sac_networks, hidden_layer_sizes=config.hidden_sizes),
+            **settings,
         )
         jax.block_until_ready(params)
     wall = time.perf_counter() - start - callback_seconds[0]

@@ -24,7 +24,6 @@ and its own evaluations). brax's: from the `train` call, less brax's own between
 
 import argparse
 import contextlib
-import functools
 import io
 import json
 import math
@@ -35,9 +34,9 @@ import time
 import jax
 import numpy as np
 
-from benchmarks.bench_brax_peer import PolicyActor, peer_config
+from benchmarks.bench_brax_peer import PolicyActor, brax_sac_settings, peer_config
 from envs.limo import LimoEnv
-from envs.limo.brax_wrappers import device_put_replicated_shim, wrap_for_brax
+from envs.limo.brax_wrappers import device_put_replicated_shim
 from vtsrl.algorithms import env_config
 from vtsrl.evaluation import make_evaluator, summarize_evaluation
 
@@ -66,7 +65,7 @@ def train_brax(config, env, run_dir: pathlib.Path, minutes: float, eval_every: i
     with contextlib.redirect_stdout(io.StringIO()):
         from brax.training.agents.sac import train as sac_train
 
-    sac_networks, _ = _brax_networks(config, env)
+    settings = brax_sac_settings(config)
     prefill = -(-config.random_steps // config.num_envs) * config.num_envs
     epochs = math.ceil((BRAX_BUDGET - prefill) / eval_every)
     progress, callback_seconds = [], [0.0]
@@ -87,25 +86,11 @@ def train_brax(config, env, run_dir: pathlib.Path, minutes: float, eval_every: i
         sac_train.train(
             environment=env,
             num_timesteps=BRAX_BUDGET,
-            episode_length=config.max_episode_steps,
-            wrap_env_fn=wrap_for_brax,
-            num_envs=config.num_envs,
             num_eval_envs=1,
-            learning_rate=config.actor_lr,
-            discounting=config.gamma,
-            seed=config.seed,
-            batch_size=config.batch_size,
             num_evals=epochs + 1,
-            normalize_observations=False,
-            reward_scaling=config.reward_scale,
-            tau=config.tau,
-            min_replay_size=config.random_steps,
-            max_replay_size=config.buffer_capacity,
-            grad_updates_per_step=config.updates_per_iteration,
-            deterministic_eval=True,
             progress_fn=on_progress,
-            network_factory=functools.partial(sac_networks.make_sac_networks, hidden_layer_sizes=config.hidden_sizes),
             checkpoint_logdir=str((run_dir / "checkpoints").resolve()),
+            **settings,
         )
     return progress
 
