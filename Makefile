@@ -33,7 +33,7 @@ help:
 	@echo "make bench     run the benchmarks (report in a new runs/bench-<time>/; ARGS='--out benchmarks/results' replaces the committed one)"
 	@echo "make bench-gpu GPU=1  on a GPU: short benchmarks + MOSEAC at 1,024 envs (<= 3 min), < 5 min in all, in a new"
 	@echo "               runs/bench-gpu-<time>/; names the device each part ran on; without a GPU says so"
-	@echo "make paper [ARGS=--quick]  the paper's comparison: 5 algorithms x 3 seeds, tables and figures in experiments/paper/results/"
+	@echo "make paper [ARGS=--quick]  the paper's comparison: MOSEAC (with and without alpha_max), SEAC, SAC 10/20/60 Hz x 3 seeds, tables and figures in experiments/paper/results/"
 	@echo "make demo [RUN=runs/<run>]  the map-aware planner (or the run's policy) driving to all 8 goals, drawn to runs/demo.png"
 
 $(STAMP): pyproject.toml

@@ -1,7 +1,7 @@
 """A sweep's evaluation, vmapped over its runs against run by run (what `vtsrl.sweep` does), on a
 finished sweep's policies, timed in turn in one process.
 
-    python -m benchmarks.sweep_evaluation experiments/paper/sweeps/full/psi_alpha_max [--repeats 2]
+    python -m benchmarks.sweep_evaluation experiments/paper/sweeps/previous-env/psi_alpha_max [--repeats 2]
 
 Vmapped, the evaluation loop steps every run until the slowest task of any run has ended (the
 500-step limit, where one task of one run stalls); run by run, each run stops with its own tasks.

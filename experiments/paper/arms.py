@@ -38,26 +38,30 @@ def _psi_arms(suffix: str) -> tuple:
 
 
 # The fixed-rate arms' returns. Gamma 0.95 per decision is a horizon of a third of a second at
-# 60 Hz, where the far goals are seconds away, so every rate discounts per second (gamma 0.85).
-# Each rate's n-step is the one that held the most seeds at the bar over their last five
-# evaluations (sweeps/sac-per-second, sweeps/sac-n-step): a window of 0.1-0.15 s of driving.
+# 60 Hz, where the far goals are seconds away, so every rate discounts per second with gamma 0.85
+# (the one-value swept field, as in the studies that chose it, so a study's finished sweep is the
+# arm's to the recorded config). Each rate's n-step is the one that held the most seeds at the bar
+# over their last five evaluations (sweeps/sac-per-second, sweeps/sac-n-step): a window of
+# 0.1-0.15 s of driving.
+SAC_GAMMA = 0.85
 SAC_RETURNS = {
-    10.0: {"discount": "per_second", "gamma": 0.85, "n_step": 1},
-    20.0: {"discount": "per_second", "gamma": 0.85, "n_step": 3},
-    60.0: {"discount": "per_second", "gamma": 0.85, "n_step": 9},
+    10.0: {"discount": "per_second", "n_step": 1},
+    20.0: {"discount": "per_second", "n_step": 3},
+    60.0: {"discount": "per_second", "n_step": 9},
 }
 
 
-def _sac(hz: float) -> dict:
-    return {"hz": hz, **SAC_RETURNS[hz]}
+def _sac(hz: float) -> SweepSpec:
+    name = f"sac_{hz:.0f}hz"
+    return SweepSpec(name, "sac", {"hz": hz, **SAC_RETURNS[hz]}, "gamma", ((SAC_GAMMA, name),))
 
 
 TRAINING = (
     SweepSpec("moseac", "moseac", {}, "alpha_max", ((3.0, "moseac"), (None, "moseac_no_alpha_max"))),
     SweepSpec("seac", "seac", {}, "psi", ((1e-4, "seac"),)),  # SEAC ignores psi: a one-value sweep over seeds
-    SweepSpec("sac_20hz", "sac", _sac(20.0), "psi", ((1e-4, "sac_20hz"),)),
-    SweepSpec("sac_60hz", "sac", _sac(60.0), "psi", ((1e-4, "sac_60hz"),)),
-    SweepSpec("sac_10hz", "sac", _sac(10.0), "psi", ((1e-4, "sac_10hz"),)),
+    _sac(20.0),
+    _sac(60.0),
+    _sac(10.0),
     # Where alpha_max binds. With psi = 1e-4 and a trend check every k_update episodes, alpha_m
     # needs about 20,000 declining checks to reach the cap of 3, so at these budgets MOSEAC without
     # alpha_max is MOSEAC to the bit (the authors' code checked on every env step: docs/reference.md,

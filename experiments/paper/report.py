@@ -11,9 +11,11 @@ import numpy as np
 
 from envs.limo import LimoEnv
 from envs.limo.render import render_paths
+from experiments.learnability.levers import BAR, BAR_GOAL
 from experiments.learnability.trajectories import rollouts
-from experiments.paper import compute, fidelity, stats
+from experiments.paper import compute, fidelity, missed_tasks, stats
 from experiments.paper.arms import COMPARISON, LABELS, TRAINING, clean_as_success
+from experiments.paper.sac_discount import LAST, seed_summary
 from vtsrl.algorithms import env_config
 from vtsrl.checkpoint import write_json_atomic
 from vtsrl.config import config_from_dict
@@ -354,6 +356,39 @@ def _arm_metrics(arms: dict) -> dict:
     return metrics
 
 
+def bar_table(arm_metrics: dict, labels: dict) -> tuple:
+    """Per compared arm and seed: its final evaluation, the least of its last LAST, where it first
+    passed the bar, and whether it stays there (its last LAST evaluations all at the bar)."""
+    lines = [
+        "",
+        f"## The learning curves at the bar (clean >= {BAR:.0%} with every goal >= {BAR_GOAL:.0%})",
+        "",
+        f"Per seed: the final policy's clean success (worst goal), the least of its last {LAST} evaluations, the "
+        f"first env steps at the bar, and whether its last {LAST} evaluations are all at it.",
+        "",
+        f"| algorithm | seed | final clean (worst goal) | least of last {LAST} | first at the bar | stays at the bar |",
+        "|---|---|---|---|---|---|",
+    ]
+    data = {}
+    for arm, rows in arm_metrics.items():
+        if arm not in COMPARISON:
+            continue
+        by_seed = {}
+        for r in rows:
+            if "eval_clean_success" in r:
+                by_seed.setdefault(int(r["seed"]), []).append(r)
+        data[arm] = {}
+        for seed, evals in sorted(by_seed.items()):
+            summary = seed_summary(sorted(evals, key=lambda r: r["env_steps"]))
+            data[arm][str(seed)] = summary
+            first = "--" if summary["first_at_bar"] is None else f"{summary['first_at_bar']:,}"
+            lines.append(
+                f"| {labels[arm]} | {seed} | {summary['final_clean']:.2f} ({summary['final_worst_goal']:.2f}) | "
+                f"{summary['last_clean_min']:.2f} | {first} | {'yes' if summary['stays_at_bar'] else 'no'} |"
+            )
+    return lines, data
+
+
 def _curve_figures(out: Path, arm_metrics: dict, psi_arms: dict) -> None:
     """The learning curves of the comparison, of MOSEAC with and without alpha_max, of the psi study."""
     if psi_arms:
@@ -392,26 +427,92 @@ def _trajectory_figures(out: Path, compared: dict, planner_envs: dict, planner_l
     return figures
 
 
-def _robot_sections(out: Path, arms: dict) -> list:
-    """The paper's sim-to-real and onboard-compute figures, for MOSEAC's best seed."""
-    if "moseac" not in arms:
+def _missed_sections(out: Path, arms: dict, labels: dict) -> list:
+    """How each final policy that misses tasks misses them (experiments.paper.missed_tasks)."""
+    report = {}
+    for arm, runs in arms.items():
+        misses = [(folder, Path(policy).stem) for _, evaluation, policy, folder in runs
+                  if evaluation["clean_success_rate"] < 1.0]  # fmt: skip
+        if misses:
+            report[arm] = [missed_tasks.missed(folder, run) for folder, run in misses]
+    write_json_atomic(out / "missed-tasks.json", report)
+    if not report:
         return []
+    lines = ["", "## The tasks the final policies miss, driven again in the env", "", *missed_tasks.HEADER]
+    for arm, runs in report.items():
+        lines += missed_tasks.rows(runs, labels[arm])
+    return lines
 
-    seed, _, policy, folder = best_seed(arms["moseac"])
-    fidelity_report = fidelity.run_fidelity(folder, policy_file=policy)
-    compute_report = compute.run_compute(folder, policy_file=policy)
-    write_json_atomic(out / "fidelity.json", fidelity_report)
-    write_json_atomic(out / "compute.json", compute_report)
-    return [
+
+def _robot_sections(out: Path, arms: dict, labels: dict) -> list:
+    """The paper's sim-to-real and onboard-compute figures for every compared arm's best seed: each
+    policy driven on the ground-truth robot simulator from the evaluation's starts, and its ONNX
+    export timed on its own schedule (MOSEAC's network also at 10 and 60 Hz, as the paper set it)."""
+    if not arms:
+        return []
+    fidelity_reports, compute_reports = {}, {}
+    for arm, runs in arms.items():
+        seed, evaluation, policy, folder = best_seed(runs)
+        sim_clean = float(np.mean(evaluation["per_task"]["success"]))
+        fidelity_report = fidelity.run_fidelity(folder, policy_file=policy)
+        fidelity_reports[arm] = {"seed": seed, "sim_clean": sim_clean, **fidelity_report}
+        sac_hz = (10.0, 60.0) if arm == "moseac" else ()
+        compute_reports[arm] = {"seed": seed, **compute.run_compute(folder, sac_hz=sac_hz, policy_file=policy)}
+    write_json_atomic(out / "fidelity.json", fidelity_reports)
+    write_json_atomic(out / "compute.json", compute_reports)
+    return _fidelity_lines(fidelity_reports, labels) + _compute_lines(compute_reports, labels)
+
+
+def _fidelity_lines(reports: dict, labels: dict) -> list:
+    paper = next(iter(reports.values()))["paper"]
+    lines = [
         "",
-        f"## Fidelity (MOSEAC seed {seed}: the env against the ground-truth robot simulator)",
+        "## Fidelity: each arm's best seed in the env and on the ground-truth robot simulator",
         "",
-        fidelity.markdown(fidelity_report),
+        "Clean success in the env (the evaluation) and on the robot simulator (the driven path judged), and the "
+        "paper's sim-to-real metrics between the two (experiments/paper/fidelity.py defines each).",
         "",
-        f"## CPU per second of driving (MOSEAC seed {seed}'s ONNX policy)",
-        "",
-        compute.markdown(compute_report),
+        "| algorithm | seed | clean, env | clean, robot | ATE (m) | DTW per matched pair (m) | control MAE | "
+        "control MSE |",
+        "|---|---|---|---|---|---|---|---|",
     ]
+    for arm, f in reports.items():
+        m = f["metrics"]
+        lines.append(
+            f"| {labels[arm]} | {f['seed']} | {f['sim_clean']:.2f} | {f['robot']['success_rate']:.2f} | "
+            f"{m['ate_m']:.4f} | {m['dtw_combined_per_pair_m']:.4f} | {m['control_mae']:.4g} | {m['control_mse']:.4g} |"
+        )
+    lines.append(
+        f"| paper (MOSEAC, sim vs real Limo) | | | | {paper['ate_m']} | {paper['dtw']} (unspecified) | "
+        f"{paper['control_mae']} | {paper['control_mse']:.3g} |"
+    )
+    return lines
+
+
+def _compute_lines(reports: dict, labels: dict) -> list:
+    lines = [
+        "",
+        "## CPU per second of driving: each arm's best seed, its ONNX policy on its own schedule",
+        "",
+        "onnxruntime at batch 1, one thread, this machine's CPU; decisions replayed from the arm's solved evaluation "
+        "tasks in windows of driving time (experiments/paper/compute.py); mean +- SD over windows. The paper's "
+        "figures are the whole ROS node on a Jetson Nano, so only ratios compare.",
+        "",
+        "| algorithm | seed | schedule | decisions / s of driving | CPU-% of one core | CPU us / inference | "
+        "paper CPU-% (Jetson Nano) |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for arm, report in reports.items():
+        for row in report["rows"]:
+            paper_arm = arm if row["hz"] is None else f"sac_{row['hz']:.0f}hz"
+            schedule = "own" if row["hz"] is None else row["name"]
+            cpu, us = row["cpu_percent"], row["cpu_us_per_inference"]
+            lines.append(
+                f"| {labels[arm]} | {report['seed']} | {schedule} | {row['decisions_per_driving_s']:.2f} | "
+                f"{cpu['mean']:.5f} +- {cpu['sd']:.5f} | {us['mean']:.1f} +- {us['sd']:.1f} | "
+                f"{compute.PAPER_CPU_PERCENT.get(paper_arm, '')} |"
+            )
+    return lines
 
 
 def write_report(out: Path, arms: dict, budget: str, command: str, configs: dict, timing: dict) -> dict:
@@ -426,7 +527,10 @@ def write_report(out: Path, arms: dict, budget: str, command: str, configs: dict
     if psi_arms:
         psi_lines, data["psi_study"] = psi_table(psi_arms, labels)
         lines += psi_lines
-    _curve_figures(out, _arm_metrics(arms), psi_arms)
+    arm_metrics = _arm_metrics(arms)
+    bar_lines, data["at_the_bar"] = bar_table(arm_metrics, labels)
+    lines += bar_lines
+    _curve_figures(out, arm_metrics, psi_arms)
     data["pareto_front"] = front = plot_energy_time(out / "energy_time.png", {**compared, **planners}, labels)
     front_names = ", ".join(labels[a] for a in front)
     lines += ["", f"Pareto front of energy and time per clean task (neither lower in both): {front_names}", "",
@@ -441,7 +545,7 @@ def write_report(out: Path, arms: dict, budget: str, command: str, configs: dict
         "Training wall-clock per sweep (s): " + ", ".join(f"{k} {v:.0f}" for k, v in timing.items()),
         "",
     ]
-    body = header + lines + _robot_sections(out, arms)
+    body = header + lines + _missed_sections(out, compared, labels) + _robot_sections(out, compared, labels)
     body += ["", "## Figures", "", "![learning curves](learning_curves.png)", "",
              "![MOSEAC and MOSEAC without alpha_max](moseac_alpha_max.png)", ""]  # fmt: skip
     if psi_arms:

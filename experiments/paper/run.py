@@ -22,6 +22,7 @@ import json
 import sys
 import time
 from pathlib import Path
+from typing import Optional
 
 from experiments.paper.arms import BUDGETS, LABELS, SEEDS, TRAINING, clean_as_success  # noqa: F401 (LABELS, SEEDS: for callers)
 from experiments.paper.report import write_report
@@ -58,11 +59,15 @@ def recorded_config(folder: Path) -> Config:
     return config_from_dict(json.loads((folder / "config.json").read_text())["config"])
 
 
-def check_same_config(folder: Path, config: Config) -> None:
-    """A finished sweep stands for its arm only if it was trained with the arm's config today; one
-    trained with another is neither reused nor overwritten."""
+def check_same_config(folder: Path, config: Config, sweep: Optional[Sweep] = None) -> None:
+    """A finished sweep stands for its arm only if it was trained with the arm's config (and swept
+    field, values and seeds) today; one trained with another is neither reused nor overwritten."""
     recorded, wanted = recorded_config(folder).to_dict(), config.to_dict()
-    differing = {k: (recorded[k], v) for k, v in wanted.items() if recorded.get(k) != v}
+    if sweep is not None:
+        swept = json.loads((folder / "config.json").read_text()).get("sweep", {})
+        recorded.update({f"sweep {k}": swept.get(k) for k in ("field", "values", "seeds")})
+        wanted.update({f"sweep {k}": v for k, v in sweep.to_dict().items()})
+    differing = {k: (recorded.get(k), v) for k, v in wanted.items() if recorded.get(k) != v}
     if differing:
         fields = ", ".join(f"{k} = {old!r} (the arm now: {new!r})" for k, (old, new) in sorted(differing.items()))
         raise SystemExit(
@@ -83,14 +88,14 @@ def train_all(budget: str, runs_root: Path, only=None, max_minutes=None, extra=N
             continue
         folder = runs_root / name
         config = base_config(spec.algo, spec.overrides, spec.total_steps(budget), extra)
+        sweep = Sweep(spec.field, tuple(v for v, _ in spec.arms), spec.seeds)
         if (folder / "summary.json").exists():
-            check_same_config(folder, config)
+            check_same_config(folder, config, sweep)
             print(f"{name}: finished earlier ({folder})")
             continue
         left = None if max_minutes is None else max_minutes * 60 - (time.perf_counter() - started)
         if left is not None and left <= 0:
             break
-        sweep = Sweep(spec.field, tuple(v for v, _ in spec.arms), spec.seeds)
         resume = (folder / "checkpoints").exists() and any((folder / "checkpoints").iterdir())
         print(f"{name}: {'resuming' if resume else 'training'} {len(sweep.runs)} runs in {folder}", flush=True)
         t0 = time.perf_counter()

@@ -11,6 +11,7 @@ from tiny_config import TINY
 from experiments.paper import report, run, stats
 from experiments.paper.arms import SAC_RETURNS
 from vtsrl.config import Config
+from vtsrl.sweep import Sweep
 
 
 def test_descriptives_match_numpy_and_scipy():
@@ -126,6 +127,14 @@ def test_a_finished_sweep_stands_for_its_arm_only_with_the_arms_config(tmp_path)
     (tmp_path / "config.json").write_text(json.dumps({"config": older, "sweep": {}}))
     with pytest.raises(SystemExit, match="n_step"):
         run.check_same_config(tmp_path, config)
+    # nor does a sweep over other values of the swept field, or other seeds
+    swept = {"field": "gamma", "values": [0.85], "seeds": [0, 1, 2], "groups": 1, "group_size": 3}
+    (tmp_path / "config.json").write_text(json.dumps({"config": config.to_dict(), "sweep": swept}))
+    run.check_same_config(tmp_path, config, Sweep("gamma", (0.85,), (0, 1, 2)))
+    with pytest.raises(SystemExit, match=r"sweep values = \[0.85\] \(the arm now: \[0.9\]\)"):
+        run.check_same_config(tmp_path, config, Sweep("gamma", (0.9,), (0, 1, 2)))
+    with pytest.raises(SystemExit, match=r"sweep seeds = \[0, 1, 2\] \(the arm now: \[0, 1\]\)"):
+        run.check_same_config(tmp_path, config, Sweep("gamma", (0.85,), (0, 1)))
 
 
 def test_the_planner_stands_beside_the_learners_in_the_tables_unpaired():
@@ -205,3 +214,25 @@ def test_per_goal_table_counts_clean_tasks_per_goal_over_seeds():
     assert g0["tasks"] == 4 and g0["clean_success"] == pytest.approx(3 / 4)
     assert g0["actions"] == pytest.approx(np.mean([0, 10, 11]))
     assert g1["clean_success"] == pytest.approx(2 / 6) and g1["seconds"] == pytest.approx(np.mean([2, 3]) / 4)
+
+
+def test_bar_table_says_which_seeds_stay_at_the_bar_over_their_last_five_evaluations():
+    """Catches a comparison that counts a seed's peak as its result: a seed that dips once in its
+    last five evaluations does not stay, one whose five are all at the bar does, and rows of other
+    arms or without an evaluation are not read."""
+
+    def evaluation(seed, steps, clean, worst):
+        return {"seed": seed, "env_steps": steps, "eval_clean_success": clean, "eval_clean_min_goal_success": worst}
+
+    steady = [evaluation(0, 1000 * k, c, 1.0) for k, c in enumerate([0.5, 0.92, 0.95, 1.0, 0.97, 0.99, 1.0])]
+    dips = [(0.6, 0.5), (0.95, 0.8), (1.0, 1.0), (0.93, 0.0), (1.0, 1.0), (0.99, 1.0)]  # one goal missed whole
+    dipping = [evaluation(1, 1000 * k, c, w) for k, (c, w) in enumerate(dips)]
+    training_row = {"seed": 0, "env_steps": 500, "train_return": 1.0}
+    metrics = {"sac_60hz": steady + dipping[::-1] + [training_row], "moseac_psi1e-2": steady}
+    lines, data = report.bar_table(metrics, run.LABELS)
+    assert set(data) == {"sac_60hz"}
+    assert data["sac_60hz"]["0"]["stays_at_bar"] and data["sac_60hz"]["0"]["first_at_bar"] == 1000
+    assert not data["sac_60hz"]["1"]["stays_at_bar"]
+    assert data["sac_60hz"]["1"]["first_at_bar"] == 1000  # read in env-step order, not file order
+    assert data["sac_60hz"]["1"]["last_clean_min"] == 0.93 and data["sac_60hz"]["1"]["final_clean"] == 0.99
+    assert "| SAC 60 Hz | 1 | 0.99 (1.00) | 0.93 | 1,000 | no |" in lines
