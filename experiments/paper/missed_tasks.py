@@ -1,7 +1,9 @@
 """How a final policy misses the tasks it does not solve cleanly: each such task driven again in the
 env, with how it ended (a line or region touched, off the map, or out of steps), its closest
 approach to the goal against the goal's radius, and, where it ran out of steps, the step from which
-it stood still and the command it stood on.
+it stood still and the command it stood on; then the same tasks driven by the run's stochastic
+policy (its actions drawn, as in training; the evaluation drives the mean), counting those it
+reaches (plain success: reached, lines or not).
 
     python -m experiments.paper.missed_tasks experiments/paper/sweeps/full/sac_60hz \
         [--out experiments/paper/results/full/missed-sac_60hz.json]
@@ -14,10 +16,14 @@ import argparse
 import json
 from pathlib import Path
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 
 from experiments.paper.fidelity import drive_env, load_policy, show_and_save
 from vtsrl.evaluation import task_outcomes, task_set
+from vtsrl.onnx_export import load_run
+from vtsrl.policy import actor_of, unflatten
 
 STILL_M = 1e-4  # a step that moves the robot less than this stands still
 STILL_STEPS = 30  # ... and this many such steps in a row to the end is standing still
@@ -31,6 +37,26 @@ def still_from(xy: np.ndarray):
         return None
     last_move = int(np.flatnonzero(moving)[-1]) + 1 if moving.any() else 0
     return last_move if moving.size - last_move >= STILL_STEPS else None
+
+
+def sampled_policy(folder: Path, policy_file: str, key):
+    """obs -> an action drawn from the run's stochastic policy (tanh of a Gaussian draw), each call
+    with the next key split from `key`: the policy as it acts in training, not its mean."""
+    flat, meta = load_run(folder, policy_file)
+    actor, params = actor_of(meta), unflatten(flat)
+
+    @jax.jit
+    def draw(obs, key):
+        mean, log_std = actor.apply(params, obs)[:2]
+        return jnp.tanh(mean + jnp.exp(log_std) * jax.random.normal(key, mean.shape))
+
+    keys = {"next": key}
+
+    def act(obs):
+        keys["next"], now = jax.random.split(keys["next"])
+        return draw(obs, now)
+
+    return act
 
 
 def how_it_ended(per_task: dict, task: int, max_steps: int) -> str:
@@ -53,6 +79,10 @@ def missed(folder: Path, run: str) -> dict:
     if len(tasks) == 0:
         return out
     episodes = drive_env(env, meta, act, keys[tasks], goals[tasks])
+    # the same tasks with the policy's own noise: whether the mean alone is what misses them
+    sampled = drive_env(env, meta, sampled_policy(folder, f"policies/{run}.npz", jax.random.key(0)), keys[tasks],
+                        goals[tasks])  # fmt: skip
+    out["sampled_reached"] = int(sum(bool(e["success"]) for e in sampled))
     goal_xy = np.asarray(env.goals)
     for task, episode in zip(tasks, episodes):
         goal = int(episode["goal_index"])
@@ -79,8 +109,9 @@ def missed_tasks(folder: Path) -> dict:
 
 HEADER = [
     "| run (seed) | missed of | goal | how it ended | closest to the goal (m) | goal radius (m) | "
-    "stands still from step | command it stands on ([duration s,] V_target m/s, steering rad) |",
-    "|---|---|---|---|---|---|---|---|",
+    "stands still from step | command it stands on ([duration s,] V_target m/s, steering rad) | "
+    "reached by the sampled policy (all its missed tasks) |",
+    "|---|---|---|---|---|---|---|---|---|",
 ]
 
 
@@ -98,7 +129,7 @@ def rows(runs: list, label: str = "") -> list:
         for t in run["per_task"]:
             groups.setdefault((tuple(t["goal"]), t["ended"]), []).append(t)
         if not groups:
-            lines.append(f"| {name} | 0 of {run['tasks']} | | | | | | |")
+            lines.append(f"| {name} | 0 of {run['tasks']} | | | | | | | |")
         for (goal, ended), tasks in groups.items():
             closest = [t["closest_m"] for t in tasks]
             still = [t["still_from_step"] for t in tasks if t["still_from_step"] is not None]
@@ -109,7 +140,7 @@ def rows(runs: list, label: str = "") -> list:
                 + (f"{min(still)}-{max(still)}" if still else "--")
                 + " | "
                 + (", ".join(f"{v:.3f}" for v in np.mean(commands, axis=0)) + " (mean)" if commands else "--")
-                + " |"
+                + f" | {run['sampled_reached']} of {run['missed']} |"
             )
     return lines
 
