@@ -15,7 +15,7 @@ from experiments.learnability.levers import BAR, BAR_GOAL
 from experiments.learnability.trajectories import rollouts
 from experiments.paper import compute, fidelity, missed_tasks, stats
 from experiments.paper.arms import COMPARISON, LABELS, TRAINING, clean_as_success
-from experiments.paper.sac_discount import LAST, seed_summary
+from experiments.paper.sac_discount import LAST, evaluations_by_seed, seed_summary
 from vtsrl.algorithms import env_config
 from vtsrl.checkpoint import write_json_atomic
 from vtsrl.config import config_from_dict
@@ -373,13 +373,9 @@ def bar_table(arm_metrics: dict, labels: dict) -> tuple:
     for arm, rows in arm_metrics.items():
         if arm not in COMPARISON:
             continue
-        by_seed = {}
-        for r in rows:
-            if "eval_clean_success" in r:
-                by_seed.setdefault(int(r["seed"]), []).append(r)
         data[arm] = {}
-        for seed, evals in sorted(by_seed.items()):
-            summary = seed_summary(sorted(evals, key=lambda r: r["env_steps"]))
+        for seed, evals in evaluations_by_seed(rows).items():
+            summary = seed_summary(evals)
             data[arm][str(seed)] = summary
             first = "--" if summary["first_at_bar"] is None else f"{summary['first_at_bar']:,}"
             lines.append(

@@ -27,8 +27,13 @@ LAST = 5  # evaluations that must all be at the bar for a seed to stay there
 
 def seed_curves(folder: Path) -> dict:
     """{seed: evaluation rows in env-step order} of one sweep folder."""
+    return evaluations_by_seed(read_rows(folder / "metrics.jsonl"))
+
+
+def evaluations_by_seed(rows) -> dict:
+    """{seed: the evaluation rows among `rows`, in env-step order}, seeds in order."""
     curves = {}
-    for row in read_rows(folder / "metrics.jsonl"):
+    for row in rows:
         if "eval_clean_success" in row:
             curves.setdefault(int(row["seed"]), []).append(row)
     return {seed: sorted(rows, key=lambda r: r["env_steps"]) for seed, rows in sorted(curves.items())}
